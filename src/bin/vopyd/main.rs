@@ -1,0 +1,50 @@
+//! The `vopyd` command line: one subcommand per job, each in its own module.
+
+use clap::{Parser, Subcommand};
+
+mod cmd_bench;
+mod cmd_demo;
+mod cmd_infer;
+mod cmd_info;
+mod cmd_init;
+mod common;
+
+/// Learned depth from a camera frame and visual-odometry points (VOPyD-Net).
+#[derive(Parser)]
+#[command(name = "vopyd", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run one frame through the network and write disparity, depth and a picture.
+    Infer(cmd_infer::Args),
+    /// Write deterministic Glorot-initialised weights for a variant.
+    InitWeights(cmd_init::Args),
+    /// Describe a weights file: variant, tensors, parameters, MACs.
+    Info(cmd_info::Args),
+    /// Time the engine on a fixed frame: FPS and latency percentiles.
+    Bench(cmd_bench::Args),
+    /// Run the shipped sample frame and VO points end to end, no arguments needed.
+    Demo(cmd_demo::Args),
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Infer(args) => cmd_infer::run(args),
+        Command::InitWeights(args) => cmd_init::run(args),
+        Command::Info(args) => cmd_info::run(args),
+        Command::Bench(args) => cmd_bench::run(args),
+        Command::Demo(args) => cmd_demo::run(args),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,16 @@
+//! vopyd: edge inference for VOPyD-Net (Andraghetti et al., 3DV 2019).
+//!
+//! Data flows one way: a camera frame and the sparse 3D points of a visual
+//! odometry pipeline are preprocessed ([`prep`]) into the network's inputs,
+//! an engine ([`cpu`] here, the Vulkan plan later) runs the network
+//! described by [`model`], and [`post`] turns its disparity into depth.
+
+pub mod cpu;
+pub mod engine;
+pub mod model;
+pub mod npy;
+pub mod post;
+pub mod prep;
+pub mod stats;
+pub mod tensor;
+pub mod viz;
