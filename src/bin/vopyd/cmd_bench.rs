@@ -1,0 +1,146 @@
+//! `vopyd bench`: FPS and latency of one engine configuration on the sample frame.
+
+use crate::common::{self, EngineArgs, ImageFile};
+use anyhow::{Context, Result};
+use serde::Serialize;
+use std::path::PathBuf;
+use std::time::Instant;
+use vopyd::model::{Variant, Weights};
+use vopyd::pipeline::{FrameOptions, FrameRunner};
+use vopyd::prep::{parse_points, PointsFrame};
+use vopyd::sample;
+use vopyd::stats::{self, LatencySummary};
+
+/// Flags of `vopyd bench`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Weights file (default: seeded weights of --variant; speed does not depend on the values).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Variant for seeded weights when no file is given.
+    #[arg(long, default_value = "vopydnet")]
+    pub variant: Variant,
+    #[command(flatten)]
+    pub engine: EngineArgs,
+    /// Flip post-processing (two passes per frame).
+    #[arg(long)]
+    pub pp: bool,
+    /// Timed frames.
+    #[arg(long, default_value_t = 50)]
+    pub frames: usize,
+    /// Untimed frames first (caches, thread pool, clocks).
+    #[arg(long, default_value_t = 3)]
+    pub warmup: usize,
+    /// Also write the result as JSON.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+/// The JSON record of one run.
+#[derive(Serialize)]
+struct Report {
+    variant: String,
+    backend: String,
+    device: String,
+    precision: String,
+    pp: bool,
+    height: usize,
+    width: usize,
+    frames: usize,
+    warmup: usize,
+    fps: f64,
+    latency_ms: LatencySummary,
+    gmacs_per_frame: f64,
+}
+
+/// Runs `vopyd bench`.
+pub fn run(args: Args) -> Result<()> {
+    let weights = match &args.weights {
+        Some(path) => common::load_weights(path)?,
+        None => Weights::glorot(args.variant, 0),
+    };
+    let options = FrameOptions {
+        baseline_m: weights.baseline_m(),
+        max_depth_m: 80.0,
+        post_process: args.pp,
+    };
+    let mut engine = common::build_engine(&args.engine, weights)?;
+    let info = engine.info();
+    let image = ImageFile::decode(sample::FRAME_PNG, sample::ORIGIN)?;
+    let points = parse_points(sample::POINTS_TXT, sample::ORIGIN)?;
+    let frame = image.view();
+    let mut runner = FrameRunner::new();
+    let mut run_once = |runner: &mut FrameRunner| {
+        runner
+            .run(
+                engine.as_mut(),
+                &frame,
+                &points,
+                PointsFrame::Camera,
+                &sample::INTRINSICS,
+                &options,
+            )
+            .map(|_| ())
+    };
+    eprintln!(
+        "bench: {} {} on {} ({}), {}{}, {} warm-up + {} frames",
+        info.variant,
+        info.backend,
+        info.device,
+        info.precision,
+        info.shape,
+        if args.pp { " with PP" } else { "" },
+        args.warmup,
+        args.frames
+    );
+    for _ in 0..args.warmup {
+        run_once(&mut runner)?;
+    }
+    let mut latencies = Vec::with_capacity(args.frames);
+    let total = Instant::now();
+    for _ in 0..args.frames.max(1) {
+        let t = Instant::now();
+        run_once(&mut runner)?;
+        latencies.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let seconds = total.elapsed().as_secs_f64();
+    let latency = stats::summarize(&latencies);
+    let passes = if args.pp { 2 } else { 1 };
+    let report = Report {
+        variant: info.variant.to_string(),
+        backend: info.backend.clone(),
+        device: info.device.clone(),
+        precision: info.precision.clone(),
+        pp: args.pp,
+        height: info.shape.height(),
+        width: info.shape.width(),
+        frames: latencies.len(),
+        warmup: args.warmup,
+        fps: latencies.len() as f64 / seconds,
+        latency_ms: latency,
+        gmacs_per_frame: passes as f64 * vopyd::model::spec::macs(info.variant, info.shape) as f64
+            / 1e9,
+    };
+    println!(
+        "{:<9} {:<4} {:<5} {:<3} {:>8} {:>9} {:>9} {:>9}",
+        "method", "bk", "prec", "PP", "FPS", "p50 ms", "p90 ms", "p99 ms"
+    );
+    println!(
+        "{:<9} {:<4} {:<5} {:<3} {:>8.2} {:>9.2} {:>9.2} {:>9.2}",
+        report.variant,
+        report.backend,
+        report.precision,
+        if report.pp { "yes" } else { "no" },
+        report.fps,
+        latency.p50,
+        latency.p90,
+        latency.p99
+    );
+    if let Some(path) = &args.json {
+        let text = serde_json::to_string_pretty(&report)?;
+        std::fs::write(path, text + "\n")
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        eprintln!("wrote {}", path.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,71 @@
+//! `vopyd demo`: the whole pipeline on the embedded sample, no arguments needed.
+
+use crate::cmd_infer::{self, Outputs};
+use crate::common::{self, EngineArgs, ImageFile};
+use anyhow::Result;
+use std::path::PathBuf;
+use vopyd::model::{Variant, Weights};
+use vopyd::pipeline::FrameOptions;
+use vopyd::prep::{parse_points, PointsFrame};
+use vopyd::sample;
+
+/// Flags of `vopyd demo`; all optional.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Weights file (default: seeded VOPyD-Net weights).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Where to write the picture.
+    #[arg(long, default_value = "vopyd-demo.png")]
+    pub out: PathBuf,
+    /// Flip post-processing.
+    #[arg(long)]
+    pub pp: bool,
+    #[command(flatten)]
+    pub engine: EngineArgs,
+}
+
+/// Seed of the demo's stand-in weights.
+const DEMO_SEED: u64 = 0;
+
+/// Runs `vopyd demo`.
+pub fn run(args: Args) -> Result<()> {
+    let weights = match &args.weights {
+        Some(path) => common::load_weights(path)?,
+        None => {
+            eprintln!(
+                "note: these weights are seeded (Glorot, seed {DEMO_SEED}), not trained: the depth shows the pipeline working, not a learned result"
+            );
+            Weights::glorot(Variant::VopydNet, DEMO_SEED)
+        }
+    };
+    let image = ImageFile::decode(sample::FRAME_PNG, sample::ORIGIN)?;
+    let points = parse_points(sample::POINTS_TXT, sample::ORIGIN)?;
+    eprintln!(
+        "sample: {}x{} frame and {} VO points from {}",
+        image.width,
+        image.height,
+        points.len(),
+        sample::ORIGIN
+    );
+    let options = FrameOptions {
+        baseline_m: weights.baseline_m(),
+        max_depth_m: 80.0,
+        post_process: args.pp,
+    };
+    let engine = common::build_engine(&args.engine, weights)?;
+    let outputs = Outputs {
+        disparity: None,
+        depth: None,
+        png: Some(&args.out),
+    };
+    cmd_infer::run_and_write(
+        engine,
+        &image,
+        &points,
+        PointsFrame::Camera,
+        &sample::INTRINSICS,
+        &options,
+        &outputs,
+    )
+}

@@ -1,0 +1,140 @@
+//! Pieces that several subcommands share: loading inputs and building engines.
+
+use anyhow::{bail, Context, Result};
+use glam::{Mat4, Vec3};
+use std::path::{Path, PathBuf};
+use vopyd::cpu::CpuEngine;
+use vopyd::engine::Engine;
+use vopyd::model::{Shape, Weights};
+use vopyd::prep::{parse_points, FrameView, Intrinsics, PixelFormat, PointsFrame};
+
+/// Which engine runs the network.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Backend {
+    /// f32 reference on all CPU cores.
+    Cpu,
+}
+
+/// Network size flags shared by commands that build an engine.
+#[derive(clap::Args, Clone, Debug)]
+pub struct EngineArgs {
+    /// Backend that runs the network.
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub backend: Backend,
+    /// Fixed network input size HEIGHTxWIDTH (multiples of 64).
+    #[arg(long, default_value = "256x512", value_parser = parse_shape)]
+    pub size: Shape,
+}
+
+/// clap parser for `HxW`.
+pub fn parse_shape(text: &str) -> Result<Shape, String> {
+    Shape::parse(text).map_err(|e| e.to_string())
+}
+
+/// Loads weights, with the error chain naming the file.
+pub fn load_weights(path: &Path) -> Result<Weights> {
+    Ok(Weights::load(path)?)
+}
+
+/// Builds the chosen backend.
+pub fn build_engine(args: &EngineArgs, weights: Weights) -> Result<Box<dyn Engine>> {
+    match args.backend {
+        Backend::Cpu => Ok(Box::new(CpuEngine::new(weights, args.size))),
+    }
+}
+
+/// A decoded image file as packed RGB8.
+pub struct ImageFile {
+    /// Packed RGB rows.
+    pub rgb: Vec<u8>,
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+}
+
+impl ImageFile {
+    /// Decodes a PNG or JPEG file.
+    pub fn open(path: &Path) -> Result<ImageFile> {
+        let img =
+            image::open(path).with_context(|| format!("cannot read image {}", path.display()))?;
+        Ok(ImageFile::from_image(img))
+    }
+
+    /// Decodes PNG or JPEG bytes.
+    pub fn decode(bytes: &[u8], origin: &str) -> Result<ImageFile> {
+        let img = image::load_from_memory(bytes)
+            .with_context(|| format!("cannot decode image {origin}"))?;
+        Ok(ImageFile::from_image(img))
+    }
+
+    fn from_image(img: image::DynamicImage) -> ImageFile {
+        let rgb = img.to_rgb8();
+        ImageFile {
+            width: rgb.width() as usize,
+            height: rgb.height() as usize,
+            rgb: rgb.into_raw(),
+        }
+    }
+
+    /// Borrows the pixels as a frame.
+    pub fn view(&self) -> FrameView<'_> {
+        FrameView::new(
+            &self.rgb,
+            self.width,
+            self.height,
+            self.width * 3,
+            PixelFormat::Rgb8,
+        )
+        .expect("a decoded RGB image always fills its rows")
+    }
+}
+
+/// Reads a points file (`x y z` per line).
+pub fn read_points(path: &Path) -> Result<Vec<Vec3>> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read points file {}", path.display()))?;
+    Ok(parse_points(&text, &path.display().to_string())?)
+}
+
+/// Reads a world-to-camera pose: 16 numbers (4×4) or 12 (3×4, KITTI style), row-major.
+pub fn read_pose(path: &Path) -> Result<Mat4> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read pose file {}", path.display()))?;
+    let values: Vec<f32> = text
+        .lines()
+        .map(|l| l.split('#').next().unwrap_or(""))
+        .flat_map(|l| l.split(|c: char| c == ',' || c.is_whitespace()))
+        .filter(|f| !f.is_empty())
+        .map(|f| {
+            f.parse::<f32>()
+                .with_context(|| format!("{}: {f:?} is not a number", path.display()))
+        })
+        .collect::<Result<_>>()?;
+    let rows = match values.len() {
+        16 => values,
+        12 => [&values[..], &[0.0, 0.0, 0.0, 1.0]].concat(),
+        n => bail!(
+            "{}: a pose is 16 numbers (4x4) or 12 (3x4) row-major, found {n}",
+            path.display()
+        ),
+    };
+    if rows.iter().any(|v| !v.is_finite()) {
+        bail!("{}: the pose holds a non-finite value", path.display());
+    }
+    // glam is column-major; the file is row-major.
+    Ok(Mat4::from_cols_array(&rows.try_into().expect("16 values")).transpose())
+}
+
+/// Points frame from an optional pose file.
+pub fn points_frame(pose: Option<&PathBuf>) -> Result<PointsFrame> {
+    Ok(match pose {
+        Some(p) => PointsFrame::World(read_pose(p)?),
+        None => PointsFrame::Camera,
+    })
+}
+
+/// clap parser for `FX,FY,CX,CY`.
+pub fn parse_intrinsics(text: &str) -> Result<Intrinsics, String> {
+    Intrinsics::parse(text)
+}

@@ -1,0 +1,475 @@
+//! The network's operations on single CHW images, f32.
+//!
+//! Convolutions are im2col over bands of output rows, each band small enough
+//! for its column matrix to stay in L2, multiplied by the `gemm` crate; the
+//! bands run in parallel on rayon's pool. Everything else is elementwise or
+//! separable and cheap next to the convolutions.
+
+use crate::model::spec::LEAKY_SLOPE;
+use gemm::Parallelism;
+use rayon::prelude::*;
+
+/// Nonlinearity applied in a convolution's epilogue.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Activation {
+    /// Identity.
+    Linear,
+    /// max(x, 0).
+    Relu,
+    /// Leaky ReLU with PyD-Net's slope 0.2.
+    LeakyRelu,
+}
+
+impl Activation {
+    /// Applies the activation to one value.
+    #[inline]
+    pub fn apply(self, v: f32) -> f32 {
+        match self {
+            Activation::Linear => v,
+            Activation::Relu => v.max(0.0),
+            Activation::LeakyRelu => {
+                if v >= 0.0 {
+                    v
+                } else {
+                    LEAKY_SLOPE * v
+                }
+            }
+        }
+    }
+}
+
+/// A square convolution's parameters, weight in `[out, in, k, k]` layout.
+#[derive(Clone, Copy, Debug)]
+pub struct Conv<'a> {
+    /// `out · in · k · k` values.
+    pub weight: &'a [f32],
+    /// `out` values, or `None` for no bias.
+    pub bias: Option<&'a [f32]>,
+    /// Input channels.
+    pub in_channels: usize,
+    /// Output channels.
+    pub out_channels: usize,
+    /// Kernel size k.
+    pub kernel: usize,
+    /// Stride in both directions.
+    pub stride: usize,
+    /// Zero padding on every side.
+    pub pad: usize,
+}
+
+impl Conv<'_> {
+    /// Output height and width for an `h × w` input.
+    pub fn output_size(&self, h: usize, w: usize) -> (usize, usize) {
+        (
+            (h + 2 * self.pad - self.kernel) / self.stride + 1,
+            (w + 2 * self.pad - self.kernel) / self.stride + 1,
+        )
+    }
+}
+
+/// A raw pointer that rayon tasks share; each task writes a disjoint region.
+#[derive(Clone, Copy)]
+struct SharedMut(*mut f32);
+// SAFETY: only used where every task writes a disjoint set of elements.
+unsafe impl Send for SharedMut {}
+unsafe impl Sync for SharedMut {}
+
+/// Column-matrix budget per band (floats): 128 Ki floats = 512 KiB, inside L2.
+const BAND_FLOATS: usize = 128 * 1024;
+
+/// `out[out_channels, ho, wo] = act(conv(input[in_channels, h, w]) + bias)`.
+pub fn conv2d(
+    input: &[f32],
+    h: usize,
+    w: usize,
+    conv: &Conv<'_>,
+    act: Activation,
+    out: &mut [f32],
+) {
+    let (ho, wo) = conv.output_size(h, w);
+    let k_dim = conv.in_channels * conv.kernel * conv.kernel;
+    assert_eq!(input.len(), conv.in_channels * h * w, "conv input size");
+    assert_eq!(
+        conv.weight.len(),
+        conv.out_channels * k_dim,
+        "conv weight size"
+    );
+    assert_eq!(out.len(), conv.out_channels * ho * wo, "conv output size");
+    let pointwise = conv.kernel == 1 && conv.stride == 1 && conv.pad == 0;
+    let rows_per_band = (BAND_FLOATS / (k_dim * wo)).clamp(1, ho);
+    let bands = ho.div_ceil(rows_per_band);
+    let out_ptr = SharedMut(out.as_mut_ptr());
+    let plane = ho * wo;
+
+    (0..bands)
+        .into_par_iter()
+        .for_each_init(Vec::new, |col: &mut Vec<f32>, band| {
+            let out_ptr = out_ptr;
+            let r0 = band * rows_per_band;
+            let r1 = (r0 + rows_per_band).min(ho);
+            let n = (r1 - r0) * wo;
+            let (rhs, rhs_rs) = if pointwise {
+                (input[r0 * w..].as_ptr(), (h * w) as isize)
+            } else {
+                col.resize(k_dim * n, 0.0);
+                im2col_band(input, h, w, conv, r0, r1, wo, col);
+                (col.as_ptr(), n as isize)
+            };
+            // SAFETY: this band owns rows r0..r1 of every output channel; no other
+            // task touches them, and the pointers stay inside `out` and `input`.
+            unsafe {
+                let dst = out_ptr.0.add(r0 * wo);
+                for c in 0..conv.out_channels {
+                    let row = std::slice::from_raw_parts_mut(dst.add(c * plane), n);
+                    row.fill(conv.bias.map_or(0.0, |b| b[c]));
+                }
+                gemm_into(
+                    conv.out_channels,
+                    n,
+                    k_dim,
+                    conv.weight.as_ptr(),
+                    rhs,
+                    rhs_rs,
+                    dst,
+                    plane as isize,
+                );
+                if act != Activation::Linear {
+                    for c in 0..conv.out_channels {
+                        let row = std::slice::from_raw_parts_mut(dst.add(c * plane), n);
+                        row.iter_mut().for_each(|v| *v = act.apply(*v));
+                    }
+                }
+            }
+        });
+}
+
+/// `dst[m × n] += weight[m × k] · rhs[k × n]`, all row-major with unit column
+/// stride; `rhs_rs` and `dst_rs` are the row strides. Single-threaded: the
+/// callers parallelise over bands.
+///
+/// # Safety
+/// The pointers must address matrices of these sizes and strides, and `dst`
+/// must not overlap the inputs.
+#[allow(clippy::too_many_arguments)]
+pub unsafe fn gemm_into(
+    m: usize,
+    n: usize,
+    k: usize,
+    weight: *const f32,
+    rhs: *const f32,
+    rhs_rs: isize,
+    dst: *mut f32,
+    dst_rs: isize,
+) {
+    gemm::gemm(
+        m,
+        n,
+        k,
+        dst,
+        1,
+        dst_rs,
+        true,
+        weight,
+        1,
+        k as isize,
+        rhs,
+        1,
+        rhs_rs,
+        1.0,
+        1.0,
+        false,
+        false,
+        false,
+        Parallelism::None,
+    );
+}
+
+/// Fills `col[(ci·k + ky)·k + kx][j]` for the output rows `r0..r1` (j = pixel in band).
+#[allow(clippy::too_many_arguments)]
+fn im2col_band(
+    input: &[f32],
+    h: usize,
+    w: usize,
+    conv: &Conv<'_>,
+    r0: usize,
+    r1: usize,
+    wo: usize,
+    col: &mut [f32],
+) {
+    let k = conv.kernel;
+    let n = (r1 - r0) * wo;
+    let (s, p) = (conv.stride as isize, conv.pad as isize);
+    for ci in 0..conv.in_channels {
+        let plane = &input[ci * h * w..(ci + 1) * h * w];
+        for ky in 0..k {
+            for kx in 0..k {
+                let row = &mut col[((ci * k + ky) * k + kx) * n..][..n];
+                for (band_y, oy) in (r0..r1).enumerate() {
+                    let dst = &mut row[band_y * wo..(band_y + 1) * wo];
+                    let iy = oy as isize * s + ky as isize - p;
+                    if iy < 0 || iy >= h as isize {
+                        dst.fill(0.0);
+                        continue;
+                    }
+                    let src = &plane[iy as usize * w..(iy as usize + 1) * w];
+                    let dx = kx as isize - p;
+                    if s == 1 {
+                        // Contiguous copy with zeros where the window leaves the image.
+                        let lo = (-dx).clamp(0, wo as isize) as usize;
+                        let hi = (w as isize - dx).clamp(0, wo as isize) as usize;
+                        dst[..lo].fill(0.0);
+                        if hi > lo {
+                            let start = (lo as isize + dx) as usize;
+                            dst[lo..hi].copy_from_slice(&src[start..start + (hi - lo)]);
+                        }
+                        dst[hi.max(lo)..].fill(0.0);
+                    } else {
+                        for (ox, d) in dst.iter_mut().enumerate() {
+                            let ix = ox as isize * s + dx;
+                            *d = if ix >= 0 && ix < w as isize {
+                                src[ix as usize]
+                            } else {
+                                0.0
+                            };
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Sum of a one-channel map over the k×k window around each pixel (zero outside).
+pub fn box_sum(map: &[f32], h: usize, w: usize, k: usize) -> Vec<f32> {
+    let r = k / 2;
+    let mut rows = vec![0.0f32; h * w];
+    for y in 0..h {
+        let src = &map[y * w..(y + 1) * w];
+        let dst = &mut rows[y * w..(y + 1) * w];
+        for x in 0..w {
+            let lo = x.saturating_sub(r);
+            let hi = (x + r + 1).min(w);
+            dst[x] = src[lo..hi].iter().sum();
+        }
+    }
+    let mut out = vec![0.0f32; h * w];
+    for y in 0..h {
+        let lo = y.saturating_sub(r);
+        let hi = (y + r + 1).min(h);
+        let dst = &mut out[y * w..(y + 1) * w];
+        for yy in lo..hi {
+            for (d, s) in dst.iter_mut().zip(&rows[yy * w..(yy + 1) * w]) {
+                *d += s;
+            }
+        }
+    }
+    out
+}
+
+/// One sparsity-invariant convolution (Uhrig et al. 2017), stride 1, padding k/2.
+///
+/// `y_c = Σ W[c,ci]·x[ci]·m / max(cnt, 1) + b_c` with `cnt` the mask's window
+/// sum; returns `(y, m')` with `m' = min(cnt, 1)`.
+#[allow(clippy::too_many_arguments)]
+pub fn sparse_conv(
+    input: &[f32],
+    mask: &[f32],
+    h: usize,
+    w: usize,
+    weight: &[f32],
+    bias: &[f32],
+    in_channels: usize,
+    out_channels: usize,
+    kernel: usize,
+    act: Activation,
+) -> (Vec<f32>, Vec<f32>) {
+    let plane = h * w;
+    let masked: Vec<f32> = input
+        .chunks_exact(plane)
+        .flat_map(|ch| ch.iter().zip(mask).map(|(x, m)| x * m))
+        .collect();
+    let count = box_sum(mask, h, w, kernel);
+    let conv = Conv {
+        weight,
+        bias: None,
+        in_channels,
+        out_channels,
+        kernel,
+        stride: 1,
+        pad: kernel / 2,
+    };
+    let mut out = vec![0.0; out_channels * plane];
+    conv2d(&masked, h, w, &conv, Activation::Linear, &mut out);
+    out.par_chunks_mut(plane).zip(bias).for_each(|(ch, &b)| {
+        for (v, &c) in ch.iter_mut().zip(&count) {
+            *v = act.apply(*v / c.max(1.0) + b);
+        }
+    });
+    let next_mask = count.iter().map(|&c| c.min(1.0)).collect();
+    (out, next_mask)
+}
+
+/// 2×2 stride-2 transposed convolution (PyTorch ConvTranspose2d), weight `[in, out, 2, 2]`.
+///
+/// Writes `act(y)` of shape `[out, 2h, 2w]` into `out`.
+#[allow(clippy::too_many_arguments)]
+pub fn conv_transpose2x2(
+    input: &[f32],
+    h: usize,
+    w: usize,
+    weight: &[f32],
+    bias: &[f32],
+    in_channels: usize,
+    out_channels: usize,
+    act: Activation,
+    out: &mut [f32],
+) {
+    assert_eq!(
+        out.len(),
+        out_channels * 4 * h * w,
+        "transposed conv output size"
+    );
+    let taps = out_channels * 4;
+    let mut tmp = vec![0.0f32; taps * h * w];
+    // Row r = (co·2 + dy)·2 + dx of the product is weight[ci][r] against input[ci]:
+    // the weight read transposed, through strides.
+    unsafe {
+        gemm::gemm(
+            taps,
+            h * w,
+            in_channels,
+            tmp.as_mut_ptr(),
+            1,
+            (h * w) as isize,
+            false,
+            weight.as_ptr(),
+            taps as isize,
+            1,
+            input.as_ptr(),
+            1,
+            (h * w) as isize,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            Parallelism::None,
+        );
+    }
+    let (ho, wo) = (2 * h, 2 * w);
+    for co in 0..out_channels {
+        for dy in 0..2 {
+            for dx in 0..2 {
+                let src = &tmp[((co * 2 + dy) * 2 + dx) * h * w..][..h * w];
+                for y in 0..h {
+                    let dst_row = &mut out[co * ho * wo + (2 * y + dy) * wo..][..wo];
+                    for x in 0..w {
+                        dst_row[2 * x + dx] = act.apply(src[y * w + x] + bias[co]);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Source index pairs and weights for bilinear ×2 upsampling of one axis
+/// (half-pixel centres, edge clamp: PyTorch `align_corners=False`).
+fn upsample_taps(n: usize) -> Vec<(usize, usize, f32)> {
+    (0..2 * n)
+        .map(|o| {
+            let src = ((o as f32 + 0.5) * 0.5 - 0.5).max(0.0);
+            let i0 = src as usize;
+            let i1 = (i0 + 1).min(n - 1);
+            (i0, i1, src - i0 as f32)
+        })
+        .collect()
+}
+
+/// Bilinear ×2 upsampling of `channels` planes of `h × w`.
+pub fn upsample2x(input: &[f32], channels: usize, h: usize, w: usize) -> Vec<f32> {
+    let ty = upsample_taps(h);
+    let tx = upsample_taps(w);
+    let (ho, wo) = (2 * h, 2 * w);
+    let mut out = vec![0.0f32; channels * ho * wo];
+    out.par_chunks_mut(wo).enumerate().for_each(|(row, dst)| {
+        let c = row / ho;
+        let (y0, y1, fy) = ty[row % ho];
+        let r0 = &input[(c * h + y0) * w..][..w];
+        let r1 = &input[(c * h + y1) * w..][..w];
+        for (d, &(x0, x1, fx)) in dst.iter_mut().zip(&tx) {
+            let top = r0[x0] + (r0[x1] - r0[x0]) * fx;
+            let bottom = r1[x0] + (r1[x1] - r1[x0]) * fx;
+            *d = top + (bottom - top) * fy;
+        }
+    });
+    out
+}
+
+/// Logistic sigmoid.
+#[inline]
+pub fn sigmoid(v: f32) -> f32 {
+    1.0 / (1.0 + (-v).exp())
+}
+
+/// Mirrors each row of `channels` planes of `h × w` (horizontal flip).
+pub fn flip_horizontal(data: &[f32], w: usize) -> Vec<f32> {
+    data.chunks_exact(w)
+        .flat_map(|row| row.iter().rev().copied())
+        .collect()
+}
+
+/// Pixels per band of the fused skip tail: a 64 × 1024 f32 tile is 256 KiB.
+const TAIL_BAND: usize = 1024;
+
+/// The skip module's tail, fused per band of pixels so that its 64-channel
+/// full-resolution tensor never leaves cache:
+/// `out = b_o + Σ_c w_o[c] · relu(expand(mixed)[c] + w_s[c]·dd + b_s[c])`.
+///
+/// `mixed` is `[expand.in_channels, plane]`, `dd` is `[plane]`; the
+/// shortcut and output layers are 1×1 convolutions given as weight and bias.
+pub fn skip_tail(
+    mixed: &[f32],
+    dd: &[f32],
+    expand: &Conv<'_>,
+    shortcut: (&[f32], &[f32]),
+    project: (&[f32], &[f32]),
+) -> Vec<f32> {
+    let plane = dd.len();
+    let (m, k) = (expand.out_channels, expand.in_channels);
+    assert_eq!(mixed.len(), k * plane, "skip tail input size");
+    let mut out = vec![0.0f32; plane];
+    out.par_chunks_mut(TAIL_BAND).enumerate().for_each_init(
+        Vec::new,
+        |tile: &mut Vec<f32>, (band, dst)| {
+            let start = band * TAIL_BAND;
+            let n = dst.len();
+            tile.clear();
+            for c in 0..m {
+                tile.extend(std::iter::repeat_n(expand.bias.map_or(0.0, |b| b[c]), n));
+            }
+            // SAFETY: `tile` is m × n, `mixed` rows are `plane` apart and
+            // columns start..start+n exist in every row.
+            unsafe {
+                gemm_into(
+                    m,
+                    n,
+                    k,
+                    expand.weight.as_ptr(),
+                    mixed[start..].as_ptr(),
+                    plane as isize,
+                    tile.as_mut_ptr(),
+                    n as isize,
+                );
+            }
+            let dd = &dd[start..start + n];
+            dst.fill(project.1[0]);
+            for c in 0..m {
+                let (ws, bs, wo) = (shortcut.0[c], shortcut.1[c], project.0[c]);
+                for ((d, &t), &x) in dst.iter_mut().zip(&tile[c * n..(c + 1) * n]).zip(dd) {
+                    *d += wo * (t + ws * x + bs).max(0.0);
+                }
+            }
+        },
+    );
+    out
+}

@@ -1,0 +1,10 @@
+//! The network: its normative description ([`spec`]) and its weights file ([`weights`]).
+//!
+//! docs/model.md is the prose version of what these modules encode; the two
+//! must agree, and the tests check the counts that the document states.
+
+pub mod spec;
+pub mod weights;
+
+pub use spec::{Shape, ShapeError, Variant};
+pub use weights::{Weights, WeightsError};

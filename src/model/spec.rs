@@ -1,0 +1,398 @@
+//! The normative architecture of PyD-Net and VOPyD-Net: tensor names, shapes
+//! and the fixed input shape. Every backend and the weights loader read the
+//! architecture from here, so there is exactly one description of it.
+
+use std::fmt;
+
+/// Output channels of the six encoder levels, k = 1..6.
+pub const ENCODER_CHANNELS: [usize; 6] = [16, 32, 64, 96, 128, 192];
+/// Output channels of the four 3×3 convolutions of every decoder level.
+pub const DECODER_CHANNELS: [usize; 4] = [96, 64, 32, 8];
+/// Channels of the estimator output that are upsampled into the next level.
+pub const UP_CHANNELS: usize = 8;
+/// Kernel sizes of the five sparsity-invariant convolutions.
+pub const SPARSE_KERNELS: [usize; 5] = [9, 5, 3, 3, 1];
+/// Output channels of the five sparsity-invariant convolutions.
+pub const SPARSE_CHANNELS: [usize; 5] = [16, 16, 16, 16, 1];
+/// Slope of the leaky ReLU used throughout PyD-Net.
+pub const LEAKY_SLOPE: f32 = 0.2;
+/// PyD-Net's disparity is `DISPARITY_SCALE · sigmoid(·)`, a fraction of the width.
+pub const DISPARITY_SCALE: f32 = 0.3;
+/// Input shapes must be multiples of this (six stride-2 levels, and a half-resolution sparse input).
+pub const SHAPE_MULTIPLE: usize = 64;
+/// Default network input height.
+pub const DEFAULT_HEIGHT: usize = 256;
+/// Default network input width.
+pub const DEFAULT_WIDTH: usize = 512;
+/// Default stereo baseline of the training rig, in metres (KITTI).
+pub const DEFAULT_BASELINE_M: f32 = 0.54;
+
+/// Which network a weights file holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Variant {
+    /// Plain PyD-Net on the RGB image (3 input channels).
+    PydNet,
+    /// PyD-Net with the sparse autoencoder in front and the skip module after (4 input channels).
+    VopydNet,
+}
+
+impl Variant {
+    /// The name used on the command line and in weights metadata.
+    pub fn name(self) -> &'static str {
+        match self {
+            Variant::PydNet => "pydnet",
+            Variant::VopydNet => "vopydnet",
+        }
+    }
+
+    /// Parses `pydnet` or `vopydnet`.
+    pub fn parse(name: &str) -> Option<Variant> {
+        match name {
+            "pydnet" => Some(Variant::PydNet),
+            "vopydnet" => Some(Variant::VopydNet),
+            _ => None,
+        }
+    }
+
+    /// Whether this variant consumes VO points.
+    pub fn uses_points(self) -> bool {
+        self == Variant::VopydNet
+    }
+
+    /// Input channels of the first encoder convolution (RGB, plus DD for VOPyD-Net).
+    pub fn input_channels(self) -> usize {
+        match self {
+            Variant::PydNet => 3,
+            Variant::VopydNet => 4,
+        }
+    }
+}
+
+impl fmt::Display for Variant {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Variant {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Variant::parse(s)
+            .ok_or_else(|| format!("unknown variant {s:?}: expected pydnet or vopydnet"))
+    }
+}
+
+/// A shape that the network cannot run at.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum ShapeError {
+    /// Height or width not a positive multiple of 64.
+    #[error("network shape {height}x{width} is invalid: height and width must be positive multiples of {SHAPE_MULTIPLE} (e.g. 256x512 or 128x256)")]
+    NotMultiple {
+        /// Requested height.
+        height: usize,
+        /// Requested width.
+        width: usize,
+    },
+    /// Text that is not `HxW`.
+    #[error("cannot read network size {0:?}: write it as HEIGHTxWIDTH, e.g. 256x512")]
+    Unparsable(String),
+}
+
+/// The fixed network input shape H×W, validated at construction.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Shape {
+    height: usize,
+    width: usize,
+}
+
+impl Shape {
+    /// Validates that both dimensions are positive multiples of 64.
+    pub fn new(height: usize, width: usize) -> Result<Shape, ShapeError> {
+        if height == 0 || width == 0 || height % SHAPE_MULTIPLE != 0 || width % SHAPE_MULTIPLE != 0
+        {
+            return Err(ShapeError::NotMultiple { height, width });
+        }
+        Ok(Shape { height, width })
+    }
+
+    /// Parses `HxW` (for example `256x512`).
+    pub fn parse(text: &str) -> Result<Shape, ShapeError> {
+        let (h, w) = text
+            .split_once(['x', 'X'])
+            .ok_or_else(|| ShapeError::Unparsable(text.to_string()))?;
+        let h = h
+            .trim()
+            .parse()
+            .map_err(|_| ShapeError::Unparsable(text.to_string()))?;
+        let w = w
+            .trim()
+            .parse()
+            .map_err(|_| ShapeError::Unparsable(text.to_string()))?;
+        Shape::new(h, w)
+    }
+
+    /// Network input height H.
+    pub fn height(self) -> usize {
+        self.height
+    }
+
+    /// Network input width W.
+    pub fn width(self) -> usize {
+        self.width
+    }
+
+    /// Height and width at encoder level `k` (k = 0 is the input, k = 1 half resolution).
+    pub fn level(self, k: usize) -> (usize, usize) {
+        (self.height >> k, self.width >> k)
+    }
+
+    /// Pixels at full resolution.
+    pub fn pixels(self) -> usize {
+        self.height * self.width
+    }
+}
+
+impl Default for Shape {
+    fn default() -> Self {
+        Shape {
+            height: DEFAULT_HEIGHT,
+            width: DEFAULT_WIDTH,
+        }
+    }
+}
+
+impl fmt::Display for Shape {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}x{}", self.height, self.width)
+    }
+}
+
+/// One parameter tensor that a weights file must hold.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct TensorSpec {
+    /// Full name, for example `encoder.1.a.weight`.
+    pub name: String,
+    /// Expected shape.
+    pub shape: Vec<usize>,
+}
+
+/// What a convolution-like layer computes, for MAC counting and backends.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LayerKind {
+    /// Dense convolution, `[out, in, k, k]`.
+    Conv {
+        /// Square kernel size.
+        kernel: usize,
+        /// Stride in both directions.
+        stride: usize,
+    },
+    /// Sparsity-invariant convolution (Uhrig et al. 2017), stride 1.
+    SparseConv {
+        /// Square kernel size.
+        kernel: usize,
+    },
+    /// 2×2 stride-2 transposed convolution, weight `[in, out, 2, 2]`.
+    ConvTranspose2x2,
+}
+
+/// One layer with its parameters and the spatial size of its output.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct LayerSpec {
+    /// Parameter prefix: the weight is `{prefix}.weight`, the bias `{prefix}.bias`.
+    pub prefix: String,
+    /// Operation.
+    pub kind: LayerKind,
+    /// Input channels.
+    pub in_channels: usize,
+    /// Output channels.
+    pub out_channels: usize,
+    /// Downsampling factor of the output relative to the network input (1 = H×W).
+    pub output_factor: usize,
+}
+
+impl LayerSpec {
+    /// Shape of the weight tensor.
+    pub fn weight_shape(&self) -> Vec<usize> {
+        match self.kind {
+            LayerKind::Conv { kernel, .. } | LayerKind::SparseConv { kernel } => {
+                vec![self.out_channels, self.in_channels, kernel, kernel]
+            }
+            LayerKind::ConvTranspose2x2 => vec![self.in_channels, self.out_channels, 2, 2],
+        }
+    }
+
+    /// Number of parameters, bias included.
+    pub fn parameters(&self) -> usize {
+        self.weight_shape().iter().product::<usize>() + self.out_channels
+    }
+
+    /// Multiply-accumulates for one image at `shape`.
+    pub fn macs(&self, shape: Shape) -> u64 {
+        let out_pixels = (shape.pixels() / (self.output_factor * self.output_factor)) as u64;
+        let per_output = match self.kind {
+            LayerKind::Conv { kernel, .. } | LayerKind::SparseConv { kernel } => {
+                self.in_channels * kernel * kernel
+            }
+            // Each output pixel receives exactly one input pixel's contribution per input channel.
+            LayerKind::ConvTranspose2x2 => self.in_channels,
+        } as u64;
+        out_pixels * self.out_channels as u64 * per_output
+    }
+}
+
+fn conv(
+    prefix: String,
+    kernel: usize,
+    stride: usize,
+    cin: usize,
+    cout: usize,
+    factor: usize,
+) -> LayerSpec {
+    LayerSpec {
+        prefix,
+        kind: LayerKind::Conv { kernel, stride },
+        in_channels: cin,
+        out_channels: cout,
+        output_factor: factor,
+    }
+}
+
+/// Input channels of decoder level `k`'s first convolution: the encoder
+/// features, plus the upsampled estimator of level k+1 below the top level.
+pub fn decoder_input_channels(k: usize) -> usize {
+    ENCODER_CHANNELS[k - 1] + if k == 6 { 0 } else { UP_CHANNELS }
+}
+
+/// Every layer of the variant, in execution order.
+pub fn layers(variant: Variant) -> Vec<LayerSpec> {
+    let mut out = Vec::new();
+    if variant.uses_points() {
+        let mut cin = 1;
+        for (i, (&kernel, &cout)) in SPARSE_KERNELS.iter().zip(&SPARSE_CHANNELS).enumerate() {
+            out.push(LayerSpec {
+                prefix: format!("sparse.{i}"),
+                kind: LayerKind::SparseConv { kernel },
+                in_channels: cin,
+                out_channels: cout,
+                output_factor: 2,
+            });
+            cin = cout;
+        }
+    }
+    let mut cin = variant.input_channels();
+    for k in 1..=6 {
+        let c = ENCODER_CHANNELS[k - 1];
+        let f = 1 << k;
+        out.push(conv(format!("encoder.{k}.a"), 3, 2, cin, c, f));
+        out.push(conv(format!("encoder.{k}.b"), 3, 1, c, c, f));
+        cin = c;
+    }
+    for k in (1..=6).rev() {
+        let f = 1 << k;
+        let mut cin = decoder_input_channels(k);
+        for (i, &cout) in DECODER_CHANNELS.iter().enumerate() {
+            out.push(conv(format!("decoder.{k}.conv.{i}"), 3, 1, cin, cout, f));
+            cin = cout;
+        }
+        if k >= 2 {
+            out.push(LayerSpec {
+                prefix: format!("decoder.{k}.up"),
+                kind: LayerKind::ConvTranspose2x2,
+                in_channels: UP_CHANNELS,
+                out_channels: UP_CHANNELS,
+                output_factor: f / 2,
+            });
+        }
+    }
+    if variant.uses_points() {
+        out.push(conv("skip.reduce".into(), 1, 1, 1, 16, 1));
+        out.push(conv("skip.conv".into(), 3, 1, 16, 16, 1));
+        out.push(conv("skip.expand".into(), 1, 1, 16, 64, 1));
+        out.push(conv("skip.shortcut".into(), 1, 1, 1, 64, 1));
+        out.push(conv("skip.out".into(), 1, 1, 64, 1, 1));
+    }
+    out
+}
+
+/// Every tensor a weights file of this variant holds, weights before biases.
+pub fn tensor_specs(variant: Variant) -> Vec<TensorSpec> {
+    layers(variant)
+        .into_iter()
+        .flat_map(|layer| {
+            [
+                TensorSpec {
+                    name: format!("{}.weight", layer.prefix),
+                    shape: layer.weight_shape(),
+                },
+                TensorSpec {
+                    name: format!("{}.bias", layer.prefix),
+                    shape: vec![layer.out_channels],
+                },
+            ]
+        })
+        .collect()
+}
+
+/// Total parameters of the variant.
+pub fn parameter_count(variant: Variant) -> usize {
+    layers(variant).iter().map(LayerSpec::parameters).sum()
+}
+
+/// Multiply-accumulates of one forward pass of one image at `shape`
+/// (the elementwise work of normalisation, activations and upsampling is not counted).
+pub fn macs(variant: Variant, shape: Shape) -> u64 {
+    layers(variant).iter().map(|l| l.macs(shape)).sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn counts_match_the_original_checkpoint() {
+        assert_eq!(tensor_specs(Variant::PydNet).len(), 82);
+        assert_eq!(parameter_count(Variant::PydNet), 1_971_624);
+        assert_eq!(tensor_specs(Variant::VopydNet).len(), 102);
+        assert_eq!(parameter_count(Variant::VopydNet), 1_987_786);
+    }
+
+    #[test]
+    fn level_one_decoder_dominates_macs() {
+        let shape = Shape::default();
+        let total = macs(Variant::PydNet, shape) as f64;
+        let level1: u64 = layers(Variant::PydNet)
+            .iter()
+            .filter(|l| l.prefix.starts_with("decoder.1."))
+            .map(|l| l.macs(shape))
+            .sum();
+        // Hand count: 32768 px × (96·216 + 64·864 + 32·576 + 8·288) = 3,170,893,824.
+        assert_eq!(level1, 3_170_893_824);
+        assert!((level1 as f64 / total - 0.65).abs() < 0.01);
+    }
+
+    #[test]
+    fn shapes_must_be_multiples_of_64() {
+        assert!(Shape::new(256, 512).is_ok());
+        assert!(Shape::new(128, 256).is_ok());
+        assert_eq!(
+            Shape::new(250, 512),
+            Err(ShapeError::NotMultiple {
+                height: 250,
+                width: 512
+            })
+        );
+        assert!(Shape::new(0, 64).is_err());
+        assert_eq!(
+            Shape::parse("128x256").unwrap(),
+            Shape::new(128, 256).unwrap()
+        );
+        assert!(matches!(
+            Shape::parse("128-256"),
+            Err(ShapeError::Unparsable(_))
+        ));
+        assert!(matches!(
+            Shape::parse("96x256"),
+            Err(ShapeError::NotMultiple { .. })
+        ));
+    }
+}
