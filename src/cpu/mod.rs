@@ -68,6 +68,21 @@ impl CpuNet {
     /// Runs one image: `image` is `3 × H × W` in [0, 1]; `sparse` the
     /// `H/2 × W/2` sparse disparity (ignored, and may be `None`, for PyD-Net).
     pub fn forward(&self, image: &[f32], sparse: Option<&[f32]>) -> ForwardOutputs {
+        self.forward_traced(image, sparse, &mut |_, _| {})
+    }
+
+    /// [`forward`](Self::forward), handing each layer's output (after its
+    /// activation) to `trace` with the layer's parameter prefix, in execution
+    /// order, before the next layer reads it. The skip module's fused tail
+    /// reports only `skip.out`. A trace may rescale the output in place: for
+    /// these positively homogeneous layers that equals scaling the layer's
+    /// weight and bias, which is how [`crate::model::calibrate`] works in one pass.
+    pub fn forward_traced(
+        &self,
+        image: &[f32],
+        sparse: Option<&[f32]>,
+        trace: &mut dyn FnMut(&str, &mut [f32]),
+    ) -> ForwardOutputs {
         let (h, w) = (self.shape.height(), self.shape.width());
         assert_eq!(image.len(), 3 * h * w, "image must be 3×{h}×{w}");
         let variant = self.weights.variant();
@@ -87,7 +102,7 @@ impl CpuNet {
                         &zeros
                     }
                 };
-                let dd = ops::upsample2x(&self.sparse_autoencoder(sd), 1, hh, wh);
+                let dd = ops::upsample2x(&self.sparse_autoencoder_traced(sd, trace), 1, hh, wh);
                 let mut input = Vec::with_capacity(4 * h * w);
                 input.extend_from_slice(image);
                 input.extend_from_slice(&dd);
@@ -125,6 +140,7 @@ impl CpuNet {
                 Activation::LeakyRelu,
                 &mut u[..c * hk * wk],
             );
+            trace(&format!("encoder.{k}.b"), &mut u[..c * hk * wk]);
             level_inputs.push(u);
         }
 
@@ -164,6 +180,7 @@ impl CpuNet {
                     Activation::LeakyRelu,
                     &mut below[offset..],
                 );
+                trace(&format!("decoder.{k}.up"), &mut below[offset..]);
             }
             estimators[k - 1] = x;
         }
@@ -177,7 +194,7 @@ impl CpuNet {
 
         let (disparity, skip_correction) = match &densified {
             Some(dd) => {
-                let correction = self.skip_module(dd);
+                let correction = self.skip_module_traced(dd, trace);
                 let d = pydnet_disparity
                     .iter()
                     .zip(&correction)
@@ -198,6 +215,14 @@ impl CpuNet {
 
     /// The sparsity-invariant autoencoder at H/2 × W/2: returns DD_half.
     pub fn sparse_autoencoder(&self, sparse: &[f32]) -> Vec<f32> {
+        self.sparse_autoencoder_traced(sparse, &mut |_, _| {})
+    }
+
+    fn sparse_autoencoder_traced(
+        &self,
+        sparse: &[f32],
+        trace: &mut dyn FnMut(&str, &mut [f32]),
+    ) -> Vec<f32> {
         let (h, w) = self.shape.level(1);
         let mut x = sparse.to_vec();
         let mut mask: Vec<f32> = sparse
@@ -210,14 +235,16 @@ impl CpuNet {
             .zip(&spec::SPARSE_CHANNELS)
             .enumerate()
         {
-            let p = self.weights.layer(&format!("sparse.{i}"));
+            let name = format!("sparse.{i}");
+            let p = self.weights.layer(&name);
             let act = if i < 4 {
                 Activation::Relu
             } else {
                 Activation::Linear
             };
-            let (y, next) =
+            let (mut y, next) =
                 ops::sparse_conv(&x, &mask, h, w, p.weight, p.bias, cin, cout, kernel, act);
+            trace(&name, &mut y);
             x = y;
             mask = next;
             cin = cout;
@@ -227,6 +254,10 @@ impl CpuNet {
 
     /// The residual skip module on DD at H × W: returns DD'.
     pub fn skip_module(&self, dd: &[f32]) -> Vec<f32> {
+        self.skip_module_traced(dd, &mut |_, _| {})
+    }
+
+    fn skip_module_traced(&self, dd: &[f32], trace: &mut dyn FnMut(&str, &mut [f32])) -> Vec<f32> {
         let (h, w) = (self.shape.height(), self.shape.width());
         let reduce = self.weights.layer("skip.reduce");
         let mut reduced = vec![0.0f32; reduce.bias.len() * h * w];
@@ -238,16 +269,20 @@ impl CpuNet {
         }
         let conv = self.conv("skip.conv", 1);
         let mut mixed = vec![0.0; conv.out_channels * h * w];
+        trace("skip.reduce", &mut reduced);
         ops::conv2d(&reduced, h, w, &conv, Activation::Relu, &mut mixed);
+        trace("skip.conv", &mut mixed);
         let shortcut = self.weights.layer("skip.shortcut");
         let project = self.weights.layer("skip.out");
-        ops::skip_tail(
+        let mut out = ops::skip_tail(
             &mixed,
             dd,
             &self.conv("skip.expand", 1),
             (shortcut.weight, shortcut.bias),
             (project.weight, project.bias),
-        )
+        );
+        trace("skip.out", &mut out);
+        out
     }
 
     /// Disparity with optional flip post-processing: runs `[x, flip(x)]` and blends.

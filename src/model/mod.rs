@@ -3,6 +3,7 @@
 //! docs/model.md is the prose version of what these modules encode; the two
 //! must agree, and the tests check the counts that the document states.
 
+pub mod calibrate;
 pub mod spec;
 pub mod weights;
 
