@@ -123,14 +123,16 @@ impl CpuNet {
                 &level_inputs[k - 2][..ENCODER_CHANNELS[k - 2] * hp * wp]
             };
             let mut a = vec![0.0; c * hk * wk];
+            let name = format!("encoder.{k}.a");
             ops::conv2d(
                 previous,
                 hp,
                 wp,
-                &self.conv(&format!("encoder.{k}.a"), 2),
+                &self.conv(&name, 2),
                 Activation::LeakyRelu,
                 &mut a,
             );
+            trace(&name, &mut a);
             let mut u = vec![0.0; spec::decoder_input_channels(k) * hk * wk];
             ops::conv2d(
                 &a,
@@ -155,14 +157,9 @@ impl CpuNet {
                     Activation::LeakyRelu
                 };
                 let mut y = vec![0.0; cout * hk * wk];
-                ops::conv2d(
-                    &x,
-                    hk,
-                    wk,
-                    &self.conv(&format!("decoder.{k}.conv.{i}"), 1),
-                    act,
-                    &mut y,
-                );
+                let name = format!("decoder.{k}.conv.{i}");
+                ops::conv2d(&x, hk, wk, &self.conv(&name, 1), act, &mut y);
+                trace(&name, &mut y);
                 x = y;
             }
             if k >= 2 {

@@ -1,0 +1,494 @@
+//! The `vopyd` binary end to end: files in, files out, errors that name the problem.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use vopyd::cpu::CpuNet;
+use vopyd::model::{Shape, Weights};
+use vopyd::prep::{self, FrameView, Intrinsics, PixelFormat, PointsFrame};
+
+fn vopyd(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_vopyd"))
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn ok(o: Output) -> Output {
+    assert!(o.status.success(), "vopyd failed: {}", stderr(&o));
+    o
+}
+
+struct Fixture {
+    dir: tempfile::TempDir,
+}
+
+impl Fixture {
+    fn new() -> Fixture {
+        Fixture {
+            dir: tempfile::tempdir().unwrap(),
+        }
+    }
+    fn path(&self, name: &str) -> PathBuf {
+        self.dir.path().join(name)
+    }
+    fn s(&self, name: &str) -> String {
+        self.path(name).display().to_string()
+    }
+    /// A 320×100 frame with a gradient and a bright block, and points in front of the camera.
+    fn write_inputs(&self) -> (Vec<u8>, Vec<glam::Vec3>) {
+        let (w, h) = (320u32, 100u32);
+        let img = image::RgbImage::from_fn(w, h, |x, y| {
+            let block = (100..180).contains(&x) && (30..70).contains(&y);
+            image::Rgb([(x % 256) as u8, (y * 2) as u8, if block { 250 } else { 40 }])
+        });
+        img.save(self.path("frame.png")).unwrap();
+        let points: Vec<glam::Vec3> = (0..200)
+            .map(|i| {
+                let u = (i * 37 % 320) as f32;
+                let v = (i * 11 % 100) as f32;
+                let z = 4.0 + (i % 13) as f32;
+                glam::Vec3::new((u - 160.0) * z / 200.0, (v - 50.0) * z / 200.0, z)
+            })
+            .collect();
+        let text: String = std::iter::once("# x y z\n".to_string())
+            .chain(points.iter().map(|p| format!("{} {} {}\n", p.x, p.y, p.z)))
+            .collect();
+        std::fs::write(self.path("points.txt"), text).unwrap();
+        (img.into_raw(), points)
+    }
+}
+
+const K: &str = "200,200,160,50";
+
+fn read_npy(path: &Path) -> (Vec<u64>, Vec<f32>) {
+    vopyd::npy::read_f32(path).unwrap()
+}
+
+#[test]
+fn infer_writes_the_library_result_as_npy_and_a_picture() {
+    let f = Fixture::new();
+    let (rgb, points) = f.write_inputs();
+    ok(vopyd(&[
+        "init-weights",
+        "--variant",
+        "vopydnet",
+        "--seed",
+        "5",
+        "--out",
+        &f.s("w.safetensors"),
+    ]));
+    let out = ok(vopyd(&[
+        "infer",
+        "--weights",
+        &f.s("w.safetensors"),
+        "--image",
+        &f.s("frame.png"),
+        "--points",
+        &f.s("points.txt"),
+        "--intrinsics",
+        K,
+        "--size",
+        "128x256",
+        "--out-disparity",
+        &f.s("d.npy"),
+        "--out-depth",
+        &f.s("z.npy"),
+        "--out-png",
+        &f.s("p.png"),
+    ]));
+    assert!(
+        stderr(&out).contains("points: 200 used"),
+        "{}",
+        stderr(&out)
+    );
+    let (shape, disparity) = read_npy(&f.path("d.npy"));
+    assert_eq!(shape, vec![128, 256]);
+    let (_, depth) = read_npy(&f.path("z.npy"));
+
+    // The same frame through the library directly.
+    let shape = Shape::new(128, 256).unwrap();
+    let weights = Weights::load(f.path("w.safetensors")).unwrap();
+    let k = Intrinsics::parse(K).unwrap();
+    let frame = FrameView::new(&rgb, 320, 100, 960, PixelFormat::Rgb8).unwrap();
+    let mut sd = Vec::new();
+    prep::rasterize(
+        &points,
+        PointsFrame::Camera,
+        &k,
+        320,
+        100,
+        64,
+        128,
+        0.54,
+        &mut sd,
+    );
+    let net = CpuNet::new(weights, shape);
+    let expected = net
+        .forward(&prep::frame_to_tensor(&frame, shape), Some(&sd))
+        .disparity;
+    // The text round trip of the points file costs a few ulps in z.
+    let err = expected
+        .iter()
+        .zip(&disparity)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(err < 1e-6, "CLI and library differ by {err}");
+
+    // Depth is B·fx/(d·W_cam), capped at 80 m.
+    for (d, z) in disparity.iter().zip(&depth) {
+        let want = if *d > 0.0 {
+            (0.54 * 200.0 / 320.0 / d).min(80.0)
+        } else {
+            80.0
+        };
+        assert!((z - want).abs() <= 1e-4 * want, "{d} → {z}, want {want}");
+    }
+
+    // The picture: the frame at network width (320×100 → 256×80) above the 128×256 depth.
+    let picture = image::open(f.path("p.png")).unwrap();
+    assert_eq!((picture.width(), picture.height()), (256, 80 + 128));
+}
+
+#[test]
+fn post_processing_changes_the_result() {
+    let f = Fixture::new();
+    f.write_inputs();
+    ok(vopyd(&[
+        "init-weights",
+        "--seed",
+        "2",
+        "--out",
+        &f.s("w.safetensors"),
+    ]));
+    let (w, img) = (f.s("w.safetensors"), f.s("frame.png"));
+    let run = |pp: bool, out: &str| {
+        let mut args = vec!["infer", "--weights", &w, "--image", &img, "--points"];
+        let pts = f.s("points.txt");
+        let o = f.s(out);
+        args.extend([
+            pts.as_str(),
+            "--intrinsics",
+            K,
+            "--size",
+            "64x128",
+            "--out-disparity",
+            o.as_str(),
+        ]);
+        if pp {
+            args.push("--pp");
+        }
+        ok(vopyd(&args));
+        read_npy(&f.path(out)).1
+    };
+    assert_ne!(run(false, "a.npy"), run(true, "b.npy"));
+}
+
+#[test]
+fn pydnet_warns_that_points_are_ignored() {
+    let f = Fixture::new();
+    f.write_inputs();
+    ok(vopyd(&[
+        "init-weights",
+        "--variant",
+        "pydnet",
+        "--out",
+        &f.s("p.safetensors"),
+    ]));
+    let out = ok(vopyd(&[
+        "infer",
+        "--weights",
+        &f.s("p.safetensors"),
+        "--image",
+        &f.s("frame.png"),
+        "--points",
+        &f.s("points.txt"),
+        "--intrinsics",
+        K,
+        "--size",
+        "64x128",
+    ]));
+    assert!(
+        stderr(&out).contains("pydnet does not use VO points; the 200 points are ignored"),
+        "{}",
+        stderr(&out)
+    );
+}
+
+#[test]
+fn bad_inputs_fail_with_a_message_naming_the_problem() {
+    let f = Fixture::new();
+    f.write_inputs();
+    ok(vopyd(&["init-weights", "--out", &f.s("w.safetensors")]));
+    let base = |extra: &[&str]| {
+        let w = f.s("w.safetensors");
+        let img = f.s("frame.png");
+        let mut args: Vec<String> = ["infer", "--weights", &w, "--image", &img, "--intrinsics", K]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        args.extend(extra.iter().map(|s| s.to_string()));
+        let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+        vopyd(&refs)
+    };
+    std::fs::write(f.path("bad.txt"), "1 2 3\n4 5 6\n7 eight 9\n").unwrap();
+    let o = base(&["--points", &f.s("bad.txt")]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("bad.txt:3: \"eight\" is not a number"),
+        "{}",
+        stderr(&o)
+    );
+
+    let o = base(&["--size", "100x200"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("multiples of 64"), "{}", stderr(&o));
+
+    std::fs::write(f.path("junk.safetensors"), b"not weights at all").unwrap();
+    let o = vopyd(&[
+        "infer",
+        "--weights",
+        &f.s("junk.safetensors"),
+        "--image",
+        &f.s("frame.png"),
+        "--intrinsics",
+        K,
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("is not a valid safetensors file"),
+        "{}",
+        stderr(&o)
+    );
+
+    let o = vopyd(&[
+        "infer",
+        "--weights",
+        &f.s("w.safetensors"),
+        "--image",
+        &f.s("missing.png"),
+        "--intrinsics",
+        K,
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("cannot read image"), "{}", stderr(&o));
+
+    let o = vopyd(&[
+        "infer",
+        "--weights",
+        &f.s("w.safetensors"),
+        "--image",
+        &f.s("frame.png"),
+        "--intrinsics",
+        "0,200,160,50",
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("focal lengths must be positive"),
+        "{}",
+        stderr(&o)
+    );
+
+    std::fs::write(f.path("pose.txt"), "1 0 0 0\n0 1 0 0\n").unwrap();
+    let o = base(&["--pose", &f.s("pose.txt")]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("found 8"), "{}", stderr(&o));
+}
+
+#[test]
+fn a_pose_file_moves_world_points_into_the_camera() {
+    let f = Fixture::new();
+    let (_, points) = f.write_inputs();
+    ok(vopyd(&[
+        "init-weights",
+        "--seed",
+        "4",
+        "--out",
+        &f.s("w.safetensors"),
+    ]));
+    // World = camera shifted by 3 m along z: x_c = x_w + (0, 0, −3); 3×4 KITTI form.
+    let world: String = points
+        .iter()
+        .map(|p| format!("{} {} {}\n", p.x, p.y, p.z + 3.0))
+        .collect();
+    std::fs::write(f.path("world.txt"), world).unwrap();
+    std::fs::write(f.path("pose.txt"), "1 0 0 0\n0 1 0 0\n0 0 1 -3\n").unwrap();
+    let common = [
+        "--weights",
+        &f.s("w.safetensors"),
+        "--image",
+        &f.s("frame.png"),
+        "--intrinsics",
+        K,
+        "--size",
+        "64x128",
+    ];
+    let cam_out = f.s("cam.npy");
+    let world_out = f.s("world.npy");
+    let mut a: Vec<&str> = vec!["infer"];
+    a.extend(common);
+    let pts = f.s("points.txt");
+    a.extend(["--points", &pts, "--out-disparity", &cam_out]);
+    ok(vopyd(&a));
+    let mut b: Vec<&str> = vec!["infer"];
+    b.extend(common);
+    let wpts = f.s("world.txt");
+    let pose = f.s("pose.txt");
+    b.extend([
+        "--points",
+        &wpts,
+        "--pose",
+        &pose,
+        "--out-disparity",
+        &world_out,
+    ]);
+    ok(vopyd(&b));
+    let (_, da) = read_npy(&f.path("cam.npy"));
+    let (_, db) = read_npy(&f.path("world.npy"));
+    let err = da
+        .iter()
+        .zip(&db)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f32, f32::max);
+    assert!(err < 1e-5, "{err}");
+}
+
+#[test]
+fn init_weights_is_deterministic_and_info_counts_it() {
+    let f = Fixture::new();
+    ok(vopyd(&[
+        "init-weights",
+        "--variant",
+        "pydnet",
+        "--seed",
+        "9",
+        "--out",
+        &f.s("a.safetensors"),
+    ]));
+    ok(vopyd(&[
+        "init-weights",
+        "--variant",
+        "pydnet",
+        "--seed",
+        "9",
+        "--out",
+        &f.s("b.safetensors"),
+    ]));
+    assert_eq!(
+        std::fs::read(f.path("a.safetensors")).unwrap(),
+        std::fs::read(f.path("b.safetensors")).unwrap()
+    );
+    let info = ok(vopyd(&["info", "--weights", &f.s("a.safetensors")]));
+    let text = String::from_utf8(info.stdout).unwrap();
+    assert!(text.contains("variant     pydnet"), "{text}");
+    assert!(text.contains("tensors     82"), "{text}");
+    assert!(text.contains("parameters  1971624"), "{text}");
+    // 4,879,073,280 MACs at 256×512 for PyD-Net (the sum of the layer table).
+    let macs = vopyd::model::spec::macs(vopyd::model::Variant::PydNet, Shape::default());
+    assert!(
+        text.contains(&format!("MACs        {:.3} G", macs as f64 / 1e9)),
+        "{text}"
+    );
+    ok(vopyd(&[
+        "init-weights",
+        "--variant",
+        "vopydnet",
+        "--f16",
+        "--out",
+        &f.s("v.safetensors"),
+    ]));
+    let text = String::from_utf8(
+        ok(vopyd(&[
+            "info",
+            "--weights",
+            &f.s("v.safetensors"),
+            "--tensors",
+        ]))
+        .stdout,
+    )
+    .unwrap();
+    assert!(
+        text.contains("parameters  1987786") && text.contains("tensors     102"),
+        "{text}"
+    );
+    assert!(text.contains("sparse.0"), "{text}");
+}
+
+#[test]
+fn bench_prints_the_table_and_writes_json() {
+    let f = Fixture::new();
+    let out = ok(vopyd(&[
+        "bench",
+        "--frames",
+        "3",
+        "--warmup",
+        "1",
+        "--size",
+        "64x128",
+        "--pp",
+        "--json",
+        &f.s("b.json"),
+    ]));
+    let table = String::from_utf8(out.stdout).unwrap();
+    assert!(
+        table.contains("FPS") && table.contains("vopydnet"),
+        "{table}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(f.path("b.json")).unwrap()).unwrap();
+    for key in [
+        "variant",
+        "backend",
+        "device",
+        "precision",
+        "pp",
+        "height",
+        "width",
+        "frames",
+        "fps",
+        "latency_ms",
+    ] {
+        assert!(json.get(key).is_some(), "missing {key} in {json}");
+    }
+    assert_eq!(json["variant"], "vopydnet");
+    assert_eq!(json["backend"], "cpu");
+    assert_eq!(json["pp"], true);
+    assert_eq!(json["frames"], 3);
+    assert_eq!(
+        (json["height"].as_u64(), json["width"].as_u64()),
+        (Some(64), Some(128))
+    );
+    let lat = &json["latency_ms"];
+    let (p50, p90, p99) = (
+        lat["p50"].as_f64().unwrap(),
+        lat["p90"].as_f64().unwrap(),
+        lat["p99"].as_f64().unwrap(),
+    );
+    assert!(p50 > 0.0 && p50 <= p90 && p90 <= p99, "{lat}");
+    // FPS and latency describe the same run: frames / total ≈ 1000 / mean.
+    let fps = json["fps"].as_f64().unwrap();
+    let mean = lat["mean"].as_f64().unwrap();
+    assert!(
+        (fps * mean / 1000.0 - 1.0).abs() < 0.2,
+        "fps {fps} vs mean {mean} ms"
+    );
+}
+
+#[test]
+fn demo_runs_with_no_arguments_and_says_the_weights_are_seeded() {
+    let f = Fixture::new();
+    let out = Command::new(env!("CARGO_BIN_EXE_vopyd"))
+        .arg("demo")
+        .current_dir(f.dir.path())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let log = stderr(&out);
+    assert!(log.contains("seeded"), "{log}");
+    let picture = image::open(f.path("vopyd-demo.png")).unwrap();
+    assert_eq!(picture.width(), 512);
+    assert!(picture.height() > 256);
+}

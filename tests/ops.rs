@@ -1,0 +1,342 @@
+//! Each CPU operation against hand-computed results and direct loop implementations.
+
+mod common;
+
+use common::{max_abs_diff, naive_conv, random_values};
+use vopyd::cpu::ops::{self, Activation, Conv};
+
+#[test]
+fn conv2d_matches_direct_loops_for_every_kernel_stride_and_band_split() {
+    // Shapes chosen so that row bands do not divide the output evenly, and
+    // widths that are not multiples of any SIMD width.
+    for &(cin, cout, h, w, k, stride) in &[
+        (3, 16, 18, 22, 3, 2),
+        (4, 5, 9, 13, 3, 1),
+        (24, 96, 40, 37, 3, 1),
+        (1, 16, 17, 21, 9, 1),
+        (16, 16, 11, 15, 5, 1),
+        (16, 64, 7, 9, 1, 1),
+        (64, 1, 6, 10, 1, 1),
+    ] {
+        let input = random_values(cin * h * w, 1);
+        let weight = random_values(cout * cin * k * k, 2);
+        let bias = random_values(cout, 3);
+        let pad = k / 2;
+        let (expected, ho, wo) =
+            naive_conv(&input, cin, h, w, &weight, &bias, cout, k, stride, pad);
+        let conv = Conv {
+            weight: &weight,
+            bias: Some(&bias),
+            in_channels: cin,
+            out_channels: cout,
+            kernel: k,
+            stride,
+            pad,
+        };
+        assert_eq!(conv.output_size(h, w), (ho, wo));
+        let mut out = vec![f32::NAN; cout * ho * wo];
+        ops::conv2d(&input, h, w, &conv, Activation::Linear, &mut out);
+        let err = max_abs_diff(&out, &expected);
+        // f32 accumulation over up to 216 terms of magnitude ≤ 1.
+        assert!(
+            err < 1e-4,
+            "conv {cin}->{cout} k{k} s{stride} {h}x{w}: max error {err}"
+        );
+
+        let mut leaky = vec![0.0; out.len()];
+        ops::conv2d(&input, h, w, &conv, Activation::LeakyRelu, &mut leaky);
+        for (l, e) in leaky.iter().zip(&expected) {
+            let want = if *e >= 0.0 { *e } else { 0.2 * e };
+            assert!((l - want).abs() < 1e-4);
+        }
+    }
+}
+
+#[test]
+fn stride_two_conv_halves_even_sizes() {
+    let conv = Conv {
+        weight: &[0.0; 9],
+        bias: None,
+        in_channels: 1,
+        out_channels: 1,
+        kernel: 3,
+        stride: 2,
+        pad: 1,
+    };
+    assert_eq!(conv.output_size(256, 512), (128, 256));
+    assert_eq!(conv.output_size(4, 8), (2, 4));
+}
+
+/// 7×7 grid, a single point of value 2 at (3, 3), a 3×3 kernel with distinct
+/// taps 1..9 and bias 0.5: inside the 3×3 neighbourhood the count is exactly 1,
+/// so each output is 2·tap + 0.5; outside it is the bias alone.
+#[test]
+fn sparse_conv_isolated_point_normalisation_and_mask_growth() {
+    let (h, w) = (7, 7);
+    let mut x = vec![0.0f32; h * w];
+    x[3 * w + 3] = 2.0;
+    let mask: Vec<f32> = x.iter().map(|&v| if v > 0.0 { 1.0 } else { 0.0 }).collect();
+    let weight: Vec<f32> = (1..=9).map(|v| v as f32).collect();
+    let (y, next) = ops::sparse_conv(&x, &mask, h, w, &weight, &[0.5], 1, 1, 3, Activation::Relu);
+    // Output (2,2) sees the point through tap (ky, kx) = (2, 2), value 9.
+    assert_eq!(y[2 * w + 2], 2.0 * 9.0 + 0.5);
+    assert_eq!(y[3 * w + 3], 2.0 * 5.0 + 0.5);
+    assert_eq!(y[4 * w + 4], 2.0 * 1.0 + 0.5);
+    assert_eq!(y[2 * w + 4], 2.0 * 7.0 + 0.5);
+    assert_eq!(y[0], 0.5);
+    assert_eq!(y[3 * w + 5], 0.5);
+    for yy in 0..h {
+        for xx in 0..w {
+            let inside = yy.abs_diff(3) <= 1 && xx.abs_diff(3) <= 1;
+            assert_eq!(
+                next[yy * w + xx],
+                if inside { 1.0 } else { 0.0 },
+                "mask at ({yy},{xx})"
+            );
+        }
+    }
+    // The second layer's count over the grown 3×3 mask: 9 at the centre, 1 at
+    // a diagonal two away, 3 beside an edge. With unit weights and a constant
+    // input of 1 the normalised output is exactly 1 wherever the count is
+    // positive, and the bias elsewhere.
+    let ones = vec![1.0f32; h * w];
+    let (y2, next2) = ops::sparse_conv(
+        &ones,
+        &next,
+        h,
+        w,
+        &[1.0; 9],
+        &[0.0],
+        1,
+        1,
+        3,
+        Activation::Linear,
+    );
+    let count = ops::box_sum(&next, h, w, 3);
+    assert_eq!(count[3 * w + 3], 9.0);
+    assert_eq!(count[w + 1], 1.0);
+    assert_eq!(count[3 * w + 1], 3.0);
+    assert_eq!(count[0], 0.0);
+    for i in 0..h * w {
+        assert_eq!(y2[i], if count[i] > 0.0 { 1.0 } else { 0.0 });
+    }
+    // The mask grows to the 5×5 block.
+    assert_eq!(next2.iter().sum::<f32>(), 25.0);
+}
+
+/// Two neighbouring points 2 and 4 with unit weights: where both are in the
+/// window the output is their mean, where one is, that one's value.
+#[test]
+fn sparse_conv_divides_by_the_number_of_valid_inputs() {
+    let (h, w) = (7, 7);
+    let mut x = vec![0.0f32; h * w];
+    x[3 * w + 3] = 2.0;
+    x[3 * w + 4] = 4.0;
+    let mask: Vec<f32> = x.iter().map(|&v| if v > 0.0 { 1.0 } else { 0.0 }).collect();
+    let (y, _) = ops::sparse_conv(
+        &x,
+        &mask,
+        h,
+        w,
+        &[1.0; 9],
+        &[0.0],
+        1,
+        1,
+        3,
+        Activation::Relu,
+    );
+    assert_eq!(y[3 * w + 3], 3.0);
+    assert_eq!(y[3 * w + 4], 3.0);
+    assert_eq!(y[3 * w + 2], 2.0);
+    assert_eq!(y[3 * w + 5], 4.0);
+    assert_eq!(y[3 * w + 6], 0.0);
+}
+
+#[test]
+fn sparse_conv_multichannel_matches_direct_formula() {
+    let (h, w, cin, cout, k) = (9, 11, 3, 4, 5);
+    let x = random_values(cin * h * w, 7);
+    let mask: Vec<f32> = random_values(h * w, 8)
+        .iter()
+        .map(|&v| if v > 0.3 { 1.0 } else { 0.0 })
+        .collect();
+    let weight = random_values(cout * cin * k * k, 9);
+    let bias = random_values(cout, 10);
+    let (y, next) = ops::sparse_conv(
+        &x,
+        &mask,
+        h,
+        w,
+        &weight,
+        &bias,
+        cin,
+        cout,
+        k,
+        Activation::Relu,
+    );
+    let masked: Vec<f32> = (0..cin * h * w).map(|i| x[i] * mask[i % (h * w)]).collect();
+    let (num, _, _) = naive_conv(
+        &masked,
+        cin,
+        h,
+        w,
+        &weight,
+        &vec![0.0; cout],
+        cout,
+        k,
+        1,
+        k / 2,
+    );
+    let (cnt, _, _) = naive_conv(&mask, 1, h, w, &vec![1.0; k * k], &[0.0], 1, k, 1, k / 2);
+    for c in 0..cout {
+        for i in 0..h * w {
+            let want = (num[c * h * w + i] / cnt[i].max(1.0) + bias[c]).max(0.0);
+            assert!((y[c * h * w + i] - want).abs() < 1e-5);
+        }
+    }
+    for i in 0..h * w {
+        assert_eq!(next[i], cnt[i].min(1.0));
+    }
+}
+
+#[test]
+fn transposed_conv_by_hand() {
+    // in [[1, 2], [3, 4]], weight taps [[1, 10], [100, 1000]], bias 0.5:
+    // out[2y + dy][2x + dx] = in[y][x] · w[dy][dx] + 0.5.
+    let input = [1.0, 2.0, 3.0, 4.0];
+    let weight = [1.0, 10.0, 100.0, 1000.0];
+    let mut out = vec![0.0; 16];
+    ops::conv_transpose2x2(
+        &input,
+        2,
+        2,
+        &weight,
+        &[0.5],
+        1,
+        1,
+        Activation::Linear,
+        &mut out,
+    );
+    #[rustfmt::skip]
+    let expected = [
+        1.5, 10.5, 2.5, 20.5,
+        100.5, 1000.5, 200.5, 2000.5,
+        3.5, 30.5, 4.5, 40.5,
+        300.5, 3000.5, 400.5, 4000.5,
+    ];
+    assert_eq!(out, expected);
+    // Leaky ReLU on a negative tap.
+    ops::conv_transpose2x2(
+        &input,
+        2,
+        2,
+        &[-1.0, 0.0, 0.0, 0.0],
+        &[0.0],
+        1,
+        1,
+        Activation::LeakyRelu,
+        &mut out,
+    );
+    assert!((out[0] + 0.2).abs() < 1e-7);
+    assert!((out[2] + 0.4).abs() < 1e-7);
+}
+
+#[test]
+fn transposed_conv_multichannel_matches_direct_formula() {
+    let (cin, cout, h, w) = (8, 8, 3, 5);
+    let input = random_values(cin * h * w, 11);
+    let weight = random_values(cin * cout * 4, 12); // [in, out, 2, 2]
+    let bias = random_values(cout, 13);
+    let mut out = vec![0.0; cout * 4 * h * w];
+    ops::conv_transpose2x2(
+        &input,
+        h,
+        w,
+        &weight,
+        &bias,
+        cin,
+        cout,
+        Activation::Linear,
+        &mut out,
+    );
+    for co in 0..cout {
+        for y in 0..2 * h {
+            for x in 0..2 * w {
+                let mut acc = bias[co];
+                for ci in 0..cin {
+                    acc += weight[((ci * cout + co) * 2 + y % 2) * 2 + x % 2]
+                        * input[(ci * h + y / 2) * w + x / 2];
+                }
+                assert!((out[(co * 2 * h + y) * 2 * w + x] - acc).abs() < 1e-5);
+            }
+        }
+    }
+}
+
+#[test]
+fn bilinear_upsampling_at_the_borders() {
+    // Source x for output o is (o + 0.5)/2 − 0.5, clamped to [0, n − 1].
+    // A 1×3 row becomes 2×6; both rows sample source row 0.
+    let row = [0.0, 4.0, 8.0];
+    let expected_row = [0.0, 1.0, 3.0, 5.0, 7.0, 8.0];
+    assert_eq!(
+        ops::upsample2x(&row, 1, 1, 3),
+        [expected_row, expected_row].concat()
+    );
+    // 2×2 → 4×4: corners copy the corner values, the inside blends 3:1.
+    let img = [0.0, 4.0, 8.0, 12.0];
+    let up = ops::upsample2x(&img, 1, 2, 2);
+    #[rustfmt::skip]
+    let expected = [
+        0.0, 1.0, 3.0, 4.0,
+        2.0, 3.0, 5.0, 6.0,
+        6.0, 7.0, 9.0, 10.0,
+        8.0, 9.0, 11.0, 12.0,
+    ];
+    assert_eq!(up, expected);
+    // Channels are independent.
+    let two = ops::upsample2x(&[1.0, 1.0, 5.0, 5.0], 2, 1, 2);
+    assert_eq!(two, [vec![1.0; 8], vec![5.0; 8]].concat());
+}
+
+#[test]
+fn flip_reverses_every_row() {
+    assert_eq!(
+        ops::flip_horizontal(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0], 3),
+        vec![3.0, 2.0, 1.0, 6.0, 5.0, 4.0]
+    );
+}
+
+#[test]
+fn skip_tail_matches_unfused_layers() {
+    let (plane, k, m) = (2500, 16, 64);
+    let mixed = random_values(k * plane, 20);
+    let dd = random_values(plane, 21);
+    let we = random_values(m * k, 22);
+    let be = random_values(m, 23);
+    let ws = random_values(m, 24);
+    let bs = random_values(m, 25);
+    let wo = random_values(m, 26);
+    let bo = [0.25];
+    let expand = Conv {
+        weight: &we,
+        bias: Some(&be),
+        in_channels: k,
+        out_channels: m,
+        kernel: 1,
+        stride: 1,
+        pad: 0,
+    };
+    let out = ops::skip_tail(&mixed, &dd, &expand, (&ws, &bs), (&wo, &bo));
+    for p in 0..plane {
+        let mut acc = bo[0] as f64;
+        for c in 0..m {
+            let mut e = be[c] as f64;
+            for i in 0..k {
+                e += (we[c * k + i] * mixed[i * plane + p]) as f64;
+            }
+            acc += wo[c] as f64 * (e + (ws[c] * dd[p] + bs[c]) as f64).max(0.0);
+        }
+        assert!((out[p] as f64 - acc).abs() < 1e-4, "pixel {p}");
+    }
+}
