@@ -19,3 +19,43 @@ pub const INTRINSICS: Intrinsics = Intrinsics {
     cx: 609.5593,
     cy: 172.854,
 };
+
+use crate::model::calibrate::calibrate;
+use crate::model::{Shape, Variant, Weights};
+use crate::prep::{self, FrameView, PixelFormat, PointsFrame};
+
+/// Seed of the stand-in weights used by `vopyd demo` and `vopyd bench` when no file is given.
+pub const SEED: u64 = 0;
+
+/// Seeded Glorot weights calibrated on the sample frame at `shape`, so that
+/// activations stay O(1) (no collapse to a constant, no denormals): a fair
+/// stand-in for trained weights in speed and numerics, not in accuracy.
+pub fn seeded_weights(variant: Variant, shape: Shape) -> Weights {
+    let decoded = image::load_from_memory(FRAME_PNG)
+        .expect("the embedded sample frame is a valid PNG")
+        .to_rgb8();
+    let (w, h) = (decoded.width() as usize, decoded.height() as usize);
+    let frame = FrameView::new(decoded.as_raw(), w, h, 3 * w, PixelFormat::Rgb8)
+        .expect("RGB rows fill the buffer");
+    let points = prep::parse_points(POINTS_TXT, ORIGIN).expect("the embedded sample points parse");
+    let (gh, gw) = shape.level(1);
+    let mut sparse = Vec::new();
+    let base = Weights::glorot(variant, SEED);
+    prep::rasterize(
+        &points,
+        PointsFrame::Camera,
+        &INTRINSICS,
+        w,
+        h,
+        gh,
+        gw,
+        base.baseline_m(),
+        &mut sparse,
+    );
+    calibrate(
+        &base,
+        shape,
+        &prep::frame_to_tensor(&frame, shape),
+        Some(&sparse),
+    )
+}

@@ -386,7 +386,7 @@ fn init_weights_is_deterministic_and_info_counts_it() {
     assert!(text.contains("variant     pydnet"), "{text}");
     assert!(text.contains("tensors     82"), "{text}");
     assert!(text.contains("parameters  1971624"), "{text}");
-    // 4,879,073,280 MACs at 256×512 for PyD-Net (the sum of the layer table).
+    // The MAC count printed is the sum of the layer table.
     let macs = vopyd::model::spec::macs(vopyd::model::Variant::PydNet, Shape::default());
     assert!(
         text.contains(&format!("MACs        {:.3} G", macs as f64 / 1e9)),

@@ -54,6 +54,18 @@ fn f32_round_trip_is_exact_and_keeps_metadata() {
 }
 
 #[test]
+fn the_same_weights_always_give_the_same_bytes() {
+    let w = Weights::glorot(Variant::VopydNet, 5);
+    let first = w.to_bytes(StorageDtype::F32);
+    // The metadata map is hashed with a fresh random state each time.
+    for _ in 0..8 {
+        assert_eq!(w.to_bytes(StorageDtype::F32), first);
+    }
+    assert_eq!(first.len() % 8, 0, "data stays 8-byte aligned");
+    assert_eq!(load(&first).unwrap(), w);
+}
+
+#[test]
 fn f16_round_trip_rounds_to_half_precision() {
     let w = Weights::glorot(Variant::VopydNet, 1);
     let bytes = w.to_bytes(StorageDtype::F16);

@@ -312,8 +312,9 @@ impl Weights {
             ("variant".to_string(), self.variant.name().to_string()),
             ("baseline_m".to_string(), self.baseline_m.to_string()),
         ]);
-        safetensors::serialize(views, Some(metadata))
-            .expect("serialising in-memory tensors cannot fail")
+        let bytes = safetensors::serialize(views, Some(metadata))
+            .expect("serialising in-memory tensors cannot fail");
+        canonical_header(bytes)
     }
 
     /// Writes a safetensors file.
@@ -380,6 +381,26 @@ impl Weights {
 fn fans(shape: &[usize]) -> (usize, usize) {
     let receptive: usize = shape[2..].iter().product();
     (shape[1] * receptive, shape[0] * receptive)
+}
+
+/// Rewrites the JSON header with sorted keys. safetensors emits the metadata
+/// map in hash order, which differs from run to run; the same weights must
+/// give the same bytes (reproducible files, comparable checksums). Offsets
+/// are relative to the data section, so only the header changes.
+fn canonical_header(bytes: Vec<u8>) -> Vec<u8> {
+    let header_len =
+        u64::from_le_bytes(bytes[..8].try_into().expect("8-byte length prefix")) as usize;
+    // serde_json's default map is ordered, so a round trip sorts every object.
+    let header: serde_json::Value =
+        serde_json::from_slice(&bytes[8..8 + header_len]).expect("safetensors wrote a JSON header");
+    let mut json = serde_json::to_vec(&header).expect("a JSON value serialises");
+    // Keep the data section 8-byte aligned, padding with spaces as safetensors does.
+    json.resize(json.len().div_ceil(8) * 8, b' ');
+    let mut out = Vec::with_capacity(8 + json.len() + bytes.len() - 8 - header_len);
+    out.extend_from_slice(&(json.len() as u64).to_le_bytes());
+    out.extend_from_slice(&json);
+    out.extend_from_slice(&bytes[8 + header_len..]);
+    out
 }
 
 fn decode(view: &TensorView<'_>) -> Option<Vec<f32>> {

@@ -5,7 +5,7 @@ use anyhow::{Context, Result};
 use serde::Serialize;
 use std::path::PathBuf;
 use std::time::Instant;
-use vopyd::model::{Variant, Weights};
+use vopyd::model::Variant;
 use vopyd::pipeline::{FrameOptions, FrameRunner};
 use vopyd::prep::{parse_points, PointsFrame};
 use vopyd::sample;
@@ -14,7 +14,7 @@ use vopyd::stats::{self, LatencySummary};
 /// Flags of `vopyd bench`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Weights file (default: seeded weights of --variant; speed does not depend on the values).
+    /// Weights file (default: seeded, calibrated weights of --variant: same speed as trained ones).
     #[arg(long)]
     pub weights: Option<PathBuf>,
     /// Variant for seeded weights when no file is given.
@@ -57,7 +57,7 @@ struct Report {
 pub fn run(args: Args) -> Result<()> {
     let weights = match &args.weights {
         Some(path) => common::load_weights(path)?,
-        None => Weights::glorot(args.variant, 0),
+        None => sample::seeded_weights(args.variant, args.engine.size),
     };
     let options = FrameOptions {
         baseline_m: weights.baseline_m(),

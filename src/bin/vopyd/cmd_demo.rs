@@ -4,7 +4,7 @@ use crate::cmd_infer::{self, Outputs};
 use crate::common::{self, EngineArgs, ImageFile};
 use anyhow::Result;
 use std::path::PathBuf;
-use vopyd::model::{Variant, Weights};
+use vopyd::model::Variant;
 use vopyd::pipeline::FrameOptions;
 use vopyd::prep::{parse_points, PointsFrame};
 use vopyd::sample;
@@ -25,18 +25,17 @@ pub struct Args {
     pub engine: EngineArgs,
 }
 
-/// Seed of the demo's stand-in weights.
-const DEMO_SEED: u64 = 0;
-
 /// Runs `vopyd demo`.
 pub fn run(args: Args) -> Result<()> {
     let weights = match &args.weights {
         Some(path) => common::load_weights(path)?,
         None => {
             eprintln!(
-                "note: these weights are seeded (Glorot, seed {DEMO_SEED}), not trained: the depth shows the pipeline working, not a learned result"
+                "note: these weights are seeded (Glorot, seed {}, calibrated to unit activations), not trained: \
+                 the depth shows the pipeline working, not a learned result",
+                sample::SEED
             );
-            Weights::glorot(Variant::VopydNet, DEMO_SEED)
+            sample::seeded_weights(Variant::VopydNet, args.engine.size)
         }
     };
     let image = ImageFile::decode(sample::FRAME_PNG, sample::ORIGIN)?;

@@ -1,0 +1,73 @@
+//! `vopyd export-seeded`: the calibrated seeded weights that `demo` and
+//! `bench` use, plus the sample frame's network inputs and CPU output, for
+//! checking other runtimes against vopyd (bench/ort_cpu.py).
+
+use crate::common;
+use anyhow::Result;
+use std::path::PathBuf;
+use vopyd::cpu::CpuNet;
+use vopyd::model::weights::StorageDtype;
+use vopyd::model::{Shape, Variant};
+use vopyd::prep::{self, FrameView, PixelFormat, PointsFrame};
+use vopyd::sample;
+
+/// Flags of `vopyd export-seeded`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Network variant.
+    #[arg(long, default_value = "vopydnet")]
+    pub variant: Variant,
+    /// Network size HEIGHTxWIDTH the weights are calibrated at.
+    #[arg(long, default_value = "256x512", value_parser = common::parse_shape)]
+    pub size: Shape,
+    /// Output weights file.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write image.npy [3,H,W], sparse.npy [H/2,W/2] and disparity.npy [H,W] (CPU, no PP) here.
+    #[arg(long)]
+    pub inputs: Option<PathBuf>,
+}
+
+/// Runs `vopyd export-seeded`.
+pub fn run(args: Args) -> Result<()> {
+    let weights = sample::seeded_weights(args.variant, args.size);
+    weights.save(&args.out, StorageDtype::F32)?;
+    eprintln!(
+        "wrote {} (seeded, calibrated, untrained)",
+        args.out.display()
+    );
+    let Some(dir) = args.inputs else {
+        return Ok(());
+    };
+    std::fs::create_dir_all(&dir)?;
+    let decoded = image::load_from_memory(sample::FRAME_PNG)?.to_rgb8();
+    let (w, h) = (decoded.width() as usize, decoded.height() as usize);
+    let frame = FrameView::new(decoded.as_raw(), w, h, 3 * w, PixelFormat::Rgb8)?;
+    let image = prep::frame_to_tensor(&frame, args.size);
+    let points = prep::parse_points(sample::POINTS_TXT, sample::ORIGIN)?;
+    let (gh, gw) = args.size.level(1);
+    let mut sparse = Vec::new();
+    prep::rasterize(
+        &points,
+        PointsFrame::Camera,
+        &sample::INTRINSICS,
+        w,
+        h,
+        gh,
+        gw,
+        weights.baseline_m(),
+        &mut sparse,
+    );
+    let disparity = CpuNet::new(weights, args.size)
+        .forward(&image, Some(&sparse))
+        .disparity;
+    let (nh, nw) = (args.size.height() as u64, args.size.width() as u64);
+    vopyd::npy::write_f32(&dir.join("image.npy"), &[3, nh, nw], &image)?;
+    vopyd::npy::write_f32(&dir.join("sparse.npy"), &[gh as u64, gw as u64], &sparse)?;
+    vopyd::npy::write_f32(&dir.join("disparity.npy"), &[nh, nw], &disparity)?;
+    eprintln!(
+        "wrote image.npy, sparse.npy and disparity.npy to {}",
+        dir.display()
+    );
+    Ok(())
+}
