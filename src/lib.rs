@@ -6,11 +6,13 @@
 //! described by [`model`], and [`post`] turns its disparity into depth.
 
 pub mod cpu;
+pub mod dataset;
 pub mod engine;
 pub mod model;
 pub mod npy;
 pub mod post;
 pub mod prep;
 pub mod stats;
+pub mod synth;
 pub mod tensor;
 pub mod viz;

@@ -7,6 +7,7 @@ mod cmd_demo;
 mod cmd_infer;
 mod cmd_info;
 mod cmd_init;
+mod cmd_synth;
 mod common;
 
 /// Learned depth from a camera frame and visual-odometry points (VOPyD-Net).
@@ -29,6 +30,8 @@ enum Command {
     Bench(cmd_bench::Args),
     /// Run the shipped sample frame and VO points end to end, no arguments needed.
     Demo(cmd_demo::Args),
+    /// Render synthetic stereo driving sequences with ground-truth depth and VO points.
+    Synth(cmd_synth::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -39,6 +42,7 @@ fn main() -> std::process::ExitCode {
         Command::Info(args) => cmd_info::run(args),
         Command::Bench(args) => cmd_bench::run(args),
         Command::Demo(args) => cmd_demo::run(args),
+        Command::Synth(args) => cmd_synth::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -1,0 +1,42 @@
+//! Writes the documentation picture of a synthetic frame: image, ground-truth
+//! depth and mono VO points, stacked vertically.
+//!
+//! `cargo run --example synth_figure -- [DATASET_SEQ_DIR] [OUT.png]`; with no
+//! arguments it reads the shipped sample and writes docs/img/synth_sample.png.
+
+use std::path::PathBuf;
+use vopyd::dataset::Dataset;
+use vopyd::synth::{figure, writer};
+
+fn main() -> anyhow::Result<()> {
+    let mut args = std::env::args().skip(1);
+    let root = PathBuf::from(args.next().unwrap_or_else(|| "examples/data/sample".into()));
+    let out = PathBuf::from(
+        args.next()
+            .unwrap_or_else(|| "docs/img/synth_sample.png".into()),
+    );
+    let ds = Dataset::open(&root)?;
+    let seq = ds
+        .sequences
+        .first()
+        .expect("Dataset::open fails when there are none");
+    let img = seq.left(0)?;
+    let depth = seq.gt_depth(0)?.ok_or_else(|| {
+        anyhow::anyhow!("{}: frame 0 has no ground-truth depth", seq.dir.display())
+    })?;
+    let pts = seq.vo_stereo(0)?.unwrap_or_default();
+    let c = &seq.calib;
+    let uvz: Vec<(f64, f64, f64)> = pts
+        .iter()
+        .filter(|p| p[2] > 0.0)
+        .map(|p| {
+            let (x, y, z) = (p[0] as f64, p[1] as f64, p[2] as f64);
+            (c.fx * x / z + c.cx, c.fy * y / z + c.cy, z)
+        })
+        .collect();
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let pic = figure::compose(img.as_raw(), &depth.data, w, h, &uvz);
+    writer::write_rgb_png(&out, &pic, w, 3 * h)?;
+    println!("wrote {} ({} points)", out.display(), uvz.len());
+    Ok(())
+}

@@ -1,0 +1,107 @@
+//! `vopyd synth`: render synthetic stereo driving sequences in the KITTI
+//! raw layout (see docs/synth.md).
+
+use anyhow::{bail, Context};
+use std::path::PathBuf;
+use vopyd::synth::{self, SynthConfig};
+
+/// Render synthetic stereo driving sequences with ground-truth depth and VO points.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Output folder; one subfolder per sequence is written under it.
+    #[arg(long)]
+    out: PathBuf,
+    /// Number of sequences.
+    #[arg(long, default_value_t = 1)]
+    sequences: u64,
+    /// Frames per sequence (about 1 m of driving each).
+    #[arg(long, default_value_t = 10)]
+    frames: u64,
+    /// Seed: the same seed gives byte-identical files on every platform.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Image size as WIDTHxHEIGHT; the focal length scales with the width.
+    #[arg(long, default_value = "1242x375")]
+    size: String,
+    /// Anti-aliasing samples per pixel.
+    #[arg(long, default_value_t = 4)]
+    samples: u32,
+    /// Mean stereo VO points per frame [default: 1500 scaled by image area].
+    #[arg(long)]
+    stereo_points: Option<usize>,
+    /// Stereo disparity noise, pixels (standard deviation).
+    #[arg(long)]
+    stereo_noise_px: Option<f64>,
+    /// Monocular VO points per frame [default: 300 scaled by image area].
+    #[arg(long)]
+    mono_points: Option<usize>,
+    /// Monocular relative depth noise (standard deviation of its log).
+    #[arg(long)]
+    mono_noise: Option<f64>,
+    /// Largest monocular scale error, as a fraction (0.04 = 4%).
+    #[arg(long)]
+    mono_scale_drift: Option<f64>,
+}
+
+fn parse_size(s: &str) -> anyhow::Result<(usize, usize)> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .with_context(|| format!("--size {s:?}: expected WIDTHxHEIGHT, e.g. 1242x375"))?;
+    let w: usize = w
+        .trim()
+        .parse()
+        .with_context(|| format!("--size {s:?}: bad width"))?;
+    let h: usize = h
+        .trim()
+        .parse()
+        .with_context(|| format!("--size {s:?}: bad height"))?;
+    Ok((w, h))
+}
+
+/// Renders the dataset with a progress bar.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let (w, h) = parse_size(&args.size)?;
+    let mut cfg = SynthConfig::new(w, h);
+    cfg.sequences = args.sequences;
+    cfg.frames = args.frames;
+    cfg.seed = args.seed;
+    cfg.samples = args.samples;
+    if let Some(v) = args.stereo_points {
+        cfg.vo.stereo_points = v;
+    }
+    if let Some(v) = args.stereo_noise_px {
+        cfg.vo.stereo_sigma_px = v;
+    }
+    if let Some(v) = args.mono_points {
+        cfg.vo.mono_points = v;
+    }
+    if let Some(v) = args.mono_noise {
+        cfg.vo.mono_sigma = v;
+    }
+    if let Some(v) = args.mono_scale_drift {
+        cfg.vo.mono_scale_drift = v;
+    }
+    if cfg.sequences == 0 || cfg.frames == 0 {
+        bail!("nothing to render: --sequences and --frames must be at least 1");
+    }
+    let total = cfg.sequences * cfg.frames;
+    let bar = indicatif::ProgressBar::new(total);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} frames, {per_sec}, eta {eta}",
+        )
+        .expect("static template is valid"),
+    );
+    let start = std::time::Instant::now();
+    synth::generate(&cfg, &args.out, &mut || bar.inc(1))?;
+    bar.finish_and_clear();
+    let secs = start.elapsed().as_secs_f64();
+    eprintln!(
+        "wrote {total} frames ({} sequence(s), {w}x{h}, {} samples) to {} in {secs:.1} s ({:.2} frames/s)",
+        cfg.sequences,
+        cfg.samples,
+        args.out.display(),
+        total as f64 / secs
+    );
+    Ok(())
+}
