@@ -1,0 +1,546 @@
+//! Geometry, VO simulation and determinism of `vopyd::synth`, checked
+//! against values computed independently of the renderer.
+
+use std::path::Path;
+use vopyd::dataset::Dataset;
+use vopyd::synth::math::{Mat3, Pose, V3};
+use vopyd::synth::render::{render, View, ViewSpec};
+use vopyd::synth::rig::{right_of, Intrinsics, BASELINE};
+use vopyd::synth::scene::{Ground, Lighting, Object, Scene};
+use vopyd::synth::texture::Material;
+use vopyd::synth::vo::mono_scale;
+use vopyd::synth::{generate, SequenceRenderer, SynthConfig};
+
+fn no_fog() -> Lighting {
+    Lighting {
+        fog_density: 0.0,
+        ..Lighting::default()
+    }
+}
+
+fn view(scene: &Scene, pose: Pose, k: Intrinsics, samples: u32) -> View {
+    render(
+        scene,
+        &ViewSpec {
+            pose,
+            intr: k,
+            samples,
+            seed: [1, 2, 3, 4],
+            depth: true,
+        },
+    )
+}
+
+/// Inverse of the renderer's output encoding (gamma 2.2), good to a
+/// quantisation step.
+fn linear(b: u8) -> f64 {
+    (b as f64 / 255.0).powf(2.2)
+}
+
+#[test]
+fn road_plane_depth_is_the_analytic_ray_plane_depth() {
+    let (w, h) = (160, 48);
+    let k = Intrinsics::kitti_like(w, h);
+    let scene = Scene {
+        ground: Some(Ground::plain(1.65)),
+        objects: vec![],
+        lighting: no_fog(),
+    };
+    // A tilted, turned camera slightly off the origin.
+    let pose = Pose {
+        r: Mat3::from_yaw_pitch_roll(0.1, -0.03, 0.02),
+        t: V3::new(0.4, 0.05, 3.0),
+    };
+    let v = view(&scene, pose, k, 1);
+    let mut checked = 0;
+    for y in 0..h {
+        for x in 0..w {
+            // Ray through the pixel centre, written out by hand.
+            let dc = [(x as f64 - k.cx) / k.fx, (y as f64 - k.cy) / k.fy, 1.0];
+            let m = &pose.r.m;
+            let dy = m[1][0] * dc[0] + m[1][1] * dc[1] + m[1][2] * dc[2];
+            let got = v.depth[y * w + x] as f64;
+            if dy <= 1e-9 {
+                assert_eq!(got, 0.0, "sky pixel ({x},{y}) has depth");
+                continue;
+            }
+            let want = (1.65 - 0.05) / dy; // camera-frame z, since dc.z = 1
+            assert!(
+                (got - want).abs() <= 1e-5 * want,
+                "pixel ({x},{y}): depth {got}, ray-plane {want}"
+            );
+            checked += 1;
+        }
+    }
+    assert!(checked > w * h / 3, "only {checked} road pixels");
+}
+
+fn red_weight(p: &[u8]) -> f64 {
+    (linear(p[0]) - linear(p[1])).max(0.0)
+}
+
+fn centroid(v: &View) -> (f64, f64) {
+    let (mut sw, mut su, mut sv) = (0.0, 0.0, 0.0);
+    for y in 0..v.height {
+        for x in 0..v.width {
+            let wgt = red_weight(&v.rgb[(y * v.width + x) * 3..]);
+            sw += wgt;
+            su += wgt * x as f64;
+            sv += wgt * y as f64;
+        }
+    }
+    assert!(sw > 1.0, "patch not visible");
+    (su / sw, sv / sw)
+}
+
+#[test]
+fn a_point_at_depth_z_appears_f_b_over_z_to_the_left_in_the_right_image() {
+    let (w, h) = (320, 96);
+    let k = Intrinsics::kitti_like(w, h);
+    for z in [6.0, 11.0] {
+        let patch = Object::aabb(
+            V3::new(0.3, -0.25, z),
+            V3::new(0.8, 0.25, z + 0.001),
+            Material::flat([0.9, 0.05, 0.05]),
+        );
+        let wall = Object::aabb(
+            V3::new(-100.0, -100.0, 60.0),
+            V3::new(100.0, 100.0, 61.0),
+            Material::flat([0.2, 0.2, 0.2]),
+        );
+        let scene = Scene {
+            ground: None,
+            objects: vec![patch, wall],
+            lighting: no_fog(),
+        };
+        let left = view(&scene, Pose::IDENTITY, k, 16);
+        let right = view(&scene, right_of(&Pose::IDENTITY, BASELINE), k, 16);
+        let (ul, vl) = centroid(&left);
+        let (ur, vr) = centroid(&right);
+        // Independent expectation: the patch centre projected by hand.
+        let want_ul = k.cx + k.fx * 0.55 / z;
+        let want_disp = k.fx * BASELINE / z;
+        assert!((ul - want_ul).abs() < 0.05, "left u {ul} vs {want_ul}");
+        assert!(
+            ((ul - ur) - want_disp).abs() < 0.05,
+            "z={z}: disparity {} vs f·B/z = {want_disp}",
+            ul - ur
+        );
+        assert!(
+            (vl - vr).abs() < 0.05,
+            "rows differ: rectified views must agree"
+        );
+        // The marked patch's ground truth is its depth.
+        let (cu, cv) = (want_ul.round() as usize, k.cy.round() as usize);
+        assert!((left.depth[cv * w + cu] as f64 - z).abs() < 1e-5);
+    }
+}
+
+#[test]
+fn ground_truth_and_image_agree_at_object_edges() {
+    let (w, h) = (160, 48);
+    let k = Intrinsics::kitti_like(w, h);
+    // A fronto-parallel white box whose left edge projects to u = 80.3 and
+    // whose top edge to v = 20.6, in front of a black wall. Both are thin so
+    // that no side face shows next to the edge.
+    let (ue, ve, z) = (80.3, 20.6, 10.0);
+    let xe = (ue - k.cx) * z / k.fx;
+    let ye = (ve - k.cy) * z / k.fy;
+    let scene = Scene {
+        ground: None,
+        objects: vec![
+            Object::aabb(
+                V3::new(xe, ye, z),
+                V3::new(xe + 50.0, ye + 50.0, z + 0.001),
+                Material::flat([0.8, 0.8, 0.8]),
+            ),
+            Object::aabb(
+                V3::new(-500.0, -500.0, 30.0),
+                V3::new(500.0, 500.0, 31.0),
+                Material::flat([0.02, 0.02, 0.02]),
+            ),
+        ],
+        lighting: no_fog(),
+    };
+    let v = view(&scene, Pose::IDENTITY, k, 64);
+    let lum = |x: usize, y: usize| linear(v.rgb[(y * w + x) * 3]);
+    let (fg, bg) = (lum(120, 40), lum(10, 40));
+    let row = 40;
+    for x in 70..95 {
+        // Pixel x covers [x − 0.5, x + 0.5]: its centre decides the GT, its
+        // area the colour.
+        let gt = v.depth[row * w + x];
+        let want_gt = if x as f64 > ue { 10.0 } else { 30.0 };
+        assert_eq!(gt, want_gt, "GT at column {x}");
+        let cover = (
+            (x as f64 + 0.5 - ue).clamp(0.0, 1.0),
+            (lum(x, row) - bg) / (fg - bg),
+        );
+        assert!(
+            (cover.0 - cover.1).abs() < 0.06,
+            "column {x}: coverage {} vs rendered {}",
+            cover.0,
+            cover.1
+        );
+    }
+    let col = 120;
+    for y in 12..30 {
+        let gt = v.depth[y * w + col];
+        let want_gt = if y as f64 > ve { 10.0 } else { 30.0 };
+        assert_eq!(gt, want_gt, "GT at row {y}");
+        let cover = (y as f64 + 0.5 - ve).clamp(0.0, 1.0);
+        let got = (lum(col, y) - bg) / (fg - bg);
+        assert!(
+            (cover - got).abs() < 0.06,
+            "row {y}: coverage {cover} vs rendered {got}"
+        );
+    }
+}
+
+fn small_config(w: usize, h: usize) -> SynthConfig {
+    let mut c = SynthConfig::new(w, h);
+    c.seed = 11;
+    c.frames = 3;
+    c.samples = 2;
+    c
+}
+
+/// (disparity errors of the stereo points, log mono/GT ratios minus the log
+/// scale, stereo counts, mono counts) over `frames` frames.
+fn vo_errors(c: &SynthConfig, frames: u64) -> (Vec<f64>, Vec<f64>, Vec<usize>, Vec<usize>) {
+    let k = c.intrinsics();
+    let r = SequenceRenderer::new(c, 0);
+    let fb = k.fx * c.baseline;
+    let (mut ds, mut lm, mut ns, mut nm) = (vec![], vec![], vec![], vec![]);
+    for f in 0..frames {
+        let fr = r.render(f);
+        ns.push(fr.stereo.len());
+        nm.push(fr.mono.len());
+        for (pts, stereo) in [(&fr.stereo, true), (&fr.mono, false)] {
+            for p in pts.iter() {
+                let (x, y, z) = (p.p.x, p.p.y, p.p.z);
+                assert!(z > 0.0);
+                let u = k.fx * x / z + k.cx;
+                let v = k.fy * y / z + k.cy;
+                assert!(
+                    u > -0.5 && u < k.width as f64 - 0.5 && v > -0.5 && v < k.height as f64 - 0.5
+                );
+                // Points sit on a pixel centre of the left image.
+                let (iu, iv) = (u.round(), v.round());
+                assert!((u - iu).abs() < 1e-6 && (v - iv).abs() < 1e-6);
+                let gt = fr.left.depth[iv as usize * k.width + iu as usize] as f64;
+                assert!(gt > 0.0, "point on the sky");
+                if stereo {
+                    ds.push(fb / z - fb / gt);
+                } else {
+                    lm.push((z / gt).ln() - fr.mono_scale.ln());
+                }
+            }
+        }
+    }
+    (ds, lm, ns, nm)
+}
+
+fn mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let m = v.iter().sum::<f64>() / n;
+    let var = v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / n;
+    (m, var.sqrt())
+}
+
+#[test]
+fn vo_points_project_into_the_frame_and_their_noise_is_what_the_params_say() {
+    for (sigma_px, sigma_m) in [(0.5, 0.05), (1.5, 0.12)] {
+        let mut c = small_config(320, 96);
+        c.vo.stereo_points = 300;
+        c.vo.stereo_sigma_px = sigma_px;
+        // Keep disparities well above the 0.5 px cut so it does not clip
+        // the noise distribution.
+        c.vo.stereo_max_depth = 12.0;
+        c.vo.mono_points = 120;
+        c.vo.mono_sigma = sigma_m;
+        let (ds, lm, ns, nm) = vo_errors(&c, 3);
+        let (m, s) = mean_std(&ds);
+        assert!(ds.len() > 300, "{} stereo points", ds.len());
+        assert!(
+            m.abs() < 4.0 * sigma_px / (ds.len() as f64).sqrt(),
+            "disparity error mean {m}"
+        );
+        assert!(
+            (s / sigma_px - 1.0).abs() < 0.1,
+            "disparity error std {s} vs {sigma_px}"
+        );
+        let (m, s) = mean_std(&lm);
+        assert!(
+            m.abs() < 4.0 * sigma_m / (lm.len() as f64).sqrt(),
+            "mono log error mean {m}"
+        );
+        assert!(
+            (s / sigma_m - 1.0).abs() < 0.12,
+            "mono log error std {s} vs {sigma_m}"
+        );
+        for &n in &ns {
+            assert!(n <= 400, "stereo count {n} beyond 4/3 of 300");
+        }
+        assert!(nm.iter().all(|&n| n == 120), "mono counts {nm:?}");
+    }
+}
+
+#[test]
+fn full_size_frames_have_1000_to_2000_stereo_and_about_300_mono_points() {
+    let mut c = SynthConfig::new(1242, 375);
+    c.samples = 1;
+    c.seed = 5;
+    let r = SequenceRenderer::new(&c, 0);
+    for f in [0, 7] {
+        let fr = r.render(f);
+        assert!(
+            (1000..=2000).contains(&fr.stereo.len()),
+            "stereo {}",
+            fr.stereo.len()
+        );
+        assert_eq!(fr.mono.len(), 300);
+    }
+}
+
+#[test]
+fn mono_scale_matches_the_drift_flag_and_moves_slowly() {
+    // Recover the per-frame scale from points and GT (median ratio) and
+    // compare it with the scale the files claim.
+    let mut c = small_config(320, 96);
+    c.vo.mono_points = 150;
+    c.vo.mono_sigma = 0.02;
+    c.vo.mono_scale_drift = 0.08;
+    let k = c.intrinsics();
+    let r = SequenceRenderer::new(&c, 0);
+    for f in [0u64, 2] {
+        let fr = r.render(f);
+        let mut ratios: Vec<f64> = fr
+            .mono
+            .iter()
+            .map(|p| {
+                let (u, v) = k.project(p.p);
+                let gt = fr.left.depth[v.round() as usize * k.width + u.round() as usize] as f64;
+                p.p.z / gt
+            })
+            .collect();
+        ratios.sort_by(f64::total_cmp);
+        let med = ratios[ratios.len() / 2];
+        assert!(
+            (med - fr.mono_scale).abs() < 0.006,
+            "median ratio {med} vs scale {}",
+            fr.mono_scale
+        );
+    }
+    let scales: Vec<f64> = (0..2000).map(|f| mono_scale(c.seed, 0, f, 0.08)).collect();
+    let (lo, hi) = scales
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), &s| (a.min(s), b.max(s)));
+    assert!(
+        lo >= 0.92 - 1e-12 && hi <= 1.08 + 1e-12,
+        "scale range {lo}..{hi}"
+    );
+    assert!(
+        hi - lo > 0.04,
+        "the scale should actually drift: {lo}..{hi}"
+    );
+    for w in scales.windows(2) {
+        assert!(
+            (w[1] - w[0]).abs() < 0.004,
+            "scale jumps by {}",
+            w[1] - w[0]
+        );
+    }
+    // Different sequences drift differently.
+    assert_ne!(
+        mono_scale(c.seed, 0, 10, 0.08),
+        mono_scale(c.seed, 1, 10, 0.08)
+    );
+}
+
+fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let rel = p.strip_prefix(dir).unwrap().to_string_lossy().into_owned();
+                out.push((rel, std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn same_seed_gives_byte_identical_output_and_another_seed_does_not() {
+    let c = small_config(160, 48);
+    let (a, b, d) = (
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+    );
+    generate(&c, a.path(), &mut || ()).unwrap();
+    // Another thread count must not change anything either.
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    pool.install(|| generate(&c, b.path(), &mut || ())).unwrap();
+    let (fa, fb) = (files(a.path()), files(b.path()));
+    assert_eq!(fa.len(), 1 + 2 + 3 * 5, "file count");
+    for ((na, ba), (nb, bb)) in fa.iter().zip(&fb) {
+        assert_eq!(na, nb);
+        assert!(ba == bb, "{na} differs between runs");
+    }
+    let mut c2 = c.clone();
+    c2.seed += 1;
+    generate(&c2, d.path(), &mut || ()).unwrap();
+    let fd = files(d.path());
+    let img = |f: &[(String, Vec<u8>)]| {
+        f.iter()
+            .find(|(n, _)| n.ends_with("image_02/data/0000000000.png"))
+            .unwrap()
+            .1
+            .clone()
+    };
+    assert_ne!(img(&fa), img(&fd));
+}
+
+/// FNV-1a, to fingerprint rendered buffers.
+fn fnv(h: &mut u64, bytes: &[u8]) {
+    for &b in bytes {
+        *h ^= b as u64;
+        *h = h.wrapping_mul(0x100_0000_01b3);
+    }
+}
+
+#[test]
+fn rendered_buffers_match_the_golden_fingerprint() {
+    // Recorded on x86_64; aarch64 (and any other platform) must produce the
+    // same bits. If the renderer is changed on purpose, update the value and
+    // re-render the shipped sample.
+    let c = small_config(160, 48);
+    let fr = SequenceRenderer::new(&c, 0).render(1);
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    fnv(&mut h, &fr.left.rgb);
+    fnv(&mut h, &fr.right.rgb);
+    for z in &fr.left.depth {
+        fnv(&mut h, &z.to_le_bytes());
+    }
+    for p in fr.stereo.iter().chain(&fr.mono) {
+        for v in [p.p.x, p.p.y, p.p.z] {
+            fnv(&mut h, &v.to_le_bytes());
+        }
+    }
+    assert_eq!(h, GOLDEN, "got {h:#018x}");
+}
+
+const GOLDEN: u64 = 0xe323_f67c_199a_56e1;
+
+#[test]
+fn layout_round_trips_through_the_reader() {
+    let c = small_config(160, 48);
+    let dir = tempfile::tempdir().unwrap();
+    generate(&c, dir.path(), &mut || ()).unwrap();
+    let ds = Dataset::open(dir.path()).unwrap();
+    assert_eq!(ds.sequences.len(), 1);
+    let s = &ds.sequences[0];
+    assert_eq!(s.name, "seq_0000");
+    assert_eq!(s.frames, vec![0, 1, 2]);
+    let k = c.intrinsics();
+    let rel = |a: f64, b: f64| (a - b).abs() <= 1e-6 * b.abs().max(1.0);
+    assert!(
+        rel(s.calib.fx, k.fx) && rel(s.calib.fy, k.fy),
+        "{:?}",
+        s.calib
+    );
+    assert!(
+        rel(s.calib.cx, k.cx) && rel(s.calib.cy, k.cy),
+        "{:?}",
+        s.calib
+    );
+    assert!(
+        rel(s.calib.baseline, c.baseline),
+        "baseline {}",
+        s.calib.baseline
+    );
+    assert_eq!(s.calib.size, Some((160, 48)));
+    let r = SequenceRenderer::new(&c, 0);
+    let poses = r.poses();
+    for i in 0..3 {
+        let fr = r.render(i as u64);
+        assert_eq!(s.left(i).unwrap().as_raw(), &fr.left.rgb);
+        assert_eq!(s.right(i).unwrap().as_raw(), &fr.right.rgb);
+        let d = s.gt_depth(i).unwrap().unwrap();
+        assert_eq!((d.width, d.height), (160, 48));
+        for (got, want) in d.data.iter().zip(&fr.left.depth) {
+            // KITTI depth quantises to 1/256 m; beyond 16 bits it is invalid.
+            if *want * 256.0 >= 65535.5 {
+                assert_eq!(*got, 0.0);
+                continue;
+            }
+            assert!((got - want).abs() <= 0.5 / 256.0 + 1e-6, "{got} vs {want}");
+        }
+        for (file, mem) in [
+            (s.vo_stereo(i).unwrap().unwrap(), &fr.stereo),
+            (s.vo_mono(i).unwrap().unwrap(), &fr.mono),
+        ] {
+            assert_eq!(file.len(), mem.len());
+            for (a, b) in file.iter().zip(mem.iter()) {
+                assert!(
+                    (a[0] as f64 - b.p.x).abs() < 1e-4
+                        && (a[1] as f64 - b.p.y).abs() < 1e-4
+                        && (a[2] as f64 - b.p.z).abs() < 1e-4
+                );
+            }
+        }
+        let p = s.pose(i).unwrap();
+        for (a, b) in p.iter().zip(poses[i].to_kitti()) {
+            assert!(
+                (a - b).abs() <= 1e-6 * b.abs().max(1.0),
+                "pose {i}: {a} vs {b}"
+            );
+        }
+        // The header says which scale the mono points carry.
+        let text = std::fs::read_to_string(s.vo_mono_path(i).unwrap()).unwrap();
+        let scale: f64 = text
+            .lines()
+            .find_map(|l| l.strip_prefix("# scale "))
+            .unwrap()
+            .parse()
+            .unwrap();
+        assert!((scale - fr.mono_scale).abs() < 1e-6);
+    }
+    // Frame 0 is the world origin, and the rig moves forward about 1 m/frame.
+    let p0 = s.pose(0).unwrap();
+    assert!(p0[3].abs() < 1e-9 && p0[7].abs() < 1e-9 && p0[11].abs() < 1e-9);
+    let p2 = s.pose(2).unwrap();
+    assert!((1.6..2.4).contains(&p2[11]), "z after 2 frames {}", p2[11]);
+}
+
+#[test]
+fn the_shipped_sample_is_what_the_renderer_makes() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/data/sample");
+    let ds = Dataset::open(&root).unwrap();
+    let s = &ds.sequences[0];
+    let cfg: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(root.join("synth_config.json")).unwrap())
+            .unwrap();
+    let mut c = SynthConfig::new(1242, 375);
+    c.seed = cfg["seed"].as_u64().unwrap();
+    c.frames = cfg["frames"].as_u64().unwrap();
+    c.samples = cfg["samples"].as_u64().unwrap() as u32;
+    let fr = SequenceRenderer::new(&c, 0).render(0);
+    assert!(
+        s.left(0).unwrap().as_raw() == &fr.left.rgb,
+        "examples/data/sample is stale: re-render it with `vopyd synth --out examples/data/sample --frames {} --seed {}`",
+        c.frames,
+        c.seed
+    );
+    assert_eq!(s.vo_mono(0).unwrap().unwrap().len(), fr.mono.len());
+}
