@@ -472,7 +472,7 @@ fn layout_round_trips_through_the_reader() {
     assert_eq!(s.calib.size, Some((160, 48)));
     let r = SequenceRenderer::new(&c, 0);
     let poses = r.poses();
-    for i in 0..3 {
+    for (i, pose) in poses.iter().enumerate() {
         let fr = r.render(i as u64);
         assert_eq!(s.left(i).unwrap().as_raw(), &fr.left.rgb);
         assert_eq!(s.right(i).unwrap().as_raw(), &fr.right.rgb);
@@ -500,7 +500,7 @@ fn layout_round_trips_through_the_reader() {
             }
         }
         let p = s.pose(i).unwrap();
-        for (a, b) in p.iter().zip(poses[i].to_kitti()) {
+        for (a, b) in p.iter().zip(pose.to_kitti()) {
             assert!(
                 (a - b).abs() <= 1e-6 * b.abs().max(1.0),
                 "pose {i}: {a} vs {b}"
@@ -543,4 +543,65 @@ fn the_shipped_sample_is_what_the_renderer_makes() {
         c.seed
     );
     assert_eq!(s.vo_mono(0).unwrap().unwrap().len(), fr.mono.len());
+}
+
+#[test]
+fn cli_flags_reach_the_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_vopyd"))
+        .args([
+            "synth",
+            "--size",
+            "160x48",
+            "--frames",
+            "2",
+            "--seed",
+            "3",
+            "--samples",
+            "1",
+        ])
+        .args([
+            "--stereo-noise-px",
+            "0.8",
+            "--mono-points",
+            "7",
+            "--mono-scale-drift",
+            "0.02",
+        ])
+        .arg("--out")
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let cfg: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("synth_config.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(cfg["width"], 160);
+    assert_eq!(cfg["vo"]["stereo_sigma_px"], 0.8);
+    assert_eq!(cfg["vo"]["mono_scale_drift"], 0.02);
+    let ds = Dataset::open(dir.path()).unwrap();
+    let s = &ds.sequences[0];
+    assert_eq!(s.frames, vec![0, 1]);
+    assert_eq!(s.vo_mono(1).unwrap().unwrap().len(), 7);
+    let text = std::fs::read_to_string(s.vo_mono_path(1).unwrap()).unwrap();
+    let scale: f64 = text
+        .lines()
+        .find_map(|l| l.strip_prefix("# scale "))
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!((scale - mono_scale(3, 0, 1, 0.02)).abs() < 1e-6);
+    // A bad size is refused with a message, not a panic.
+    let bad = std::process::Command::new(env!("CARGO_BIN_EXE_vopyd"))
+        .args(["synth", "--size", "160by48", "--out"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("WIDTHxHEIGHT"));
 }

@@ -83,14 +83,14 @@ pub fn read_calib(path: &Path) -> Result<Calib, DatasetError> {
         key: "P_rect_03",
     })?;
     let (fx, fy) = (p2[0], p2[5]);
-    if !(fx > 0.0 && fy > 0.0 && p3[0] > 0.0) {
+    if fx <= 0.0 || fy <= 0.0 || p3[0] <= 0.0 {
         return Err(DatasetError::BadCalib {
             path: path.to_path_buf(),
             msg: format!("focal lengths must be positive, found fx={fx} fy={fy}"),
         });
     }
     let baseline = (p2[3] - p3[3]) / p3[0];
-    if !(baseline > 0.0) {
+    if baseline.is_nan() || baseline <= 0.0 {
         return Err(DatasetError::BadCalib {
             path: path.to_path_buf(),
             msg: format!(

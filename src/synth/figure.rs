@@ -5,7 +5,7 @@
 /// Colour of a depth for the pictures: turbo on inverse depth, so near
 /// structure gets most of the colour range (as disparity maps are shown).
 pub fn depth_color(z: f32, z_min: f32, z_max: f32) -> [u8; 3] {
-    if !(z > 0.0) {
+    if z.is_nan() || z <= 0.0 {
         return [0, 0, 0];
     }
     let t = ((1.0 / z - 1.0 / z_max) / (1.0 / z_min - 1.0 / z_max)).clamp(0.0, 1.0);

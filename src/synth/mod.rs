@@ -108,7 +108,7 @@ impl SynthConfig {
                 self.samples
             )));
         }
-        if !(self.baseline > 0.0) {
+        if self.baseline.is_nan() || self.baseline <= 0.0 {
             return Err(SynthError::Config("baseline must be positive".into()));
         }
         Ok(())

@@ -176,10 +176,7 @@ fn sky(scene: &Scene, d: V3) -> Rgb {
         return l.horizon;
     }
     let t = up.sqrt() as f32;
-    let mut c = [0.0f32; 3];
-    for i in 0..3 {
-        c[i] = l.horizon[i] + (l.zenith[i] - l.horizon[i]) * t;
-    }
+    let mut c: Rgb = std::array::from_fn(|i| l.horizon[i] + (l.zenith[i] - l.horizon[i]) * t);
     // Clouds on a plane high above, looked up by direction only, so the sky
     // has texture but no parallax (it is at infinity).
     let (cx, cz) = (n.x / (up + 0.05), n.z / (up + 0.05));

@@ -52,11 +52,11 @@ pub fn write_rgb_png(path: &Path, rgb: &[u8], w: usize, h: usize) -> Result<(), 
 /// Depths that do not fit in 16 bits (beyond 255.99 m) are written invalid
 /// rather than clipped, so no pixel claims a wrong depth.
 pub fn kitti_depth_code(z: f32) -> u16 {
-    if !(z > 0.0) {
+    if z.is_nan() || z <= 0.0 {
         return 0;
     }
     let v = (z as f64 * 256.0 + 0.5).floor();
-    if v >= 65536.0 || v < 1.0 {
+    if !(1.0..65536.0).contains(&v) {
         0
     } else {
         v as u16
