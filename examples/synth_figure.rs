@@ -1,8 +1,9 @@
 //! Writes the documentation picture of a synthetic frame: image, ground-truth
 //! depth and mono VO points, stacked vertically.
 //!
-//! `cargo run --example synth_figure -- [DATASET_SEQ_DIR] [OUT.png]`; with no
-//! arguments it reads the shipped sample and writes docs/img/synth_sample.png.
+//! `cargo run --example synth_figure -- [DATASET_DIR] [OUT.png] [FRAME_INDEX]`;
+//! with no arguments it reads frame 0 of the shipped sample and writes
+//! docs/img/synth_sample.png.
 
 use std::path::PathBuf;
 use vopyd::dataset::Dataset;
@@ -15,16 +16,17 @@ fn main() -> anyhow::Result<()> {
         args.next()
             .unwrap_or_else(|| "docs/img/synth_sample.png".into()),
     );
+    let i: usize = args.next().map_or(Ok(0), |a| a.parse())?;
     let ds = Dataset::open(&root)?;
     let seq = ds
         .sequences
         .first()
         .expect("Dataset::open fails when there are none");
-    let img = seq.left(0)?;
-    let depth = seq.gt_depth(0)?.ok_or_else(|| {
-        anyhow::anyhow!("{}: frame 0 has no ground-truth depth", seq.dir.display())
+    let img = seq.left(i)?;
+    let depth = seq.gt_depth(i)?.ok_or_else(|| {
+        anyhow::anyhow!("{}: frame {i} has no ground-truth depth", seq.dir.display())
     })?;
-    let pts = seq.vo_stereo(0)?.unwrap_or_default();
+    let pts = seq.vo_stereo(i)?.unwrap_or_default();
     let c = &seq.calib;
     let uvz: Vec<(f64, f64, f64)> = pts
         .iter()

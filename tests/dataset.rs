@@ -135,6 +135,25 @@ fn several_drives_and_dates_are_listed_in_order() {
     for d in ["2011_09_28_drive_0002_sync", "2011_09_28_drive_0001_sync"] {
         tiny_png(&other.join(d).join("image_02/data/0000000000.png"), 1);
     }
+    // KITTI odometry style: six digits, and JPEG-named files are listed too.
+    let odo = dir.path().join("odometry/00");
+    write(&odo.join("calib_cam_to_cam.txt"), KITTI_CALIB.as_bytes());
+    for f in 0..2u8 {
+        tiny_png(&odo.join(format!("image_02/data/{f:06}.png")), f);
+        write(&odo.join(format!("vo_stereo/{f:06}.txt")), b"1 2 3\n");
+    }
+    let s = &Dataset::open(&odo).unwrap().sequences[0];
+    assert_eq!(s.frames, vec![0, 1]);
+    assert_eq!(s.vo_stereo(1).unwrap().unwrap(), vec![[1.0, 2.0, 3.0]]);
+    assert!(s
+        .left_path(1)
+        .unwrap()
+        .ends_with("image_02/data/000001.png"));
+    assert!(s
+        .right_path(1)
+        .unwrap()
+        .ends_with("image_03/data/000001.png"));
+
     let ds = Dataset::open(dir.path()).unwrap();
     let names: Vec<&str> = ds.sequences.iter().map(|s| s.name.as_str()).collect();
     assert_eq!(
@@ -142,10 +161,11 @@ fn several_drives_and_dates_are_listed_in_order() {
         [
             "2011_09_26/2011_09_26_drive_0001_sync",
             "2011_09_28/2011_09_28_drive_0001_sync",
-            "2011_09_28/2011_09_28_drive_0002_sync"
+            "2011_09_28/2011_09_28_drive_0002_sync",
+            "odometry/00",
         ]
     );
-    assert_eq!(ds.frame_count(), 9);
+    assert_eq!(ds.frame_count(), 11);
 }
 
 fn err_text(e: DatasetError) -> String {

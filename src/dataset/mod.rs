@@ -40,8 +40,10 @@ pub struct Sequence {
     pub calib_path: PathBuf,
     /// Frame numbers (from the file names), ascending.
     pub frames: Vec<u64>,
-    /// Image file extension (`png` or `jpg`).
-    pub ext: String,
+    /// File name of each frame's left image; the right image has the same
+    /// name, and depth and points files the same stem, whatever the number
+    /// of digits.
+    pub files: Vec<String>,
     /// Camera-to-world poses by frame number, if the folder has `poses.txt`.
     pub poses: Option<Vec<[f64; 12]>>,
 }
@@ -79,8 +81,7 @@ impl Sequence {
         })?;
         let calib = read_calib(&calib_path)?;
         let data = dir.join("image_02").join("data");
-        let mut frames = Vec::new();
-        let mut ext = String::from("png");
+        let mut found: Vec<(u64, String)> = Vec::new();
         for e in std::fs::read_dir(&data).map_err(io(&data))? {
             let p = e.map_err(io(&data))?.path();
             let (Some(stem), Some(x)) = (
@@ -93,13 +94,17 @@ impl Sequence {
             if !matches!(x.as_str(), "png" | "jpg" | "jpeg") {
                 continue;
             }
-            if let Ok(n) = stem.parse::<u64>() {
-                frames.push(n);
-                ext = x;
+            if let (Ok(n), Some(file)) =
+                (stem.parse::<u64>(), p.file_name().and_then(|s| s.to_str()))
+            {
+                found.push((n, file.to_string()));
             }
         }
-        frames.sort_unstable();
-        frames.dedup();
+        // Sorted by number, then name, so a stray duplicate (0001.png next to
+        // 0001.jpg) has a fixed place; the first of them is kept.
+        found.sort();
+        found.dedup_by_key(|f| f.0);
+        let (frames, files) = found.into_iter().unzip();
         let poses_path = dir.join("poses.txt");
         let poses = if poses_path.is_file() {
             Some(read_poses(&poses_path)?)
@@ -112,7 +117,7 @@ impl Sequence {
             calib,
             calib_path,
             frames,
-            ext,
+            files,
             poses,
         })
     }
@@ -138,19 +143,25 @@ impl Sequence {
             })
     }
 
+    fn file(&self, index: usize) -> Result<&str, DatasetError> {
+        self.frame_no(index)?;
+        Ok(&self.files[index])
+    }
+
     fn path(&self, index: usize, sub: &str, ext: &str) -> Result<PathBuf, DatasetError> {
-        let n = self.frame_no(index)?;
-        Ok(self.dir.join(sub).join(format!("{n:010}.{ext}")))
+        let file = self.file(index)?;
+        let stem = file.rsplit_once('.').map_or(file, |(s, _)| s);
+        Ok(self.dir.join(sub).join(format!("{stem}.{ext}")))
     }
 
     /// Path of the left image of frame `index` (an index into `frames`).
     pub fn left_path(&self, index: usize) -> Result<PathBuf, DatasetError> {
-        self.path(index, "image_02/data", &self.ext)
+        Ok(self.dir.join("image_02/data").join(self.file(index)?))
     }
 
     /// Path of the right image.
     pub fn right_path(&self, index: usize) -> Result<PathBuf, DatasetError> {
-        self.path(index, "image_03/data", &self.ext)
+        Ok(self.dir.join("image_03/data").join(self.file(index)?))
     }
 
     /// Path of the ground-truth depth PNG of the left image.
