@@ -605,3 +605,60 @@ fn cli_flags_reach_the_files() {
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("WIDTHxHEIGHT"));
 }
+
+#[test]
+fn warping_the_right_view_by_the_ground_truth_reproduces_the_left_view() {
+    // End to end over a whole street frame: sample the right image at
+    // u − f·B/z for every left pixel with depth. Shading does not depend on
+    // the viewpoint, so apart from occlusions the two must agree; without
+    // the disparity shift they must not.
+    let mut c = small_config(320, 96);
+    c.samples = 4;
+    let k = c.intrinsics();
+    let fr = SequenceRenderer::new(&c, 0).render(1);
+    let (w, h) = (k.width, k.height);
+    let gray = |v: &View, x: usize, y: usize| {
+        let p = &v.rgb[(y * w + x) * 3..];
+        (p[0] as f64 + p[1] as f64 + p[2] as f64) / 3.0
+    };
+    let sample = |v: &View, u: f64, y: usize| {
+        let x0 = u.floor() as usize;
+        let t = u - x0 as f64;
+        gray(v, x0, y) * (1.0 - t) + gray(v, x0 + 1, y) * t
+    };
+    let fb = k.fx * c.baseline;
+    let (mut warped, mut unwarped) = (vec![], vec![]);
+    for y in 0..h {
+        for x in 0..w {
+            let z = fr.left.depth[y * w + x] as f64;
+            if z <= 0.0 {
+                continue;
+            }
+            let u = x as f64 - fb / z;
+            if u < 0.0 || u >= (w - 1) as f64 || fb / z < 1.0 {
+                continue;
+            }
+            let l = gray(&fr.left, x, y);
+            warped.push((l - sample(&fr.right, u, y)).abs());
+            unwarped.push((l - gray(&fr.right, x, y)).abs());
+        }
+    }
+    let med = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let n = warped.len();
+    let mean_w = warped.iter().sum::<f64>() / n as f64;
+    let mean_u = unwarped.iter().sum::<f64>() / n as f64;
+    let (mw, mu) = (med(&mut warped), med(&mut unwarped));
+    assert!(n > w * h / 4, "{n} pixels compared");
+    assert!(mw < 3.0, "median |left − warped right| = {mw} grey levels");
+    assert!(
+        mean_w < 0.5 * mean_u,
+        "mean error warped {mean_w} vs unwarped {mean_u}"
+    );
+    assert!(
+        mu > 2.0 * mw,
+        "the views should differ without the shift: {mu} vs {mw}"
+    );
+}
