@@ -7,7 +7,7 @@
 
 use std::path::PathBuf;
 use vopyd::dataset::Dataset;
-use vopyd::synth::{figure, writer};
+use vopyd::synth::figure;
 
 fn main() -> anyhow::Result<()> {
     let mut args = std::env::args().skip(1);
@@ -38,7 +38,18 @@ fn main() -> anyhow::Result<()> {
         .collect();
     let (w, h) = (img.width() as usize, img.height() as usize);
     let pic = figure::compose(img.as_raw(), &depth.data, w, h, &uvz);
-    writer::write_rgb_png(&out, &pic, w, 3 * h)?;
+    // The image crate's default PNG level: smaller than synth's fast one,
+    // which matters more for a picture in the repository than speed.
+    if let Some(dir) = out.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    image::save_buffer(
+        &out,
+        &pic,
+        w as u32,
+        3 * h as u32,
+        image::ExtendedColorType::Rgb8,
+    )?;
     println!("wrote {} ({} points)", out.display(), uvz.len());
     Ok(())
 }

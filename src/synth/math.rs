@@ -226,3 +226,44 @@ impl Pose {
         ]
     }
 }
+
+/// `x.floor()` without the libm call: x86_64's baseline has no rounding
+/// instruction, so std's floor is a function call, and the textures take
+/// millions of them per frame. Exact (and so identical everywhere) for
+/// |x| < 2^52; larger values and NaN fall back to std.
+#[inline]
+pub fn floor(x: f64) -> f64 {
+    if x.abs() < 4_503_599_627_370_496.0 {
+        let t = x as i64 as f64;
+        if t > x {
+            t - 1.0
+        } else {
+            t
+        }
+    } else {
+        x.floor()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn floor_matches_std() {
+        for &x in &[
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            2.999_999,
+            -2.000_001,
+            1e15 + 0.5,
+            -1e17,
+            7e300,
+        ] {
+            assert_eq!(super::floor(x), x.floor(), "{x}");
+        }
+        assert!(super::floor(f64::NAN).is_nan());
+    }
+}

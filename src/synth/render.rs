@@ -8,7 +8,7 @@
 //! pixel. Rows are rendered in parallel; every pixel is a pure function of
 //! the scene and its own seed, so the thread schedule never shows.
 
-use super::math::{Pose, V3};
+use super::math::{floor, Pose, V3};
 use super::rig::Intrinsics;
 use super::rng::{hash, mix64, tag};
 use super::scene::{Hit, Scene};
@@ -234,7 +234,7 @@ fn sample_offset(i: u32, rot: (f64, f64)) -> (f64, f64) {
     const A2: f64 = 0.569_840_290_998_053_2;
     let a = 0.5 + A1 * i as f64 + rot.0;
     let b = 0.5 + A2 * i as f64 + rot.1;
-    (a - a.floor(), b - b.floor())
+    (a - floor(a), b - floor(b))
 }
 
 /// Renders one view.

@@ -6,7 +6,7 @@
 //! Rays are `o + t·d` with `d` not normalised: the renderer passes camera
 //! rays whose camera-frame z component is 1, so `t` is the depth directly.
 
-use super::math::{Mat3, V3};
+use super::math::{floor, Mat3, V3};
 use super::texture::{Material, Pattern, Rgb, SurfacePoint};
 
 /// Nearest intersection found so far.
@@ -369,7 +369,7 @@ impl Ground {
         }
         let ax = x.abs();
         // Dashed centre line: 3 m of paint every 9 m.
-        if ax < 0.075 && (z / 9.0 - (z / 9.0).floor()) < 1.0 / 3.0 {
+        if ax < 0.075 && (z / 9.0 - floor(z / 9.0)) < 1.0 / 3.0 {
             return true;
         }
         if self.edge_line > 0.0 && (ax - self.edge_line).abs() < 0.075 {
@@ -378,7 +378,7 @@ impl Ground {
         for &c in &self.crossings {
             if (z - c).abs() < 2.0 && ax < self.road_half - 0.4 {
                 let s = (x + 100.0) / 1.1;
-                return s - s.floor() < 0.5;
+                return s - floor(s) < 0.5;
             }
         }
         false

@@ -6,7 +6,7 @@
 //! evaluated from surface coordinates in metres, so a wall looks the same
 //! from both cameras and from every frame.
 
-use super::math::V3;
+use super::math::{floor, V3};
 use super::rng::mix64;
 
 /// Linear RGB in [0, 1].
@@ -28,7 +28,7 @@ fn smooth(t: f64) -> f64 {
 
 /// 2-D value noise in [0, 1] with unit lattice spacing.
 pub fn noise2(x: f64, y: f64, seed: u64) -> f64 {
-    let (fx, fy) = (x.floor(), y.floor());
+    let (fx, fy) = (floor(x), floor(y));
     let (ix, iy) = (fx as i64, fy as i64);
     let (tx, ty) = (smooth(x - fx), smooth(y - fy));
     let a = lattice(ix, iy, 0, seed);
@@ -42,7 +42,7 @@ pub fn noise2(x: f64, y: f64, seed: u64) -> f64 {
 
 /// 3-D value noise in [0, 1] with unit lattice spacing.
 pub fn noise3(p: V3, seed: u64) -> f64 {
-    let (fx, fy, fz) = (p.x.floor(), p.y.floor(), p.z.floor());
+    let (fx, fy, fz) = (floor(p.x), floor(p.y), floor(p.z));
     let (ix, iy, iz) = (fx as i64, fy as i64, fz as i64);
     let (tx, ty, tz) = (smooth(p.x - fx), smooth(p.y - fy), smooth(p.z - fz));
     let mut v = [0.0; 2];
@@ -99,7 +99,7 @@ fn scale(a: Rgb, s: f64) -> Rgb {
 }
 
 fn frac(x: f64) -> f64 {
-    x - x.floor()
+    x - floor(x)
 }
 
 /// Where on a surface a ray landed, in the coordinates textures use.
@@ -200,7 +200,7 @@ impl Material {
             Pattern::Slabs { size } => {
                 let (a, b) = (frac(u / size), frac(v / size));
                 let joint = a < 0.04 || b < 0.04;
-                let cell = noise2((u / size).floor() * 7.1, (v / size).floor() * 3.3, s);
+                let cell = noise2(floor(u / size) * 7.1, floor(v / size) * 3.3, s);
                 let n = fbm2(u * 3.0, v * 3.0, 3, s + 5);
                 if joint {
                     scale(self.alt, 0.8 + 0.3 * n)
@@ -209,20 +209,20 @@ impl Material {
                 }
             }
             Pattern::Facade {
-                floor,
+                floor: storey,
                 pitch,
                 win_w,
                 win_h,
                 plaster,
             } => {
                 let fu = frac(u / pitch);
-                let fv = frac(v / floor);
-                let ground_floor = v < floor;
+                let fv = frac(v / storey);
+                let ground_floor = v < storey;
                 let in_win = (fu - 0.5).abs() < win_w * 0.5
                     && (fv - 0.55).abs() < win_h * 0.5
                     && !(ground_floor && fu > 0.5 + win_w * 0.3);
                 if in_win {
-                    let lit = noise2((u / pitch).floor() * 3.7, (v / floor).floor() * 5.3, s);
+                    let lit = noise2(floor(u / pitch) * 3.7, floor(v / storey) * 5.3, s);
                     let refl = fbm2(u * 0.7, v * 0.2, 2, s + 3);
                     let glass = mix(self.alt, [0.55, 0.6, 0.65], refl * 0.6);
                     let frame = (fu - 0.5).abs() > win_w * 0.5 - 0.03
@@ -241,11 +241,11 @@ impl Material {
                 } else {
                     // Running bond: every other course shifted by half a brick.
                     let (bw, bh) = (0.24, 0.075);
-                    let row = (v / bh).floor();
+                    let row = floor(v / bh);
                     let shift = if row as i64 % 2 == 0 { 0.0 } else { 0.5 };
                     let bu = u / bw + shift;
                     let mortar = frac(bu) < 0.06 || frac(v / bh) < 0.12;
-                    let tone = noise2(bu.floor() * 1.7, row * 2.9, s);
+                    let tone = noise2(floor(bu) * 1.7, row * 2.9, s);
                     let dirt = fbm2(u * 0.5, v * 0.5, 3, s + 9);
                     let c = if mortar && fine > 0.3 {
                         self.alt

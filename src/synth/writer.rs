@@ -33,8 +33,10 @@ fn png(
     h: usize,
     color: ExtendedColorType,
 ) -> Result<Vec<u8>, image::ImageError> {
+    // Fast (fdeflate) encodes ten times quicker than the default level for
+    // files about 13% larger: with it, writing is a small part of a frame.
     let mut out = Vec::new();
-    PngEncoder::new_with_quality(&mut out, CompressionType::Default, FilterType::Adaptive)
+    PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Adaptive)
         .write_image(data, w as u32, h as u32, color)?;
     Ok(out)
 }
