@@ -5,6 +5,8 @@
 //! with no arguments it reads frame 0 of the shipped sample and writes
 //! docs/img/synth_sample.png.
 
+use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+use image::{ExtendedColorType, ImageEncoder};
 use std::path::PathBuf;
 use vopyd::dataset::Dataset;
 use vopyd::synth::figure;
@@ -38,17 +40,17 @@ fn main() -> anyhow::Result<()> {
         .collect();
     let (w, h) = (img.width() as usize, img.height() as usize);
     let pic = figure::compose(img.as_raw(), &depth.data, w, h, &uvz);
-    // The image crate's default PNG level: smaller than synth's fast one,
-    // which matters more for a picture in the repository than speed.
+    // The strongest PNG level rather than synth's fast one: size matters
+    // more than speed for a picture kept in the repository.
     if let Some(dir) = out.parent() {
         std::fs::create_dir_all(dir)?;
     }
-    image::save_buffer(
-        &out,
+    let file = std::io::BufWriter::new(std::fs::File::create(&out)?);
+    PngEncoder::new_with_quality(file, CompressionType::Best, FilterType::Adaptive).write_image(
         &pic,
         w as u32,
         3 * h as u32,
-        image::ExtendedColorType::Rgb8,
+        ExtendedColorType::Rgb8,
     )?;
     println!("wrote {} ({} points)", out.display(), uvz.len());
     Ok(())
