@@ -168,6 +168,17 @@ impl SequenceRenderer {
         }
     }
 
+    /// Left camera-to-world pose of `frame`, world = the first frame's
+    /// camera. Frame 0 is exactly the identity, as in KITTI's poses files
+    /// (R·Rᵀ would leave rounding residue).
+    pub fn world_pose(&self, frame: u64) -> Pose {
+        if frame == 0 {
+            Pose::IDENTITY
+        } else {
+            self.origin_inv.then_after(&self.path.pose(frame))
+        }
+    }
+
     /// Renders frame `frame`: both views, depth and VO points.
     pub fn render(&self, frame: u64) -> Frame {
         let c = &self.config;
@@ -201,14 +212,14 @@ impl SequenceRenderer {
             stereo,
             mono,
             mono_scale: vo::mono_scale(c.seed, self.seq, frame, c.vo.mono_scale_drift),
-            pose: self.origin_inv.then_after(&pose),
+            pose: self.world_pose(frame),
         }
     }
 
     /// The left camera-to-world poses of all frames, world = first camera.
     pub fn poses(&self) -> Vec<Pose> {
         (0..self.config.frames)
-            .map(|f| self.origin_inv.then_after(&self.path.pose(f)))
+            .map(|f| self.world_pose(f))
             .collect()
     }
 }

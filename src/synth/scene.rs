@@ -435,7 +435,11 @@ impl Ground {
         if x.abs() < self.road_half {
             return Some(surface(t, self.asphalt, true));
         }
-        // Between the two planes the ray crossed |x| = road_half: the kerb face.
+        if self.kerb <= 0.0 {
+            return Some(surface(t, self.paving, false));
+        }
+        // Between the two planes the ray crossed |x| = road_half: the kerb
+        // face. (The camera is always above the road, never the sidewalk.)
         let side = if x > 0.0 { 1.0 } else { -1.0 };
         if d.x == 0.0 {
             return None;

@@ -90,7 +90,7 @@ pub fn corners(rgb: &[u8], width: usize, height: usize, want: usize) -> Vec<(usi
     let mut gx = vec![0f32; width * height];
     let mut gy = vec![0f32; width * height];
     for y in 1..height.saturating_sub(1) {
-        for x in 1..width - 1 {
+        for x in 1..width.saturating_sub(1) {
             gx[y * width + x] = 0.5 * (g(x + 1, y) - g(x - 1, y));
             gy[y * width + x] = 0.5 * (g(x, y + 1) - g(x, y - 1));
         }
