@@ -127,6 +127,25 @@ fn a_kitti_raw_tree_is_read_like_ours() {
 }
 
 #[test]
+fn depth_comes_from_kittis_separate_depth_tree() {
+    let dir = tempfile::tempdir().unwrap();
+    kitti_tree(dir.path());
+    let depth_root = dir.path().join("data_depth_annotated");
+    let d = depth_root.join("train/2011_09_26_drive_0001_sync/proj_depth/groundtruth/image_02");
+    depth_png(&d.join("0000000006.png"), 256 * 3);
+    let ds = Dataset::open(&dir.path().join("2011_09_26"))
+        .unwrap()
+        .with_depth_root(&depth_root);
+    let s = &ds.sequences[0];
+    assert_eq!(s.depth_dir, d);
+    assert!(
+        s.gt_depth(5).unwrap().is_none(),
+        "the drive's own depth is no longer used"
+    );
+    assert_eq!(s.gt_depth(6).unwrap().unwrap().at(1, 1), 3.0);
+}
+
+#[test]
 fn several_drives_and_dates_are_listed_in_order() {
     let dir = tempfile::tempdir().unwrap();
     kitti_tree(dir.path());

@@ -9,8 +9,10 @@
 //! - KITTI raw: `ROOT/DATE/DATE_drive_NNNN_sync/...` with
 //!   `calib_cam_to_cam.txt` in the date folder. The depth maps of KITTI's
 //!   depth benchmark and any points files are used when they are put into
-//!   the drive folder under the same names; KITTI leaves the first and last
-//!   frames of a drive without depth, which is why depth is optional.
+//!   the drive folder under the same names, or found in KITTI's separate
+//!   depth tree with [`Dataset::with_depth_root`]; KITTI leaves the first
+//!   and last frames of a drive without depth, which is why depth is
+//!   optional.
 //!
 //! The root may also be a sequence folder itself, or a date folder.
 
@@ -46,6 +48,9 @@ pub struct Sequence {
     pub files: Vec<String>,
     /// Camera-to-world poses by frame number, if the folder has `poses.txt`.
     pub poses: Option<Vec<[f64; 12]>>,
+    /// Folder of the ground-truth depth PNGs (normally
+    /// `proj_depth/groundtruth/image_02` inside the sequence).
+    pub depth_dir: PathBuf,
 }
 
 fn is_seq_dir(dir: &Path) -> bool {
@@ -119,6 +124,7 @@ impl Sequence {
             frames,
             files,
             poses,
+            depth_dir: dir.join("proj_depth/groundtruth/image_02"),
         })
     }
 
@@ -166,7 +172,9 @@ impl Sequence {
 
     /// Path of the ground-truth depth PNG of the left image.
     pub fn depth_path(&self, index: usize) -> Result<PathBuf, DatasetError> {
-        self.path(index, "proj_depth/groundtruth/image_02", "png")
+        let file = self.file(index)?;
+        let stem = file.rsplit_once('.').map_or(file, |(s, _)| s);
+        Ok(self.depth_dir.join(format!("{stem}.png")))
     }
 
     /// Path of the stereo VO points file.
@@ -280,6 +288,30 @@ impl Dataset {
             root: root.to_path_buf(),
             sequences,
         })
+    }
+
+    /// Takes ground-truth depth from KITTI's separate depth tree
+    /// (`data_depth_annotated`): for each sequence whose drive folder name
+    /// appears as `ROOT/DRIVE`, `ROOT/train/DRIVE` or `ROOT/val/DRIVE` with
+    /// `proj_depth/groundtruth/image_02` inside, depth is read from there.
+    /// Sequences without a match keep their own depth folder.
+    pub fn with_depth_root(mut self, depth_root: &Path) -> Self {
+        for s in &mut self.sequences {
+            let Some(drive) = s.dir.file_name() else {
+                continue;
+            };
+            for split in ["", "train", "val"] {
+                let d = depth_root
+                    .join(split)
+                    .join(drive)
+                    .join("proj_depth/groundtruth/image_02");
+                if d.is_dir() {
+                    s.depth_dir = d;
+                    break;
+                }
+            }
+        }
+        self
     }
 
     /// Total number of frames over all sequences.
