@@ -4,9 +4,10 @@
 use std::path::Path;
 use vopyd::dataset::Dataset;
 use vopyd::synth::math::{Mat3, Pose, V3};
-use vopyd::synth::render::{render, View, ViewSpec};
+use vopyd::synth::render::{render, render_lit, View, ViewSpec};
 use vopyd::synth::rig::{right_of, Intrinsics, BASELINE};
 use vopyd::synth::scene::{Ground, Lighting, Object, Scene};
+use vopyd::synth::shadow::ShadowMap;
 use vopyd::synth::texture::Material;
 use vopyd::synth::vo::mono_scale;
 use vopyd::synth::{generate, SequenceRenderer, SynthConfig};
@@ -440,7 +441,7 @@ fn rendered_buffers_match_the_golden_fingerprint() {
     assert_eq!(h, GOLDEN, "got {h:#018x}");
 }
 
-const GOLDEN: u64 = 0xe323_f67c_199a_56e1;
+const GOLDEN: u64 = 0x8241_b51b_54b4_1e38;
 
 #[test]
 fn layout_round_trips_through_the_reader() {
@@ -660,5 +661,68 @@ fn warping_the_right_view_by_the_ground_truth_reproduces_the_left_view() {
     assert!(
         mu > 2.0 * mw,
         "the views should differ without the shift: {mu} vs {mw}"
+    );
+}
+
+#[test]
+fn sun_shadows_fall_where_the_light_ray_geometry_puts_them() {
+    // A box floating over a flat ground, sun up and to the right: light
+    // travels along (−0.5, 1, 0), so a point at height Δy above the ground
+    // throws its shadow 0.5·Δy to the left. Box x ∈ [−0.5, 0.5], y ∈ [−2,
+    // −1.5] (3.15–3.65 m above the ground at y = 1.65): its shadow covers
+    // x ∈ [−2.325, −1.075] for z ∈ [9.5, 10.5].
+    let lighting = Lighting {
+        sun_dir: V3::new(0.5, -1.0, 0.0).normalize(),
+        ..no_fog()
+    };
+    let scene = Scene {
+        ground: Some(Ground::plain(1.65)),
+        objects: vec![Object::aabb(
+            V3::new(-0.5, -2.0, 9.5),
+            V3::new(0.5, -1.5, 10.5),
+            Material::flat([0.5, 0.5, 0.5]),
+        )],
+        lighting,
+    };
+    let map = ShadowMap::build(&scene, V3::new(-10.0, -3.0, 0.0), V3::new(10.0, 2.0, 30.0));
+    let g = |x: f64, z: f64| map.visibility(V3::new(x, 1.65, z));
+    for (x, z) in [(-1.7, 10.0), (-2.2, 9.7), (-1.2, 10.3)] {
+        assert_eq!(g(x, z), 0.0, "({x}, {z}) should be in shadow");
+    }
+    for (x, z) in [
+        (-0.8, 10.0),
+        (-2.6, 10.0),
+        (-1.7, 10.8),
+        (-1.7, 9.2),
+        (0.0, 10.0),
+    ] {
+        assert_eq!(g(x, z), 1.0, "({x}, {z}) should be lit");
+    }
+    // The lit top of the box does not shadow itself.
+    assert_eq!(map.visibility(V3::new(0.0, -2.0, 10.0)), 1.0);
+    // In the image, a shadowed ground pixel gets only the ambient light.
+    let (w, h) = (160, 48);
+    let k = Intrinsics::kitti_like(w, h);
+    let spec = ViewSpec {
+        pose: Pose::IDENTITY,
+        intr: k,
+        samples: 1,
+        seed: [0; 4],
+        depth: false,
+    };
+    let v = render_lit(&scene, &spec, Some(&map));
+    let px = |x: f64, z: f64| {
+        let (u, vv) = k.project(V3::new(x, 1.65, z));
+        linear(v.rgb[(vv.round() as usize * w + u.round() as usize) * 3])
+    };
+    let (dark, lit) = (px(-1.7, 10.0), px(-1.7, 12.5));
+    let l = &scene.lighting;
+    let ambient = l.ambient as f64; // upward normal: full hemisphere term
+    let sun = l.sun as f64 * l.sun_dir.y.abs();
+    let want = ambient / (ambient + sun);
+    assert!(
+        (dark / lit - want).abs() < 0.03,
+        "shadow/lit {} vs {want}",
+        dark / lit
     );
 }

@@ -17,12 +17,13 @@ pub mod render;
 pub mod rig;
 pub mod rng;
 pub mod scene;
+pub mod shadow;
 pub mod street;
 pub mod texture;
 pub mod vo;
 pub mod writer;
 
-use math::Pose;
+use math::{Pose, V3};
 use render::{View, ViewSpec};
 use rig::{Intrinsics, Trajectory, BASELINE};
 use std::path::{Path, PathBuf};
@@ -192,9 +193,19 @@ impl SequenceRenderer {
             seed: [c.seed, self.seq, frame, view],
             depth,
         };
+        // Shadows are cast onto what the camera can see: the street's
+        // width and up to 130 m ahead, beyond which fog hides them.
+        let shadow = shadow::ShadowMap::build(
+            &scene,
+            V3::new(-50.0, -40.0, pose.t.z - 10.0),
+            V3::new(50.0, rig::CAMERA_HEIGHT + 0.5, pose.t.z + 130.0),
+        );
         let (left, right) = rayon::join(
-            || render::render(&scene, &spec(pose, 2, true)),
-            || render::render(&scene, &spec(rig::right_of(&pose, c.baseline), 3, false)),
+            || render::render_lit(&scene, &spec(pose, 2, true), Some(&shadow)),
+            || {
+                let right = rig::right_of(&pose, c.baseline);
+                render::render_lit(&scene, &spec(right, 3, false), Some(&shadow))
+            },
         );
         let (stereo, mono) = vo::simulate(
             &left.rgb,

@@ -12,6 +12,7 @@ use super::math::{floor, Pose, V3};
 use super::rig::Intrinsics;
 use super::rng::{hash, mix64, tag};
 use super::scene::{Hit, Scene};
+use super::shadow::ShadowMap;
 use super::texture::{fbm2, Rgb};
 use rayon::prelude::*;
 use std::sync::OnceLock;
@@ -188,7 +189,7 @@ fn sky(scene: &Scene, d: V3) -> Rgb {
     c
 }
 
-fn shade(scene: &Scene, h: &Hit, d: V3) -> Rgb {
+fn shade(scene: &Scene, h: &Hit, o: V3, d: V3, shadow: Option<&ShadowMap>) -> Rgb {
     let l = &scene.lighting;
     let dist = h.t * d.length();
     let mut sp = h.sp;
@@ -198,7 +199,12 @@ fn shade(scene: &Scene, h: &Hit, d: V3) -> Rgb {
     if n.dot(d) > 0.0 {
         n = -n;
     }
-    let lambert = n.dot(l.sun_dir).max(0.0) as f32;
+    let mut lambert = n.dot(l.sun_dir).max(0.0) as f32;
+    if lambert > 0.0 {
+        if let Some(m) = shadow {
+            lambert *= m.visibility(o + d * h.t);
+        }
+    }
     let hemi = (0.5 - 0.5 * n.y) as f32;
     let light = l.ambient * (0.6 + 0.4 * hemi) + l.sun * lambert;
     let fog = libm::exp(-dist * l.fog_density) as f32;
@@ -237,8 +243,13 @@ fn sample_offset(i: u32, rot: (f64, f64)) -> (f64, f64) {
     (a - floor(a), b - floor(b))
 }
 
-/// Renders one view.
+/// Renders one view without shadows.
 pub fn render(scene: &Scene, spec: &ViewSpec) -> View {
+    render_lit(scene, spec, None)
+}
+
+/// Renders one view, with sun shadows from `shadow` if given.
+pub fn render_lit(scene: &Scene, spec: &ViewSpec, shadow: Option<&ShadowMap>) -> View {
     let k = spec.intr;
     let (w, h) = (k.width, k.height);
     let tiles = build_tiles(scene, &spec.pose, &k);
@@ -266,7 +277,7 @@ pub fn render(scene: &Scene, spec: &ViewSpec) -> View {
             if spec.samples <= 1 {
                 let d = spec.pose.dir(k.ray(x as f64, y as f64));
                 acc = match trace(scene, cand, o, d) {
-                    Some(hit) => shade(scene, &hit, d),
+                    Some(hit) => shade(scene, &hit, o, d, shadow),
                     None => sky(scene, d),
                 };
             } else {
@@ -281,7 +292,7 @@ pub fn render(scene: &Scene, spec: &ViewSpec) -> View {
                         .pose
                         .dir(k.ray(x as f64 - 0.5 + dx, y as f64 - 0.5 + dy));
                     let c = match trace(scene, cand, o, d) {
-                        Some(hit) => shade(scene, &hit, d),
+                        Some(hit) => shade(scene, &hit, o, d, shadow),
                         None => sky(scene, d),
                     };
                     for i in 0..3 {

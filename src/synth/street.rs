@@ -115,7 +115,12 @@ fn car(r: &mut Rng, x: f64, z: f64, yaw: f64, y_road: f64, out: &mut Vec<Object>
 impl Street {
     /// Lays out a street of `length` metres for sequence `seq` of run `seed`.
     pub fn generate(seed: u64, seq: u64, length: f64) -> Self {
-        let mut r = Rng::new(&[seed, seq, tag::SCENE]);
+        // One stream for the street's constants, and one per kind of object
+        // and side: each loop then draws the same prefix whatever `length`
+        // is, so a longer sequence extends the street instead of
+        // reshuffling it (frame 0 of `--frames 2` and `--frames 200` agree).
+        let stream = |k: u64| Rng::new(&[seed, seq, tag::SCENE, k]);
+        let mut r = stream(0);
         let y_road = CAMERA_HEIGHT;
         let road_half = r.range(5.5, 7.0);
         let kerb = r.range(0.1, 0.18);
@@ -123,10 +128,11 @@ impl Street {
         let y_walk = y_road - kerb;
         let lane_x = road_half * r.range(0.25, 0.32);
         let mut crossings = Vec::new();
-        let mut cz = r.range(20.0, 80.0);
+        let mut rc = stream(1);
+        let mut cz = rc.range(20.0, 80.0);
         while cz < length {
             crossings.push(cz);
-            cz += r.range(60.0, 160.0);
+            cz += rc.range(60.0, 160.0);
         }
         let ground = Ground {
             y_road,
@@ -181,8 +187,9 @@ impl Street {
         };
         let mut statics = Vec::new();
         let z_start = -30.0;
-        for side in [-1.0f64, 1.0] {
+        for (si, side) in [(0u64, -1.0f64), (1, 1.0)] {
             // Facades.
+            let mut r = stream(10 + si);
             let mut z = z_start;
             while z < length {
                 if r.chance(0.2) {
@@ -229,6 +236,7 @@ impl Street {
                     };
             }
             // Parked cars in the parking strip.
+            let mut r = stream(20 + si);
             let mut z = z_start + r.range(0.0, 6.0);
             while z < length {
                 if r.chance(0.6) {
@@ -245,6 +253,7 @@ impl Street {
                 z += r.range(5.5, 12.0);
             }
             // Poles, some with a sign, and trees on the sidewalk.
+            let mut r = stream(30 + si);
             let mut z = z_start + r.range(0.0, 10.0);
             while z < length {
                 let x = side * (road_half + 0.45);
@@ -285,6 +294,7 @@ impl Street {
                 }
                 z += r.range(12.0, 30.0);
             }
+            let mut r = stream(40 + si);
             let mut z = z_start + r.range(0.0, 8.0);
             while z < length {
                 if r.chance(0.55) {
@@ -324,10 +334,14 @@ impl Street {
         }
         // Floating clutter, FlyingThings-style: random solids with random
         // colours and patterns, kept out of the space the vehicle drives in.
-        let n_clutter = (length / 7.0) as usize;
-        for _ in 0..n_clutter {
+        let mut r = stream(50);
+        let mut z = z_start;
+        loop {
+            z += r.range(0.0, 14.0); // one every 7 m on average
+            if z >= length {
+                break;
+            }
             let size = r.range(0.3, 1.6);
-            let z = r.range(z_start, length);
             let reach = road_half + sidewalk + 6.0;
             let x = r.range(-reach, reach);
             let y = if x.abs() < road_half + 0.5 {
@@ -376,6 +390,7 @@ impl Street {
         // Moving cars: oncoming in the other lane, and faster ones ahead in
         // ours that pull away, so none ever reaches the camera.
         let mut movers = Vec::new();
+        let mut r = stream(60);
         let mut z = r.range(15.0, 60.0);
         while z < length + 150.0 {
             let mut parts = Vec::new();
@@ -384,6 +399,7 @@ impl Street {
             movers.extend(parts.into_iter().map(|o| (o, v)));
             z += r.range(25.0, 90.0);
         }
+        let mut r = stream(61);
         let mut z = r.range(18.0, 40.0);
         while z < 120.0 {
             let mut parts = Vec::new();
@@ -411,5 +427,24 @@ impl Street {
             objects,
             lighting: self.lighting,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_longer_street_extends_a_shorter_one() {
+        let (a, b) = (Street::generate(4, 1, 100.0), Street::generate(4, 1, 400.0));
+        let near = |s: &Street| -> Vec<(V3, V3)> {
+            s.statics
+                .iter()
+                .map(|o| o.bounds)
+                .filter(|b| b.1.z < 90.0)
+                .collect()
+        };
+        assert_eq!(near(&a), near(&b));
+        assert!(b.statics.len() > a.statics.len());
     }
 }
