@@ -14,8 +14,8 @@ pub struct Calib {
     pub cx: f64,
     /// Principal point row.
     pub cy: f64,
-    /// Distance between the two cameras, metres: (P_rect_02[0,3] −
-    /// P_rect_03[0,3]) / fx, which is how KITTI encodes it.
+    /// Distance between the two cameras, metres: (`P_rect_02[0,3]` −
+    /// `P_rect_03[0,3]`) / fx, which is how KITTI encodes it.
     pub baseline: f64,
     /// Rectified image size (S_rect_02), if the file has it.
     pub size: Option<(u32, u32)>,
