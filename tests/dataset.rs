@@ -2,7 +2,7 @@
 
 use std::fs;
 use std::path::Path;
-use vopyd::dataset::{read_calib, read_points, Dataset, DatasetError};
+use vopyd::dataset::{read_calib, read_points, read_poses, Dataset, DatasetError};
 
 // The rectified entries of KITTI's 2011_09_26 calib_cam_to_cam.txt.
 const KITTI_CALIB: &str = "calib_time: 09-Jan-2012 13:57:47
@@ -212,6 +212,14 @@ fn broken_files_give_errors_that_name_the_file() {
         b"P_rect_02: 7.2e2 0 600 -389 0 7.2e2 170 0 0 0 1 0\nP_rect_03: 7.2e2 0 600 0 0 7.2e2 170 0 0 0 1 0\n",
     );
     assert!(err_text(read_calib(&p).unwrap_err()).contains("right of camera 02"));
+
+    let poses = dir.path().join("poses.txt");
+    write(&poses, b"1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1 0 0 0 0 1\n");
+    let e = err_text(read_poses(&poses).unwrap_err());
+    assert!(
+        e.contains("poses.txt") && e.contains("line 2") && e.contains("12 numbers"),
+        "{e}"
+    );
 
     let pts = dir.path().join("pts.txt");
     write(&pts, b"# header\n1 2 3\n4 5\n");
