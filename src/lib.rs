@@ -6,6 +6,7 @@
 //! described by [`model`], and [`post`] turns its disparity into depth.
 
 pub mod cpu;
+pub mod dataset;
 pub mod engine;
 pub mod model;
 pub mod npy;
@@ -14,5 +15,6 @@ pub mod post;
 pub mod prep;
 pub mod sample;
 pub mod stats;
+pub mod synth;
 pub mod tensor;
 pub mod viz;

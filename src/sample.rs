@@ -1,25 +1,32 @@
 //! The sample frame and VO points shipped in the repository and embedded in
 //! the binary, so that `vopyd demo` and `vopyd bench` need no files.
+//!
+//! They are frame 0 of the synthetic sequence in `examples/data/sample`
+//! (rendered by `vopyd synth --seed 0`), with its simulated monocular VO points.
 
 use crate::prep::Intrinsics;
 
 /// The sample camera frame (PNG, 1242×375, KITTI-like).
-pub const FRAME_PNG: &[u8] = include_bytes!("../examples/data/placeholder/frame.png");
+pub const FRAME_PNG: &[u8] =
+    include_bytes!("../examples/data/sample/seq_0000/image_02/data/0000000000.png");
 
-/// The sample frame's VO points, camera frame, one `x y z` per line.
-pub const POINTS_TXT: &str = include_str!("../examples/data/placeholder/points.txt");
+/// The sample frame's monocular VO points, camera frame, one `x y z` per line.
+pub const POINTS_TXT: &str =
+    include_str!("../examples/data/sample/seq_0000/vo_mono/0000000000.txt");
+
+/// The sample's calibration file, KITTI `calib_cam_to_cam.txt` form.
+pub const CALIB_TXT: &str = include_str!("../examples/data/sample/seq_0000/calib_cam_to_cam.txt");
 
 /// Where the sample comes from, for messages.
-pub const ORIGIN: &str = "examples/data/placeholder";
+pub const ORIGIN: &str = "examples/data/sample/seq_0000 frame 0";
 
-/// Intrinsics of the sample camera, in its pixels.
+/// Intrinsics of the sample camera (P_rect_02 of [`CALIB_TXT`]), in its pixels.
 pub const INTRINSICS: Intrinsics = Intrinsics {
     fx: 721.5377,
     fy: 721.5377,
     cx: 609.5593,
     cy: 172.854,
 };
-
 use crate::model::calibrate::calibrate;
 use crate::model::{Shape, Variant, Weights};
 use crate::prep::{self, FrameView, PixelFormat, PointsFrame};

@@ -492,3 +492,24 @@ fn demo_runs_with_no_arguments_and_says_the_weights_are_seeded() {
     assert_eq!(picture.width(), 512);
     assert!(picture.height() > 256);
 }
+
+#[test]
+fn the_embedded_intrinsics_are_those_of_the_shipped_calibration() {
+    let calib = vopyd::dataset::read_calib(Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/examples/data/sample/seq_0000/calib_cam_to_cam.txt"
+    )))
+    .unwrap();
+    let k = vopyd::sample::INTRINSICS;
+    assert_eq!(
+        (
+            calib.fx as f32,
+            calib.fy as f32,
+            calib.cx as f32,
+            calib.cy as f32
+        ),
+        (k.fx, k.fy, k.cx, k.cy)
+    );
+    // The file holds 7 significant digits: −389.6304 / 721.5377.
+    assert!((calib.baseline - 0.54).abs() < 1e-6);
+}

@@ -8,6 +8,7 @@ mod cmd_infer;
 mod cmd_info;
 mod cmd_init;
 mod cmd_seeded;
+mod cmd_synth;
 mod common;
 
 /// Learned depth from a camera frame and visual-odometry points (VOPyD-Net).
@@ -32,6 +33,8 @@ enum Command {
     Demo(cmd_demo::Args),
     /// Write the calibrated seeded weights (and sample inputs) for checking other runtimes.
     ExportSeeded(cmd_seeded::Args),
+    /// Render synthetic stereo driving sequences with ground-truth depth and VO points.
+    Synth(cmd_synth::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -43,6 +46,7 @@ fn main() -> std::process::ExitCode {
         Command::Bench(args) => cmd_bench::run(args),
         Command::Demo(args) => cmd_demo::run(args),
         Command::ExportSeeded(args) => cmd_seeded::run(args),
+        Command::Synth(args) => cmd_synth::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# Builds the vopyd release binary for aarch64 Jetson boards (JetPack 4.x /
+# L4T R32: Ubuntu 18.04, glibc 2.27) on an x86_64 host, then checks that it
+# will start there. zig provides a glibc 2.27 sysroot, so no board image or
+# cross toolchain is needed. Shaders (once present) are compiled on the host.
+#
+# Usage: cross/build-aarch64.sh [extra cargo args]
+# Output: target/aarch64-unknown-linux-gnu/release/vopyd
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source cross/env.sh
+
+cargo zigbuild --locked --release --target "$ZIG_TARGET" "$@"
+bin="target/$RUST_TARGET/release/vopyd"
+bash cross/check-glibc.sh "$bin"
+echo "built $bin"

@@ -1,0 +1,50 @@
+#!/usr/bin/env bash
+# Builds the test suite for aarch64 (glibc 2.27, as on the board) and runs it
+# under qemu-aarch64 user emulation: the same numerics, weights handling and
+# preprocessing on the Jetson's architecture, from an x86_64 host.
+#
+# Needs Debian's qemu-user and libc6-arm64-cross (the aarch64 loader and libc
+# that qemu runs the binaries with); .ci/setup installs both.
+# Usage: cross/test-aarch64.sh [test-name ...]   (default: the suites below)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source cross/env.sh
+
+sysroot=/usr/aarch64-linux-gnu
+command -v qemu-aarch64 >/dev/null || { echo "qemu-aarch64 missing: apt-get install qemu-user" >&2; exit 2; }
+[ -e "$sysroot/lib/ld-linux-aarch64.so.1" ] || { echo "$sysroot missing: apt-get install libc6-arm64-cross" >&2; exit 2; }
+
+# Suites that run in-process. The CLI tests spawn the binary, which needs
+# binfmt_misc rather than a plain qemu invocation.
+suites=("$@")
+[ ${#suites[@]} -gt 0 ] || suites=(vopyd weights prep ops network)
+
+list=$(mktemp)
+cargo zigbuild --locked --release --tests --target "$ZIG_TARGET" --message-format=json-render-diagnostics \
+    | python3 -c '
+import json, sys
+for line in sys.stdin:
+    try:
+        m = json.loads(line)
+    except ValueError:
+        continue
+    if m.get("reason") == "compiler-artifact" and m.get("profile", {}).get("test") and m.get("executable"):
+        kinds = m["target"]["kind"]
+        if "bin" not in kinds:
+            print(m["target"]["name"], m["executable"])
+' >"$list"
+
+status=0
+for suite in "${suites[@]}"; do
+    exe=$(awk -v s="$suite" '$1 == s {print $2}' "$list" | head -n1)
+    if [ -z "$exe" ]; then
+        echo "no aarch64 test binary named $suite" >&2
+        status=1
+        continue
+    fi
+    echo "== $suite (aarch64 under qemu): $exe"
+    file "$exe" 2>/dev/null | grep -q aarch64 || readelf -h "$exe" | grep -q AArch64
+    qemu-aarch64 -L "$sysroot" "$exe" --test-threads=2 || status=1
+done
+rm -f "$list"
+exit "$status"
