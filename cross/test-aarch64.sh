@@ -17,7 +17,9 @@ command -v qemu-aarch64 >/dev/null || { echo "qemu-aarch64 missing: apt-get inst
 # Suites that run in-process. The CLI tests spawn the binary, which needs
 # binfmt_misc rather than a plain qemu invocation.
 suites=("$@")
-[ ${#suites[@]} -gt 0 ] || suites=(vopyd weights prep ops network)
+# synth holds the golden render fingerprint: passing here proves the renderer
+# is bit-identical on aarch64, as `vopyd synth` promises.
+[ ${#suites[@]} -gt 0 ] || suites=(vopyd weights prep ops network dataset synth)
 
 list=$(mktemp)
 cargo zigbuild --locked --release --tests --target "$ZIG_TARGET" --message-format=json-render-diagnostics \
