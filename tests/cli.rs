@@ -218,84 +218,63 @@ fn pydnet_warns_that_points_are_ignored() {
     );
 }
 
+/// Runs vopyd with `args`, expecting failure with `message` in its stderr.
+fn fails_with(args: &[&str], message: &str) {
+    let o = vopyd(args);
+    assert!(!o.status.success(), "vopyd {args:?} succeeded");
+    assert!(
+        stderr(&o).contains(message),
+        "vopyd {args:?}: no {message:?} in {}",
+        stderr(&o)
+    );
+}
+
 #[test]
 fn bad_inputs_fail_with_a_message_naming_the_problem() {
     let f = Fixture::new();
     f.write_inputs();
     ok(vopyd(&["init-weights", "--out", &f.s("w.safetensors")]));
-    let base = |extra: &[&str]| {
-        let w = f.s("w.safetensors");
-        let img = f.s("frame.png");
-        let mut args: Vec<String> = ["infer", "--weights", &w, "--image", &img, "--intrinsics", K]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
-        args.extend(extra.iter().map(|s| s.to_string()));
-        let refs: Vec<&str> = args.iter().map(String::as_str).collect();
-        vopyd(&refs)
-    };
-    std::fs::write(f.path("bad.txt"), "1 2 3\n4 5 6\n7 eight 9\n").unwrap();
-    let o = base(&["--points", &f.s("bad.txt")]);
-    assert!(!o.status.success());
-    assert!(
-        stderr(&o).contains("bad.txt:3: \"eight\" is not a number"),
-        "{}",
-        stderr(&o)
-    );
-
-    let o = base(&["--size", "100x200"]);
-    assert!(!o.status.success());
-    assert!(stderr(&o).contains("multiples of 64"), "{}", stderr(&o));
-
     std::fs::write(f.path("junk.safetensors"), b"not weights at all").unwrap();
-    let o = vopyd(&[
-        "infer",
-        "--weights",
-        &f.s("junk.safetensors"),
-        "--image",
-        &f.s("frame.png"),
-        "--intrinsics",
-        K,
-    ]);
-    assert!(!o.status.success());
-    assert!(
-        stderr(&o).contains("is not a valid safetensors file"),
-        "{}",
-        stderr(&o)
-    );
-
-    let o = vopyd(&[
-        "infer",
-        "--weights",
-        &f.s("w.safetensors"),
-        "--image",
-        &f.s("missing.png"),
-        "--intrinsics",
-        K,
-    ]);
-    assert!(!o.status.success());
-    assert!(stderr(&o).contains("cannot read image"), "{}", stderr(&o));
-
-    let o = vopyd(&[
-        "infer",
-        "--weights",
-        &f.s("w.safetensors"),
-        "--image",
-        &f.s("frame.png"),
-        "--intrinsics",
-        "0,200,160,50",
-    ]);
-    assert!(!o.status.success());
-    assert!(
-        stderr(&o).contains("focal lengths must be positive"),
-        "{}",
-        stderr(&o)
-    );
-
+    std::fs::write(f.path("bad.txt"), "1 2 3\n4 5 6\n7 eight 9\n").unwrap();
     std::fs::write(f.path("pose.txt"), "1 0 0 0\n0 1 0 0\n").unwrap();
-    let o = base(&["--pose", &f.s("pose.txt")]);
-    assert!(!o.status.success());
-    assert!(stderr(&o).contains("found 8"), "{}", stderr(&o));
+    let (w, img) = (f.s("w.safetensors"), f.s("frame.png"));
+    let infer = |weights: &str, image: &str, intrinsics: &str, extra: &[&str]| -> Vec<String> {
+        let mut args = vec![
+            "infer",
+            "--weights",
+            weights,
+            "--image",
+            image,
+            "--intrinsics",
+            intrinsics,
+        ];
+        args.extend(extra);
+        args.into_iter().map(String::from).collect()
+    };
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (
+            infer(&w, &img, K, &["--points", &f.s("bad.txt")]),
+            "bad.txt:3: \"eight\" is not a number",
+        ),
+        (
+            infer(&w, &img, K, &["--size", "100x200"]),
+            "multiples of 64",
+        ),
+        (
+            infer(&f.s("junk.safetensors"), &img, K, &[]),
+            "is not a valid safetensors file",
+        ),
+        (infer(&w, &f.s("missing.png"), K, &[]), "cannot read image"),
+        (
+            infer(&w, &img, "0,200,160,50", &[]),
+            "focal lengths must be positive",
+        ),
+        (infer(&w, &img, K, &["--pose", &f.s("pose.txt")]), "found 8"),
+    ];
+    for (args, message) in cases {
+        let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+        fails_with(&refs, message);
+    }
 }
 
 #[test]
