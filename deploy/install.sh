@@ -1,0 +1,65 @@
+#!/usr/bin/env bash
+# Installs vopyd as a systemd service: user and group, binary, models,
+# config, unit, tmpfiles entry; then enables it. Idempotent: running it again
+# updates the binary, models and unit and keeps an edited config.
+#
+#   sudo deploy/install.sh [BINARY]
+#   DESTDIR=/tmp/stage deploy/install.sh BINARY   # staging root: nothing is run
+#
+# BINARY defaults to the cross build, target/aarch64-unknown-linux-gnu/release/vopyd.
+set -euo pipefail
+here=$(cd "$(dirname "$0")" && pwd)
+repo=$(dirname "$here")
+DESTDIR=${DESTDIR:-}
+PREFIX=${PREFIX:-/usr/local}
+bin=${1:-$repo/target/aarch64-unknown-linux-gnu/release/vopyd}
+
+[ -f "$bin" ] || { echo "install: no binary at $bin; build it with cross/build-aarch64.sh or pass its path" >&2; exit 1; }
+if [ -z "$DESTDIR" ] && [ "$(id -u)" -ne 0 ]; then
+    echo "install: run as root (sudo), or set DESTDIR to install into a staging root" >&2
+    exit 1
+fi
+
+say() { echo "install: $*"; }
+root=$DESTDIR
+
+install -D -m 0755 "$bin" "$root$PREFIX/bin/vopyd"
+say "binary -> $PREFIX/bin/vopyd"
+shopt -s nullglob
+for model in "$repo"/models/*.safetensors; do
+    install -D -m 0644 "$model" "$root$PREFIX/share/vopyd/models/$(basename "$model")"
+    say "model -> $PREFIX/share/vopyd/models/$(basename "$model")"
+done
+shopt -u nullglob
+install -D -m 0644 "$repo/README.md" "$root$PREFIX/share/doc/vopyd/README.md"
+install -D -m 0644 "$here/README.md" "$root$PREFIX/share/doc/vopyd/deploy.md"
+
+install -D -m 0644 "$here/vopyd.service" "$root/etc/systemd/system/vopyd.service"
+install -D -m 0644 "$here/vopyd.tmpfiles" "$root/etc/tmpfiles.d/vopyd.conf"
+install -D -m 0644 "$here/vopyd.sysusers" "$root/etc/sysusers.d/vopyd.conf"
+say "unit, tmpfiles and sysusers entries -> /etc"
+
+config="$root/etc/vopyd/vopyd.toml"
+if [ -e "$config" ] && ! cmp -s "$here/vopyd.toml" "$config"; then
+    install -D -m 0644 "$here/vopyd.toml" "$config.default"
+    say "kept your /etc/vopyd/vopyd.toml; the shipped defaults are in vopyd.toml.default"
+else
+    install -D -m 0644 "$here/vopyd.toml" "$config"
+    say "config -> /etc/vopyd/vopyd.toml"
+fi
+
+if [ -n "$DESTDIR" ]; then
+    # Offline: enabling only creates the WantedBy symlink in the staging root.
+    systemctl --root="$root" enable vopyd.service >/dev/null 2>&1 || {
+        mkdir -p "$root/etc/systemd/system/multi-user.target.wants"
+        ln -sf /etc/systemd/system/vopyd.service "$root/etc/systemd/system/multi-user.target.wants/vopyd.service"
+    }
+    say "staged into $DESTDIR (no users created, nothing started)"
+    exit 0
+fi
+
+systemd-sysusers /etc/sysusers.d/vopyd.conf
+systemd-tmpfiles --create /etc/tmpfiles.d/vopyd.conf
+systemctl daemon-reload
+systemctl enable vopyd.service
+say "enabled; start it with: systemctl start vopyd && systemctl status vopyd"
