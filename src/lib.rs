@@ -9,6 +9,7 @@ pub mod cpu;
 pub mod dataset;
 pub mod engine;
 pub mod model;
+pub mod notify;
 pub mod npy;
 pub mod pipeline;
 pub mod post;
