@@ -6,6 +6,7 @@ pub mod points;
 pub use points::{parse_points, rasterize, Intrinsics, PointsError, PointsFrame, RasterStats};
 
 use crate::model::Shape;
+use rayon::prelude::*;
 
 /// Pixel layouts a frame may arrive in; the codes are those of the IPC header.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -230,8 +231,7 @@ pub fn frame_to_tensor(frame: &FrameView<'_>, shape: Shape) -> Vec<f32> {
     let ty = resample_taps(frame.height(), h);
     // Horizontal pass per input row: [row][channel][x].
     let mut rows = vec![0.0f32; frame.height() * 3 * w];
-    for y in 0..frame.height() {
-        let dst = &mut rows[y * 3 * w..(y + 1) * 3 * w];
+    rows.par_chunks_mut(3 * w).enumerate().for_each(|(y, dst)| {
         for (x, taps) in tx.iter().enumerate() {
             let mut acc = [0.0f32; 3];
             for (i, &wt) in taps.weights.iter().enumerate() {
@@ -244,19 +244,18 @@ pub fn frame_to_tensor(frame: &FrameView<'_>, shape: Shape) -> Vec<f32> {
                 dst[c * w + x] = acc[c];
             }
         }
-    }
+    });
     let mut out = vec![0.0f32; 3 * h * w];
-    for (y, taps) in ty.iter().enumerate() {
-        for c in 0..3 {
-            let dst = &mut out[(c * h + y) * w..][..w];
-            for (i, &wt) in taps.weights.iter().enumerate() {
-                let src = &rows[(taps.start + i) * 3 * w + c * w..][..w];
-                for (d, s) in dst.iter_mut().zip(src) {
-                    *d += wt * s;
-                }
+    // Output rows in channel-major order: row r is channel r / h, line r % h.
+    out.par_chunks_mut(w).enumerate().for_each(|(r, dst)| {
+        let (c, taps) = (r / h, &ty[r % h]);
+        for (i, &wt) in taps.weights.iter().enumerate() {
+            let src = &rows[(taps.start + i) * 3 * w + c * w..][..w];
+            for (d, s) in dst.iter_mut().zip(src) {
+                *d += wt * s;
             }
-            dst.iter_mut().for_each(|v| *v /= 255.0);
         }
-    }
+        dst.iter_mut().for_each(|v| *v /= 255.0);
+    });
     out
 }
