@@ -7,12 +7,14 @@
 
 pub mod cpu;
 pub mod engine;
+pub mod ipc;
 pub mod model;
 pub mod npy;
 pub mod pipeline;
 pub mod post;
 pub mod prep;
 pub mod sample;
+pub mod service;
 pub mod stats;
 pub mod tensor;
 pub mod viz;

@@ -8,6 +8,9 @@ mod cmd_infer;
 mod cmd_info;
 mod cmd_init;
 mod cmd_seeded;
+mod cmd_send;
+mod cmd_serve;
+mod cmd_stats;
 mod common;
 
 /// Learned depth from a camera frame and visual-odometry points (VOPyD-Net).
@@ -32,6 +35,12 @@ enum Command {
     Demo(cmd_demo::Args),
     /// Write the calibrated seeded weights (and sample inputs) for checking other runtimes.
     ExportSeeded(cmd_seeded::Args),
+    /// Serve depth over iceoryx2 shared memory to camera and VO processes (docs/ipc.md).
+    Serve(cmd_serve::Args),
+    /// Stream a folder of frames and points to a running server and write the maps.
+    Send(cmd_send::Args),
+    /// Print a running server's counters: frames, drops, points, FPS, latency.
+    Stats(cmd_stats::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -43,6 +52,9 @@ fn main() -> std::process::ExitCode {
         Command::Bench(args) => cmd_bench::run(args),
         Command::Demo(args) => cmd_demo::run(args),
         Command::ExportSeeded(args) => cmd_seeded::run(args),
+        Command::Serve(args) => cmd_serve::run(args),
+        Command::Send(args) => cmd_send::run(args),
+        Command::Stats(args) => cmd_stats::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -1,0 +1,232 @@
+//! `vopyd serve`: the shared-memory depth service (docs/ipc.md).
+
+use crate::common::{self, Backend, EngineArgs};
+use anyhow::{bail, Context, Result};
+use std::path::PathBuf;
+use std::time::Duration;
+use vopyd::ipc::Limits;
+use vopyd::pipeline::FrameOptions;
+use vopyd::service::config::{BackendChoice, Output, Precision};
+use vopyd::service::{stats, Config, Ports, Server, ServerSettings, Shutdown};
+
+/// Flags of `vopyd serve`; each overrides the same key of the config file.
+#[derive(clap::Args)]
+pub struct Args {
+    /// TOML configuration (docs/ipc.md lists the keys); flags override it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// service.name: prefix of the service names NAME/frames and NAME/depth.
+    #[arg(long)]
+    pub name: Option<String>,
+    /// model.weights: safetensors file (default: seeded, untrained stand-in weights).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// model.variant of the seeded weights: vopydnet or pydnet.
+    #[arg(long)]
+    pub variant: Option<String>,
+    /// model.height and model.width as HEIGHTxWIDTH.
+    #[arg(long, value_parser = common::parse_shape)]
+    pub size: Option<vopyd::model::Shape>,
+    /// model.baseline_m.
+    #[arg(long)]
+    pub baseline: Option<f32>,
+    /// model.max_depth_m.
+    #[arg(long)]
+    pub max_depth: Option<f32>,
+    /// engine.backend: auto, gpu or cpu.
+    #[arg(long)]
+    pub backend: Option<String>,
+    /// engine.precision: auto, fp16 or fp32.
+    #[arg(long)]
+    pub precision: Option<String>,
+    /// engine.device.
+    #[arg(long)]
+    pub device: Option<u32>,
+    /// engine.post_processing = true.
+    #[arg(long)]
+    pub pp: bool,
+    /// service.output: depth or disparity.
+    #[arg(long)]
+    pub output: Option<String>,
+    /// service.max_frame_bytes.
+    #[arg(long)]
+    pub max_frame_bytes: Option<u64>,
+    /// service.max_points.
+    #[arg(long)]
+    pub max_points: Option<u32>,
+    /// service.queue.
+    #[arg(long)]
+    pub queue: Option<usize>,
+    /// service.stats_interval_s.
+    #[arg(long)]
+    pub stats_interval: Option<f64>,
+    /// service.stats_file.
+    #[arg(long)]
+    pub stats_file: Option<PathBuf>,
+}
+
+/// Parses one enum-valued flag the way the config file would.
+fn choice<T: serde::de::DeserializeOwned>(key: &str, flag: &str, value: &str) -> Result<T> {
+    #[derive(serde::Deserialize)]
+    struct One<T> {
+        v: T,
+    }
+    let parsed: Result<One<T>, _> = toml::from_str(&format!("v = {value:?}"));
+    parsed
+        .map(|one| one.v)
+        .map_err(|_| anyhow::anyhow!("--{flag} {value:?} is not a valid {key}"))
+}
+
+impl Args {
+    /// The config file with the flags applied, checked.
+    pub fn config(&self) -> Result<Config> {
+        let mut c = match &self.config {
+            Some(path) => Config::load(path)?,
+            None => Config::default(),
+        };
+        if let Some(v) = &self.name {
+            c.service.name = v.clone();
+        }
+        if let Some(v) = &self.weights {
+            c.model.weights = Some(v.clone());
+        }
+        if let Some(v) = &self.variant {
+            c.model.variant = v.clone();
+        }
+        if let Some(v) = self.size {
+            (c.model.height, c.model.width) = (v.height(), v.width());
+        }
+        if let Some(v) = self.baseline {
+            c.model.baseline_m = Some(v);
+        }
+        if let Some(v) = self.max_depth {
+            c.model.max_depth_m = v;
+        }
+        if let Some(v) = &self.backend {
+            c.engine.backend = choice("engine.backend (auto, gpu, cpu)", "backend", v)?;
+        }
+        if let Some(v) = &self.precision {
+            c.engine.precision = choice("engine.precision (auto, fp16, fp32)", "precision", v)?;
+        }
+        if let Some(v) = self.device {
+            c.engine.device = v;
+        }
+        if self.pp {
+            c.engine.post_processing = true;
+        }
+        if let Some(v) = &self.output {
+            c.service.output = choice("service.output (depth, disparity)", "output", v)?;
+        }
+        if let Some(v) = self.max_frame_bytes {
+            c.service.max_frame_bytes = v;
+        }
+        if let Some(v) = self.max_points {
+            c.service.max_points = v;
+        }
+        if let Some(v) = self.queue {
+            c.service.queue = v;
+        }
+        if let Some(v) = self.stats_interval {
+            c.service.stats_interval_s = v;
+        }
+        if let Some(v) = &self.stats_file {
+            c.service.stats_file = Some(v.clone());
+        }
+        c.validate()?;
+        Ok(c)
+    }
+}
+
+/// The engine the configuration asks for; the GPU engine plugs in here.
+fn backend(c: &Config) -> Result<Backend> {
+    match c.engine.backend {
+        BackendChoice::Cpu => {}
+        BackendChoice::Auto => {
+            eprintln!("vopyd serve: engine.backend = \"auto\": this build has no GPU engine, using the CPU reference")
+        }
+        BackendChoice::Gpu => bail!(
+            "engine.backend = \"gpu\": this build has no GPU engine; set it to \"cpu\" or \"auto\""
+        ),
+    }
+    if c.engine.precision == Precision::Fp16 {
+        bail!("engine.precision = \"fp16\" needs the GPU engine; the CPU reference runs fp32 (use \"auto\" or \"fp32\")");
+    }
+    Ok(Backend::Cpu)
+}
+
+/// Runs `vopyd serve`.
+pub fn run(args: Args) -> Result<()> {
+    quiet_iceoryx2();
+    let c = args.config()?;
+    let shape = c.shape();
+    let weights = match &c.model.weights {
+        Some(path) => common::load_weights(path)?,
+        None => {
+            let variant = c.variant().expect("validated");
+            eprintln!(
+                "vopyd serve: no model.weights configured: using seeded, untrained {variant} weights (right speed, meaningless depth)"
+            );
+            vopyd::sample::seeded_weights(variant, shape)
+        }
+    };
+    let options = FrameOptions {
+        baseline_m: c.model.baseline_m.unwrap_or(weights.baseline_m()),
+        max_depth_m: c.model.max_depth_m,
+        post_process: c.engine.post_processing,
+    };
+    let engine_args = EngineArgs {
+        backend: backend(&c)?,
+        size: shape,
+    };
+    let mut engine = common::build_engine(&engine_args, weights)?;
+    let info = engine.info();
+    let stats_file = c
+        .service
+        .stats_file
+        .clone()
+        .unwrap_or_else(|| stats::default_stats_path(&c.service.name));
+    let settings = ServerSettings {
+        name: c.service.name.clone(),
+        limits: Limits {
+            max_frame_bytes: c.service.max_frame_bytes,
+            max_points: c.service.max_points,
+        },
+        queue: c.service.queue,
+        output: c.service.output,
+        options,
+        stats_interval: Duration::from_secs_f64(c.service.stats_interval_s),
+        stats_file: stats_file.clone(),
+    };
+    let ports = Ports::open(&settings, shape.pixels()).context("cannot start the service")?;
+    let mut server = Server::new(engine.as_mut(), settings);
+    eprintln!(
+        "vopyd serve: {name}/frames -> {name}/depth ({output}), {variant} {backend} on {device} ({precision}) at {h}x{w}{pp}; stats in {stats}",
+        name = c.service.name,
+        output = match c.service.output {
+            Output::Depth => "depth in metres",
+            Output::Disparity => "disparity",
+        },
+        variant = info.variant,
+        backend = info.backend,
+        device = info.device,
+        precision = info.precision,
+        h = shape.height(),
+        w = shape.width(),
+        pp = if options.post_process { " with PP" } else { "" },
+        stats = stats_file.display(),
+    );
+    let shutdown = server.run(&ports)?;
+    // iceoryx2 reports SIGTERM as an interrupt when it cuts the wait short; both end the same way.
+    let signal = match shutdown {
+        Shutdown::Terminated => "termination request",
+        Shutdown::Interrupted => "signal",
+    };
+    eprintln!("vopyd serve: {signal} received; the frame in flight was published, exiting");
+    Ok(())
+}
+
+/// iceoryx2 warns on stderr that it runs without a config file; that is the
+/// intended setup, so only its errors are shown unless IOX2_LOG_LEVEL says otherwise.
+pub fn quiet_iceoryx2() {
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+}

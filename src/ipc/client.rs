@@ -1,0 +1,354 @@
+//! The Rust client of a vopyd server: loan a frame in shared memory, write
+//! the image and the VO points straight into it, send, and read the depth map
+//! in place.
+
+use super::header::{DepthHeader, FrameHeader, IPC_VERSION, POINT_BYTES};
+use super::services::{self, DepthSubscriber, EventListener, EventNotifier, FramePublisher, Ipc};
+use super::status::Status;
+use crate::prep::{Intrinsics, PixelFormat};
+use glam::{Mat4, Vec3};
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+use iceoryx2::sample_mut::SampleMut;
+use std::time::{Duration, Instant};
+
+/// What went wrong on the client side.
+#[derive(Debug, thiserror::Error)]
+pub enum ClientError {
+    /// Opening the services failed (often: no server running under that name).
+    #[error(transparent)]
+    Service(#[from] services::ServiceError),
+    /// iceoryx2 refused a port, a loan or a send.
+    #[error("{what} failed: {reason}")]
+    Ipc {
+        /// The operation.
+        what: &'static str,
+        /// iceoryx2's error.
+        reason: String,
+    },
+    /// The frame described to [`Client::loan_frame`] cannot be valid.
+    #[error("frame {0}")]
+    BadFrame(String),
+}
+
+fn ipc_err(what: &'static str) -> impl FnOnce(String) -> ClientError {
+    move |reason| ClientError::Ipc { what, reason }
+}
+
+/// Size and layout of a frame to loan.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FrameSpec {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Bytes per row; at least `width · bytes per pixel`.
+    pub stride: u32,
+    /// Pixel layout.
+    pub format: PixelFormat,
+    /// Number of VO points that follow the image.
+    pub num_points: u32,
+    /// Camera intrinsics in the frame's pixels.
+    pub intrinsics: Intrinsics,
+}
+
+impl FrameSpec {
+    /// A frame with tightly packed rows.
+    pub fn packed(
+        width: u32,
+        height: u32,
+        format: PixelFormat,
+        num_points: u32,
+        intrinsics: Intrinsics,
+    ) -> FrameSpec {
+        FrameSpec {
+            width,
+            height,
+            stride: width * format.bytes_per_pixel() as u32,
+            format,
+            num_points,
+            intrinsics,
+        }
+    }
+
+    /// The header the frame will carry (before `seq` and `stamp_ns` are set).
+    pub fn header(&self) -> FrameHeader {
+        FrameHeader {
+            version: IPC_VERSION,
+            pixel_format: self.format as u32,
+            width: self.width,
+            height: self.height,
+            stride: self.stride,
+            num_points: self.num_points,
+            fx: self.intrinsics.fx,
+            fy: self.intrinsics.fy,
+            cx: self.intrinsics.cx,
+            cy: self.intrinsics.cy,
+            ..FrameHeader::default()
+        }
+    }
+}
+
+/// A connection to the services of one vopyd server.
+pub struct Client {
+    // Ports before the node: they must be dropped first.
+    frames: FramePublisher,
+    frames_notifier: EventNotifier,
+    depth: DepthSubscriber,
+    depth_listener: EventListener,
+    node: Node<Ipc>,
+    next_seq: u64,
+}
+
+impl std::fmt::Debug for Client {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Client")
+            .field("node", self.node.name())
+            .field("next_seq", &self.next_seq)
+            .finish()
+    }
+}
+
+impl Client {
+    /// Opens the services of the server called `name` (`service.name` in its configuration).
+    pub fn connect(name: &str) -> Result<Client, ClientError> {
+        let node = NodeBuilder::new()
+            // A client is embedded in someone else's process: its signals are theirs to handle.
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Ipc>()
+            .map_err(|e| ipc_err("creating the iceoryx2 node")(e.to_string()))?;
+        let frames_service = services::frames_service(&node, name, None)?;
+        let depth_service = services::depth_service(&node, name, false)?;
+        let frames_event = services::event_service(&node, &services::frames_name(name), false)?;
+        let depth_event = services::event_service(&node, &services::depth_name(name), false)?;
+        let frames = frames_service
+            .publisher_builder()
+            // Frames differ in size (format, points); the segment grows as needed.
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .initial_max_slice_len(1 << 16)
+            .create()
+            .map_err(|e| ipc_err("creating the frame publisher")(e.to_string()))?;
+        let depth = depth_service
+            .subscriber_builder()
+            .create()
+            .map_err(|e| ipc_err("creating the depth subscriber")(e.to_string()))?;
+        let frames_notifier = frames_event
+            .notifier_builder()
+            .create()
+            .map_err(|e| ipc_err("creating the frame notifier")(e.to_string()))?;
+        let depth_listener = depth_event
+            .listener_builder()
+            .create()
+            .map_err(|e| ipc_err("creating the depth listener")(e.to_string()))?;
+        Ok(Client {
+            frames,
+            frames_notifier,
+            depth,
+            depth_listener,
+            node,
+            next_seq: 0,
+        })
+    }
+
+    /// Loans shared memory for one frame as `spec` describes it, zero-filled,
+    /// with the header written and `seq` set to this client's next number.
+    pub fn loan_frame(&mut self, spec: &FrameSpec) -> Result<FrameLoan, ClientError> {
+        let mut header = spec.header();
+        if header.stride < spec.width * spec.format.bytes_per_pixel() as u32 {
+            return Err(ClientError::BadFrame(format!(
+                "stride {} is below width × bytes per pixel = {}",
+                header.stride,
+                spec.width as usize * spec.format.bytes_per_pixel()
+            )));
+        }
+        let bytes = usize::try_from(header.payload_bytes())
+            .map_err(|_| ClientError::BadFrame("does not fit in memory".into()))?;
+        header.seq = self.next_seq;
+        self.next_seq += 1;
+        self.loan_raw(header, bytes)
+    }
+
+    /// Loans `bytes` of payload under `header` as given, unchecked: for tests and
+    /// tools that need to send malformed frames on purpose.
+    pub fn loan_raw(&self, header: FrameHeader, bytes: usize) -> Result<FrameLoan, ClientError> {
+        let mut sample = self
+            .frames
+            .loan_slice(bytes)
+            .map_err(|e| ipc_err("loaning a frame")(e.to_string()))?;
+        *sample.user_header_mut() = header;
+        Ok(FrameLoan { sample })
+    }
+
+    /// Publishes a filled frame and wakes the server; returns its `seq`.
+    pub fn send(&self, mut frame: FrameLoan) -> Result<u64, ClientError> {
+        if frame.sample.user_header().stamp_ns == 0 {
+            frame.sample.user_header_mut().stamp_ns = super::header::monotonic_ns();
+        }
+        let seq = frame.sample.user_header().seq;
+        frame
+            .sample
+            .send()
+            .map_err(|e| ipc_err("sending a frame")(e.to_string()))?;
+        self.frames_notifier
+            .notify()
+            .map_err(|e| ipc_err("notifying the server")(e.to_string()))?;
+        Ok(seq)
+    }
+
+    /// The next reply from the server, waiting up to `timeout`; `None` when none came.
+    ///
+    /// The depth service is shared by every client of the server: with several
+    /// clients, use [`Client::receive_for`] or distinct `seq` ranges.
+    pub fn receive(&self, timeout: Duration) -> Result<Option<Depth>, ClientError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(sample) = self
+                .depth
+                .receive()
+                .map_err(|e| ipc_err("receiving depth")(e.to_string()))?
+            {
+                return Ok(Some(Depth { sample }));
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(None);
+            }
+            // Wake-ups without a sample (another client's reply already taken,
+            // a dead notifier) just loop back to the deadline check.
+            self.depth_listener
+                .timed_wait(|_| {}, left)
+                .map_err(|e| ipc_err("waiting for depth")(e.to_string()))?;
+        }
+    }
+
+    /// Waits up to `timeout` for the reply to frame `seq`, skipping replies to others.
+    pub fn receive_for(&self, seq: u64, timeout: Duration) -> Result<Option<Depth>, ClientError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.receive(left)? {
+                Some(depth) if depth.header().seq == seq => return Ok(Some(depth)),
+                Some(_) => continue,
+                None => return Ok(None),
+            }
+        }
+    }
+
+    /// Discards replies already waiting (e.g. to frames sent before a restart).
+    pub fn drain(&self) -> Result<usize, ClientError> {
+        let mut n = 0;
+        while self
+            .depth
+            .receive()
+            .map_err(|e| ipc_err("receiving depth")(e.to_string()))?
+            .is_some()
+        {
+            n += 1;
+        }
+        Ok(n)
+    }
+}
+
+/// A frame being written in shared memory; [`Client::send`] publishes it.
+pub struct FrameLoan {
+    sample: SampleMut<Ipc, [u8], FrameHeader>,
+}
+
+impl FrameLoan {
+    /// The header, already filled from the [`FrameSpec`].
+    pub fn header(&self) -> &FrameHeader {
+        self.sample.user_header()
+    }
+
+    /// The header, e.g. to set `stamp_ns` or a world pose.
+    pub fn header_mut(&mut self) -> &mut FrameHeader {
+        self.sample.user_header_mut()
+    }
+
+    /// Marks the points as world coordinates with the world-to-camera transform `t_cw`.
+    pub fn set_world_pose(&mut self, t_cw: &Mat4) {
+        let header = self.sample.user_header_mut();
+        header.points_frame = super::header::POINTS_WORLD;
+        // The header is row-major, glam column-major.
+        header.t_cw = t_cw.transpose().to_cols_array();
+    }
+
+    /// The image rows: `stride · height` bytes.
+    pub fn image_mut(&mut self) -> &mut [u8] {
+        let len =
+            (self.sample.user_header().image_bytes() as usize).min(self.sample.payload().len());
+        &mut self.sample.payload_mut()[..len]
+    }
+
+    /// Copies rows of `width · bytes per pixel` bytes from `src` (rows `src_stride` apart).
+    pub fn write_image(&mut self, src: &[u8], src_stride: usize) -> Result<(), ClientError> {
+        let h = *self.sample.user_header();
+        let row = h.width as usize
+            * PixelFormat::from_code(h.pixel_format).map_or(1, |f| f.bytes_per_pixel());
+        let need = src_stride * (h.height as usize).saturating_sub(1) + row;
+        if src.len() < need || src_stride < row {
+            return Err(ClientError::BadFrame(format!(
+                "source image holds {} bytes with stride {src_stride}, {} rows of {row} need {need}",
+                src.len(),
+                h.height
+            )));
+        }
+        let stride = h.stride as usize;
+        let dst = self.image_mut();
+        for y in 0..h.height as usize {
+            dst[y * stride..y * stride + row]
+                .copy_from_slice(&src[y * src_stride..y * src_stride + row]);
+        }
+        Ok(())
+    }
+
+    /// Writes the VO points; there must be exactly `num_points` of them.
+    pub fn write_points(&mut self, points: &[Vec3]) -> Result<(), ClientError> {
+        let h = *self.sample.user_header();
+        if points.len() != h.num_points as usize {
+            return Err(ClientError::BadFrame(format!(
+                "declares {} points but {} were given",
+                h.num_points,
+                points.len()
+            )));
+        }
+        if points.is_empty() {
+            return Ok(());
+        }
+        let start = h.points_offset() as usize;
+        let dst = &mut self.sample.payload_mut()[start..start + points.len() * POINT_BYTES];
+        for (chunk, p) in dst.chunks_exact_mut(POINT_BYTES).zip(points) {
+            chunk[0..4].copy_from_slice(&p.x.to_le_bytes());
+            chunk[4..8].copy_from_slice(&p.y.to_le_bytes());
+            chunk[8..12].copy_from_slice(&p.z.to_le_bytes());
+        }
+        Ok(())
+    }
+
+    /// The whole payload, for writers that lay it out themselves.
+    pub fn payload_mut(&mut self) -> &mut [u8] {
+        self.sample.payload_mut()
+    }
+}
+
+/// One reply from the server, read in place from shared memory.
+pub struct Depth {
+    sample: Sample<Ipc, [f32], DepthHeader>,
+}
+
+impl Depth {
+    /// The reply header.
+    pub fn header(&self) -> &DepthHeader {
+        self.sample.user_header()
+    }
+
+    /// The status; `Err(code)` for a code this version does not know.
+    pub fn status(&self) -> Result<Status, i32> {
+        Status::from_code(self.header().status).ok_or(self.header().status)
+    }
+
+    /// The H×W row-major map (depth in metres or disparity, see `kind`); empty when rejected.
+    pub fn data(&self) -> &[f32] {
+        self.sample.payload()
+    }
+}

@@ -1,0 +1,164 @@
+//! The four iceoryx2 services behind one vopyd name, built the same way by
+//! the server (which creates them and owns their limits) and by clients
+//! (which only open them), so that both sides agree on types and names.
+
+use super::header::{DepthHeader, FrameHeader};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::builder::event::EventOpenError;
+use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+
+/// The iceoryx2 service type vopyd uses: inter-process, one thread per port.
+pub type Ipc = ipc::Service;
+
+/// The frames publish-subscribe service.
+pub type FramesService = publish_subscribe::PortFactory<Ipc, [u8], FrameHeader>;
+/// The depth publish-subscribe service.
+pub type DepthService = publish_subscribe::PortFactory<Ipc, [f32], DepthHeader>;
+/// An event service (one per direction).
+pub type EventService = event::PortFactory<Ipc>;
+/// A client's frame publisher.
+pub type FramePublisher = Publisher<Ipc, [u8], FrameHeader>;
+/// The server's frame subscriber.
+pub type FrameSubscriber = Subscriber<Ipc, [u8], FrameHeader>;
+/// The server's depth publisher.
+pub type DepthPublisher = Publisher<Ipc, [f32], DepthHeader>;
+/// A client's depth subscriber.
+pub type DepthSubscriber = Subscriber<Ipc, [f32], DepthHeader>;
+/// Either side's notifier.
+pub type EventNotifier = Notifier<Ipc>;
+/// Either side's listener.
+pub type EventListener = Listener<Ipc>;
+
+/// Most client processes that may send frames to one server at once.
+pub const MAX_CLIENTS: usize = 16;
+/// Slots of each client's depth subscriber: a slow client loses the oldest maps, never blocks the server.
+pub const DEPTH_BUFFER: usize = 4;
+/// Nodes per service: the clients, the server, and a restarted server while the dead one is cleaned up.
+const MAX_NODES: usize = MAX_CLIENTS + 4;
+
+/// `NAME/frames`.
+pub fn frames_name(name: &str) -> String {
+    format!("{name}/frames")
+}
+
+/// `NAME/depth`.
+pub fn depth_name(name: &str) -> String {
+    format!("{name}/depth")
+}
+
+/// Why one of the services could not be opened or created.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    /// A client found no such service.
+    #[error("no service {0}: start `vopyd serve` with this service name first")]
+    Missing(String),
+    /// The name is not a valid iceoryx2 service name.
+    #[error("{0:?} is not a valid iceoryx2 service name: use letters, digits, '_', '-' and '/'")]
+    BadName(String),
+    /// Anything else iceoryx2 reported.
+    #[error("cannot open {service}: {reason}")]
+    Other {
+        /// Full service name.
+        service: String,
+        /// iceoryx2's error.
+        reason: String,
+    },
+}
+
+fn other(service: &str, reason: impl std::fmt::Display) -> ServiceError {
+    ServiceError::Other {
+        service: service.to_string(),
+        reason: reason.to_string(),
+    }
+}
+
+/// An iceoryx2 service name for `full`.
+pub fn service_name(full: &str) -> Result<ServiceName, ServiceError> {
+    ServiceName::new(full).map_err(|_| ServiceError::BadName(full.to_string()))
+}
+
+/// Opens (client) or opens-or-creates (server, with its limits) `NAME/frames`.
+pub fn frames_service(
+    node: &Node<Ipc>,
+    name: &str,
+    server_queue: Option<usize>,
+) -> Result<FramesService, ServiceError> {
+    let full = frames_name(name);
+    let builder = node
+        .service_builder(&service_name(&full)?)
+        .publish_subscribe::<[u8]>()
+        .user_header::<FrameHeader>();
+    match server_queue {
+        Some(queue) => builder
+            .enable_safe_overflow(true)
+            .subscriber_max_buffer_size(queue)
+            .subscriber_max_borrowed_samples(queue.max(2))
+            .history_size(0)
+            .max_publishers(MAX_CLIENTS)
+            .max_subscribers(2)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| other(&full, e)),
+        None => builder.open().map_err(|e| match e {
+            PublishSubscribeOpenError::DoesNotExist => ServiceError::Missing(full.clone()),
+            e => other(&full, e),
+        }),
+    }
+}
+
+/// Opens (client) or opens-or-creates (server) `NAME/depth`.
+pub fn depth_service(
+    node: &Node<Ipc>,
+    name: &str,
+    server: bool,
+) -> Result<DepthService, ServiceError> {
+    let full = depth_name(name);
+    let builder = node
+        .service_builder(&service_name(&full)?)
+        .publish_subscribe::<[f32]>()
+        .user_header::<DepthHeader>();
+    if server {
+        builder
+            .enable_safe_overflow(true)
+            .subscriber_max_buffer_size(DEPTH_BUFFER)
+            .subscriber_max_borrowed_samples(DEPTH_BUFFER)
+            .history_size(0)
+            .max_publishers(2)
+            .max_subscribers(MAX_CLIENTS + 2)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| other(&full, e))
+    } else {
+        builder.open().map_err(|e| match e {
+            PublishSubscribeOpenError::DoesNotExist => ServiceError::Missing(full.clone()),
+            e => other(&full, e),
+        })
+    }
+}
+
+/// Opens (client) or opens-or-creates (server) the event service of `full`.
+pub fn event_service(
+    node: &Node<Ipc>,
+    full: &str,
+    server: bool,
+) -> Result<EventService, ServiceError> {
+    let builder = node.service_builder(&service_name(full)?).event();
+    if server {
+        builder
+            .max_notifiers(MAX_CLIENTS + 2)
+            .max_listeners(MAX_CLIENTS + 2)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| other(full, e))
+    } else {
+        builder.open().map_err(|e| match e {
+            EventOpenError::DoesNotExist => ServiceError::Missing(full.to_string()),
+            e => other(full, e),
+        })
+    }
+}

@@ -1,0 +1,271 @@
+//! `vopyd serve --config FILE`: the TOML configuration, read strictly so that
+//! a typo is an error naming the key rather than a silently ignored setting.
+
+use crate::model::{Shape, Variant};
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+/// A configuration that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read config {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Not TOML, an unknown key, or a value of the wrong type (the message shows the line).
+    #[error("config {origin}: {message}")]
+    Parse {
+        /// The file.
+        origin: String,
+        /// toml's message, with the offending key and line.
+        message: String,
+    },
+    /// A key holds a value out of range.
+    #[error("config key {key}: {message}")]
+    Value {
+        /// Dotted key, e.g. `model.height`.
+        key: &'static str,
+        /// What is wrong and what would be right.
+        message: String,
+    },
+}
+
+/// The whole file. Every section and key is optional; missing ones take the documented defaults.
+#[derive(Clone, Debug, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// `[model]`.
+    pub model: ModelConfig,
+    /// `[engine]`.
+    pub engine: EngineConfig,
+    /// `[service]`.
+    pub service: ServiceConfig,
+}
+
+/// `[model]`: the network and its conversion to metres.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModelConfig {
+    /// Weights file (safetensors); absent: seeded stand-in weights of `variant` (untrained).
+    pub weights: Option<PathBuf>,
+    /// Variant of the seeded weights when `weights` is absent: `vopydnet` or `pydnet`.
+    pub variant: String,
+    /// Stereo baseline in metres; absent: the weights' own `baseline_m`.
+    pub baseline_m: Option<f32>,
+    /// Network input height, a multiple of 64.
+    pub height: usize,
+    /// Network input width, a multiple of 64.
+    pub width: usize,
+    /// Depth cap in metres.
+    pub max_depth_m: f32,
+}
+
+impl Default for ModelConfig {
+    fn default() -> ModelConfig {
+        ModelConfig {
+            weights: None,
+            variant: "vopydnet".into(),
+            baseline_m: None,
+            height: 256,
+            width: 512,
+            max_depth_m: 80.0,
+        }
+    }
+}
+
+/// Which engine runs the network.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BackendChoice {
+    /// The GPU engine when the build and the machine have one, otherwise the CPU.
+    #[default]
+    Auto,
+    /// The GPU engine, or fail.
+    Gpu,
+    /// The f32 CPU reference.
+    Cpu,
+}
+
+/// Arithmetic precision of the engine.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    /// The engine's fastest supported precision.
+    #[default]
+    Auto,
+    /// Half floats (GPU only).
+    Fp16,
+    /// Single floats.
+    Fp32,
+}
+
+/// `[engine]`.
+#[derive(Clone, Debug, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EngineConfig {
+    /// Backend.
+    pub backend: BackendChoice,
+    /// Precision.
+    pub precision: Precision,
+    /// GPU index.
+    pub device: u32,
+    /// Flip post-processing (two passes per frame).
+    pub post_processing: bool,
+}
+
+/// What the depth service carries.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Output {
+    /// Depth in metres.
+    #[default]
+    Depth,
+    /// Disparity as a fraction of the width; `depth = depth_scale / disparity`.
+    Disparity,
+}
+
+/// `[service]`.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServiceConfig {
+    /// Prefix of the service names (`NAME/frames`, `NAME/depth`).
+    pub name: String,
+    /// Depth or disparity.
+    pub output: Output,
+    /// Largest frame payload accepted, bytes.
+    pub max_frame_bytes: u64,
+    /// Most VO points per frame.
+    pub max_points: u32,
+    /// Frames the server keeps while busy; older ones are overwritten (and counted as dropped).
+    pub queue: usize,
+    /// Seconds between stats log lines and stats file updates.
+    pub stats_interval_s: f64,
+    /// Where the stats are written; absent: [`crate::service::stats::default_stats_path`].
+    pub stats_file: Option<PathBuf>,
+}
+
+impl Default for ServiceConfig {
+    fn default() -> ServiceConfig {
+        ServiceConfig {
+            name: "vopyd".into(),
+            output: Output::Depth,
+            max_frame_bytes: 16 << 20,
+            max_points: 65536,
+            queue: 2,
+            stats_interval_s: 5.0,
+            stats_file: None,
+        }
+    }
+}
+
+impl Config {
+    /// Reads and checks a file.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Config::parse(&text, &path.display().to_string())
+    }
+
+    /// Parses and checks TOML text; `origin` names it in errors.
+    pub fn parse(text: &str, origin: &str) -> Result<Config, ConfigError> {
+        let config: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            origin: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Checks ranges that the types alone do not (also after command-line overrides).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let value = |key, message: String| Err(ConfigError::Value { key, message });
+        if Shape::new(self.model.height, self.model.width).is_err() {
+            return value(
+                "model.height/model.width",
+                format!(
+                    "{}x{} is not a network size: both must be positive multiples of 64, e.g. 256x512",
+                    self.model.height, self.model.width
+                ),
+            );
+        }
+        if self.variant().is_none() {
+            return value(
+                "model.variant",
+                format!(
+                    "{:?} is not a variant: use \"vopydnet\" or \"pydnet\"",
+                    self.model.variant
+                ),
+            );
+        }
+        if let Some(b) = self.model.baseline_m {
+            if !(b.is_finite() && b > 0.0) {
+                return value(
+                    "model.baseline_m",
+                    format!("{b} must be a positive number of metres"),
+                );
+            }
+        }
+        if !(self.model.max_depth_m.is_finite() && self.model.max_depth_m > 0.0) {
+            return value(
+                "model.max_depth_m",
+                format!(
+                    "{} must be a positive number of metres",
+                    self.model.max_depth_m
+                ),
+            );
+        }
+        let name = &self.service.name;
+        if name.is_empty()
+            || name.len() > 200
+            || !name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '/' | '.'))
+        {
+            return value(
+                "service.name",
+                format!(
+                    "{name:?} must be 1 to 200 characters of letters, digits, '_', '-', '.' or '/'"
+                ),
+            );
+        }
+        if self.service.max_frame_bytes == 0 || self.service.max_frame_bytes > 1 << 32 {
+            return value(
+                "service.max_frame_bytes",
+                format!(
+                    "{} must be between 1 and 4294967296",
+                    self.service.max_frame_bytes
+                ),
+            );
+        }
+        if !(1..=64).contains(&self.service.queue) {
+            return value(
+                "service.queue",
+                format!("{} must be between 1 and 64 frames", self.service.queue),
+            );
+        }
+        let interval = self.service.stats_interval_s;
+        if !(interval.is_finite() && (0.01..=3600.0).contains(&interval)) {
+            return value(
+                "service.stats_interval_s",
+                format!("{interval} must be between 0.01 and 3600 seconds"),
+            );
+        }
+        Ok(())
+    }
+
+    /// The network size.
+    pub fn shape(&self) -> Shape {
+        Shape::new(self.model.height, self.model.width).expect("validated")
+    }
+
+    /// The variant of seeded weights.
+    pub fn variant(&self) -> Option<Variant> {
+        Variant::parse(&self.model.variant)
+    }
+}

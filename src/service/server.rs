@@ -1,0 +1,392 @@
+//! The server loop of `vopyd serve`: sleep in a WaitSet until a client
+//! notifies, take the newest frame, check it, run it through the same
+//! [`FrameRunner`] as `vopyd infer`, and publish the map in a loaned sample.
+
+use super::config::Output;
+use super::stats::{write_snapshot, Stats};
+use crate::engine::Engine;
+use crate::ipc::header::{
+    monotonic_ns, DepthHeader, FrameHeader, IPC_VERSION, KIND_DEPTH, KIND_DISPARITY,
+};
+use crate::ipc::services::{
+    self, DepthPublisher, EventListener, EventNotifier, FrameSubscriber, Ipc, ServiceError,
+};
+use crate::ipc::{validate, Limits, Status};
+use crate::pipeline::{depth_scale, FrameOptions, FrameRunner};
+use glam::Vec3;
+use iceoryx2::identifiers::UniquePublisherId;
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+use iceoryx2::waitset::WaitSetRunResult;
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// A received frame.
+type FrameSample = Sample<Ipc, [u8], FrameHeader>;
+
+/// A sequence gap above this is taken as a client restart or a non-counting
+/// `seq` scheme, not as dropped frames.
+const MAX_COUNTED_GAP: u64 = 1 << 20;
+
+/// Everything the loop needs besides the engine.
+#[derive(Clone, Debug)]
+pub struct ServerSettings {
+    /// Service name prefix.
+    pub name: String,
+    /// Frame limits.
+    pub limits: Limits,
+    /// Subscriber buffer: frames kept while busy.
+    pub queue: usize,
+    /// Depth or disparity.
+    pub output: Output,
+    /// Baseline, depth cap and post-processing.
+    pub options: FrameOptions,
+    /// Period of the stats log line and file.
+    pub stats_interval: Duration,
+    /// The stats file.
+    pub stats_file: PathBuf,
+}
+
+/// Why the server could not start or had to stop.
+#[derive(Debug, thiserror::Error)]
+pub enum ServerError {
+    /// A service could not be created.
+    #[error(transparent)]
+    Service(#[from] ServiceError),
+    /// iceoryx2 refused a node, port or WaitSet.
+    #[error("{what} failed: {reason}")]
+    Ipc {
+        /// The operation.
+        what: &'static str,
+        /// iceoryx2's error.
+        reason: String,
+    },
+}
+
+fn ipc_err(what: &'static str) -> impl FnOnce(String) -> ServerError {
+    move |reason| ServerError::Ipc { what, reason }
+}
+
+/// How the loop ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Shutdown {
+    /// SIGTERM: the frame in flight was finished and published.
+    Terminated,
+    /// SIGINT (Ctrl-C).
+    Interrupted,
+}
+
+/// The ports of a running server.
+pub struct Ports {
+    frames: FrameSubscriber,
+    frames_listener: EventListener,
+    depth: DepthPublisher,
+    depth_notifier: EventNotifier,
+    node: Node<Ipc>,
+}
+
+impl Ports {
+    /// Cleans up what dead nodes (a killed server or client) left behind, then
+    /// creates or reopens the services with the server's limits.
+    pub fn open(settings: &ServerSettings, map_len: usize) -> Result<Ports, ServerError> {
+        let node = NodeBuilder::new()
+            .name(
+                &NodeName::new("vopyd-serve")
+                    .map_err(|e| ipc_err("naming the node")(format!("{e:?}")))?,
+            )
+            .create::<Ipc>()
+            .map_err(|e| ipc_err("creating the iceoryx2 node")(e.to_string()))?;
+        let cleaned = node.try_cleanup_dead_nodes();
+        if cleaned.cleanups + cleaned.failed_cleanups > 0 {
+            eprintln!(
+                "vopyd serve: removed the resources of {} dead iceoryx2 node(s){}",
+                cleaned.cleanups,
+                if cleaned.failed_cleanups > 0 {
+                    format!(
+                        ", {} could not be removed (other user?)",
+                        cleaned.failed_cleanups
+                    )
+                } else {
+                    String::new()
+                }
+            );
+        }
+        let name = &settings.name;
+        let frames = services::frames_service(&node, name, Some(settings.queue))?
+            .subscriber_builder()
+            .buffer_size(settings.queue)
+            .create()
+            .map_err(|e| ipc_err("creating the frame subscriber")(e.to_string()))?;
+        let depth = services::depth_service(&node, name, true)?
+            .publisher_builder()
+            .initial_max_slice_len(map_len)
+            .allocation_strategy(AllocationStrategy::Static)
+            .max_loaned_samples(1)
+            .create()
+            .map_err(|e| ipc_err("creating the depth publisher")(e.to_string()))?;
+        let frames_listener = services::event_service(&node, &services::frames_name(name), true)?
+            .listener_builder()
+            .create()
+            .map_err(|e| ipc_err("creating the frame listener")(e.to_string()))?;
+        let depth_notifier = services::event_service(&node, &services::depth_name(name), true)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| ipc_err("creating the depth notifier")(e.to_string()))?;
+        Ok(Ports {
+            frames,
+            frames_listener,
+            depth,
+            depth_notifier,
+            node,
+        })
+    }
+
+    /// The node, e.g. for its name in logs.
+    pub fn node(&self) -> &Node<Ipc> {
+        &self.node
+    }
+}
+
+/// The frame work of the server: engine, buffers and counters.
+pub struct Server<'e> {
+    engine: &'e mut dyn Engine,
+    settings: ServerSettings,
+    runner: FrameRunner,
+    points: Vec<Vec3>,
+    stats: Stats,
+    last_seq: HashMap<UniquePublisherId, u64>,
+    map_shape: (u32, u32),
+}
+
+impl<'e> Server<'e> {
+    /// A server around `engine`.
+    pub fn new(engine: &'e mut dyn Engine, settings: ServerSettings) -> Server<'e> {
+        let shape = engine.info().shape;
+        Server {
+            engine,
+            stats: Stats::new(&settings.name),
+            settings,
+            runner: FrameRunner::new(),
+            points: Vec::new(),
+            last_seq: HashMap::new(),
+            map_shape: (shape.height() as u32, shape.width() as u32),
+        }
+    }
+
+    /// Elements of one map.
+    pub fn map_len(&self) -> usize {
+        self.map_shape.0 as usize * self.map_shape.1 as usize
+    }
+
+    /// Serves until SIGTERM or SIGINT. Never returns an error for a bad frame.
+    pub fn run(&mut self, ports: &Ports) -> Result<Shutdown, ServerError> {
+        let waitset = WaitSetBuilder::new()
+            .create::<Ipc>()
+            .map_err(|e| ipc_err("creating the WaitSet")(e.to_string()))?;
+        let frames_guard = waitset
+            .attach_notification(&ports.frames_listener)
+            .map_err(|e| ipc_err("attaching the frame listener")(e.to_string()))?;
+        let stats_guard = waitset
+            .attach_interval(self.settings.stats_interval)
+            .map_err(|e| ipc_err("attaching the stats timer")(e.to_string()))?;
+        self.publish_stats(false);
+        // Frames sent while no server ran are answered too.
+        self.serve_frames(ports);
+        loop {
+            let mut frames_ready = false;
+            let mut stats_due = false;
+            let result = waitset
+                .wait_and_process_once(|id| {
+                    if id.has_event_from(&frames_guard) {
+                        frames_ready = true;
+                    }
+                    if id.has_event_from(&stats_guard) {
+                        stats_due = true;
+                    }
+                    CallbackProgression::Continue
+                })
+                .map_err(|e| ipc_err("waiting in the WaitSet")(e.to_string()))?;
+            if frames_ready {
+                // Consume the notifications, or the WaitSet would wake again at once.
+                let _ = ports.frames_listener.try_wait(|_| {});
+                self.serve_frames(ports);
+            }
+            if stats_due {
+                self.publish_stats(true);
+                // Clients killed mid-stream leave ports behind; reclaim them while idle.
+                ports.node.try_cleanup_dead_nodes();
+            }
+            let shutdown = match result {
+                WaitSetRunResult::TerminationRequest => Some(Shutdown::Terminated),
+                WaitSetRunResult::Interrupt => Some(Shutdown::Interrupted),
+                _ => None,
+            };
+            if let Some(shutdown) = shutdown {
+                self.stats.stop();
+                self.publish_stats(true);
+                return Ok(shutdown);
+            }
+        }
+    }
+
+    /// Takes every queued frame, answers the newest, counts the rest as dropped.
+    fn serve_frames(&mut self, ports: &Ports) {
+        let mut newest: Option<(FrameSample, u64)> = None;
+        loop {
+            match ports.frames.receive() {
+                Ok(Some(sample)) => {
+                    let received = monotonic_ns();
+                    self.count_gap(&sample);
+                    if newest.replace((sample, received)).is_some() {
+                        self.stats.dropped(1);
+                    }
+                }
+                Ok(None) => break,
+                Err(e) => {
+                    eprintln!(
+                        "vopyd serve: receiving a frame failed: {e}; waiting for the next one"
+                    );
+                    break;
+                }
+            }
+        }
+        if let Some((sample, received)) = newest {
+            self.answer(ports, &sample, received);
+        }
+    }
+
+    /// Frames overwritten in the subscriber buffer never arrive; the gap in a client's `seq` shows them.
+    fn count_gap(&mut self, sample: &FrameSample) {
+        let seq = sample.user_header().seq;
+        if self.last_seq.len() > 4 * services::MAX_CLIENTS {
+            self.last_seq.clear();
+        }
+        if let Some(last) = self.last_seq.insert(sample.origin(), seq) {
+            if seq > last + 1 && seq - last - 1 < MAX_COUNTED_GAP {
+                self.stats.dropped(seq - last - 1);
+            }
+        }
+    }
+
+    /// Processes one frame and publishes its reply.
+    fn answer(&mut self, ports: &Ports, sample: &FrameSample, received: u64) {
+        let header = *sample.user_header();
+        let mut reply = DepthHeader {
+            version: IPC_VERSION,
+            status: Status::Ok.code(),
+            seq: header.seq,
+            stamp_ns: header.stamp_ns,
+            kind: match self.settings.output {
+                Output::Depth => KIND_DEPTH,
+                Output::Disparity => KIND_DISPARITY,
+            },
+            t_received_ns: received,
+            ..DepthHeader::default()
+        };
+        let frame = match validate(&header, sample.payload(), &self.settings.limits) {
+            Ok(frame) => frame,
+            Err(status) => return self.reject(ports, reply, status),
+        };
+        frame.read_points(&mut self.points);
+        reply.t_started_ns = monotonic_ns();
+        reply.depth_scale = depth_scale(
+            self.settings.options.baseline_m,
+            frame.intrinsics.fx,
+            frame.view.width(),
+        );
+        if let Err(e) = self.runner.run(
+            &mut *self.engine,
+            &frame.view,
+            &self.points,
+            frame.points_frame,
+            &frame.intrinsics,
+            &self.settings.options,
+        ) {
+            eprintln!(
+                "vopyd serve: frame {} failed in the engine: {e}",
+                header.seq
+            );
+            return self.reject(ports, reply, Status::EngineFailed);
+        }
+        let map = match self.settings.output {
+            Output::Depth => &self.runner.prediction.depth,
+            Output::Disparity => &self.runner.prediction.disparity,
+        };
+        (reply.height, reply.width) = self.map_shape;
+        reply.points_used = self.runner.points.used;
+        reply.points_rejected = self.runner.points.rejected();
+        let mut out = match ports.depth.loan_slice_uninit(map.len()) {
+            Ok(out) => out,
+            Err(e) => {
+                eprintln!(
+                    "vopyd serve: no shared memory for the reply to frame {}: {e}",
+                    header.seq
+                );
+                return;
+            }
+        };
+        reply.t_finished_ns = monotonic_ns();
+        *out.user_header_mut() = reply;
+        let out = out.write_from_slice(map);
+        if self.send(ports, out, header.seq) {
+            let latency = Duration::from_nanos(monotonic_ns().saturating_sub(received));
+            self.stats
+                .ok(reply.points_used, reply.points_rejected, latency);
+        }
+    }
+
+    /// Publishes an empty reply carrying `status`.
+    fn reject(&mut self, ports: &Ports, mut reply: DepthHeader, status: Status) {
+        reply.status = status.code();
+        self.stats.rejected(status);
+        let count = self.stats.snapshot_rejections(status);
+        // Every bad frame is counted; only some are logged, so that a broken client cannot flood the log.
+        if count.is_power_of_two() {
+            eprintln!(
+                "vopyd serve: rejected frame {} with {status} ({count} so far)",
+                reply.seq
+            );
+        }
+        match ports.depth.loan_slice_uninit(0) {
+            Ok(mut out) => {
+                reply.t_finished_ns = monotonic_ns();
+                *out.user_header_mut() = reply;
+                self.send(ports, out.write_from_slice(&[]), reply.seq);
+            }
+            Err(e) => eprintln!(
+                "vopyd serve: no shared memory for the reply to frame {}: {e}",
+                reply.seq
+            ),
+        }
+    }
+
+    fn send(
+        &self,
+        ports: &Ports,
+        out: iceoryx2::sample_mut::SampleMut<Ipc, [f32], DepthHeader>,
+        seq: u64,
+    ) -> bool {
+        if let Err(e) = out.send() {
+            eprintln!("vopyd serve: publishing the reply to frame {seq} failed: {e}");
+            return false;
+        }
+        if let Err(e) = ports.depth_notifier.notify() {
+            eprintln!("vopyd serve: notifying the clients of frame {seq} failed: {e}");
+        }
+        true
+    }
+
+    fn publish_stats(&mut self, log: bool) {
+        let snapshot = self.stats.snapshot();
+        if log {
+            eprintln!("vopyd serve: {}", snapshot.line());
+        }
+        if let Err(e) = write_snapshot(&self.settings.stats_file, &snapshot) {
+            eprintln!(
+                "vopyd serve: cannot write stats to {}: {e}",
+                self.settings.stats_file.display()
+            );
+        }
+    }
+}
