@@ -89,6 +89,20 @@ impl FrameSpec {
     }
 }
 
+/// The upper 32 bits of this client's `seq` numbers. Replies go to every
+/// client of a server, so each client numbers its frames in its own range
+/// and picks out its replies by `seq`; the lower 32 bits count up from 0,
+/// which is what lets the server count the frames it never saw as dropped.
+fn session_tag() -> u64 {
+    use std::hash::{BuildHasher, Hasher};
+    // RandomState is seeded from the OS per process; mixing in the pid and
+    // the clock keeps two clients of one process apart too.
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u32(std::process::id());
+    h.write_u64(super::header::monotonic_ns());
+    h.finish() & 0xFFFF_FFFF
+}
+
 /// A connection to the services of one vopyd server.
 pub struct Client {
     // Ports before the node: they must be dropped first.
@@ -146,8 +160,13 @@ impl Client {
             depth,
             depth_listener,
             node,
-            next_seq: 0,
+            next_seq: session_tag() << 32,
         })
+    }
+
+    /// The `seq` the next frame from [`Client::loan_frame`] gets.
+    pub fn next_seq(&self) -> u64 {
+        self.next_seq
     }
 
     /// Loans shared memory for one frame as `spec` describes it, zero-filled,

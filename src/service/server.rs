@@ -90,6 +90,15 @@ impl Ports {
     /// Cleans up what dead nodes (a killed server or client) left behind, then
     /// creates or reopens the services with the server's limits.
     pub fn open(settings: &ServerSettings, map_len: usize) -> Result<Ports, ServerError> {
+        // Node creation already removes what dead nodes left behind (iceoryx2's
+        // default config); counting them first lets the log say so.
+        let mut dead = 0usize;
+        let _ = Node::<Ipc>::list(Config::global_config(), |state| {
+            if matches!(state, NodeState::Dead(_)) {
+                dead += 1;
+            }
+            CallbackProgression::Continue
+        });
         let node = NodeBuilder::new()
             .name(
                 &NodeName::new("vopyd-serve")
@@ -97,16 +106,21 @@ impl Ports {
             )
             .create::<Ipc>()
             .map_err(|e| ipc_err("creating the iceoryx2 node")(e.to_string()))?;
+        // And in case the configuration turned that off.
         let cleaned = node.try_cleanup_dead_nodes();
-        if cleaned.cleanups + cleaned.failed_cleanups > 0 {
+        if dead > 0 || cleaned.failed_cleanups > 0 {
+            let mut left = 0usize;
+            let _ = Node::<Ipc>::list(node.config(), |state| {
+                if matches!(state, NodeState::Dead(_)) {
+                    left += 1;
+                }
+                CallbackProgression::Continue
+            });
             eprintln!(
-                "vopyd serve: removed the resources of {} dead iceoryx2 node(s){}",
-                cleaned.cleanups,
-                if cleaned.failed_cleanups > 0 {
-                    format!(
-                        ", {} could not be removed (other user?)",
-                        cleaned.failed_cleanups
-                    )
+                "vopyd serve: removed the stale resources of {} dead iceoryx2 node(s) (killed servers or clients){}",
+                dead.saturating_sub(left),
+                if left > 0 {
+                    format!("; {left} could not be removed (another user's?)")
                 } else {
                     String::new()
                 }

@@ -1,0 +1,1028 @@
+//! `vopyd serve` end to end: real server processes, clients in this process,
+//! in `vopyd send` and in the Python example, and the C header.
+//!
+//! Every test uses its own service name, so tests run in parallel and beside
+//! a server a developer may have running.
+
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Output, Stdio};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+use vopyd::ipc::header::{monotonic_ns, DepthHeader, FrameHeader, POINTS_WORLD};
+use vopyd::ipc::{Client, FrameSpec, Status};
+use vopyd::prep::{Intrinsics, PixelFormat};
+use vopyd::service::StatsSnapshot;
+
+const BIN: &str = env!("CARGO_BIN_EXE_vopyd");
+const W: u32 = 200;
+const H: u32 = 120;
+const K: Intrinsics = Intrinsics {
+    fx: 180.0,
+    fy: 180.0,
+    cx: 100.0,
+    cy: 60.0,
+};
+const K_TEXT: &str = "180,180,100,60";
+const REPLY: Duration = Duration::from_secs(30);
+
+fn unique(tag: &str) -> String {
+    static N: AtomicUsize = AtomicUsize::new(0);
+    format!(
+        "vopyd-test-{}-{tag}-{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+fn vopyd(args: &[&str]) -> Output {
+    Command::new(BIN)
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// A temporary folder with seeded weights, a frame and points.
+struct Fixture {
+    dir: tempfile::TempDir,
+}
+
+impl Fixture {
+    fn new() -> Fixture {
+        let f = Fixture {
+            dir: tempfile::tempdir().unwrap(),
+        };
+        let out = vopyd(&[
+            "init-weights",
+            "--seed",
+            "3",
+            "--out",
+            &f.s("w.safetensors"),
+        ]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        f
+    }
+    fn path(&self, name: &str) -> PathBuf {
+        self.dir.path().join(name)
+    }
+    fn s(&self, name: &str) -> String {
+        self.path(name).display().to_string()
+    }
+}
+
+/// A deterministic RGB frame (packed rows) with structure at several scales.
+fn frame_rgb(variant: u32) -> Vec<u8> {
+    let mut rgb = Vec::with_capacity((W * H * 3) as usize);
+    for y in 0..H {
+        for x in 0..W {
+            let block = (60..140).contains(&x) && (30..80).contains(&y);
+            rgb.extend_from_slice(&[
+                ((x * 5 + variant * 17) % 256) as u8,
+                ((y * 3) % 256) as u8,
+                if block { 230 } else { (40 + variant * 9) as u8 },
+            ]);
+        }
+    }
+    rgb
+}
+
+/// Points in front of the camera (plus one behind it, rejected), camera frame.
+fn points(n: usize) -> Vec<glam::Vec3> {
+    (0..n)
+        .map(|i| {
+            let u = (i * 37 % W as usize) as f32;
+            let v = (i * 11 % H as usize) as f32;
+            let z = if i == 7 {
+                -2.0
+            } else {
+                3.0 + (i % 13) as f32 * 0.7
+            };
+            glam::Vec3::new((u - K.cx) * z / K.fx, (v - K.cy) * z / K.fy, z)
+        })
+        .collect()
+}
+
+fn write_png(path: &Path, rgb: &[u8]) {
+    image::RgbImage::from_raw(W, H, rgb.to_vec())
+        .unwrap()
+        .save(path)
+        .unwrap();
+}
+
+fn write_points(path: &Path, points: &[glam::Vec3]) {
+    // `{}` prints the shortest text that reads back to the same f32.
+    let text: String = points
+        .iter()
+        .map(|p| format!("{} {} {}\n", p.x, p.y, p.z))
+        .collect();
+    std::fs::write(path, text).unwrap();
+}
+
+/// `vopyd infer` on the same inputs; returns the map it writes.
+fn infer(
+    f: &Fixture,
+    tag: &str,
+    rgb: &[u8],
+    pts: &[glam::Vec3],
+    extra: &[&str],
+    disparity: bool,
+) -> Vec<f32> {
+    let png = f.path(&format!("{tag}.png"));
+    let txt = f.path(&format!("{tag}.txt"));
+    let npy = f.path(&format!("{tag}.npy"));
+    write_png(&png, rgb);
+    write_points(&txt, pts);
+    let weights = f.s("w.safetensors");
+    let out_flag = if disparity {
+        "--out-disparity"
+    } else {
+        "--out-depth"
+    };
+    let mut args = vec![
+        "infer",
+        "--weights",
+        &weights,
+        "--image",
+        png.to_str().unwrap(),
+        "--points",
+        txt.to_str().unwrap(),
+        "--intrinsics",
+        K_TEXT,
+        "--size",
+        "64x128",
+        "--backend",
+        "cpu",
+        out_flag,
+        npy.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let out = vopyd(&args);
+    assert!(out.status.success(), "infer failed: {}", stderr(&out));
+    let (shape, map) = vopyd::npy::read_f32(&npy).unwrap();
+    assert_eq!(shape, vec![64, 128]);
+    map
+}
+
+/// A `vopyd serve` child process, killed when dropped.
+struct Server {
+    child: Child,
+    name: String,
+    stats: PathBuf,
+    log: PathBuf,
+}
+
+impl Server {
+    fn spawn(f: &Fixture, name: &str, extra: &[&str]) -> Server {
+        let stats = f.path(&format!("{name}.stats.json"));
+        let log = f.path(&format!("{name}.{}.log", monotonic_ns()));
+        let _ = std::fs::remove_file(&stats);
+        let mut args: Vec<String> = ["serve", "--name", name, "--weights", &f.s("w.safetensors")]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        let stats_arg = stats.display().to_string();
+        // Defaults unless the test sets them itself.
+        for (flag, value) in [
+            ("--size", "64x128"),
+            ("--backend", "cpu"),
+            ("--stats-interval", "0.2"),
+            ("--stats-file", stats_arg.as_str()),
+        ] {
+            if !extra.contains(&flag) {
+                args.extend([flag.to_string(), value.to_string()]);
+            }
+        }
+        args.extend(extra.iter().map(|s| s.to_string()));
+        Server::spawn_args(name, &args, stats, log)
+    }
+
+    fn spawn_args(name: &str, args: &[String], stats: PathBuf, log: PathBuf) -> Server {
+        let child = Command::new(BIN)
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&log).unwrap())
+            .spawn()
+            .unwrap();
+        let mut server = Server {
+            child,
+            name: name.to_string(),
+            stats,
+            log,
+        };
+        // The stats file appears once the services exist and the loop runs.
+        let deadline = Instant::now() + Duration::from_secs(120);
+        while !server.stats.exists() {
+            if let Some(status) = server.child.try_wait().unwrap() {
+                panic!(
+                    "server exited with {status} before serving:\n{}",
+                    server.log()
+                );
+            }
+            assert!(
+                Instant::now() < deadline,
+                "server did not start:\n{}",
+                server.log()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        server
+    }
+
+    fn log(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    fn stats(&self) -> StatsSnapshot {
+        // Renamed into place atomically, so every read sees a whole file.
+        StatsSnapshot::read(&self.stats).unwrap()
+    }
+
+    /// Waits until `pred` holds for the stats (they refresh every 0.2 s).
+    fn wait_stats(&self, what: &str, pred: impl Fn(&StatsSnapshot) -> bool) -> StatsSnapshot {
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            let s = self.stats();
+            if pred(&s) {
+                return s;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "stats never showed {what}: {s:?}\n{}",
+                self.log()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    fn alive(&mut self) -> bool {
+        self.child.try_wait().unwrap().is_none()
+    }
+
+    fn signal(&self, signal: i32) {
+        // SAFETY: kill(2) on our own child's pid.
+        assert_eq!(unsafe { libc::kill(self.child.id() as i32, signal) }, 0);
+    }
+
+    fn wait_exit(&mut self) -> ExitStatus {
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                return status;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "server did not exit:\n{}",
+                self.log()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn connect(name: &str) -> Client {
+    Client::connect(name).unwrap_or_else(|e| panic!("cannot connect to {name}: {e}"))
+}
+
+/// Sends a frame of `rgb` (packed RGB) as `format` with `stride` padding; returns its seq.
+fn send_frame(
+    client: &mut Client,
+    rgb: &[u8],
+    pts: &[glam::Vec3],
+    format: PixelFormat,
+    pad: u32,
+) -> u64 {
+    let bpp = format.bytes_per_pixel() as u32;
+    let spec = FrameSpec {
+        width: W,
+        height: H,
+        stride: W * bpp + pad,
+        format,
+        num_points: pts.len() as u32,
+        intrinsics: K,
+    };
+    let mut frame = client.loan_frame(&spec).unwrap();
+    let stride = spec.stride as usize;
+    let image = frame.image_mut();
+    for y in 0..H as usize {
+        for x in 0..W as usize {
+            let p = &rgb[(y * W as usize + x) * 3..][..3];
+            let dst = &mut image[y * stride + x * bpp as usize..][..bpp as usize];
+            match format {
+                PixelFormat::Rgb8 => dst.copy_from_slice(p),
+                PixelFormat::Bgr8 => dst.copy_from_slice(&[p[2], p[1], p[0]]),
+                PixelFormat::Rgba8 => dst.copy_from_slice(&[p[0], p[1], p[2], 7]),
+                PixelFormat::Bgra8 => dst.copy_from_slice(&[p[2], p[1], p[0], 7]),
+                PixelFormat::Gray8 => dst[0] = p[0],
+            }
+        }
+    }
+    frame.write_points(pts).unwrap();
+    client.send(frame).unwrap()
+}
+
+fn reply(client: &Client, seq: u64) -> (DepthHeader, Vec<f32>) {
+    let depth = client
+        .receive_for(seq, REPLY)
+        .unwrap()
+        .unwrap_or_else(|| panic!("no reply to frame {seq}"));
+    (*depth.header(), depth.data().to_vec())
+}
+
+fn assert_same(what: &str, got: &[f32], want: &[f32]) {
+    assert_eq!(got.len(), want.len(), "{what}: sizes differ");
+    let diff = got
+        .iter()
+        .zip(want)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(
+        diff == 0.0,
+        "{what}: the service's map differs from `vopyd infer`'s by up to {diff}"
+    );
+}
+
+#[test]
+fn headers_match_the_c_header() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = dir.path().join("offsets.c");
+    let fields_f = [
+        "version",
+        "pixel_format",
+        "seq",
+        "stamp_ns",
+        "width",
+        "height",
+        "stride",
+        "num_points",
+        "fx",
+        "fy",
+        "cx",
+        "cy",
+        "points_frame",
+        "reserved",
+        "t_cw",
+    ];
+    let fields_d = [
+        "version",
+        "status",
+        "seq",
+        "stamp_ns",
+        "width",
+        "height",
+        "kind",
+        "depth_scale",
+        "points_used",
+        "points_rejected",
+        "t_received_ns",
+        "t_started_ns",
+        "t_finished_ns",
+    ];
+    let mut c = String::from("#include <stdio.h>\n#include \"vopyd_ipc.h\"\nint main(void) {\n");
+    c += "printf(\"%zu %zu\\n\", sizeof(vopyd_frame_header), sizeof(vopyd_depth_header));\n";
+    for f in fields_f {
+        c += &format!("printf(\"%zu\\n\", offsetof(vopyd_frame_header, {f}));\n");
+    }
+    for f in fields_d {
+        c += &format!("printf(\"%zu\\n\", offsetof(vopyd_depth_header, {f}));\n");
+    }
+    c += "return 0; }\n";
+    std::fs::write(&src, c).unwrap();
+    let exe = dir.path().join("offsets");
+    let include = Path::new(env!("CARGO_MANIFEST_DIR")).join("include");
+    let cc = match Command::new("gcc")
+        .args(["-std=c11", "-Wall", "-Werror", "-I"])
+        .arg(&include)
+        .arg(&src)
+        .arg("-o")
+        .arg(&exe)
+        .output()
+    {
+        Ok(o) => o,
+        Err(e) => {
+            eprintln!("SKIPPED headers_match_the_c_header: gcc is not installed ({e})");
+            return;
+        }
+    };
+    assert!(
+        cc.status.success(),
+        "the C header does not compile: {}",
+        stderr(&cc)
+    );
+    // C++ sees the same header (static_assert / alignof branch).
+    if let Ok(cxx) = Command::new("g++")
+        .args(["-std=c++11", "-x", "c++", "-fsyntax-only", "-I"])
+        .arg(&include)
+        .arg(&src)
+        .output()
+    {
+        assert!(
+            cxx.status.success(),
+            "the header does not compile as C++: {}",
+            stderr(&cxx)
+        );
+    }
+    let out = Command::new(&exe).output().unwrap();
+    let values: Vec<usize> = String::from_utf8(out.stdout)
+        .unwrap()
+        .split_whitespace()
+        .map(|v| v.parse().unwrap())
+        .collect();
+    use std::mem::{offset_of, size_of};
+    let rust_f = [
+        offset_of!(FrameHeader, version),
+        offset_of!(FrameHeader, pixel_format),
+        offset_of!(FrameHeader, seq),
+        offset_of!(FrameHeader, stamp_ns),
+        offset_of!(FrameHeader, width),
+        offset_of!(FrameHeader, height),
+        offset_of!(FrameHeader, stride),
+        offset_of!(FrameHeader, num_points),
+        offset_of!(FrameHeader, fx),
+        offset_of!(FrameHeader, fy),
+        offset_of!(FrameHeader, cx),
+        offset_of!(FrameHeader, cy),
+        offset_of!(FrameHeader, points_frame),
+        offset_of!(FrameHeader, reserved),
+        offset_of!(FrameHeader, t_cw),
+    ];
+    let rust_d = [
+        offset_of!(DepthHeader, version),
+        offset_of!(DepthHeader, status),
+        offset_of!(DepthHeader, seq),
+        offset_of!(DepthHeader, stamp_ns),
+        offset_of!(DepthHeader, width),
+        offset_of!(DepthHeader, height),
+        offset_of!(DepthHeader, kind),
+        offset_of!(DepthHeader, depth_scale),
+        offset_of!(DepthHeader, points_used),
+        offset_of!(DepthHeader, points_rejected),
+        offset_of!(DepthHeader, t_received_ns),
+        offset_of!(DepthHeader, t_started_ns),
+        offset_of!(DepthHeader, t_finished_ns),
+    ];
+    let mut expected = vec![size_of::<FrameHeader>(), size_of::<DepthHeader>()];
+    expected.extend(rust_f);
+    expected.extend(rust_d);
+    assert_eq!(values, expected, "C and Rust layouts differ");
+    assert_eq!(expected[..2], [128, 72]);
+}
+
+#[test]
+fn config_errors_name_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let cases = [
+        ("[service]\nnmae = \"x\"\n", "nmae"),
+        ("[engine]\nbackend = \"tpu\"\n", "backend"),
+        ("[model]\nheight = 100\n", "model.height"),
+        ("[service]\nqueue = 0\n", "service.queue"),
+        ("[service]\noutput = \"normals\"\n", "output"),
+        ("[modle]\nheight = 64\n", "modle"),
+        ("[model]\nmax_depth_m = \"far\"\n", "max_depth_m"),
+        ("[engine]\nprecision = \"fp16\"\nbackend = \"cpu\"\n[model]\nheight = 64\nwidth = 128\n", "engine.precision"),
+    ];
+    for (i, (text, key)) in cases.iter().enumerate() {
+        let path = dir.path().join(format!("c{i}.toml"));
+        std::fs::write(&path, text).unwrap();
+        let out = vopyd(&["serve", "--config", path.to_str().unwrap()]);
+        assert!(!out.status.success(), "{text:?} was accepted");
+        assert!(
+            stderr(&out).contains(key),
+            "the error for {text:?} does not name {key}: {}",
+            stderr(&out)
+        );
+    }
+    let out = vopyd(&["serve", "--backend", "tpu"]);
+    assert!(
+        !out.status.success() && stderr(&out).contains("backend"),
+        "{}",
+        stderr(&out)
+    );
+}
+
+#[test]
+fn rust_client_maps_equal_infer() {
+    let f = Fixture::new();
+    let name = unique("equal");
+    // The config file gives the settings; the flag --stats-interval overrides nothing there.
+    let config = f.path("serve.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[model]\nweights = {:?}\nheight = 64\nwidth = 128\nmax_depth_m = 80.0\n\
+             [engine]\nbackend = \"cpu\"\nprecision = \"auto\"\ndevice = 0\npost_processing = false\n\
+             [service]\nname = {name:?}\noutput = \"depth\"\nmax_frame_bytes = 16777216\nmax_points = 65536\nqueue = 2\n",
+            f.s("w.safetensors")
+        ),
+    )
+    .unwrap();
+    let stats = f.path("equal.stats.json");
+    let args: Vec<String> = [
+        "serve",
+        "--config",
+        config.to_str().unwrap(),
+        "--stats-interval",
+        "0.2",
+        "--stats-file",
+        stats.to_str().unwrap(),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let server = Server::spawn_args(&name, &args, stats, f.path("equal.log"));
+    let mut client = connect(&name);
+
+    let rgb = frame_rgb(0);
+    let pts = points(300);
+    let want = infer(&f, "a", &rgb, &pts, &[], false);
+
+    let before = monotonic_ns();
+    let seq = send_frame(&mut client, &rgb, &pts, PixelFormat::Rgb8, 0);
+    let (h, map) = reply(&client, seq);
+    assert_eq!(Status::from_code(h.status), Some(Status::Ok), "{h:?}");
+    assert_eq!((h.seq, h.width, h.height, h.kind), (seq, 128, 64, 0));
+    assert!(
+        before <= h.t_received_ns
+            && h.t_received_ns <= h.t_started_ns
+            && h.t_started_ns <= h.t_finished_ns
+    );
+    assert_eq!(h.points_used + h.points_rejected, 300);
+    assert!(
+        h.points_rejected >= 1,
+        "the point behind the camera is rejected"
+    );
+    let scale = 0.54 * K.fx / W as f32;
+    assert!((h.depth_scale - scale).abs() < 1e-6, "{h:?}");
+    assert_same("RGB frame", &map, &want);
+
+    // The same pixels as BGR with padded rows, and as RGBA, give the same map.
+    let seq = send_frame(&mut client, &rgb, &pts, PixelFormat::Bgr8, 13);
+    assert_same("padded BGR frame", &reply(&client, seq).1, &want);
+    let seq = send_frame(&mut client, &rgb, &pts, PixelFormat::Rgba8, 0);
+    assert_same("RGBA frame", &reply(&client, seq).1, &want);
+
+    // World points with a pose.
+    let t_cw = glam::Mat4::from_translation(glam::Vec3::new(0.3, -0.2, 1.5));
+    let world: Vec<glam::Vec3> = pts
+        .iter()
+        .map(|p| t_cw.inverse().transform_point3(*p))
+        .collect();
+    let pose_text: String = (0..4)
+        .map(|r| {
+            let row = t_cw.row(r);
+            format!("{} {} {} {}\n", row.x, row.y, row.z, row.w)
+        })
+        .collect();
+    std::fs::write(f.path("b.pose"), pose_text).unwrap();
+    let want_world = infer(&f, "b", &rgb, &world, &["--pose", &f.s("b.pose")], false);
+    let spec = FrameSpec::packed(W, H, PixelFormat::Rgb8, world.len() as u32, K);
+    let mut frame = client.loan_frame(&spec).unwrap();
+    frame.write_image(&rgb, W as usize * 3).unwrap();
+    frame.write_points(&world).unwrap();
+    frame.set_world_pose(&t_cw);
+    assert_eq!(frame.header().points_frame, POINTS_WORLD);
+    let seq = client.send(frame).unwrap();
+    assert_same("world points", &reply(&client, seq).1, &want_world);
+
+    // A frame without points.
+    let want_none = infer(&f, "c", &rgb, &[], &[], false);
+    let seq = send_frame(&mut client, &rgb, &[], PixelFormat::Rgb8, 0);
+    assert_same("no points", &reply(&client, seq).1, &want_none);
+
+    let s = server.wait_stats("5 frames", |s| s.frames_ok == 5);
+    assert_eq!((s.frames_rejected, s.frames_dropped), (0, 0));
+    assert!(s.latency_p50_ms > 0.0 && s.latency_p99_ms >= s.latency_p50_ms);
+}
+
+#[test]
+fn disparity_output_and_send_command() {
+    let f = Fixture::new();
+    let name = unique("disp");
+    let _server = Server::spawn(&f, &name, &["--output", "disparity"]);
+    let rgb = frame_rgb(1);
+    let pts = points(120);
+    let want = infer(&f, "d", &rgb, &pts, &[], true);
+    let frames = f.path("frames");
+    std::fs::create_dir(&frames).unwrap();
+    write_png(&frames.join("000.png"), &rgb);
+    write_points(&frames.join("000.txt"), &pts);
+    write_png(&frames.join("001.png"), &frame_rgb(2));
+    let out = vopyd(&[
+        "send",
+        "--frames",
+        frames.to_str().unwrap(),
+        "--name",
+        &name,
+        "--intrinsics",
+        K_TEXT,
+        "--out",
+        &f.s("out"),
+    ]);
+    assert!(out.status.success(), "send failed: {}", stderr(&out));
+    let (shape, got) = vopyd::npy::read_f32(&f.path("out/000.disparity.npy")).unwrap();
+    assert_eq!(shape, vec![64, 128]);
+    assert_same("disparity via vopyd send", &got, &want);
+    assert!(f.path("out/001.disparity.npy").exists());
+}
+
+#[test]
+fn every_malformed_field_gets_its_own_status() {
+    let f = Fixture::new();
+    let name = unique("bad");
+    let mut server = Server::spawn(
+        &f,
+        &name,
+        &["--max-points", "100", "--max-frame-bytes", "1000000"],
+    );
+    let mut client = connect(&name);
+    let good = FrameSpec::packed(W, H, PixelFormat::Rgb8, 10, K).header();
+    let full = good.payload_bytes() as usize;
+    type Case = (&'static str, Status, fn(&mut FrameHeader), usize);
+    let cases: Vec<Case> = vec![
+        ("version 2", Status::BadVersion, |h| h.version = 2, full),
+        ("version 0", Status::BadVersion, |h| h.version = 0, full),
+        (
+            "pixel format 0",
+            Status::BadPixelFormat,
+            |h| h.pixel_format = 0,
+            full,
+        ),
+        (
+            "pixel format 6",
+            Status::BadPixelFormat,
+            |h| h.pixel_format = 6,
+            full,
+        ),
+        ("zero width", Status::EmptyFrame, |h| h.width = 0, full),
+        ("zero height", Status::EmptyFrame, |h| h.height = 0, full),
+        (
+            "huge size",
+            Status::FrameTooLarge,
+            |h| (h.width, h.height, h.stride) = (60000, 60000, 180000),
+            full,
+        ),
+        (
+            "huge stride",
+            Status::FrameTooLarge,
+            |h| h.stride = u32::MAX,
+            full,
+        ),
+        (
+            "stride below width·3",
+            Status::StrideTooSmall,
+            |h| h.stride = W * 3 - 1,
+            full,
+        ),
+        (
+            "stride below width·4 for RGBA",
+            Status::StrideTooSmall,
+            |h| h.pixel_format = 3,
+            full,
+        ),
+        (
+            "image cut short",
+            Status::PayloadTooShort,
+            |_| {},
+            (W * H * 3) as usize - 1,
+        ),
+        (
+            "points cut short",
+            Status::PayloadTooShort,
+            |_| {},
+            full - 1,
+        ),
+        ("empty payload", Status::PayloadTooShort, |_| {}, 0),
+        (
+            "too many points",
+            Status::TooManyPoints,
+            |h| h.num_points = 101,
+            full,
+        ),
+        ("NaN fx", Status::BadFocalLength, |h| h.fx = f32::NAN, full),
+        ("zero fx", Status::BadFocalLength, |h| h.fx = 0.0, full),
+        ("negative fy", Status::BadFocalLength, |h| h.fy = -1.0, full),
+        (
+            "infinite fy",
+            Status::BadFocalLength,
+            |h| h.fy = f32::INFINITY,
+            full,
+        ),
+        (
+            "NaN cx",
+            Status::BadPrincipalPoint,
+            |h| h.cx = f32::NAN,
+            full,
+        ),
+        (
+            "points frame 2",
+            Status::BadPointsFrame,
+            |h| h.points_frame = 2,
+            full,
+        ),
+        (
+            "NaN in the pose",
+            Status::BadPose,
+            |h| {
+                h.points_frame = POINTS_WORLD;
+                h.t_cw[3] = f32::NAN
+            },
+            full,
+        ),
+    ];
+    for (i, (what, status, mutate, bytes)) in cases.iter().enumerate() {
+        let mut header = good;
+        header.seq = 1000 + i as u64;
+        mutate(&mut header);
+        let frame = client.loan_raw(header, *bytes).unwrap();
+        let seq = client.send(frame).unwrap();
+        let (h, map) = reply(&client, seq);
+        assert_eq!(
+            Status::from_code(h.status),
+            Some(*status),
+            "{what}: got status {} instead of {status}",
+            h.status
+        );
+        assert!(
+            h.status < 0 && map.is_empty() && h.width == 0 && h.height == 0,
+            "{what}: {h:?}"
+        );
+        assert!(
+            server.alive(),
+            "the server died on {what}:\n{}",
+            server.log()
+        );
+    }
+    // Distinct codes for distinct fields.
+    let mut codes: Vec<i32> = cases.iter().map(|c| c.1.code()).collect();
+    codes.sort();
+    codes.dedup();
+    assert_eq!(codes.len(), 11);
+
+    // And a good frame still works.
+    let seq = send_frame(
+        &mut client,
+        &frame_rgb(0),
+        &points(10),
+        PixelFormat::Rgb8,
+        0,
+    );
+    assert_eq!(reply(&client, seq).0.status, 0);
+    let s = server.wait_stats("all frames", |s| {
+        s.frames_ok == 1 && s.frames_rejected == cases.len() as u64
+    });
+    assert_eq!(s.rejected_by_status["PAYLOAD_TOO_SHORT"], 3);
+    assert_eq!(
+        s.frames_dropped, 0,
+        "seq jumps of malformed frames are not drops here: {s:?}"
+    );
+}
+
+#[test]
+fn python_example_matches_infer() {
+    let probe = Command::new("python3")
+        .args(["-c", "import iceoryx2"])
+        .output();
+    if !matches!(&probe, Ok(o) if o.status.success()) {
+        eprintln!(
+            "SKIPPED python_example_matches_infer: python3 cannot import iceoryx2 \
+             (pip install iceoryx2==0.10.0, see docs/ipc.md)"
+        );
+        return;
+    }
+    let f = Fixture::new();
+    let name = unique("py");
+    let _server = Server::spawn(&f, &name, &[]);
+    let rgb = frame_rgb(3);
+    let pts = points(200);
+    let want = infer(&f, "p", &rgb, &pts, &[], false);
+    let mut ppm = format!("P6\n{W} {H}\n255\n").into_bytes();
+    ppm.extend_from_slice(&rgb);
+    std::fs::write(f.path("p.ppm"), ppm).unwrap();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/python/vopyd_client.py");
+    let out = Command::new("python3")
+        .arg(script)
+        .args([
+            "--name",
+            &name,
+            "--image",
+            &f.s("p.ppm"),
+            "--points",
+            &f.s("p.txt"),
+        ])
+        .args([
+            "--intrinsics",
+            K_TEXT,
+            "--out",
+            &f.s("py.npy"),
+            "--seq",
+            "42",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "the Python client failed: {}{}",
+        String::from_utf8_lossy(&out.stdout),
+        stderr(&out)
+    );
+    let (shape, got) = vopyd::npy::read_f32(&f.path("py.npy")).unwrap();
+    assert_eq!(shape, vec![64, 128]);
+    assert_same("Python client", &got, &want);
+}
+
+#[test]
+fn killed_client_does_not_disturb_the_server() {
+    let f = Fixture::new();
+    let name = unique("killc");
+    let mut server = Server::spawn(&f, &name, &[]);
+    let mut bystander = connect(&name);
+    let frames = f.path("frames");
+    std::fs::create_dir(&frames).unwrap();
+    for i in 0..200 {
+        write_png(&frames.join(format!("{i:03}.png")), &frame_rgb(i % 5));
+    }
+    let mut sender = Command::new(BIN)
+        .args([
+            "send",
+            "--frames",
+            frames.to_str().unwrap(),
+            "--name",
+            &name,
+            "--intrinsics",
+            K_TEXT,
+        ])
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    server.wait_stats("the sender's frames", |s| s.frames_ok >= 3);
+    sender.kill().unwrap();
+    let status = sender.wait().unwrap();
+    assert!(
+        !status.success(),
+        "the sender finished before it was killed"
+    );
+    // Frames keep working for the other client, straight away and after the dead node is reclaimed.
+    let rgb = frame_rgb(0);
+    let want = infer(&f, "k", &rgb, &points(50), &[], false);
+    for _ in 0..3 {
+        let seq = send_frame(&mut bystander, &rgb, &points(50), PixelFormat::Rgb8, 0);
+        assert_same(
+            "after a client was killed",
+            &reply(&bystander, seq).1,
+            &want,
+        );
+        std::thread::sleep(Duration::from_millis(300));
+    }
+    // A new client can connect too.
+    let mut late = connect(&name);
+    let seq = send_frame(&mut late, &rgb, &points(50), PixelFormat::Rgb8, 0);
+    assert_same("new client", &reply(&late, seq).1, &want);
+    assert!(server.alive(), "{}", server.log());
+}
+
+#[test]
+fn killed_server_restarts_and_clients_carry_on() {
+    let f = Fixture::new();
+    let name = unique("kills");
+    let rgb = frame_rgb(4);
+    let pts = points(80);
+    let want = infer(&f, "r", &rgb, &pts, &[], false);
+    let mut first = Server::spawn(&f, &name, &[]);
+    let mut client = connect(&name);
+    let seq = send_frame(&mut client, &rgb, &pts, PixelFormat::Rgb8, 0);
+    assert_same("before the kill", &reply(&client, seq).1, &want);
+
+    first.signal(libc::SIGKILL);
+    first.wait_exit();
+    let second = Server::spawn(&f, &name, &[]);
+    assert!(
+        second.log().contains("dead iceoryx2 node"),
+        "no stale-resource cleanup logged:\n{}",
+        second.log()
+    );
+    // The connected client carries on without reconnecting.
+    let seq = send_frame(&mut client, &rgb, &pts, PixelFormat::Rgb8, 0);
+    assert_same("after the restart", &reply(&client, seq).1, &want);
+    drop(client);
+
+    // Killed again with no client left: the next server still starts cleanly.
+    drop(second);
+    let _third = Server::spawn(&f, &name, &[]);
+    let mut client = connect(&name);
+    let seq = send_frame(&mut client, &rgb, &pts, PixelFormat::Rgb8, 0);
+    assert_same("after the second restart", &reply(&client, seq).1, &want);
+}
+
+#[test]
+fn overload_keeps_the_newest_frame_and_counts_drops() {
+    let f = Fixture::new();
+    let name = unique("burst");
+    let mut server = Server::spawn(&f, &name, &["--queue", "2"]);
+    let mut client = connect(&name);
+    let rgb = frame_rgb(0);
+    let pts = points(100);
+    // The server counts drops from gaps in a client's seq, so it must have seen the client once.
+    let seq = send_frame(&mut client, &rgb, &pts, PixelFormat::Rgb8, 0);
+    assert_eq!(reply(&client, seq).0.status, 0);
+    let burst = 40;
+    let mut last = 0;
+    for _ in 0..burst {
+        last = send_frame(&mut client, &rgb, &pts, PixelFormat::Rgb8, 0);
+    }
+    let (h, _) = reply(&client, last);
+    assert_eq!(h.status, 0, "the last frame of the burst is processed");
+    let s = server.wait_stats("every frame accounted for", |s| {
+        s.frames_ok + s.frames_dropped == burst + 1
+    });
+    assert!(
+        s.frames_dropped > 0,
+        "a burst of {burst} frames into a queue of 2 dropped nothing: {s:?}"
+    );
+    assert!(s.frames_ok >= 2, "{s:?}");
+    assert!(server.alive());
+    // Still serving afterwards.
+    let seq = send_frame(&mut client, &rgb, &pts, PixelFormat::Rgb8, 0);
+    assert_eq!(reply(&client, seq).0.status, 0);
+    // `vopyd stats` reads the same counters.
+    let out = vopyd(&[
+        "stats",
+        "--name",
+        &server.name,
+        "--file",
+        server.stats.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains(&format!("{} dropped", s.frames_dropped)) || text.contains("dropped"),
+        "{text}"
+    );
+    let out = vopyd(&["stats", "--file", server.stats.to_str().unwrap(), "--json"]);
+    let json: StatsSnapshot = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(json.frames_dropped >= s.frames_dropped);
+}
+
+#[test]
+fn sigterm_publishes_the_frame_in_flight_and_exits_0() {
+    let f = Fixture::new();
+    let name = unique("term");
+    // A large network with post-processing makes the frame slow enough to catch in flight.
+    let mut server = Server::spawn(&f, &name, &["--size", "256x512", "--pp"]);
+    let mut client = connect(&name);
+    let rgb = frame_rgb(0);
+    let seq = send_frame(&mut client, &rgb, &points(100), PixelFormat::Rgb8, 0);
+    std::thread::sleep(Duration::from_millis(60));
+    let signalled = monotonic_ns();
+    server.signal(libc::SIGTERM);
+    let (h, map) = reply(&client, seq);
+    let status = server.wait_exit();
+    assert_eq!(h.status, 0);
+    assert_eq!(map.len(), 256 * 512);
+    assert!(
+        h.t_received_ns < signalled && signalled < h.t_finished_ns,
+        "SIGTERM came {} ms after receipt and the frame took {} ms: not in flight",
+        (signalled as i64 - h.t_received_ns as i64) / 1_000_000,
+        (h.t_finished_ns - h.t_received_ns) / 1_000_000
+    );
+    assert!(status.success(), "exit status {status}:\n{}", server.log());
+    assert_eq!(server.stats().state, "stopped");
+}
+
+#[test]
+fn idle_server_sleeps() {
+    let f = Fixture::new();
+    let name = unique("idle");
+    let server = Server::spawn(&f, &name, &["--stats-interval", "1"]);
+    let ticks = || {
+        let mut stat = String::new();
+        std::fs::File::open(format!("/proc/{}/stat", server.child.id()))
+            .unwrap()
+            .read_to_string(&mut stat)
+            .unwrap();
+        // utime and stime: fields 14 and 15, counted after the parenthesised name.
+        let rest = &stat[stat.rfind(')').unwrap() + 2..];
+        let fields: Vec<u64> = rest
+            .split(' ')
+            .skip(11)
+            .take(2)
+            .map(|v| v.parse().unwrap())
+            .collect();
+        fields[0] + fields[1]
+    };
+    std::thread::sleep(Duration::from_millis(300));
+    let before = ticks();
+    std::thread::sleep(Duration::from_secs(2));
+    let used = ticks() - before;
+    // Clock ticks are 10 ms: busy polling would burn ~200 in 2 s.
+    assert!(used <= 10, "the idle server used {used} CPU ticks in 2 s");
+}
