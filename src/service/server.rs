@@ -340,9 +340,10 @@ impl<'e> Server<'e> {
                 return;
             }
         };
+        // The one copy out: the engine's output straight into shared memory.
+        let mut out = out.write_from_slice(map);
         reply.t_finished_ns = monotonic_ns();
         *out.user_header_mut() = reply;
-        let out = out.write_from_slice(map);
         if self.send(ports, out, header.seq) {
             let latency = Duration::from_nanos(monotonic_ns().saturating_sub(received));
             self.stats
