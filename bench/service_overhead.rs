@@ -58,7 +58,7 @@ impl Engine for NoInference {
     }
 }
 
-fn summary(name: &str, mut ms: Vec<f64>) -> f64 {
+fn summary(name: &str, mut ms: Vec<f64>) {
     ms.sort_by(f64::total_cmp);
     let q = |p| vopyd::stats::quantile(&ms, p);
     println!(
@@ -69,7 +69,6 @@ fn summary(name: &str, mut ms: Vec<f64>) -> f64 {
         ms[ms.len() - 1],
         ms.len()
     );
-    q(0.5)
 }
 
 fn main() {
@@ -155,11 +154,25 @@ fn main() {
         shape.height(),
         shape.width()
     );
-    let p50 = summary("  server receive -> publish", server_ms);
+    summary(
+        "  server receive -> map in shared memory (header)",
+        server_ms,
+    );
     summary(
         "  client send -> reply received (adds wake-ups)",
         round_trip_ms,
     );
+    // The server's own receive -> published latency (after send and notify), from its stats.
+    std::thread::sleep(Duration::from_millis(600));
+    let stats = vopyd::service::StatsSnapshot::read(&settings.stats_file).expect("stats");
+    let p50 = stats.latency_p50_ms;
+    println!(
+        "  server receive -> published (its stats, last {} frames): p50 {:.3} ms, p99 {:.3} ms",
+        stats.frames_ok.min(1024),
+        stats.latency_p50_ms,
+        stats.latency_p99_ms
+    );
+    let _ = std::fs::remove_file(&settings.stats_file);
     println!(
         "  goal p50 < 0.3 ms: {}",
         if p50 < 0.3 { "met" } else { "NOT met" }

@@ -291,6 +291,8 @@ impl Drop for Server {
 }
 
 fn connect(name: &str) -> Client {
+    // iceoryx2 warns that it runs without a config file: noise here.
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     Client::connect(name).unwrap_or_else(|e| panic!("cannot connect to {name}: {e}"))
 }
 
@@ -514,14 +516,14 @@ fn config_errors_name_the_key() {
 fn rust_client_maps_equal_infer() {
     let f = Fixture::new();
     let name = unique("equal");
-    // The config file gives the settings; the flag --stats-interval overrides nothing there.
+    // The config file gives the settings; --name overrides the file's service.name.
     let config = f.path("serve.toml");
     std::fs::write(
         &config,
         format!(
             "[model]\nweights = {:?}\nheight = 64\nwidth = 128\nmax_depth_m = 80.0\n\
              [engine]\nbackend = \"cpu\"\nprecision = \"auto\"\ndevice = 0\npost_processing = false\n\
-             [service]\nname = {name:?}\noutput = \"depth\"\nmax_frame_bytes = 16777216\nmax_points = 65536\nqueue = 2\n",
+             [service]\nname = \"overridden-by-the-flag\"\noutput = \"depth\"\nmax_frame_bytes = 16777216\nmax_points = 65536\nqueue = 2\n",
             f.s("w.safetensors")
         ),
     )
@@ -531,6 +533,8 @@ fn rust_client_maps_equal_infer() {
         "serve",
         "--config",
         config.to_str().unwrap(),
+        "--name",
+        &name,
         "--stats-interval",
         "0.2",
         "--stats-file",
@@ -1025,4 +1029,19 @@ fn idle_server_sleeps() {
     let used = ticks() - before;
     // Clock ticks are 10 ms: busy polling would burn ~200 in 2 s.
     assert!(used <= 10, "the idle server used {used} CPU ticks in 2 s");
+}
+
+#[test]
+fn the_documented_config_parses() {
+    let doc =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/ipc.md")).unwrap();
+    let start = doc.find("```toml\n").expect("docs/ipc.md has a toml block") + 8;
+    let end = start + doc[start..].find("```").unwrap();
+    let c = vopyd::service::Config::parse(&doc[start..end], "docs/ipc.md").unwrap();
+    assert_eq!(c, {
+        let mut d = vopyd::service::Config::default();
+        d.model.weights = Some("models/vopydnet.safetensors".into());
+        d.model.baseline_m = Some(0.54);
+        d
+    });
 }

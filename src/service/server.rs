@@ -330,7 +330,7 @@ impl<'e> Server<'e> {
         (reply.height, reply.width) = self.map_shape;
         reply.points_used = self.runner.points.used;
         reply.points_rejected = self.runner.points.rejected();
-        let mut out = match ports.depth.loan_slice_uninit(map.len()) {
+        let out = match ports.depth.loan_slice_uninit(map.len()) {
             Ok(out) => out,
             Err(e) => {
                 eprintln!(
