@@ -793,13 +793,22 @@ fn every_malformed_field_gets_its_own_status() {
 
 #[test]
 fn python_example_matches_infer() {
-    let probe = Command::new("python3")
+    // VOPYD_PYTHON, else the .venv that .ci/setup makes, else python3 on PATH.
+    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python3");
+    let python = std::env::var("VOPYD_PYTHON").unwrap_or_else(|_| {
+        if venv.exists() {
+            venv.display().to_string()
+        } else {
+            "python3".into()
+        }
+    });
+    let probe = Command::new(&python)
         .args(["-c", "import iceoryx2"])
         .output();
     if !matches!(&probe, Ok(o) if o.status.success()) {
         eprintln!(
-            "SKIPPED python_example_matches_infer: python3 cannot import iceoryx2 \
-             (pip install iceoryx2==0.10.0, see docs/ipc.md)"
+            "SKIPPED python_example_matches_infer: {python} cannot import iceoryx2 \
+             (bash .ci/setup makes .venv with iceoryx2==0.10.0, see docs/ipc.md)"
         );
         return;
     }
@@ -813,7 +822,7 @@ fn python_example_matches_infer() {
     ppm.extend_from_slice(&rgb);
     std::fs::write(f.path("p.ppm"), ppm).unwrap();
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/python/vopyd_client.py");
-    let out = Command::new("python3")
+    let out = Command::new(&python)
         .arg(script)
         .args([
             "--name",
