@@ -1053,4 +1053,9 @@ fn the_documented_config_parses() {
         d.model.baseline_m = Some(0.54);
         d
     });
+    let example = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/serve.toml");
+    assert_eq!(
+        vopyd::service::Config::load(&example).unwrap(),
+        vopyd::service::Config::default()
+    );
 }
