@@ -993,8 +993,12 @@ fn sigterm_publishes_the_frame_in_flight_and_exits_0() {
     let mut server = Server::spawn(&f, &name, &["--size", "256x512", "--pp"]);
     let mut client = connect(&name);
     let rgb = frame_rgb(0);
+    // A first frame shows how long one takes here; the signal comes a third of the way into the second.
     let seq = send_frame(&mut client, &rgb, &points(100), PixelFormat::Rgb8, 0);
-    std::thread::sleep(Duration::from_millis(60));
+    let (first, _) = reply(&client, seq);
+    let took = Duration::from_nanos(first.t_finished_ns - first.t_received_ns);
+    let seq = send_frame(&mut client, &rgb, &points(100), PixelFormat::Rgb8, 0);
+    std::thread::sleep(took / 3);
     let signalled = monotonic_ns();
     server.signal(libc::SIGTERM);
     let (h, map) = reply(&client, seq);
@@ -1057,5 +1061,26 @@ fn the_documented_config_parses() {
     assert_eq!(
         vopyd::service::Config::load(&example).unwrap(),
         vopyd::service::Config::default()
+    );
+}
+
+#[test]
+fn a_client_without_server_is_told_to_start_one() {
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    let err = Client::connect(&unique("nobody")).unwrap_err().to_string();
+    assert!(err.contains("start `vopyd serve`"), "{err}");
+    let out = vopyd(&[
+        "send",
+        "--frames",
+        env!("CARGO_MANIFEST_DIR"),
+        "--intrinsics",
+        K_TEXT,
+    ]);
+    assert!(!out.status.success());
+    let out = vopyd(&["stats", "--name", &unique("nobody")]);
+    assert!(
+        !out.status.success() && stderr(&out).contains("vopyd serve"),
+        "{}",
+        stderr(&out)
     );
 }
