@@ -917,10 +917,32 @@ fn killed_server_restarts_and_clients_carry_on() {
 
     first.signal(libc::SIGKILL);
     first.wait_exit();
+    let dead_pid = first.child.id() as i32;
     let second = Server::spawn(&f, &name, &[]);
-    assert!(
-        second.log().contains("dead iceoryx2 node"),
-        "no stale-resource cleanup logged:\n{}",
+    // The new server removed the dead one's resources (or another node did:
+    // every node created anywhere sweeps dead nodes, so the log may not say).
+    let mut stale = 0;
+    iceoryx2::node::Node::<iceoryx2::service::ipc::Service>::list(
+        iceoryx2::config::Config::global_config(),
+        |state| {
+            if let iceoryx2::node::NodeState::Dead(view) = &state {
+                use iceoryx2::node::NodeView;
+                if view
+                    .details()
+                    .as_ref()
+                    .is_some_and(|d| d.process_id().value() == dead_pid)
+                {
+                    stale += 1;
+                }
+            }
+            iceoryx2::prelude::CallbackProgression::Continue
+        },
+    )
+    .unwrap();
+    assert_eq!(
+        stale,
+        0,
+        "the killed server's node was not cleaned up:\n{}",
         second.log()
     );
     // The connected client carries on without reconnecting.
