@@ -1106,3 +1106,12 @@ fn a_client_without_server_is_told_to_start_one() {
         stderr(&out)
     );
 }
+
+#[test]
+fn client_moves_between_threads() {
+    fn send_sync<T: Send + Sync>() {}
+    fn send<T: Send>() {}
+    send_sync::<Client>();
+    send::<vopyd::ipc::FrameLoan>();
+    send::<vopyd::ipc::Depth>();
+}

@@ -3,7 +3,9 @@
 //! in place.
 
 use super::header::{DepthHeader, FrameHeader, IPC_VERSION, POINT_BYTES};
-use super::services::{self, DepthSubscriber, EventListener, EventNotifier, FramePublisher, Ipc};
+use super::services::{
+    self, ClientIpc, DepthSubscriber, EventListener, EventNotifier, FramePublisher,
+};
 use super::status::Status;
 use crate::prep::{Intrinsics, PixelFormat};
 use glam::{Mat4, Vec3};
@@ -103,14 +105,15 @@ fn session_tag() -> u64 {
     h.finish() & 0xFFFF_FFFF
 }
 
-/// A connection to the services of one vopyd server.
+/// A connection to the services of one vopyd server. It is `Send` and
+/// `Sync`: create it once and use it from the camera thread.
 pub struct Client {
     // Ports before the node: they must be dropped first.
-    frames: FramePublisher,
-    frames_notifier: EventNotifier,
-    depth: DepthSubscriber,
-    depth_listener: EventListener,
-    node: Node<Ipc>,
+    frames: FramePublisher<ClientIpc>,
+    frames_notifier: EventNotifier<ClientIpc>,
+    depth: DepthSubscriber<ClientIpc>,
+    depth_listener: EventListener<ClientIpc>,
+    node: Node<ClientIpc>,
     next_seq: u64,
 }
 
@@ -129,7 +132,7 @@ impl Client {
         let node = NodeBuilder::new()
             // A client is embedded in someone else's process: its signals are theirs to handle.
             .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<Ipc>()
+            .create::<ClientIpc>()
             .map_err(|e| ipc_err("creating the iceoryx2 node")(e.to_string()))?;
         let frames_service = services::frames_service(&node, name, None)?;
         let depth_service = services::depth_service(&node, name, false)?;
@@ -270,7 +273,7 @@ impl Client {
 
 /// A frame being written in shared memory; [`Client::send`] publishes it.
 pub struct FrameLoan {
-    sample: SampleMut<Ipc, [u8], FrameHeader>,
+    sample: SampleMut<ClientIpc, [u8], FrameHeader>,
 }
 
 impl FrameLoan {
@@ -352,7 +355,7 @@ impl FrameLoan {
 
 /// One reply from the server, read in place from shared memory.
 pub struct Depth {
-    sample: Sample<Ipc, [f32], DepthHeader>,
+    sample: Sample<ClientIpc, [f32], DepthHeader>,
 }
 
 impl Depth {

@@ -12,27 +12,32 @@ use iceoryx2::service::builder::event::EventOpenError;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
-/// The iceoryx2 service type vopyd uses: inter-process, one thread per port.
+/// The iceoryx2 service type of the server: inter-process, ports used from one thread.
 pub type Ipc = ipc::Service;
 
+/// The service type of the Rust client: the same inter-process resources
+/// (it talks to an [`Ipc`] server), with ports behind mutexes so that a
+/// [`crate::ipc::Client`] can move to, or be shared with, another thread.
+pub type ClientIpc = ipc_threadsafe::Service;
+
 /// The frames publish-subscribe service.
-pub type FramesService = publish_subscribe::PortFactory<Ipc, [u8], FrameHeader>;
+pub type FramesService<S = Ipc> = publish_subscribe::PortFactory<S, [u8], FrameHeader>;
 /// The depth publish-subscribe service.
-pub type DepthService = publish_subscribe::PortFactory<Ipc, [f32], DepthHeader>;
+pub type DepthService<S = Ipc> = publish_subscribe::PortFactory<S, [f32], DepthHeader>;
 /// An event service (one per direction).
-pub type EventService = event::PortFactory<Ipc>;
+pub type EventService<S = Ipc> = event::PortFactory<S>;
 /// A client's frame publisher.
-pub type FramePublisher = Publisher<Ipc, [u8], FrameHeader>;
+pub type FramePublisher<S = Ipc> = Publisher<S, [u8], FrameHeader>;
 /// The server's frame subscriber.
-pub type FrameSubscriber = Subscriber<Ipc, [u8], FrameHeader>;
+pub type FrameSubscriber<S = Ipc> = Subscriber<S, [u8], FrameHeader>;
 /// The server's depth publisher.
-pub type DepthPublisher = Publisher<Ipc, [f32], DepthHeader>;
+pub type DepthPublisher<S = Ipc> = Publisher<S, [f32], DepthHeader>;
 /// A client's depth subscriber.
-pub type DepthSubscriber = Subscriber<Ipc, [f32], DepthHeader>;
+pub type DepthSubscriber<S = Ipc> = Subscriber<S, [f32], DepthHeader>;
 /// Either side's notifier.
-pub type EventNotifier = Notifier<Ipc>;
+pub type EventNotifier<S = Ipc> = Notifier<S>;
 /// Either side's listener.
-pub type EventListener = Listener<Ipc>;
+pub type EventListener<S = Ipc> = Listener<S>;
 
 /// Most client processes that may send frames to one server at once.
 pub const MAX_CLIENTS: usize = 16;
@@ -83,11 +88,11 @@ pub fn service_name(full: &str) -> Result<ServiceName, ServiceError> {
 }
 
 /// Opens (client) or opens-or-creates (server, with its limits) `NAME/frames`.
-pub fn frames_service(
-    node: &Node<Ipc>,
+pub fn frames_service<S: Service>(
+    node: &Node<S>,
     name: &str,
     server_queue: Option<usize>,
-) -> Result<FramesService, ServiceError> {
+) -> Result<FramesService<S>, ServiceError> {
     let full = frames_name(name);
     let builder = node
         .service_builder(&service_name(&full)?)
@@ -112,11 +117,11 @@ pub fn frames_service(
 }
 
 /// Opens (client) or opens-or-creates (server) `NAME/depth`.
-pub fn depth_service(
-    node: &Node<Ipc>,
+pub fn depth_service<S: Service>(
+    node: &Node<S>,
     name: &str,
     server: bool,
-) -> Result<DepthService, ServiceError> {
+) -> Result<DepthService<S>, ServiceError> {
     let full = depth_name(name);
     let builder = node
         .service_builder(&service_name(&full)?)
@@ -142,11 +147,11 @@ pub fn depth_service(
 }
 
 /// Opens (client) or opens-or-creates (server) the event service of `full`.
-pub fn event_service(
-    node: &Node<Ipc>,
+pub fn event_service<S: Service>(
+    node: &Node<S>,
     full: &str,
     server: bool,
-) -> Result<EventService, ServiceError> {
+) -> Result<EventService<S>, ServiceError> {
     let builder = node.service_builder(&service_name(full)?).event();
     if server {
         builder
