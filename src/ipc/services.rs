@@ -82,6 +82,18 @@ fn other(service: &str, reason: impl std::fmt::Display) -> ServiceError {
     }
 }
 
+/// A server-side failure, with the usual cause: clients keep a service alive
+/// across server restarts, with the limits of the server that created it.
+fn server_other(service: &str, reason: impl std::fmt::Display) -> ServiceError {
+    other(
+        service,
+        format!(
+            "{reason} (if clients still hold it from a server with other settings, \
+             e.g. service.queue, restart them or start with the old settings)"
+        ),
+    )
+}
+
 /// An iceoryx2 service name for `full`.
 pub fn service_name(full: &str) -> Result<ServiceName, ServiceError> {
     ServiceName::new(full).map_err(|_| ServiceError::BadName(full.to_string()))
@@ -108,7 +120,7 @@ pub fn frames_service<S: Service>(
             .max_subscribers(2)
             .max_nodes(MAX_NODES)
             .open_or_create()
-            .map_err(|e| other(&full, e)),
+            .map_err(|e| server_other(&full, e)),
         None => builder.open().map_err(|e| match e {
             PublishSubscribeOpenError::DoesNotExist => ServiceError::Missing(full.clone()),
             e => other(&full, e),
@@ -137,7 +149,7 @@ pub fn depth_service<S: Service>(
             .max_subscribers(MAX_CLIENTS + 2)
             .max_nodes(MAX_NODES)
             .open_or_create()
-            .map_err(|e| other(&full, e))
+            .map_err(|e| server_other(&full, e))
     } else {
         builder.open().map_err(|e| match e {
             PublishSubscribeOpenError::DoesNotExist => ServiceError::Missing(full.clone()),
@@ -159,7 +171,7 @@ pub fn event_service<S: Service>(
             .max_listeners(MAX_CLIENTS + 2)
             .max_nodes(MAX_NODES)
             .open_or_create()
-            .map_err(|e| other(full, e))
+            .map_err(|e| server_other(full, e))
     } else {
         builder.open().map_err(|e| match e {
             EventOpenError::DoesNotExist => ServiceError::Missing(full.to_string()),
