@@ -221,7 +221,9 @@ pub fn run(args: Args) -> Result<()> {
         Shutdown::Terminated => "termination request",
         Shutdown::Interrupted => "signal",
     };
-    eprintln!("vopyd serve: {signal} received; the frame in flight was published, exiting");
+    eprintln!(
+        "vopyd serve: {signal} received; exiting after publishing the frame in flight, if any"
+    );
     Ok(())
 }
 
