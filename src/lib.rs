@@ -8,6 +8,7 @@
 pub mod cpu;
 pub mod dataset;
 pub mod engine;
+pub mod ipc;
 pub mod model;
 pub mod notify;
 pub mod npy;
@@ -15,6 +16,7 @@ pub mod pipeline;
 pub mod post;
 pub mod prep;
 pub mod sample;
+pub mod service;
 pub mod stats;
 pub mod synth;
 pub mod tensor;
