@@ -105,7 +105,7 @@ fn main() {
         let ports = Ports::open(&server_settings, shape.pixels()).expect("services");
         ready_tx.send(()).unwrap();
         Server::new(&mut engine, server_settings)
-            .run(&ports)
+            .run(&ports, &mut vopyd::notify::Notifier::from_env())
             .expect("server");
     });
     ready_rx.recv().unwrap();

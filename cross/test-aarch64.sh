@@ -14,12 +14,12 @@ sysroot=/usr/aarch64-linux-gnu
 command -v qemu-aarch64 >/dev/null || { echo "qemu-aarch64 missing: apt-get install qemu-user" >&2; exit 2; }
 [ -e "$sysroot/lib/ld-linux-aarch64.so.1" ] || { echo "$sysroot missing: apt-get install libc6-arm64-cross" >&2; exit 2; }
 
-# Suites that run in-process. The CLI tests spawn the binary, which needs
-# binfmt_misc rather than a plain qemu invocation.
+# Tests that spawn the vopyd binary run it through qemu too (tests/common).
+export VOPYD_TEST_RUNNER="qemu-aarch64 -L $sysroot"
 suites=("$@")
 # synth holds the golden render fingerprint: passing here proves the renderer
 # is bit-identical on aarch64, as `vopyd synth` promises.
-[ ${#suites[@]} -gt 0 ] || suites=(vopyd weights prep ops network dataset synth)
+[ ${#suites[@]} -gt 0 ] || suites=(vopyd weights prep ops network dataset synth cli service)
 
 list=$(mktemp)
 cargo zigbuild --locked --release --tests --target "$ZIG_TARGET" --message-format=json-render-diagnostics \

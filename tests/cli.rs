@@ -1,13 +1,15 @@
 //! The `vopyd` binary end to end: files in, files out, errors that name the problem.
 
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 use vopyd::cpu::CpuNet;
 use vopyd::model::{Shape, Weights};
 use vopyd::prep::{self, FrameView, Intrinsics, PixelFormat, PointsFrame};
 
 fn vopyd(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_vopyd"))
+    common::vopyd_command()
         .args(args)
         .output()
         .expect("the binary runs")
@@ -459,7 +461,7 @@ fn bench_prints_the_table_and_writes_json() {
 #[test]
 fn demo_runs_with_no_arguments_and_says_the_weights_are_seeded() {
     let f = Fixture::new();
-    let out = Command::new(env!("CARGO_BIN_EXE_vopyd"))
+    let out = common::vopyd_command()
         .arg("demo")
         .current_dir(f.dir.path())
         .output()

@@ -241,3 +241,16 @@ fn install_refuses_a_missing_binary_with_the_fix() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("cross/build-aarch64.sh"));
 }
+
+#[test]
+fn the_installed_config_is_the_servers_defaults() {
+    let path = repo().join("deploy/vopyd.toml");
+    let config =
+        vopyd::service::Config::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut expected = vopyd::service::Config::default();
+    expected.model.baseline_m = Some(0.54);
+    assert_eq!(
+        config, expected,
+        "deploy/vopyd.toml drifted from the server's defaults"
+    );
+}

@@ -4,6 +4,8 @@
 //! Every test uses its own service name, so tests run in parallel and beside
 //! a server a developer may have running.
 
+mod common;
+
 use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Output, Stdio};
@@ -14,7 +16,6 @@ use vopyd::ipc::{Client, FrameSpec, Status};
 use vopyd::prep::{Intrinsics, PixelFormat};
 use vopyd::service::StatsSnapshot;
 
-const BIN: &str = env!("CARGO_BIN_EXE_vopyd");
 const W: u32 = 200;
 const H: u32 = 120;
 const K: Intrinsics = Intrinsics {
@@ -36,7 +37,7 @@ fn unique(tag: &str) -> String {
 }
 
 fn vopyd(args: &[&str]) -> Output {
-    Command::new(BIN)
+    common::vopyd_command()
         .args(args)
         .output()
         .expect("the binary runs")
@@ -201,7 +202,7 @@ impl Server {
     }
 
     fn spawn_args(name: &str, args: &[String], stats: PathBuf, log: PathBuf) -> Server {
-        let child = Command::new(BIN)
+        let child = common::vopyd_command()
             .args(args)
             .stdout(Stdio::null())
             .stderr(std::fs::File::create(&log).unwrap())
@@ -874,7 +875,7 @@ fn killed_client_does_not_disturb_the_server() {
     for i in 0..200 {
         write_png(&frames.join(format!("{i:03}.png")), &frame_rgb(i % 5));
     }
-    let mut sender = Command::new(BIN)
+    let mut sender = common::vopyd_command()
         .args([
             "send",
             "--frames",
@@ -1124,4 +1125,132 @@ fn client_moves_between_threads() {
     send_sync::<Client>();
     send::<vopyd::ipc::FrameLoan>();
     send::<vopyd::ipc::Depth>();
+}
+
+/// The notify protocol against a fake NOTIFY_SOCKET: READY only after the
+/// warm-up frame, WATCHDOG=1 at about half of the watchdog timeout from the
+/// serving loop, STATUS lines with the stats, STOPPING and exit 0 on SIGTERM.
+#[test]
+fn systemd_notify_protocol_against_a_fake_socket() {
+    use std::io::{BufRead, BufReader};
+    use std::os::unix::net::UnixDatagram;
+    let f = Fixture::new();
+    let name = unique("notify");
+    let socket_path = f.path("notify.sock");
+    let socket = UnixDatagram::bind(&socket_path).unwrap();
+    socket
+        .set_read_timeout(Some(Duration::from_millis(100)))
+        .unwrap();
+    let mut child = common::vopyd_command()
+        .args([
+            "serve",
+            "--name",
+            &name,
+            "--weights",
+            &f.s("w.safetensors"),
+            "--size",
+            "64x128",
+            "--backend",
+            "cpu",
+        ])
+        .args([
+            "--stats-interval",
+            "0.3",
+            "--stats-file",
+            &f.s("notify.stats.json"),
+        ])
+        .env("NOTIFY_SOCKET", &socket_path)
+        // WatchdogSec=1: pings expected every 0.5 s. No WATCHDOG_PID: the
+        // child's pid is not known before it starts, and without it any pid matches.
+        .env("WATCHDOG_USEC", "1000000")
+        .env_remove("WATCHDOG_PID")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let (log_tx, log_rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            let _ = log_tx.send((Instant::now(), line));
+        }
+    });
+
+    let start = Instant::now();
+    let mut messages: Vec<(Instant, String)> = Vec::new();
+    let mut buf = [0u8; 4096];
+    let mut ready_at = None;
+    while start.elapsed() < Duration::from_secs(120) {
+        if let Ok(n) = socket.recv(&mut buf) {
+            let text = String::from_utf8_lossy(&buf[..n]).into_owned();
+            let now = Instant::now();
+            if ready_at.is_none() && text.contains("READY=1") {
+                ready_at = Some(now);
+            }
+            messages.push((now, text));
+        }
+        if let Some(t) = ready_at {
+            if t.elapsed() > Duration::from_millis(3200) {
+                break;
+            }
+        }
+    }
+    let ready_at = ready_at.unwrap_or_else(|| panic!("no READY=1; got {messages:?}"));
+    let log: Vec<(Instant, String)> = log_rx.try_iter().collect();
+    let warm = log
+        .iter()
+        .find(|(_, l)| l.contains("warm-up frame took"))
+        .unwrap_or_else(|| panic!("no warm-up line in {log:?}"));
+    assert!(
+        warm.0 <= ready_at,
+        "READY came before the warm-up frame finished"
+    );
+    assert!(
+        messages[0].1.starts_with("READY=1"),
+        "first message: {:?}",
+        messages[0]
+    );
+
+    let pings: Vec<Instant> = messages
+        .iter()
+        .filter(|(_, m)| m.contains("WATCHDOG=1"))
+        .map(|(t, _)| *t)
+        .collect();
+    // 3.2 s after READY at one ping per 0.5 s: 6, give or take scheduling.
+    assert!(
+        (4..=8).contains(&pings.len()),
+        "{} pings in 3.2 s: {messages:?}",
+        pings.len()
+    );
+    for pair in pings.windows(2) {
+        let gap = pair[1] - pair[0];
+        assert!(
+            gap < Duration::from_millis(900),
+            "a ping gap of {gap:?} risks the 1 s watchdog"
+        );
+    }
+    let statuses: Vec<&String> = messages
+        .iter()
+        .map(|(_, m)| m)
+        .filter(|m| m.starts_with("STATUS="))
+        .collect();
+    assert!(
+        statuses.len() >= 3,
+        "stats every 0.3 s should update STATUS: {messages:?}"
+    );
+    assert!(
+        statuses
+            .iter()
+            .all(|s| s.contains("FPS") && s.contains("dropped")),
+        "{statuses:?}"
+    );
+
+    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGTERM) }, 0);
+    let status = child.wait().unwrap();
+    assert!(status.success(), "exit after SIGTERM: {status}");
+    let mut stopping = false;
+    while let Ok(n) = socket.recv(&mut buf) {
+        stopping |= String::from_utf8_lossy(&buf[..n]).contains("STOPPING=1");
+    }
+    assert!(stopping, "no STOPPING=1 on SIGTERM");
 }

@@ -1,6 +1,8 @@
 //! Geometry, VO simulation and determinism of `vopyd::synth`, checked
 //! against values computed independently of the renderer.
 
+mod common;
+
 use std::path::Path;
 use vopyd::dataset::Dataset;
 use vopyd::synth::math::{Mat3, Pose, V3};
@@ -549,7 +551,7 @@ fn the_shipped_sample_is_what_the_renderer_makes() {
 #[test]
 fn cli_flags_reach_the_files() {
     let dir = tempfile::tempdir().unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_vopyd"))
+    let out = common::vopyd_command()
         .args([
             "synth",
             "--size",
@@ -598,7 +600,7 @@ fn cli_flags_reach_the_files() {
         .unwrap();
     assert!((scale - mono_scale(3, 0, 1, 0.02)).abs() < 1e-6);
     // A bad size is refused with a message, not a panic.
-    let bad = std::process::Command::new(env!("CARGO_BIN_EXE_vopyd"))
+    let bad = common::vopyd_command()
         .args(["synth", "--size", "160by48", "--out"])
         .arg(dir.path())
         .output()

@@ -12,6 +12,7 @@ use crate::ipc::services::{
     self, DepthPublisher, EventListener, EventNotifier, FrameSubscriber, Ipc, ServiceError,
 };
 use crate::ipc::{validate, Limits, Status};
+use crate::notify::Notifier;
 use crate::pipeline::{depth_scale, FrameOptions, FrameRunner};
 use glam::Vec3;
 use iceoryx2::identifiers::UniquePublisherId;
@@ -20,7 +21,7 @@ use iceoryx2::sample::Sample;
 use iceoryx2::waitset::WaitSetRunResult;
 use std::collections::HashMap;
 use std::path::PathBuf;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// A received frame.
 type FrameSample = Sample<Ipc, [u8], FrameHeader>;
@@ -194,7 +195,12 @@ impl<'e> Server<'e> {
     }
 
     /// Serves until SIGTERM or SIGINT. Never returns an error for a bad frame.
-    pub fn run(&mut self, ports: &Ports) -> Result<Shutdown, ServerError> {
+    ///
+    /// `notifier` gets READY=1 before the first wait (the caller has warmed
+    /// the engine up), WATCHDOG=1 from this loop at half the watchdog timeout
+    /// (a timer wakes an idle loop; an engine stuck in a frame stops the
+    /// pings), the stats line as STATUS, and STOPPING=1 on shutdown.
+    pub fn run(&mut self, ports: &Ports, notifier: &mut Notifier) -> Result<Shutdown, ServerError> {
         let waitset = WaitSetBuilder::new()
             .create::<Ipc>()
             .map_err(|e| ipc_err("creating the WaitSet")(e.to_string()))?;
@@ -204,9 +210,19 @@ impl<'e> Server<'e> {
         let stats_guard = waitset
             .attach_interval(self.settings.stats_interval)
             .map_err(|e| ipc_err("attaching the stats timer")(e.to_string()))?;
+        let watchdog_guard = match notifier.ping_interval() {
+            Some(interval) => Some(
+                waitset
+                    .attach_interval(interval)
+                    .map_err(|e| ipc_err("attaching the watchdog timer")(e.to_string()))?,
+            ),
+            None => None,
+        };
         self.publish_stats(false);
+        notifier.ready(&format!("ready: {}", self.stats.snapshot().line()));
         // Frames sent while no server ran are answered too.
         self.serve_frames(ports);
+        notifier.ping_if_due(Instant::now());
         loop {
             let mut frames_ready = false;
             let mut stats_due = false;
@@ -218,6 +234,8 @@ impl<'e> Server<'e> {
                     if id.has_event_from(&stats_guard) {
                         stats_due = true;
                     }
+                    // The watchdog timer only wakes the loop; the ping below is rate-limited.
+                    let _ = watchdog_guard.as_ref().map(|g| id.has_event_from(g));
                     CallbackProgression::Continue
                 })
                 .map_err(|e| ipc_err("waiting in the WaitSet")(e.to_string()))?;
@@ -226,8 +244,10 @@ impl<'e> Server<'e> {
                 let _ = ports.frames_listener.try_wait(|_| {});
                 self.serve_frames(ports);
             }
+            notifier.ping_if_due(Instant::now());
             if stats_due {
                 self.publish_stats(true);
+                notifier.status(&self.stats.snapshot().line());
                 // Clients killed mid-stream leave ports behind; reclaim them while idle.
                 ports.node.try_cleanup_dead_nodes();
             }
@@ -237,6 +257,7 @@ impl<'e> Server<'e> {
                 _ => None,
             };
             if let Some(shutdown) = shutdown {
+                notifier.stopping("stopping: the frame in flight was published");
                 self.stats.stop();
                 self.publish_stats(true);
                 return Ok(shutdown);

@@ -64,3 +64,19 @@ pub fn naive_conv(
     }
     (out, ho, wo)
 }
+
+/// The `vopyd` binary under test. With `VOPYD_TEST_RUNNER` set (for example
+/// `qemu-aarch64 -L /usr/aarch64-linux-gnu`, as cross/test-aarch64.sh sets it
+/// for the aarch64 build) the binary runs through that command.
+pub fn vopyd_command() -> std::process::Command {
+    let bin = env!("CARGO_BIN_EXE_vopyd");
+    match std::env::var("VOPYD_TEST_RUNNER") {
+        Ok(runner) if !runner.trim().is_empty() => {
+            let mut parts = runner.split_whitespace();
+            let mut cmd = std::process::Command::new(parts.next().expect("a runner command"));
+            cmd.args(parts).arg(bin);
+            cmd
+        }
+        _ => std::process::Command::new(bin),
+    }
+}

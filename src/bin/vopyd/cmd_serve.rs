@@ -5,7 +5,8 @@ use anyhow::{bail, Context, Result};
 use std::path::PathBuf;
 use std::time::Duration;
 use vopyd::ipc::Limits;
-use vopyd::pipeline::FrameOptions;
+use vopyd::notify::Notifier;
+use vopyd::pipeline::{FrameOptions, FrameRunner};
 use vopyd::service::config::{BackendChoice, Output, Precision};
 use vopyd::service::{stats, Config, Ports, Server, ServerSettings, Shutdown};
 
@@ -180,6 +181,10 @@ pub fn run(args: Args) -> Result<()> {
     };
     let mut engine = common::build_engine(&engine_args, weights)?;
     let info = engine.info();
+    // systemd must not see READY before the engine has really run a frame:
+    // the first one pays for lazy allocations, caches and (on the GPU)
+    // pipeline compilation.
+    let warmup = warm_up(engine.as_mut(), &options)?;
     let stats_file = c
         .service
         .stats_file
@@ -215,7 +220,19 @@ pub fn run(args: Args) -> Result<()> {
         pp = if options.post_process { " with PP" } else { "" },
         stats = stats_file.display(),
     );
-    let shutdown = server.run(&ports)?;
+    eprintln!(
+        "vopyd serve: warm-up frame took {:.1} ms",
+        warmup.as_secs_f64() * 1e3
+    );
+    let mut notifier = Notifier::from_env();
+    if let Some(timeout) = notifier.watchdog_timeout() {
+        eprintln!(
+            "vopyd serve: systemd watchdog {:.1} s; pinging every {:.1} s",
+            timeout.as_secs_f64(),
+            timeout.as_secs_f64() / 2.0
+        );
+    }
+    let shutdown = server.run(&ports, &mut notifier)?;
     // iceoryx2 reports SIGTERM as an interrupt when it cuts the wait short; both end the same way.
     let signal = match shutdown {
         Shutdown::Terminated => "termination request",
@@ -225,6 +242,24 @@ pub fn run(args: Args) -> Result<()> {
         "vopyd serve: {signal} received; exiting after publishing the frame in flight, if any"
     );
     Ok(())
+}
+
+/// Runs the embedded sample frame once; returns how long it took.
+fn warm_up(engine: &mut dyn vopyd::engine::Engine, options: &FrameOptions) -> Result<Duration> {
+    let image = common::ImageFile::decode(vopyd::sample::FRAME_PNG, vopyd::sample::ORIGIN)?;
+    let points = vopyd::prep::parse_points(vopyd::sample::POINTS_TXT, vopyd::sample::ORIGIN)?;
+    let started = std::time::Instant::now();
+    FrameRunner::new()
+        .run(
+            engine,
+            &image.view(),
+            &points,
+            vopyd::prep::PointsFrame::Camera,
+            &vopyd::sample::INTRINSICS,
+            options,
+        )
+        .context("the warm-up frame failed")?;
+    Ok(started.elapsed())
 }
 
 /// iceoryx2 warns on stderr that it runs without a config file; that is the
