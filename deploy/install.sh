@@ -39,14 +39,19 @@ install -D -m 0644 "$here/vopyd.tmpfiles" "$root/etc/tmpfiles.d/vopyd.conf"
 install -D -m 0644 "$here/vopyd.sysusers" "$root/etc/sysusers.d/vopyd.conf"
 say "unit, tmpfiles and sysusers entries -> /etc"
 
-config="$root/etc/vopyd/vopyd.toml"
-if [ -e "$config" ] && ! cmp -s "$here/vopyd.toml" "$config"; then
-    install -D -m 0644 "$here/vopyd.toml" "$config.default"
-    say "kept your /etc/vopyd/vopyd.toml; the shipped defaults are in vopyd.toml.default"
-else
-    install -D -m 0644 "$here/vopyd.toml" "$config"
-    say "config -> /etc/vopyd/vopyd.toml"
-fi
+# Configs: an edited one is kept, the shipped defaults land beside it.
+install_config() {
+    local src=$1 dest=$2
+    if [ -e "$root$dest" ] && ! cmp -s "$src" "$root$dest"; then
+        install -D -m 0644 "$src" "$root$dest.default"
+        say "kept your $dest; the shipped defaults are in $dest.default"
+    else
+        install -D -m 0644 "$src" "$root$dest"
+        say "config -> $dest"
+    fi
+}
+install_config "$here/vopyd.toml" /etc/vopyd/vopyd.toml
+install_config "$here/iceoryx2.toml" /etc/iceoryx2/iceoryx2.toml
 
 if [ -n "$DESTDIR" ]; then
     # Offline: enabling only creates the WantedBy symlink in the staging root.

@@ -27,6 +27,11 @@ rm -f "$root$PREFIX/bin/vopyd" \
 rm -rf "$root$PREFIX/share/vopyd" "$root$PREFIX/share/doc/vopyd"
 if [ "$purge" -eq 1 ]; then
     rm -rf "$root/etc/vopyd" "$root/var/lib/vopyd" "$root/var/cache/vopyd"
+    # Only the iceoryx2 config this package shipped; an edited one may serve others.
+    if cmp -s "$(dirname "$0")/iceoryx2.toml" "$root/etc/iceoryx2/iceoryx2.toml"; then
+        rm -f "$root/etc/iceoryx2/iceoryx2.toml"
+    fi
+    rm -f "$root/etc/iceoryx2/iceoryx2.toml.default"
 fi
 [ -z "$DESTDIR" ] && systemctl daemon-reload
 echo "uninstall: removed vopyd$([ "$purge" -eq 1 ] && echo ', its config and state')"

@@ -184,6 +184,7 @@ fn install_is_idempotent_keeps_an_edited_config_and_uninstall_removes_it() {
         ("etc/tmpfiles.d/vopyd.conf", 0o644),
         ("etc/sysusers.d/vopyd.conf", 0o644),
         ("etc/vopyd/vopyd.toml", 0o644),
+        ("etc/iceoryx2/iceoryx2.toml", 0o644),
         ("usr/local/share/doc/vopyd/README.md", 0o644),
     ] {
         use std::os::unix::fs::PermissionsExt;
@@ -227,6 +228,7 @@ fn install_is_idempotent_keeps_an_edited_config_and_uninstall_removes_it() {
     );
     run("uninstall.sh", root, &["--purge"]);
     assert!(!config.exists());
+    assert!(!root.join("etc/iceoryx2/iceoryx2.toml").exists());
 }
 
 #[test]
@@ -249,8 +251,61 @@ fn the_installed_config_is_the_servers_defaults() {
         vopyd::service::Config::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let mut expected = vopyd::service::Config::default();
     expected.model.baseline_m = Some(0.54);
+    expected.service.stats_file = Some("/run/vopyd/vopyd.stats.json".into());
     assert_eq!(
         config, expected,
         "deploy/vopyd.toml drifted from the server's defaults"
     );
+}
+
+/// deploy/iceoryx2.toml in the form iceoryx2 0.10 reads: a server started
+/// with it (as ./config/iceoryx2.toml, with the root moved into a temporary
+/// directory) puts its service files below that root.
+#[test]
+fn the_shipped_iceoryx2_config_moves_the_root() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("iox-root");
+    std::fs::create_dir_all(dir.path().join("config")).unwrap();
+    std::fs::create_dir_all(&root).unwrap();
+    let shipped = std::fs::read_to_string(repo().join("deploy/iceoryx2.toml")).unwrap();
+    let moved = shipped.replace("/run/vopyd/iceoryx2/", &format!("{}/", root.display()));
+    assert_ne!(moved, shipped);
+    std::fs::write(dir.path().join("config/iceoryx2.toml"), moved).unwrap();
+    let name = format!("deploycfg{}", std::process::id());
+    let mut server = Command::new(env!("CARGO_BIN_EXE_vopyd"))
+        .args([
+            "serve",
+            "--name",
+            &name,
+            "--size",
+            "64x128",
+            "--backend",
+            "cpu",
+        ])
+        .args([
+            "--stats-file",
+            &dir.path().join("stats.json").display().to_string(),
+        ])
+        .current_dir(dir.path())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    let services = root.join("services");
+    let found = loop {
+        let n = std::fs::read_dir(&services).map(|d| d.count()).unwrap_or(0);
+        if n >= 4 || std::time::Instant::now() > deadline {
+            break n;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    unsafe { libc::kill(server.id() as i32, libc::SIGTERM) };
+    let status = server.wait().unwrap();
+    assert!(
+        found >= 4,
+        "{found} service files under {}",
+        services.display()
+    );
+    assert!(status.success(), "{status}");
 }
