@@ -74,6 +74,14 @@ struct SharedMut(*mut f32);
 unsafe impl Send for SharedMut {}
 unsafe impl Sync for SharedMut {}
 
+impl SharedMut {
+    /// Going through a method makes closures capture the whole (Send) wrapper
+    /// rather than its raw-pointer field.
+    fn ptr(self) -> *mut f32 {
+        self.0
+    }
+}
+
 /// Column-matrix budget per band (floats): 128 Ki floats = 512 KiB, inside L2.
 const BAND_FLOATS: usize = 128 * 1024;
 
@@ -104,7 +112,6 @@ pub fn conv2d(
     (0..bands)
         .into_par_iter()
         .for_each_init(Vec::new, |col: &mut Vec<f32>, band| {
-            let out_ptr = out_ptr;
             let r0 = band * rows_per_band;
             let r1 = (r0 + rows_per_band).min(ho);
             let n = (r1 - r0) * wo;
@@ -118,7 +125,7 @@ pub fn conv2d(
             // SAFETY: this band owns rows r0..r1 of every output channel; no other
             // task touches them, and the pointers stay inside `out` and `input`.
             unsafe {
-                let dst = out_ptr.0.add(r0 * wo);
+                let dst = out_ptr.ptr().add(r0 * wo);
                 for c in 0..conv.out_channels {
                     let row = std::slice::from_raw_parts_mut(dst.add(c * plane), n);
                     row.fill(conv.bias.map_or(0.0, |b| b[c]));
@@ -246,10 +253,10 @@ pub fn box_sum(map: &[f32], h: usize, w: usize, k: usize) -> Vec<f32> {
     for y in 0..h {
         let src = &map[y * w..(y + 1) * w];
         let dst = &mut rows[y * w..(y + 1) * w];
-        for x in 0..w {
+        for (x, d) in dst.iter_mut().enumerate() {
             let lo = x.saturating_sub(r);
             let hi = (x + r + 1).min(w);
-            dst[x] = src[lo..hi].iter().sum();
+            *d = src[lo..hi].iter().sum();
         }
     }
     let mut out = vec![0.0f32; h * w];
