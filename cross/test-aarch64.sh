@@ -16,6 +16,8 @@ command -v qemu-aarch64 >/dev/null || { echo "qemu-aarch64 missing: apt-get inst
 
 # Tests that spawn the vopyd binary run it through qemu too (tests/common).
 export VOPYD_TEST_RUNNER="qemu-aarch64 -L $sysroot"
+# Emulation runs the network tens of times slower: stretch the tests' timeouts.
+export VOPYD_TEST_SLOWDOWN=20
 suites=("$@")
 # synth holds the golden render fingerprint: passing here proves the renderer
 # is bit-identical on aarch64, as `vopyd synth` promises.

@@ -25,7 +25,10 @@ const K: Intrinsics = Intrinsics {
     cy: 60.0,
 };
 const K_TEXT: &str = "180,180,100,60";
-const REPLY: Duration = Duration::from_secs(30);
+/// How long a reply may take; emulated runs (cross/test-aarch64.sh) scale it by `VOPYD_TEST_SLOWDOWN`.
+fn reply_timeout() -> Duration {
+    Duration::from_secs(30) * common::slowdown()
+}
 
 fn unique(tag: &str) -> String {
     static N: AtomicUsize = AtomicUsize::new(0);
@@ -215,7 +218,7 @@ impl Server {
             log,
         };
         // The stats file appears once the services exist and the loop runs.
-        let deadline = Instant::now() + Duration::from_secs(120);
+        let deadline = Instant::now() + Duration::from_secs(120) * common::slowdown();
         while !server.stats.exists() {
             if let Some(status) = server.child.try_wait().unwrap() {
                 panic!(
@@ -244,7 +247,7 @@ impl Server {
 
     /// Waits until `pred` holds for the stats (they refresh every 0.2 s).
     fn wait_stats(&self, what: &str, pred: impl Fn(&StatsSnapshot) -> bool) -> StatsSnapshot {
-        let deadline = Instant::now() + Duration::from_secs(30);
+        let deadline = Instant::now() + Duration::from_secs(30) * common::slowdown();
         loop {
             let s = self.stats();
             if pred(&s) {
@@ -269,7 +272,7 @@ impl Server {
     }
 
     fn wait_exit(&mut self) -> ExitStatus {
-        let deadline = Instant::now() + Duration::from_secs(30);
+        let deadline = Instant::now() + Duration::from_secs(30) * common::slowdown();
         loop {
             if let Some(status) = self.child.try_wait().unwrap() {
                 return status;
@@ -336,7 +339,7 @@ fn send_frame(
 
 fn reply(client: &Client, seq: u64) -> (DepthHeader, Vec<f32>) {
     let depth = client
-        .receive_for(seq, REPLY)
+        .receive_for(seq, reply_timeout())
         .unwrap()
         .unwrap_or_else(|| panic!("no reply to frame {seq}"));
     (*depth.header(), depth.data().to_vec())
@@ -1180,7 +1183,7 @@ fn systemd_notify_protocol_against_a_fake_socket() {
     let mut messages: Vec<(Instant, String)> = Vec::new();
     let mut buf = [0u8; 4096];
     let mut ready_at = None;
-    while start.elapsed() < Duration::from_secs(120) {
+    while start.elapsed() < Duration::from_secs(120) * common::slowdown() {
         if let Ok(n) = socket.recv(&mut buf) {
             let text = String::from_utf8_lossy(&buf[..n]).into_owned();
             let now = Instant::now();
@@ -1196,14 +1199,16 @@ fn systemd_notify_protocol_against_a_fake_socket() {
         }
     }
     let ready_at = ready_at.unwrap_or_else(|| panic!("no READY=1; got {messages:?}"));
-    let log: Vec<(Instant, String)> = log_rx.try_iter().collect();
-    let warm = log
-        .iter()
-        .find(|(_, l)| l.contains("warm-up frame took"))
-        .unwrap_or_else(|| panic!("no warm-up line in {log:?}"));
+    // READY is composed after the warm-up frame: it reports how long that took.
+    let ready = &messages.iter().find(|(t, _)| *t == ready_at).unwrap().1;
     assert!(
-        warm.0 <= ready_at,
-        "READY came before the warm-up frame finished"
+        ready.contains("warm-up frame"),
+        "READY without a finished warm-up: {ready:?}"
+    );
+    let log: Vec<String> = log_rx.try_iter().map(|(_, l)| l).collect();
+    assert!(
+        log.iter().any(|l| l.contains("warm-up frame took")),
+        "no warm-up line in {log:?}"
     );
     assert!(
         messages[0].1.starts_with("READY=1"),

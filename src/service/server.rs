@@ -196,8 +196,8 @@ impl<'e> Server<'e> {
 
     /// Serves until SIGTERM or SIGINT. Never returns an error for a bad frame.
     ///
-    /// `notifier` gets READY=1 before the first wait (the caller has warmed
-    /// the engine up), WATCHDOG=1 from this loop at half the watchdog timeout
+    /// The caller sends READY=1 once the engine is warm; `notifier` gets
+    /// WATCHDOG=1 from this loop at half the watchdog timeout
     /// (a timer wakes an idle loop; an engine stuck in a frame stops the
     /// pings), the stats line as STATUS, and STOPPING=1 on shutdown.
     pub fn run(&mut self, ports: &Ports, notifier: &mut Notifier) -> Result<Shutdown, ServerError> {
@@ -219,7 +219,6 @@ impl<'e> Server<'e> {
             None => None,
         };
         self.publish_stats(false);
-        notifier.ready(&format!("ready: {}", self.stats.snapshot().line()));
         // Frames sent while no server ran are answered too.
         self.serve_frames(ports);
         notifier.ping_if_due(Instant::now());

@@ -80,3 +80,13 @@ pub fn vopyd_command() -> std::process::Command {
         _ => std::process::Command::new(bin),
     }
 }
+
+/// Factor by which timeouts stretch where the binary runs emulated:
+/// `VOPYD_TEST_SLOWDOWN` (cross/test-aarch64.sh sets it for qemu), default 1.
+pub fn slowdown() -> u32 {
+    std::env::var("VOPYD_TEST_SLOWDOWN")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .filter(|&v| v >= 1)
+        .unwrap_or(1)
+}

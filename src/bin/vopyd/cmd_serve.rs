@@ -232,6 +232,12 @@ pub fn run(args: Args) -> Result<()> {
             timeout.as_secs_f64() / 2.0
         );
     }
+    // The services are open and the engine has run a frame: clients may come.
+    notifier.ready(&format!(
+        "ready after a {:.1} ms warm-up frame; serving {}/frames",
+        warmup.as_secs_f64() * 1e3,
+        c.service.name
+    ));
     let shutdown = server.run(&ports, &mut notifier)?;
     // iceoryx2 reports SIGTERM as an interrupt when it cuts the wait short; both end the same way.
     let signal = match shutdown {
