@@ -7,6 +7,7 @@
 
 pub mod cpu;
 pub mod engine;
+pub mod gpu;
 pub mod model;
 pub mod npy;
 pub mod pipeline;

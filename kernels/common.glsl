@@ -1,0 +1,88 @@
+// Shared by every kernel: precision macros and the one descriptor set layout.
+//
+// Storage and arithmetic precision are separate (as in ncnn): `sfp` is how
+// activations and weights sit in memory, `afp` what values are multiplied in.
+// Dot products, sparse-convolution counts and normalisation always accumulate
+// in fp32 (`float`): fp16 accumulation over hundreds of taps loses ~1e-2 of
+// disparity, fp16 storage alone ~1e-4.
+//
+// Every kernel sees the same five bindings, so the engine needs one
+// descriptor set, written once; tensors are addressed by element offsets
+// that arrive as specialization constants.
+
+#if VOPYD_FP16_STORAGE
+#extension GL_EXT_shader_16bit_storage : require
+#define sfp float16_t
+#else
+#define sfp float
+#endif
+
+#if VOPYD_FP16_ARITH
+#extension GL_EXT_shader_explicit_arithmetic_types_float16 : require
+#define afp float16_t
+// Product in fp16 (twice the fp32 rate on Pascal/Volta), sum in fp32.
+#define MAC(acc, a, b) acc += float((a) * (b))
+#else
+#define afp float
+#define MAC(acc, a, b) acc = fma((a), (b), acc)
+#endif
+
+// Activations (all tensors of the plan, aliased by liveness).
+layout(std430, set = 0, binding = 0) buffer ActBuf { sfp act[]; };
+// Weights and biases of every layer, packed.
+layout(std430, set = 0, binding = 1) readonly buffer WtsBuf { sfp wts[]; };
+// Host-visible inputs and outputs as floats: header, sparse disparity, disparity and depth.
+layout(std430, set = 0, binding = 2) buffer IoBuf { float io[]; };
+// The same host-visible buffer as 32-bit words: header integers and the packed u8 frame.
+layout(std430, set = 0, binding = 3) readonly buffer IoWords { uint iow[]; };
+// Full-resolution fp32 disparities (PyD-Net's D and the final d per batch item).
+layout(std430, set = 0, binding = 4) buffer AccBuf { float accf[]; };
+// The activation buffer again, as fp32: tensors of the sparse-input branch
+// (image and DD, sparse autoencoder, skip module) stay fp32 in fp16 plans,
+// because their values span a range (DD reaches ~30 where points cluster)
+// that fp16's 11-bit mantissa cannot carry to 1e-2 of disparity. Their
+// offsets are in fp32 elements.
+layout(std430, set = 0, binding = 5) buffer Act32Buf { float act32[]; };
+
+// The fp32 branch's weights, always fp32 (its LSUV-scaled sparse layers cancel
+// large terms, and fp16 weights there cost ~1e-2 of disparity).
+layout(std430, set = 0, binding = 6) readonly buffer Wts32Buf { float wts32[]; };
+
+float load_w(bool wide, uint i) {
+    return wide ? wts32[i] : float(wts[i]);
+}
+
+// Reads/writes an activation that is fp32 (`wide`) or in storage precision.
+float load_act(bool wide, uint i) {
+    return wide ? act32[i] : float(act[i]);
+}
+
+void store_act(bool wide, uint i, float v) {
+    if (wide) {
+        act32[i] = v;
+    } else {
+        act[i] = sfp(v);
+    }
+}
+
+const uint ACT_LINEAR = 0u;
+const uint ACT_RELU = 1u;
+const uint ACT_LEAKY = 2u;
+
+float activate(float v, uint kind) {
+    if (kind == ACT_RELU) {
+        return max(v, 0.0);
+    }
+    if (kind == ACT_LEAKY) {
+        return v >= 0.0 ? v : 0.2 * v;
+    }
+    return v;
+}
+
+// Header words written by the host for every frame (see src/gpu/plan.rs).
+const uint HDR_FRAME_W = 0u;
+const uint HDR_FRAME_H = 1u;
+const uint HDR_STRIDE = 2u;
+const uint HDR_FORMAT = 3u;
+const uint HDR_DEPTH_SCALE = 4u;
+const uint HDR_MAX_DEPTH = 5u;

@@ -1,0 +1,675 @@
+//! The fixed-shape plan: every tensor, every dispatch with its specialization
+//! constants and workgroup counts, and the packed weights, derived once from
+//! the model spec. Pure data, no Vulkan: the engine turns it into pipelines
+//! and one recorded command buffer per batch size.
+
+use super::memory::{self, Lifetime};
+use crate::model::spec::{
+    self, Variant, DECODER_CHANNELS, ENCODER_CHANNELS, SPARSE_CHANNELS, SPARSE_KERNELS,
+};
+use crate::model::{Shape, Weights};
+
+/// Words of the per-frame header at the start of the io buffer.
+pub const HEADER_WORDS: usize = 16;
+/// Header word indices (kernels/common.glsl has the same).
+pub mod header {
+    /// Frame width in pixels.
+    pub const FRAME_W: usize = 0;
+    /// Frame height in pixels.
+    pub const FRAME_H: usize = 1;
+    /// Frame row stride in bytes.
+    pub const STRIDE: usize = 2;
+    /// Pixel format code.
+    pub const FORMAT: usize = 3;
+    /// Depth scale (f32 bits).
+    pub const DEPTH_SCALE: usize = 4;
+    /// Depth cap (f32 bits).
+    pub const MAX_DEPTH: usize = 5;
+}
+
+/// Where things live in the host-visible io buffer, in 32-bit words.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct IoLayout {
+    /// Sparse disparity H/2 × W/2 (f32).
+    pub sparse: usize,
+    /// Output disparity H × W (f32).
+    pub disparity: usize,
+    /// Output depth H × W (f32).
+    pub depth: usize,
+    /// Start of the packed u8 frame; it runs to the end of the buffer, so it can grow.
+    pub frame: usize,
+}
+
+/// How a dispatch's workgroup count scales with the batch.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Batch {
+    /// The given axis of the workgroup count is multiplied by the batch size.
+    Axis(usize),
+    /// Runs once per frame whatever the batch.
+    Once,
+}
+
+/// One compute dispatch of the plan.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Dispatch {
+    /// Layer or step name, for timings.
+    pub name: String,
+    /// Kernel file stem in kernels/.
+    pub kernel: &'static str,
+    /// Specialization constants, ids 0.. in order.
+    pub spec: Vec<u32>,
+    /// Workgroups for one batch item.
+    pub groups: [u32; 3],
+    /// How the batch enters the workgroup count.
+    pub batch: Batch,
+    /// `Some(pp)`: recorded only into the command buffer with (or without) post-processing.
+    pub only_pp: Option<bool>,
+    /// Multiply in fp32 even in an fp16-arithmetic plan (the fp32 branch, see [`TensorInfo::wide`]).
+    pub fp32_math: bool,
+}
+
+impl Dispatch {
+    /// Workgroup counts for `batch` items.
+    pub fn groups_for(&self, batch: u32) -> [u32; 3] {
+        let mut g = self.groups;
+        if let Batch::Axis(axis) = self.batch {
+            g[axis] *= batch;
+        }
+        g
+    }
+}
+
+/// A tensor of the activation arena, for inspection.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct TensorInfo {
+    /// Name (layer prefix, `image`, `u.{k}`, ...).
+    pub name: String,
+    /// Element offset of batch item 0.
+    pub offset: usize,
+    /// Channels.
+    pub channels: usize,
+    /// Height.
+    pub height: usize,
+    /// Width.
+    pub width: usize,
+    /// Stored as fp32 whatever the plan's precision; `offset` then counts fp32 elements.
+    ///
+    /// The sparse-input branch (image and DD, sparse autoencoder, skip
+    /// module) is: its values span a wide range near clusters of VO points,
+    /// and it is ~15% of the MACs.
+    pub wide: bool,
+}
+
+/// The resolved plan.
+#[derive(Clone, Debug)]
+pub struct Plan {
+    /// Dispatches in execution order.
+    pub dispatches: Vec<Dispatch>,
+    /// Activation arena size in elements (both batch items).
+    pub act_elements: usize,
+    /// The arena size had no two tensors shared memory.
+    pub unaliased_elements: usize,
+    /// Every weight and bias, packed in the order the offsets name (storage precision).
+    pub weights: Vec<f32>,
+    /// The fp32 branch's weights and biases, kept fp32.
+    pub weights32: Vec<f32>,
+    /// Layout of the io buffer.
+    pub io: IoLayout,
+    /// Elements of the fp32 disparity buffer.
+    pub accf_elements: usize,
+    /// Every activation tensor.
+    pub tensors: Vec<TensorInfo>,
+}
+
+/// Input words of the accf buffer: D at 0, d at 2·H·W (each for two items).
+const D_ITEMS: usize = 2;
+
+/// A specialization value before placement: a constant or a tensor offset.
+#[derive(Clone, Copy, Debug)]
+enum Spec {
+    Val(u32),
+    /// Offset of tensor `.0` plus `.1` elements.
+    Act(usize, usize),
+}
+
+struct Pending {
+    dispatch: Dispatch,
+    spec: Vec<Spec>,
+    tensors: Vec<usize>,
+}
+
+struct Def {
+    name: String,
+    channels: usize,
+    h: usize,
+    w: usize,
+    wide: bool,
+}
+
+impl Def {
+    fn item(&self) -> usize {
+        self.channels * self.h * self.w
+    }
+}
+
+struct Builder<'a> {
+    weights: &'a Weights,
+    packed: Vec<f32>,
+    packed32: Vec<f32>,
+    defs: Vec<Def>,
+    pending: Vec<Pending>,
+}
+
+const NONE: u32 = u32::MAX;
+
+/// Largest shared input tile of conv2d.comp (elements) and its channel chunk.
+const MAX_TILE: usize = 4608;
+const MAX_CHUNK: usize = 8;
+
+impl Builder<'_> {
+    fn tensor(&mut self, name: impl Into<String>, channels: usize, h: usize, w: usize) -> usize {
+        self.defs.push(Def {
+            name: name.into(),
+            channels,
+            h,
+            w,
+            wide: false,
+        });
+        self.defs.len() - 1
+    }
+
+    /// A tensor that stays fp32 (see [`TensorInfo::wide`]).
+    fn wide(&mut self, name: impl Into<String>, channels: usize, h: usize, w: usize) -> usize {
+        let t = self.tensor(name, channels, h, w);
+        self.defs[t].wide = true;
+        t
+    }
+
+    fn flag(&self, t: usize) -> Spec {
+        Spec::Val(self.defs[t].wide as u32)
+    }
+
+    /// Marks the last dispatch as computing in fp32.
+    fn fp32_math(&mut self) {
+        self.pending
+            .last_mut()
+            .expect("a dispatch")
+            .dispatch
+            .fp32_math = true;
+    }
+
+    /// Packs `{prefix}.weight` and `.bias` (in the fp32 buffer if `wide`); returns their offsets.
+    fn params(&mut self, prefix: &str, wide: bool) -> (u32, u32) {
+        let p = self.weights.layer(prefix);
+        let packed = if wide {
+            &mut self.packed32
+        } else {
+            &mut self.packed
+        };
+        let w = packed.len() as u32;
+        packed.extend_from_slice(p.weight);
+        let b = packed.len() as u32;
+        packed.extend_from_slice(p.bias);
+        (w, b)
+    }
+
+    fn bstride(&self, t: usize) -> Spec {
+        Spec::Val(self.defs[t].item() as u32)
+    }
+
+    fn push(
+        &mut self,
+        name: impl Into<String>,
+        kernel: &'static str,
+        spec: Vec<Spec>,
+        groups: [u32; 3],
+        batch: Batch,
+        tensors: Vec<usize>,
+    ) {
+        self.pending.push(Pending {
+            dispatch: Dispatch {
+                name: name.into(),
+                kernel,
+                spec: Vec::new(),
+                groups,
+                batch,
+                only_pp: None,
+                fp32_math: false,
+            },
+            spec,
+            tensors,
+        });
+    }
+
+    /// Conv of channels `[0, cin)` of `input` into channels from `out_ch` of `output`.
+    #[allow(clippy::too_many_arguments)]
+    fn conv(
+        &mut self,
+        prefix: &str,
+        input: usize,
+        in_ch: usize,
+        output: usize,
+        out_ch: usize,
+        stride: usize,
+        act: u32,
+    ) {
+        let layer = self.weights.layer(prefix);
+        let (cout, cin, k) = (layer.shape[0], layer.shape[1], layer.shape[2]);
+        let (hin, win) = (self.defs[input].h, self.defs[input].w);
+        let (hout, wout) = (self.defs[output].h, self.defs[output].w);
+        let wide = self.defs[input].wide && self.defs[output].wide;
+        let (w_off, b_off) = self.params(prefix, wide);
+        let ith = 7 * stride + k;
+        let itw = 31 * stride + k;
+        let max_chunk = (MAX_TILE / (ith * itw)).clamp(1, MAX_CHUNK);
+        let chunk = (1..=max_chunk.min(cin))
+            .rev()
+            .find(|c| cin % c == 0)
+            .unwrap_or(1);
+        let spec = vec![
+            Spec::Val(cin as u32),
+            Spec::Val(cout as u32),
+            Spec::Val(hin as u32),
+            Spec::Val(win as u32),
+            Spec::Val(hout as u32),
+            Spec::Val(wout as u32),
+            Spec::Val(k as u32),
+            Spec::Val(stride as u32),
+            Spec::Act(input, in_ch * hin * win),
+            self.bstride(input),
+            Spec::Act(output, out_ch * hout * wout),
+            self.bstride(output),
+            Spec::Val(w_off),
+            Spec::Val(b_off),
+            Spec::Val(act),
+            Spec::Val(chunk as u32),
+            self.flag(input),
+            self.flag(output),
+            Spec::Val(wide as u32),
+        ];
+        let groups = [
+            wout.div_ceil(32) as u32,
+            hout.div_ceil(8) as u32,
+            cout.div_ceil(8) as u32,
+        ];
+        self.push(
+            prefix,
+            "conv2d",
+            spec,
+            groups,
+            Batch::Axis(2),
+            vec![input, output],
+        );
+        if wide {
+            self.fp32_math();
+        }
+    }
+}
+
+const ACT_LINEAR: u32 = 0;
+const ACT_RELU: u32 = 1;
+const ACT_LEAKY: u32 = 2;
+
+fn per_pixel(n: usize) -> [u32; 3] {
+    [n.div_ceil(64) as u32, 1, 1]
+}
+
+/// Builds the plan for `weights` at `shape` with activations of
+/// `storage_bytes` (4 or 2) per element. `alias` lets tensors whose lifetimes
+/// do not intersect share memory (off only to inspect intermediates).
+pub fn build(weights: &Weights, shape: Shape, alias: bool, storage_bytes: usize) -> Plan {
+    let variant = weights.variant();
+    let (h, w) = (shape.height(), shape.width());
+    let (h2, w2) = shape.level(1);
+    let hw = h * w;
+    let io = IoLayout {
+        sparse: HEADER_WORDS,
+        disparity: HEADER_WORDS + h2 * w2,
+        depth: HEADER_WORDS + h2 * w2 + hw,
+        frame: HEADER_WORDS + h2 * w2 + 2 * hw,
+    };
+    let d_off = 0u32;
+    let final_off = (D_ITEMS * hw) as u32;
+    let mut b = Builder {
+        weights,
+        packed: Vec::new(),
+        packed32: Vec::new(),
+        defs: Vec::new(),
+        pending: Vec::new(),
+    };
+
+    let c0 = variant.input_channels();
+    let image = b.wide("image", c0, h, w);
+    let spec = vec![
+        Spec::Val(h as u32),
+        Spec::Val(w as u32),
+        Spec::Val(0),
+        Spec::Val(io.frame as u32),
+        Spec::Act(image, 0),
+        b.bstride(image),
+        b.flag(image),
+    ];
+    b.push(
+        "frame_to_tensor",
+        "frame_to_tensor",
+        spec,
+        per_pixel(hw),
+        Batch::Axis(1),
+        vec![image],
+    );
+    b.fp32_math();
+
+    if variant == Variant::VopydNet {
+        let plane = (h2 * w2) as u32;
+        let mut x = b.wide("sparse.input", 1, h2, w2);
+        let mut m = b.wide("sparse.mask.0", 1, h2, w2);
+        let spec = vec![
+            Spec::Val(h2 as u32),
+            Spec::Val(w2 as u32),
+            Spec::Val(io.sparse as u32),
+            Spec::Act(x, 0),
+            Spec::Act(m, 0),
+            Spec::Val(plane),
+            b.flag(x),
+        ];
+        b.push(
+            "sparse_input",
+            "sparse_input",
+            spec,
+            per_pixel(h2 * w2),
+            Batch::Axis(1),
+            vec![x, m],
+        );
+        b.fp32_math();
+        let mut cin = 1;
+        for (i, (&k, &cout)) in SPARSE_KERNELS.iter().zip(&SPARSE_CHANNELS).enumerate() {
+            let prefix = format!("sparse.{i}");
+            let y = b.wide(prefix.clone(), cout, h2, w2);
+            let next = (i < 4).then(|| b.wide(format!("sparse.mask.{}", i + 1), 1, h2, w2));
+            let (w_off, b_off) = b.params(&prefix, true);
+            let spec = vec![
+                Spec::Val(cin as u32),
+                Spec::Val(cout as u32),
+                Spec::Val(h2 as u32),
+                Spec::Val(w2 as u32),
+                Spec::Val(k as u32),
+                Spec::Act(x, 0),
+                b.bstride(x),
+                Spec::Act(m, 0),
+                Spec::Val(plane),
+                Spec::Act(y, 0),
+                b.bstride(y),
+                next.map_or(Spec::Val(NONE), |t| Spec::Act(t, 0)),
+                Spec::Val(w_off),
+                Spec::Val(b_off),
+                Spec::Val(if i < 4 { ACT_RELU } else { ACT_LINEAR }),
+                b.flag(y),
+            ];
+            let mut touched = vec![x, m, y];
+            touched.extend(next);
+            b.push(
+                prefix,
+                "sparse_conv",
+                spec,
+                per_pixel(h2 * w2),
+                Batch::Axis(1),
+                touched,
+            );
+            b.fp32_math();
+            x = y;
+            if let Some(t) = next {
+                m = t;
+            }
+            cin = cout;
+        }
+        let spec = vec![
+            Spec::Val(h2 as u32),
+            Spec::Val(w2 as u32),
+            Spec::Act(x, 0),
+            b.bstride(x),
+            Spec::Act(image, 3 * hw),
+            b.bstride(image),
+            Spec::Val(0),
+            b.flag(x),
+            b.flag(image),
+        ];
+        b.push(
+            "upsample.dd",
+            "upsample2x",
+            spec,
+            per_pixel(hw),
+            Batch::Axis(1),
+            vec![x, image],
+        );
+        b.fp32_math();
+    }
+
+    // Encoder level k writes f_k into the front channels of u_k, the decoder's input.
+    let mut u = Vec::new();
+    let (mut prev, mut prev_ch) = (image, c0);
+    for k in 1..=6 {
+        let (hk, wk) = shape.level(k);
+        let c = ENCODER_CHANNELS[k - 1];
+        let a = b.tensor(format!("encoder.{k}.a"), c, hk, wk);
+        let uk = b.tensor(format!("u.{k}"), spec::decoder_input_channels(k), hk, wk);
+        b.conv(&format!("encoder.{k}.a"), prev, 0, a, 0, 2, ACT_LEAKY);
+        b.conv(&format!("encoder.{k}.b"), a, 0, uk, 0, 1, ACT_LEAKY);
+        let _ = prev_ch;
+        prev = uk;
+        prev_ch = c;
+        u.push(uk);
+    }
+
+    let mut e1 = 0;
+    for k in (1..=6).rev() {
+        let (hk, wk) = shape.level(k);
+        let mut x = u[k - 1];
+        for (i, &cout) in DECODER_CHANNELS.iter().enumerate() {
+            let prefix = format!("decoder.{k}.conv.{i}");
+            let y = b.tensor(prefix.clone(), cout, hk, wk);
+            let act = if i + 1 == DECODER_CHANNELS.len() {
+                ACT_LINEAR
+            } else {
+                ACT_LEAKY
+            };
+            b.conv(&prefix, x, 0, y, 0, 1, act);
+            x = y;
+        }
+        if k >= 2 {
+            let prefix = format!("decoder.{k}.up");
+            let below = u[k - 2];
+            let (w_off, b_off) = b.params(&prefix, false);
+            let (hb, wb) = shape.level(k - 1);
+            let spec = vec![
+                Spec::Val(hk as u32),
+                Spec::Val(wk as u32),
+                Spec::Act(x, 0),
+                b.bstride(x),
+                Spec::Act(below, ENCODER_CHANNELS[k - 2] * hb * wb),
+                b.bstride(below),
+                Spec::Val(w_off),
+                Spec::Val(b_off),
+            ];
+            b.push(
+                prefix,
+                "conv_transpose2x2",
+                spec,
+                per_pixel(hk * wk),
+                Batch::Axis(1),
+                vec![x, below],
+            );
+        } else {
+            e1 = x;
+        }
+    }
+    let spec = vec![
+        Spec::Val(h2 as u32),
+        Spec::Val(w2 as u32),
+        Spec::Act(e1, 0),
+        b.bstride(e1),
+        Spec::Val(d_off),
+        Spec::Val(hw as u32),
+        Spec::Val(1),
+        b.flag(e1),
+        Spec::Val(0),
+    ];
+    b.push(
+        "disparity",
+        "upsample2x",
+        spec,
+        per_pixel(hw),
+        Batch::Axis(1),
+        vec![e1],
+    );
+
+    let mut post_input = d_off;
+    if variant == Variant::VopydNet {
+        let reduce = b.wide("skip.reduce", 16, h, w);
+        let mixed = b.wide("skip.conv", 16, h, w);
+        b.conv("skip.reduce", image, 3, reduce, 0, 1, ACT_RELU);
+        b.conv("skip.conv", reduce, 0, mixed, 0, 1, ACT_RELU);
+        let (we, be) = b.params("skip.expand", true);
+        let (ws, bs) = b.params("skip.shortcut", true);
+        let (wo, bo) = b.params("skip.out", true);
+        let spec = vec![
+            Spec::Val(h as u32),
+            Spec::Val(w as u32),
+            Spec::Act(mixed, 0),
+            b.bstride(mixed),
+            Spec::Act(image, 3 * hw),
+            b.bstride(image),
+            Spec::Val(d_off),
+            Spec::Val(final_off),
+            Spec::Val(we),
+            Spec::Val(be),
+            Spec::Val(ws),
+            Spec::Val(bs),
+            Spec::Val(wo),
+            Spec::Val(bo),
+            b.flag(mixed),
+            b.flag(image),
+            Spec::Val(1),
+        ];
+        b.push(
+            "skip.tail",
+            "skip_tail",
+            spec,
+            per_pixel(hw),
+            Batch::Axis(1),
+            vec![mixed, image],
+        );
+        b.fp32_math();
+        post_input = final_off;
+    }
+    for pp in [false, true] {
+        let spec = vec![
+            Spec::Val(h as u32),
+            Spec::Val(w as u32),
+            Spec::Val(post_input),
+            Spec::Val(pp as u32),
+            Spec::Val(0),
+            Spec::Val(io.disparity as u32),
+            Spec::Val(io.depth as u32),
+        ];
+        b.push(
+            if pp { "post.pp" } else { "post" },
+            "postprocess",
+            spec,
+            per_pixel(hw),
+            Batch::Once,
+            vec![],
+        );
+        b.pending.last_mut().expect("just pushed").dispatch.only_pp = Some(pp);
+    }
+
+    // Liveness: a tensor lives from the first to the last dispatch touching it.
+    let mut life: Vec<Option<(usize, usize)>> = vec![None; b.defs.len()];
+    for (i, p) in b.pending.iter().enumerate() {
+        for &t in &p.tensors {
+            let l = life[t].get_or_insert((i, i));
+            l.1 = i;
+        }
+    }
+    let lifetimes: Vec<Lifetime> = b
+        .defs
+        .iter()
+        .zip(&life)
+        .map(|(d, l)| {
+            let (first, last) = l.expect("every tensor is used");
+            Lifetime {
+                size: 2 * d.item() * if d.wide { 4 / storage_bytes } else { 1 },
+                first,
+                last,
+            }
+        })
+        .collect();
+    let (offsets, act_elements) = memory::place(&lifetimes, alias);
+    let (_, unaliased_elements) = memory::place(&lifetimes, false);
+    let dispatches = b
+        .pending
+        .into_iter()
+        .map(|p| {
+            let mut d = p.dispatch;
+            d.spec = p
+                .spec
+                .iter()
+                .map(|s| match *s {
+                    Spec::Val(v) => v,
+                    Spec::Act(t, extra) if b.defs[t].wide => {
+                        (offsets[t] * storage_bytes / 4 + extra) as u32
+                    }
+                    Spec::Act(t, extra) => (offsets[t] + extra) as u32,
+                })
+                .collect();
+            d
+        })
+        .collect();
+    let tensors = b
+        .defs
+        .iter()
+        .zip(&offsets)
+        .map(|(d, &offset)| TensorInfo {
+            name: d.name.clone(),
+            offset: if d.wide {
+                offset * storage_bytes / 4
+            } else {
+                offset
+            },
+            channels: d.channels,
+            height: d.h,
+            width: d.w,
+            wide: d.wide,
+        })
+        .collect();
+    Plan {
+        dispatches,
+        act_elements,
+        unaliased_elements,
+        weights: b.packed,
+        weights32: b.packed32,
+        io,
+        accf_elements: 2 * D_ITEMS * hw,
+        tensors,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_parameter_is_packed_once_and_aliasing_saves_memory() {
+        for variant in [Variant::PydNet, Variant::VopydNet] {
+            let weights = Weights::glorot(variant, 1);
+            let plan = build(&weights, Shape::default(), true, 2);
+            assert_eq!(
+                plan.weights.len() + plan.weights32.len(),
+                spec::parameter_count(variant)
+            );
+            assert!(plan.act_elements * 2 < plan.unaliased_elements, "{variant}");
+            let names: Vec<_> = plan.dispatches.iter().map(|d| d.name.as_str()).collect();
+            assert_eq!(names.first(), Some(&"frame_to_tensor"));
+            assert_eq!(names.last(), Some(&"post.pp"));
+        }
+    }
+}

@@ -1,0 +1,614 @@
+//! The Vulkan engine against the f32 CPU reference, run through whatever
+//! Vulkan device exists (lavapipe in CI) with the Khronos validation layer
+//! on: any validation message fails the test.
+//!
+//! Without a Vulkan loader or device the tests say so and pass, so that the
+//! suite still runs on machines without Vulkan; CI installs lavapipe.
+
+use vopyd::cpu::{ops, CpuNet};
+use vopyd::engine::{DepthParams, InferRequest, Prediction};
+use vopyd::gpu::{CacheStatus, GpuEngine, GpuError, GpuOptions, Precision};
+use vopyd::model::{calibrate::calibrate, spec, Shape, Variant, Weights};
+use vopyd::post;
+use vopyd::prep::{self, FrameView, PixelFormat, PointsFrame};
+use vopyd::sample;
+use vopyd::tensor::mean_std;
+
+fn options(precision: Precision, alias: bool) -> GpuOptions {
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
+        // The loader only warns without it, but the validation layer counts that as a message.
+        std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
+    }
+    GpuOptions {
+        precision,
+        device: None,
+        validation: true,
+        profile: false,
+        cache_dir: None,
+        frame_capacity: 1 << 20,
+        alias,
+        fp16_arithmetic: std::env::var_os("VOPYD_TEST_F16S").is_none(),
+    }
+}
+
+/// Builds an engine, or `None` (with a note) where this machine has no Vulkan at all.
+fn engine(weights: &Weights, shape: Shape, options: &GpuOptions) -> Option<GpuEngine> {
+    match GpuEngine::new(weights, shape, options) {
+        Ok(e) => Some(e),
+        Err(e @ (GpuError::NoLoader(_) | GpuError::NoDevice))
+            if std::env::var_os("CI").is_none() =>
+        {
+            eprintln!("skipping: {e}");
+            None
+        }
+        Err(e) => panic!("cannot build the GPU engine: {e}"),
+    }
+}
+
+fn assert_clean(engine: &GpuEngine) {
+    let messages = engine.validation_messages();
+    assert!(
+        messages.is_empty(),
+        "validation messages:\n{}",
+        messages.join("\n")
+    );
+}
+
+struct Sample {
+    rgb: Vec<u8>,
+    width: usize,
+    height: usize,
+    sparse: Vec<f32>,
+}
+
+impl Sample {
+    fn new(shape: Shape) -> Sample {
+        let img = image::load_from_memory(sample::FRAME_PNG)
+            .unwrap()
+            .to_rgb8();
+        let (width, height) = (img.width() as usize, img.height() as usize);
+        let points = prep::parse_points(sample::POINTS_TXT, sample::ORIGIN).unwrap();
+        let (gh, gw) = shape.level(1);
+        let mut sparse = Vec::new();
+        prep::rasterize(
+            &points,
+            PointsFrame::Camera,
+            &sample::INTRINSICS,
+            width,
+            height,
+            gh,
+            gw,
+            0.54,
+            &mut sparse,
+        );
+        Sample {
+            rgb: img.into_raw(),
+            width,
+            height,
+            sparse,
+        }
+    }
+
+    fn frame(&self) -> FrameView<'_> {
+        FrameView::new(
+            &self.rgb,
+            self.width,
+            self.height,
+            self.width * 3,
+            PixelFormat::Rgb8,
+        )
+        .unwrap()
+    }
+}
+
+const DEPTH: DepthParams = DepthParams {
+    scale: 0.54 * 721.5377 / 1242.0,
+    max_depth_m: 80.0,
+};
+
+fn request(sparse: &[f32], pp: bool) -> InferRequest<'_> {
+    InferRequest {
+        sparse,
+        post_process: pp,
+        depth: DEPTH,
+    }
+}
+
+fn calibrated(variant: Variant, shape: Shape, sample: &Sample, seed: u64) -> (Weights, Vec<f32>) {
+    let image = prep::frame_to_tensor(&sample.frame(), shape);
+    let weights = calibrate(
+        &Weights::glorot(variant, seed),
+        shape,
+        &image,
+        Some(&sample.sparse),
+    );
+    (weights, image)
+}
+
+/// (mean abs, max abs) difference.
+fn diff(a: &[f32], b: &[f32]) -> (f64, f64) {
+    assert_eq!(a.len(), b.len());
+    let mut sum = 0.0f64;
+    let mut max = 0.0f64;
+    for (x, y) in a.iter().zip(b) {
+        let d = (*x as f64 - *y as f64).abs();
+        sum += d;
+        max = max.max(d);
+    }
+    (sum / a.len() as f64, max)
+}
+
+fn end_to_end(precision: Precision, mean_tol: f64, max_tol: f64) {
+    let shape = Shape::default();
+    let sample = Sample::new(shape);
+    let (weights, image) = calibrated(Variant::VopydNet, shape, &sample, 7);
+    let net = CpuNet::new(weights.clone(), shape);
+    let Some(mut gpu) = engine(&weights, shape, &options(precision, true)) else {
+        return;
+    };
+    for pp in [false, true] {
+        let cpu = net.disparity(&image, Some(&sample.sparse), pp);
+        let std = mean_std(&cpu).1;
+        assert!(std > 0.01, "the reference disparity must vary (std {std})");
+        let mut out = Prediction::default();
+        gpu.run(&sample.frame(), &request(&sample.sparse, pp), &mut out)
+            .unwrap();
+        let (mean, max) = diff(&out.disparity, &cpu);
+        eprintln!(
+            "{} pp={pp}: disparity std {std:.4}, |gpu - cpu| mean {mean:.3e} max {max:.3e}",
+            precision.name()
+        );
+        assert!(
+            mean <= mean_tol && max <= max_tol,
+            "{} pp={pp}: mean {mean:.3e} (≤ {mean_tol:e}), max {max:.3e} (≤ {max_tol:e})",
+            precision.name()
+        );
+        let depth: Vec<f32> = out
+            .disparity
+            .iter()
+            .map(|&d| post::depth_of(d, &DEPTH))
+            .collect();
+        assert_eq!(depth, out.depth, "depth is scale / disparity, capped");
+    }
+    assert_clean(&gpu);
+}
+
+#[test]
+fn fp32_matches_the_cpu_reference_at_256x512() {
+    end_to_end(Precision::Fp32, 1e-4, 1e-3);
+}
+
+#[test]
+fn fp16_matches_the_cpu_reference_at_256x512() {
+    end_to_end(Precision::Fp16, 5e-4, 1e-2);
+}
+
+#[test]
+fn pydnet_matches_the_cpu_reference() {
+    let shape = Shape::new(128, 256).unwrap();
+    let sample = Sample::new(shape);
+    let (weights, image) = calibrated(Variant::PydNet, shape, &sample, 3);
+    let net = CpuNet::new(weights.clone(), shape);
+    let Some(mut gpu) = engine(&weights, shape, &options(Precision::Fp32, true)) else {
+        return;
+    };
+    for pp in [false, true] {
+        let cpu = net.disparity(&image, None, pp);
+        let mut out = Prediction::default();
+        gpu.run(&sample.frame(), &request(&[], pp), &mut out)
+            .unwrap();
+        let (mean, max) = diff(&out.disparity, &cpu);
+        assert!(
+            mean <= 1e-4 && max <= 1e-3,
+            "pp={pp}: mean {mean:e} max {max:e}"
+        );
+    }
+    assert_clean(&gpu);
+}
+
+/// Max |gpu − cpu| relative to the reference's largest magnitude.
+fn rel(gpu: &[f32], cpu: &[f32]) -> f64 {
+    let scale = cpu
+        .iter()
+        .fold(0.0f64, |m, v| m.max(v.abs() as f64))
+        .max(1e-6);
+    diff(gpu, cpu).1 / scale
+}
+
+/// Each operation at a small shape against the CPU op applied to the GPU's
+/// own input of that op (read back from an unaliased arena), for both batch
+/// items (the second is the mirrored PP pass).
+fn per_op(precision: Precision, tol: f64) {
+    let shape = Shape::new(64, 128).unwrap();
+    let sample = Sample::new(shape);
+    let (weights, _) = calibrated(Variant::VopydNet, shape, &sample, 11);
+    let Some(mut gpu) = engine(&weights, shape, &options(precision, false)) else {
+        return;
+    };
+    let mut out = Prediction::default();
+    gpu.run(&sample.frame(), &request(&sample.sparse, true), &mut out)
+        .unwrap();
+    assert_clean(&gpu);
+    let name = precision.name();
+    let (h, w) = (shape.height(), shape.width());
+    let (h2, w2) = shape.level(1);
+    let hw = h * w;
+    let read = |n: &str| gpu.read_tensor(n).unwrap();
+    let item = |v: &[f32], i: usize| v[i * v.len() / 2..(i + 1) * v.len() / 2].to_vec();
+    let check = |what: &str, g: &[f32], c: &[f32]| {
+        let r = rel(g, c);
+        assert!(r <= tol, "{name} {what}: relative error {r:.3e} > {tol:e}");
+    };
+
+    // Frame conversion, direct and mirrored.
+    let image = read("image");
+    let cpu_image = prep::frame_to_tensor(&sample.frame(), shape);
+    for i in 0..2 {
+        let g = &item(&image, i)[..3 * hw];
+        let c = if i == 0 {
+            cpu_image.clone()
+        } else {
+            ops::flip_horizontal(&cpu_image, w)
+        };
+        check(&format!("frame_to_tensor item {i}"), g, &c);
+    }
+
+    // Sparse input, then each fused sparse convolution on its GPU input.
+    let sd = read("sparse.input");
+    check("sparse input", &item(&sd, 0), &sample.sparse);
+    check(
+        "sparse input flipped",
+        &item(&sd, 1),
+        &ops::flip_horizontal(&sample.sparse, w2),
+    );
+    let mut cin = 1;
+    for (i, (&k, &cout)) in spec::SPARSE_KERNELS
+        .iter()
+        .zip(&spec::SPARSE_CHANNELS)
+        .enumerate()
+    {
+        let x = read(if i == 0 {
+            "sparse.input"
+        } else {
+            ["sparse.0", "sparse.1", "sparse.2", "sparse.3"][i - 1]
+        });
+        let m = read(&format!("sparse.mask.{i}"));
+        let y = read(&format!("sparse.{i}"));
+        let p = weights.layer(&format!("sparse.{i}"));
+        let act = if i < 4 {
+            ops::Activation::Relu
+        } else {
+            ops::Activation::Linear
+        };
+        for b in 0..2 {
+            let (cy, cm) = ops::sparse_conv(
+                &item(&x, b),
+                &item(&m, b),
+                h2,
+                w2,
+                p.weight,
+                p.bias,
+                cin,
+                cout,
+                k,
+                act,
+            );
+            check(&format!("sparse.{i} item {b}"), &item(&y, b), &cy);
+            if i < 4 {
+                check(
+                    &format!("sparse.{i} mask item {b}"),
+                    &item(&read(&format!("sparse.mask.{}", i + 1)), b),
+                    &cm,
+                );
+            }
+        }
+        cin = cout;
+    }
+    let dd_half = read("sparse.4");
+    for b in 0..2 {
+        let g = &item(&image, b)[3 * hw..];
+        check(
+            &format!("upsample DD item {b}"),
+            g,
+            &ops::upsample2x(&item(&dd_half, b), 1, h2, w2),
+        );
+    }
+
+    // Every dense convolution on its GPU input slice.
+    let conv_check = |prefix: &str,
+                      input: &str,
+                      in_ch: usize,
+                      output: &str,
+                      out_ch: usize,
+                      stride: usize,
+                      act: ops::Activation| {
+        let p = weights.layer(prefix);
+        let info = |n: &str| gpu.tensors().iter().find(|t| t.name == n).unwrap().clone();
+        let (ti, to) = (info(input), info(output));
+        let (xin, yout) = (read(input), read(output));
+        let (cin, cout) = (p.shape[1], p.shape[0]);
+        let conv = ops::Conv {
+            weight: p.weight,
+            bias: Some(p.bias),
+            in_channels: cin,
+            out_channels: cout,
+            kernel: p.shape[2],
+            stride,
+            pad: p.shape[2] / 2,
+        };
+        let (pin, pout) = (ti.height * ti.width, to.height * to.width);
+        for b in 0..2 {
+            let x = &item(&xin, b)[in_ch * pin..(in_ch + cin) * pin];
+            let mut c = vec![0.0; cout * pout];
+            ops::conv2d(x, ti.height, ti.width, &conv, act, &mut c);
+            check(
+                &format!("{prefix} item {b}"),
+                &item(&yout, b)[out_ch * pout..(out_ch + cout) * pout],
+                &c,
+            );
+        }
+    };
+    use ops::Activation::{LeakyRelu, Linear, Relu};
+    let mut prev = "image".to_string();
+    for k in 1..=6 {
+        conv_check(
+            &format!("encoder.{k}.a"),
+            &prev,
+            0,
+            &format!("encoder.{k}.a"),
+            0,
+            2,
+            LeakyRelu,
+        );
+        conv_check(
+            &format!("encoder.{k}.b"),
+            &format!("encoder.{k}.a"),
+            0,
+            &format!("u.{k}"),
+            0,
+            1,
+            LeakyRelu,
+        );
+        prev = format!("u.{k}");
+    }
+    for k in (1..=6).rev() {
+        let mut input = format!("u.{k}");
+        for i in 0..4 {
+            let out_name = format!("decoder.{k}.conv.{i}");
+            conv_check(
+                &out_name,
+                &input,
+                0,
+                &out_name,
+                0,
+                1,
+                if i == 3 { Linear } else { LeakyRelu },
+            );
+            input = out_name;
+        }
+        if k >= 2 {
+            let up = weights.layer(&format!("decoder.{k}.up"));
+            let e = read(&input);
+            let below = read(&format!("u.{}", k - 1));
+            let (hk, wk) = shape.level(k);
+            let c = spec::ENCODER_CHANNELS[k - 2];
+            for b in 0..2 {
+                let mut cpu = vec![0.0; 8 * 4 * hk * wk];
+                ops::conv_transpose2x2(
+                    &item(&e, b),
+                    hk,
+                    wk,
+                    up.weight,
+                    up.bias,
+                    8,
+                    8,
+                    LeakyRelu,
+                    &mut cpu,
+                );
+                check(
+                    &format!("decoder.{k}.up item {b}"),
+                    &item(&below, b)[c * 4 * hk * wk..],
+                    &cpu,
+                );
+            }
+        }
+    }
+    conv_check("skip.reduce", "image", 3, "skip.reduce", 0, 1, Relu);
+    conv_check("skip.conv", "skip.reduce", 0, "skip.conv", 0, 1, Relu);
+
+    // PyD-Net's disparity, the fused skip tail, then PP and depth.
+    let acc = gpu.read_disparities().unwrap();
+    let e1 = read("decoder.1.conv.3");
+    let mixed = read("skip.conv");
+    let mut finals = Vec::new();
+    for b in 0..2 {
+        let e = item(&e1, b);
+        let half: Vec<f32> = e[..h2 * w2]
+            .iter()
+            .map(|&v| spec::DISPARITY_SCALE * ops::sigmoid(v))
+            .collect();
+        let d = ops::upsample2x(&half, 1, h2, w2);
+        check(
+            &format!("disparity D item {b}"),
+            &acc[b * hw..(b + 1) * hw],
+            &d,
+        );
+        let dd = &item(&image, b)[3 * hw..];
+        let sh = weights.layer("skip.shortcut");
+        let po = weights.layer("skip.out");
+        let ex = weights.layer("skip.expand");
+        let conv = ops::Conv {
+            weight: ex.weight,
+            bias: Some(ex.bias),
+            in_channels: 16,
+            out_channels: 64,
+            kernel: 1,
+            stride: 1,
+            pad: 0,
+        };
+        let corr = ops::skip_tail(
+            &item(&mixed, b),
+            dd,
+            &conv,
+            (sh.weight, sh.bias),
+            (po.weight, po.bias),
+        );
+        let g = &acc[(2 + b) * hw..(3 + b) * hw];
+        let cpu: Vec<f32> = acc[b * hw..(b + 1) * hw]
+            .iter()
+            .zip(&corr)
+            .map(|(a, c)| a + c)
+            .collect();
+        check(&format!("skip tail item {b}"), g, &cpu);
+        finals.push(g.to_vec());
+    }
+    let pp = post::flip_average(&finals[0], &finals[1], w);
+    let (_, max) = diff(&out.disparity, &pp);
+    assert!(max <= 1e-6, "{name} PP blend: max {max:e}");
+    let depth: Vec<f32> = pp.iter().map(|&d| post::depth_of(d, &DEPTH)).collect();
+    check("depth", &out.depth, &depth);
+    assert_clean(&gpu);
+}
+
+#[test]
+fn each_op_matches_the_cpu_fp32() {
+    per_op(Precision::Fp32, 2e-5);
+}
+
+#[test]
+fn each_op_matches_the_cpu_fp16() {
+    per_op(Precision::Fp16, 4e-3);
+}
+
+#[test]
+fn frame_conversion_handles_every_format_stride_and_scale() {
+    let shape = Shape::new(64, 128).unwrap();
+    let weights = Weights::glorot(Variant::PydNet, 1);
+    let Some(mut gpu) = engine(&weights, shape, &options(Precision::Fp32, false)) else {
+        return;
+    };
+    let mut out = Prediction::default();
+    // Shrinking (non-integer ratio), enlarging, and exactly the network size.
+    for (fw, fh) in [(301, 97), (50, 40), (128, 64)] {
+        for format in PixelFormat::ALL {
+            let bpp = format.bytes_per_pixel();
+            let stride = fw * bpp + 5;
+            let data: Vec<u8> = (0..stride * fh)
+                .map(|i| ((i * 37 + i / 7) % 251) as u8)
+                .collect();
+            let frame = FrameView::new(&data, fw, fh, stride, format).unwrap();
+            gpu.run(&frame, &request(&[], false), &mut out).unwrap();
+            let g = gpu.read_tensor("image").unwrap();
+            let c = prep::frame_to_tensor(&frame, shape);
+            let (_, max) = diff(&g[..c.len()], &c);
+            assert!(max <= 2e-6, "{fw}x{fh} {format:?}: max {max:e}");
+        }
+    }
+    assert_clean(&gpu);
+}
+
+#[test]
+fn frames_larger_than_the_reservation_grow_it_once() {
+    let shape = Shape::new(64, 128).unwrap();
+    let weights = Weights::glorot(Variant::PydNet, 1);
+    let mut opts = options(Precision::Fp32, true);
+    opts.frame_capacity = 1000;
+    let Some(mut gpu) = engine(&weights, shape, &opts) else {
+        return;
+    };
+    let data = vec![128u8; 640 * 480 * 3];
+    let frame = FrameView::new(&data, 640, 480, 640 * 3, PixelFormat::Rgb8).unwrap();
+    let mut out = Prediction::default();
+    gpu.run(&frame, &request(&[], false), &mut out).unwrap();
+    let before = gpu.memory().io;
+    gpu.run(&frame, &request(&[], false), &mut out).unwrap();
+    assert_eq!(
+        gpu.memory().io,
+        before,
+        "no reallocation for the same frame size"
+    );
+    assert!(out.disparity.iter().all(|d| d.is_finite()));
+    assert_clean(&gpu);
+}
+
+#[test]
+fn pipeline_cache_is_written_reused_and_survives_corruption() {
+    let dir = tempfile::tempdir().unwrap();
+    let shape = Shape::new(64, 128).unwrap();
+    let weights = Weights::glorot(Variant::PydNet, 1);
+    let mut opts = options(Precision::Fp32, true);
+    opts.cache_dir = Some(dir.path().to_path_buf());
+    let Some(cold) = engine(&weights, shape, &opts) else {
+        return;
+    };
+    assert_eq!(cold.load_report().cache, CacheStatus::Cold);
+    drop(cold);
+    let files: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(files.len(), 1, "one cache file per device and driver");
+    let warm = engine(&weights, shape, &opts).unwrap();
+    assert_eq!(warm.load_report().cache, CacheStatus::Warm);
+    drop(warm);
+    let mut bytes = std::fs::read(&files[0]).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 0xff;
+    bytes.truncate(bytes.len().max(60) - 3);
+    std::fs::write(&files[0], &bytes).unwrap();
+    let recovered = engine(&weights, shape, &opts).unwrap();
+    assert!(matches!(
+        recovered.load_report().cache,
+        CacheStatus::Ignored(_)
+    ));
+    assert_clean(&recovered);
+}
+
+#[test]
+fn bad_device_index_and_bad_inputs_are_errors_not_panics() {
+    let shape = Shape::new(64, 128).unwrap();
+    let weights = Weights::glorot(Variant::VopydNet, 1);
+    let mut opts = options(Precision::Fp32, true);
+    opts.device = Some(99);
+    match GpuEngine::new(&weights, shape, &opts) {
+        Err(GpuError::NoSuchDevice { index: 99, .. }) => {}
+        Err(e @ (GpuError::NoLoader(_) | GpuError::NoDevice)) => eprintln!("skipping: {e}"),
+        Err(e) => panic!("wrong error: {e}"),
+        Ok(_) => panic!("device 99 does not exist"),
+    }
+    let Some(mut gpu) = engine(&weights, shape, &options(Precision::Fp32, true)) else {
+        return;
+    };
+    let data = vec![0u8; 30 * 20 * 3];
+    let frame = FrameView::new(&data, 30, 20, 90, PixelFormat::Rgb8).unwrap();
+    let err = gpu
+        .run(
+            &frame,
+            &request(&[0.0; 7], false),
+            &mut Prediction::default(),
+        )
+        .unwrap_err();
+    assert!(matches!(err, GpuError::InvalidInput(_)), "{err}");
+    assert_clean(&gpu);
+}
+
+#[test]
+fn layer_timestamps_cover_every_dispatch() {
+    let shape = Shape::new(64, 128).unwrap();
+    let weights = Weights::glorot(Variant::VopydNet, 1);
+    let mut opts = options(Precision::Fp32, true);
+    opts.profile = true;
+    let Some(mut gpu) = engine(&weights, shape, &opts) else {
+        return;
+    };
+    let sample = Sample::new(shape);
+    let mut out = Prediction::default();
+    gpu.run(&sample.frame(), &request(&sample.sparse, true), &mut out)
+        .unwrap();
+    let names: Vec<&str> = gpu.layer_times().iter().map(|l| l.name.as_str()).collect();
+    assert_eq!(names.first(), Some(&"frame_to_tensor"));
+    assert_eq!(names.last(), Some(&"post.pp"));
+    assert!(names.contains(&"decoder.1.conv.0") && !names.contains(&"post"));
+    assert!(gpu.memory().activations < gpu.memory().activations_unaliased);
+    assert_clean(&gpu);
+}
