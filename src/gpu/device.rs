@@ -255,6 +255,17 @@ pub fn list_devices() -> Result<Vec<DeviceSummary>, GpuError> {
     Ok(instance.devices()?.into_iter().map(|(_, s)| s).collect())
 }
 
+/// Preference order of device kinds: discrete, integrated, virtual, other, CPU.
+pub fn rank(s: &DeviceSummary) -> u8 {
+    match s.kind {
+        "discrete" => 0,
+        "integrated" => 1,
+        "virtual" => 2,
+        "other" => 3,
+        _ => 4,
+    }
+}
+
 /// Picks `requested`, or the best usable device: discrete, integrated,
 /// virtual, other, and a CPU implementation only when nothing else exists.
 pub(crate) fn choose(
@@ -269,13 +280,6 @@ pub(crate) fn choose(
             },
         );
     }
-    let rank = |s: &DeviceSummary| match s.kind {
-        "discrete" => 0,
-        "integrated" => 1,
-        "virtual" => 2,
-        "other" => 3,
-        _ => 4,
-    };
     let best = devices
         .iter()
         .filter(|(_, s)| s.usable)

@@ -1,6 +1,6 @@
 //! `vopyd bench`: FPS and latency of one engine configuration on the sample frame.
 
-use crate::common::{self, EngineArgs, ImageFile};
+use crate::common::{self, Backend, EngineArgs, ImageFile};
 use anyhow::{Context, Result};
 use serde::Serialize;
 use std::path::PathBuf;
@@ -34,6 +34,9 @@ pub struct Args {
     /// Also write the result as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// GPU backend: GPU time of every dispatch of the last frame (timestamps).
+    #[arg(long)]
+    pub layers: bool,
 }
 
 /// The JSON record of one run.
@@ -51,6 +54,20 @@ struct Report {
     fps: f64,
     latency_ms: LatencySummary,
     gmacs_per_frame: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    gpu: Option<GpuReport>,
+}
+
+/// What only the GPU backend reports.
+#[derive(Serialize)]
+struct GpuReport {
+    device_memory_bytes: u64,
+    activation_bytes: u64,
+    activation_bytes_unaliased: u64,
+    load_ms: f64,
+    pipelines_ms: f64,
+    pipeline_cache: String,
+    layers_ms: Vec<(String, f64)>,
 }
 
 /// Runs `vopyd bench`.
@@ -64,7 +81,15 @@ pub fn run(args: Args) -> Result<()> {
         max_depth_m: 80.0,
         post_process: args.pp,
     };
-    let mut engine = common::build_engine(&args.engine, weights)?;
+    let mut gpu_engine = None;
+    let mut boxed = None;
+    let engine: &mut dyn vopyd::engine::Engine = if args.engine.backend == Backend::Gpu {
+        gpu_engine.insert(common::build_gpu(&args.engine, &weights, args.layers)?)
+    } else {
+        boxed
+            .insert(common::build_engine(&args.engine, weights)?)
+            .as_mut()
+    };
     let info = engine.info();
     let image = ImageFile::decode(sample::FRAME_PNG, sample::ORIGIN)?;
     let points = parse_points(sample::POINTS_TXT, sample::ORIGIN)?;
@@ -73,7 +98,7 @@ pub fn run(args: Args) -> Result<()> {
     let mut run_once = |runner: &mut FrameRunner| {
         runner
             .run(
-                engine.as_mut(),
+                &mut *engine,
                 &frame,
                 &points,
                 PointsFrame::Camera,
@@ -120,6 +145,23 @@ pub fn run(args: Args) -> Result<()> {
         latency_ms: latency,
         gmacs_per_frame: passes as f64 * vopyd::model::spec::macs(info.variant, info.shape) as f64
             / 1e9,
+        gpu: gpu_engine.as_ref().map(|g| {
+            let memory = g.memory();
+            let load = g.load_report();
+            GpuReport {
+                device_memory_bytes: memory.total(),
+                activation_bytes: memory.activations,
+                activation_bytes_unaliased: memory.activations_unaliased,
+                load_ms: load.total.as_secs_f64() * 1e3,
+                pipelines_ms: load.pipelines.as_secs_f64() * 1e3,
+                pipeline_cache: format!("{:?}", load.cache),
+                layers_ms: g
+                    .layer_times()
+                    .iter()
+                    .map(|l| (l.name.clone(), l.ms))
+                    .collect(),
+            }
+        }),
     };
     println!(
         "{:<9} {:<4} {:<5} {:<3} {:>8} {:>9} {:>9} {:>9}",
@@ -136,6 +178,27 @@ pub fn run(args: Args) -> Result<()> {
         latency.p90,
         latency.p99
     );
+    if let Some(gpu) = &report.gpu {
+        println!(
+            "device memory {:.1} MiB (activations {:.1} MiB, {:.1} MiB without liveness sharing); load {:.0} ms, pipelines {:.0} ms, cache {}",
+            gpu.device_memory_bytes as f64 / 1048576.0,
+            gpu.activation_bytes as f64 / 1048576.0,
+            gpu.activation_bytes_unaliased as f64 / 1048576.0,
+            gpu.load_ms,
+            gpu.pipelines_ms,
+            gpu.pipeline_cache
+        );
+        if args.layers {
+            let total: f64 = gpu.layers_ms.iter().map(|l| l.1).sum();
+            println!("{:<22} {:>9} {:>6}", "dispatch", "GPU ms", "%");
+            for (name, ms) in &gpu.layers_ms {
+                println!("{name:<22} {ms:>9.3} {:>6.1}", 100.0 * ms / total.max(1e-9));
+            }
+            println!("{:<22} {total:>9.3}", "total");
+        }
+    } else if args.layers {
+        eprintln!("--layers needs --backend gpu; ignored");
+    }
     if let Some(path) = &args.json {
         let text = serde_json::to_string_pretty(&report)?;
         std::fs::write(path, text + "\n")

@@ -17,6 +17,15 @@ pub struct Args {
     /// List every tensor with its shape.
     #[arg(long)]
     pub tensors: bool,
+    /// Also build the GPU plan and report its device memory and load times.
+    #[arg(long)]
+    pub gpu: bool,
+    /// Precision of the GPU plan (with --gpu).
+    #[arg(long, value_enum, default_value = "auto")]
+    pub precision: common::PrecisionArg,
+    /// Vulkan device (with --gpu).
+    #[arg(long)]
+    pub device: Option<usize>,
 }
 
 /// Runs `vopyd info`.
@@ -40,6 +49,48 @@ pub fn run(args: Args) -> Result<()> {
         macs as f64 / 1e9,
         2.0 * macs as f64 / 1e9
     );
+    if args.gpu {
+        let engine_args = common::EngineArgs {
+            backend: common::Backend::Gpu,
+            size: args.size,
+            precision: args.precision,
+            device: args.device,
+        };
+        let t = std::time::Instant::now();
+        let engine = common::build_gpu(&engine_args, &weights, false)?;
+        let cold = t.elapsed();
+        let load = engine.load_report().clone();
+        drop(engine);
+        // A second load shows what the pipeline cache saves.
+        let t = std::time::Instant::now();
+        let engine = common::build_gpu(&engine_args, &weights, false)?;
+        let warm = t.elapsed();
+        let m = engine.memory();
+        let mib = |b: u64| b as f64 / 1048576.0;
+        println!(
+            "gpu         {} ({})",
+            engine.device().name,
+            vopyd::engine::Engine::info(&engine).precision
+        );
+        println!(
+            "gpu memory  {:.1} MiB peak: activations {:.1} MiB (liveness-shared; {:.1} MiB unshared), weights {:.1} MiB, disparities {:.1} MiB, io {:.1} MiB",
+            mib(m.total()),
+            mib(m.activations),
+            mib(m.activations_unaliased),
+            mib(m.weights),
+            mib(m.disparities),
+            mib(m.io)
+        );
+        println!(
+            "gpu load    first {:.0} ms (pipelines {:.0} ms, cache {:?}), second {:.0} ms (pipelines {:.0} ms, cache {:?})",
+            cold.as_secs_f64() * 1e3,
+            load.pipelines.as_secs_f64() * 1e3,
+            load.cache,
+            warm.as_secs_f64() * 1e3,
+            engine.load_report().pipelines.as_secs_f64() * 1e3,
+            engine.load_report().cache
+        );
+    }
     if args.tensors {
         for layer in spec::layers(variant) {
             println!(

@@ -5,6 +5,7 @@ use glam::{Mat4, Vec3};
 use std::path::{Path, PathBuf};
 use vopyd::cpu::CpuEngine;
 use vopyd::engine::Engine;
+use vopyd::gpu::{GpuEngine, GpuOptions, Precision};
 use vopyd::model::{Shape, Weights};
 use vopyd::prep::{parse_points, FrameView, Intrinsics, PixelFormat, PointsFrame};
 
@@ -13,6 +14,19 @@ use vopyd::prep::{parse_points, FrameView, Intrinsics, PixelFormat, PointsFrame}
 pub enum Backend {
     /// f32 reference on all CPU cores.
     Cpu,
+    /// Vulkan compute (a real GPU if there is one, else the CPU implementation lavapipe).
+    Gpu,
+}
+
+/// Arithmetic precision of the GPU backend.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PrecisionArg {
+    /// fp16 where the device has shaderFloat16 and storageBuffer16BitAccess, else fp32.
+    Auto,
+    /// fp16 storage and products (sums in fp32); needs storageBuffer16BitAccess.
+    Fp16,
+    /// fp32 everywhere.
+    Fp32,
 }
 
 /// Network size flags shared by commands that build an engine.
@@ -24,6 +38,36 @@ pub struct EngineArgs {
     /// Fixed network input size HEIGHTxWIDTH (multiples of 64).
     #[arg(long, default_value = "256x512", value_parser = parse_shape)]
     pub size: Shape,
+    /// Precision (the cpu backend is fp32 only).
+    #[arg(long, value_enum, default_value = "auto")]
+    pub precision: PrecisionArg,
+    /// Vulkan device index from `vopyd devices` (gpu backend; default: the best GPU).
+    #[arg(long)]
+    pub device: Option<usize>,
+}
+
+impl EngineArgs {
+    /// GPU engine options from the flags.
+    pub fn gpu_options(&self) -> GpuOptions {
+        GpuOptions {
+            precision: match self.precision {
+                PrecisionArg::Auto => Precision::Auto,
+                PrecisionArg::Fp16 => Precision::Fp16,
+                PrecisionArg::Fp32 => Precision::Fp32,
+            },
+            device: self.device,
+            ..GpuOptions::default()
+        }
+    }
+}
+
+/// Builds the Vulkan engine (for commands that need its extra reports).
+pub fn build_gpu(args: &EngineArgs, weights: &Weights, profile: bool) -> Result<GpuEngine> {
+    let options = GpuOptions {
+        profile,
+        ..args.gpu_options()
+    };
+    Ok(GpuEngine::new(weights, args.size, &options)?)
 }
 
 /// clap parser for `HxW`.
@@ -39,7 +83,13 @@ pub fn load_weights(path: &Path) -> Result<Weights> {
 /// Builds the chosen backend.
 pub fn build_engine(args: &EngineArgs, weights: Weights) -> Result<Box<dyn Engine>> {
     match args.backend {
-        Backend::Cpu => Ok(Box::new(CpuEngine::new(weights, args.size))),
+        Backend::Cpu => {
+            if args.precision == PrecisionArg::Fp16 {
+                bail!("the cpu backend computes in fp32 only: drop --precision fp16 or use --backend gpu");
+            }
+            Ok(Box::new(CpuEngine::new(weights, args.size)))
+        }
+        Backend::Gpu => Ok(Box::new(build_gpu(args, &weights, false)?)),
     }
 }
 

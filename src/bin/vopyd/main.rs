@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 
 mod cmd_bench;
 mod cmd_demo;
+mod cmd_devices;
 mod cmd_infer;
 mod cmd_info;
 mod cmd_init;
@@ -29,6 +30,8 @@ enum Command {
     Bench(cmd_bench::Args),
     /// Run the shipped sample frame and VO points end to end, no arguments needed.
     Demo(cmd_demo::Args),
+    /// List Vulkan devices and their fp16 features (for --backend gpu --device N).
+    Devices(cmd_devices::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -39,6 +42,7 @@ fn main() -> std::process::ExitCode {
         Command::Info(args) => cmd_info::run(args),
         Command::Bench(args) => cmd_bench::run(args),
         Command::Demo(args) => cmd_demo::run(args),
+        Command::Devices(args) => cmd_devices::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
