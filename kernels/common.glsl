@@ -20,11 +20,15 @@
 #if VOPYD_FP16_ARITH
 #extension GL_EXT_shader_explicit_arithmetic_types_float16 : require
 #define afp float16_t
+#define AVEC4 f16vec4
 // Product in fp16 (twice the fp32 rate on Pascal/Volta), sum in fp32.
 #define MAC(acc, a, b) acc += float((a) * (b))
+#define MAC4(acc, a, b) acc += vec4((a) * (b))
 #else
 #define afp float
+#define AVEC4 vec4
 #define MAC(acc, a, b) acc = fma((a), (b), acc)
+#define MAC4(acc, a, b) acc = fma(vec4(a), (b), acc)
 #endif
 
 // Activations (all tensors of the plan, aliased by liveness).

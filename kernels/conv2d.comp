@@ -1,5 +1,6 @@
 #version 450
 #extension GL_GOOGLE_include_directive : require
+#extension GL_EXT_control_flow_attributes : require
 #include "common.glsl"
 
 // Dense KxK convolution (K = 1 or 3, stride 1 or 2, zero padding K/2) with
@@ -38,20 +39,25 @@ layout(constant_id = 18) const bool W_F32 = false;
 #define TW (LX * PX)
 #define TH LY
 // Bounds of the shared arrays; the host picks CI_CHUNK to fit them.
-#define MAX_TILE 4608
+#define MAX_TILE 4800
 #define MAX_WTS (CO_BLK * 8 * 9)
-#define MAX_ROW 9
+#define MAX_ROW 12
 
 layout(local_size_x = LX, local_size_y = LY, local_size_z = 1) in;
 
-shared afp s_in[MAX_TILE];
-shared afp s_w[MAX_WTS];
+// Both tiles are read as vec4: input rows are padded to a multiple of 4 so
+// that each invocation's row segment starts on a vec4, and weights are laid
+// out [ci][tap][co] so that 4 output channels' weights are one load.
+shared AVEC4 s_in4[MAX_TILE / 4];
+shared AVEC4 s_w4[MAX_WTS / 4];
 
 void main() {
     const uint PAD = K / 2u;
     const uint ITW = (TW - 1u) * STRIDE + K;
+    const uint ITWP = (ITW + 3u) & ~3u;
     const uint ITH = (TH - 1u) * STRIDE + K;
-    const uint ROW = (PX - 1u) * STRIDE + K;
+    const uint ROW4 = ((PX - 1u) * STRIDE + K + 3u) / 4u;
+    const uint KK = K * K;
     const uint lx = gl_LocalInvocationID.x;
     const uint ly = gl_LocalInvocationID.y;
     const uint lid = ly * LX + lx;
@@ -64,58 +70,65 @@ void main() {
     const int iy0 = int(oy0 * STRIDE) - int(PAD);
     const uint in_base = IN_OFF + n * IN_BSTRIDE;
 
-    float acc[CO_BLK][PX];
-    for (uint co = 0u; co < CO_BLK; co++) {
-        for (uint p = 0u; p < PX; p++) {
-            acc[co][p] = 0.0;
-        }
+    // PX = 4 adjacent pixels of one output channel per vec4.
+    vec4 acc[CO_BLK];
+    [[unroll]] for (uint co = 0u; co < CO_BLK; co++) {
+        acc[co] = vec4(0.0);
     }
 
     for (uint c0 = 0u; c0 < CIN; c0 += CI_CHUNK) {
         barrier();
-        const uint tile_n = CI_CHUNK * ITH * ITW;
+        const uint tile_n = CI_CHUNK * ITH * ITWP;
         for (uint i = lid; i < tile_n; i += LX * LY) {
-            const uint ci = i / (ITH * ITW);
-            const uint r = i - ci * (ITH * ITW);
-            const uint ty = r / ITW;
-            const uint tx = r - ty * ITW;
+            const uint ci = i / (ITH * ITWP);
+            const uint r = i - ci * (ITH * ITWP);
+            const uint ty = r / ITWP;
+            const uint tx = r - ty * ITWP;
             const int iy = iy0 + int(ty);
             const int ix = ix0 + int(tx);
             const uint c = c0 + ci;
             afp v = afp(0.0);
-            if (c < CIN && iy >= 0 && iy < int(HIN) && ix >= 0 && ix < int(WIN)) {
+            if (c < CIN && tx < ITW && iy >= 0 && iy < int(HIN) && ix >= 0 && ix < int(WIN)) {
                 v = afp(load_act(IN_F32, in_base + (c * HIN + uint(iy)) * WIN + uint(ix)));
             }
-            s_in[i] = v;
+            s_in4[i >> 2u][i & 3u] = v;
         }
-        const uint KK = K * K;
         const uint wn = CO_BLK * CI_CHUNK * KK;
         for (uint i = lid; i < wn; i += LX * LY) {
-            const uint co = i / (CI_CHUNK * KK);
-            const uint r = i - co * (CI_CHUNK * KK);
+            const uint co = i % CO_BLK;
+            const uint r = i / CO_BLK;
+            const uint kk = r % KK;
             const uint ci = r / KK;
-            const uint kk = r - ci * KK;
             afp v = afp(0.0);
             if (co0 + co < COUT && c0 + ci < CIN) {
                 v = afp(load_w(W_F32, W_OFF + ((co0 + co) * CIN + c0 + ci) * KK + kk));
             }
-            s_w[i] = v;
+            s_w4[i >> 2u][i & 3u] = v;
         }
         barrier();
 
+        // The register tile (acc, xr) only stays in registers if every loop
+        // indexing it is unrolled; the attribute makes drivers do so.
         for (uint ci = 0u; ci < CI_CHUNK; ci++) {
-            for (uint ky = 0u; ky < K; ky++) {
-                const uint row = (ci * ITH + ly * STRIDE + ky) * ITW + lx * PX * STRIDE;
+            [[unroll]] for (uint ky = 0u; ky < K; ky++) {
+                const uint row4 = ((ci * ITH + ly * STRIDE + ky) * ITWP + lx * PX * STRIDE) >> 2u;
                 afp xr[MAX_ROW];
-                for (uint j = 0u; j < ROW; j++) {
-                    xr[j] = s_in[row + j];
+                [[unroll]] for (uint j = 0u; j < ROW4; j++) {
+                    const AVEC4 v = s_in4[row4 + j];
+                    xr[4u * j] = v.x;
+                    xr[4u * j + 1u] = v.y;
+                    xr[4u * j + 2u] = v.z;
+                    xr[4u * j + 3u] = v.w;
                 }
-                for (uint kx = 0u; kx < K; kx++) {
-                    for (uint co = 0u; co < CO_BLK; co++) {
-                        const afp w = s_w[(co * CI_CHUNK + ci) * KK + ky * K + kx];
-                        for (uint p = 0u; p < PX; p++) {
-                            MAC(acc[co][p], w, xr[p * STRIDE + kx]);
-                        }
+                [[unroll]] for (uint kx = 0u; kx < K; kx++) {
+                    const AVEC4 xv = AVEC4(xr[kx], xr[STRIDE + kx], xr[2u * STRIDE + kx], xr[3u * STRIDE + kx]);
+                    const uint wb = (ci * KK + ky * K + kx) * (CO_BLK / 4u);
+                    [[unroll]] for (uint q = 0u; q < CO_BLK / 4u; q++) {
+                        const AVEC4 w4 = s_w4[wb + q];
+                        MAC4(acc[4u * q], w4.x, xv);
+                        MAC4(acc[4u * q + 1u], w4.y, xv);
+                        MAC4(acc[4u * q + 2u], w4.z, xv);
+                        MAC4(acc[4u * q + 3u], w4.w, xv);
                     }
                 }
             }
@@ -127,13 +140,13 @@ void main() {
         return;
     }
     const uint out_base = OUT_OFF + n * OUT_BSTRIDE;
-    for (uint co = 0u; co < CO_BLK; co++) {
+    [[unroll]] for (uint co = 0u; co < CO_BLK; co++) {
         const uint c = co0 + co;
         if (c >= COUT) {
             break;
         }
         const float b = load_w(W_F32, B_OFF + c);
-        for (uint p = 0u; p < PX; p++) {
+        [[unroll]] for (uint p = 0u; p < PX; p++) {
             const uint ox = ox0 + lx * PX + p;
             if (ox < WOUT) {
                 store_act(OUT_F32, out_base + (c * HOUT + oy) * WOUT + ox, activate(acc[co][p] + b, ACT));
