@@ -10,6 +10,9 @@
 // descriptor set, written once; tensors are addressed by element offsets
 // that arrive as specialization constants.
 
+// [[unroll]] keeps register tiles in registers.
+#extension GL_EXT_control_flow_attributes : require
+
 #if VOPYD_FP16_STORAGE
 #extension GL_EXT_shader_16bit_storage : require
 #define sfp float16_t

@@ -1,6 +1,5 @@
 #version 450
 #extension GL_GOOGLE_include_directive : require
-#extension GL_EXT_control_flow_attributes : require
 #include "common.glsl"
 
 // Dense KxK convolution (K = 1 or 3, stride 1 or 2, zero padding K/2) with
@@ -34,14 +33,14 @@ layout(constant_id = 18) const bool W_F32 = false;
 
 #define LX 8
 #define LY 8
-#define PX 4
+#define PX 8
 #define CO_BLK 8
 #define TW (LX * PX)
 #define TH LY
 // Bounds of the shared arrays; the host picks CI_CHUNK to fit them.
-#define MAX_TILE 4800
+#define MAX_TILE 7000
 #define MAX_WTS (CO_BLK * 8 * 9)
-#define MAX_ROW 12
+#define MAX_ROW 20
 
 layout(local_size_x = LX, local_size_y = LY, local_size_z = 1) in;
 
@@ -70,9 +69,10 @@ void main() {
     const int iy0 = int(oy0 * STRIDE) - int(PAD);
     const uint in_base = IN_OFF + n * IN_BSTRIDE;
 
-    // PX = 4 adjacent pixels of one output channel per vec4.
-    vec4 acc[CO_BLK];
-    [[unroll]] for (uint co = 0u; co < CO_BLK; co++) {
+    // PX = 8 adjacent pixels of one output channel in two vec4s:
+    // acc[2co] holds pixels 0-3, acc[2co + 1] pixels 4-7.
+    vec4 acc[2 * CO_BLK];
+    [[unroll]] for (uint co = 0u; co < 2 * CO_BLK; co++) {
         acc[co] = vec4(0.0);
     }
 
@@ -121,14 +121,19 @@ void main() {
                     xr[4u * j + 3u] = v.w;
                 }
                 [[unroll]] for (uint kx = 0u; kx < K; kx++) {
-                    const AVEC4 xv = AVEC4(xr[kx], xr[STRIDE + kx], xr[2u * STRIDE + kx], xr[3u * STRIDE + kx]);
+                    const AVEC4 xv0 = AVEC4(xr[kx], xr[STRIDE + kx], xr[2u * STRIDE + kx], xr[3u * STRIDE + kx]);
+                    const AVEC4 xv1 = AVEC4(xr[4u * STRIDE + kx], xr[5u * STRIDE + kx], xr[6u * STRIDE + kx], xr[7u * STRIDE + kx]);
                     const uint wb = (ci * KK + ky * K + kx) * (CO_BLK / 4u);
                     [[unroll]] for (uint q = 0u; q < CO_BLK / 4u; q++) {
                         const AVEC4 w4 = s_w4[wb + q];
-                        MAC4(acc[4u * q], w4.x, xv);
-                        MAC4(acc[4u * q + 1u], w4.y, xv);
-                        MAC4(acc[4u * q + 2u], w4.z, xv);
-                        MAC4(acc[4u * q + 3u], w4.w, xv);
+                        MAC4(acc[8u * q], w4.x, xv0);
+                        MAC4(acc[8u * q + 1u], w4.x, xv1);
+                        MAC4(acc[8u * q + 2u], w4.y, xv0);
+                        MAC4(acc[8u * q + 3u], w4.y, xv1);
+                        MAC4(acc[8u * q + 4u], w4.z, xv0);
+                        MAC4(acc[8u * q + 5u], w4.z, xv1);
+                        MAC4(acc[8u * q + 6u], w4.w, xv0);
+                        MAC4(acc[8u * q + 7u], w4.w, xv1);
                     }
                 }
             }
@@ -149,7 +154,7 @@ void main() {
         [[unroll]] for (uint p = 0u; p < PX; p++) {
             const uint ox = ox0 + lx * PX + p;
             if (ox < WOUT) {
-                store_act(OUT_F32, out_base + (c * HOUT + oy) * WOUT + ox, activate(acc[co][p] + b, ACT));
+                store_act(OUT_F32, out_base + (c * HOUT + oy) * WOUT + ox, activate(acc[2u * co + p / 4u][p % 4u] + b, ACT));
             }
         }
     }

@@ -4,7 +4,8 @@
 
 // The skip module's tail fused per pixel, so its 64-channel full-resolution
 // tensor never exists: h = relu(expand(mixed) + shortcut(DD)),
-// DD' = out(h), and the final disparity d = D + DD'.
+// DD' = out(h), and the final disparity d = D + DD'. Always fp32 (it runs
+// in the fp32 branch), so products and sums are fp32 dot products.
 
 layout(constant_id = 0) const uint H = 1;
 layout(constant_id = 1) const uint W = 1;
@@ -30,18 +31,18 @@ layout(constant_id = 16) const bool W_F32 = false;
 
 layout(local_size_x = 64, local_size_y = 1, local_size_z = 1) in;
 
-shared afp s_we[CH * CM];
-shared float s_aux[CH * 4];
+// expand weights as vec4s of 4 input channels; per hidden channel c the
+// vec4 (expand bias, shortcut weight, shortcut bias, out weight).
+shared vec4 s_we4[CH * CM / 4];
+shared vec4 s_aux4[CH];
 
 void main() {
-    for (uint i = gl_LocalInvocationID.x; i < CH * CM; i += 64u) {
-        s_we[i] = afp(load_w(W_F32, WE + i));
+    for (uint i = gl_LocalInvocationID.x; i < CH * CM / 4u; i += 64u) {
+        const uint b = WE + 4u * i;
+        s_we4[i] = vec4(load_w(W_F32, b), load_w(W_F32, b + 1u), load_w(W_F32, b + 2u), load_w(W_F32, b + 3u));
     }
     for (uint i = gl_LocalInvocationID.x; i < CH; i += 64u) {
-        s_aux[i] = load_w(W_F32, BE + i);
-        s_aux[CH + i] = load_w(W_F32, WS + i);
-        s_aux[2u * CH + i] = load_w(W_F32, BS + i);
-        s_aux[3u * CH + i] = load_w(W_F32, WO + i);
+        s_aux4[i] = vec4(load_w(W_F32, BE + i), load_w(W_F32, WS + i), load_w(W_F32, BS + i), load_w(W_F32, WO + i));
     }
     barrier();
     const uint pix = gl_GlobalInvocationID.x;
@@ -50,18 +51,20 @@ void main() {
     }
     const uint n = gl_WorkGroupID.y;
     const uint HW = H * W;
-    afp m[CM];
-    for (uint k = 0u; k < CM; k++) {
-        m[k] = afp(load_act(MIX_F32, MIX_OFF + n * MIX_BSTRIDE + k * HW + pix));
+    vec4 m[CM / 4];
+    for (uint k = 0u; k < CM / 4u; k++) {
+        const uint b = MIX_OFF + n * MIX_BSTRIDE + 4u * k * HW + pix;
+        m[k] = vec4(load_act(MIX_F32, b), load_act(MIX_F32, b + HW), load_act(MIX_F32, b + 2u * HW), load_act(MIX_F32, b + 3u * HW));
     }
     const float dd = load_act(DD_F32, DD_OFF + n * DD_BSTRIDE + pix);
     float out_v = load_w(W_F32, BO);
     for (uint c = 0u; c < CH; c++) {
-        float t = s_aux[c];
-        for (uint k = 0u; k < CM; k++) {
-            MAC(t, s_we[c * CM + k], m[k]);
+        const vec4 aux = s_aux4[c];
+        float t = aux.x;
+        [[unroll]] for (uint k = 0u; k < CM / 4u; k++) {
+            t += dot(s_we4[c * (CM / 4u) + k], m[k]);
         }
-        out_v += s_aux[3u * CH + c] * max(t + s_aux[CH + c] * dd + s_aux[2u * CH + c], 0.0);
+        out_v += aux.w * max(t + aux.y * dd + aux.z, 0.0);
     }
     accf[OUT_OFF + n * HW + pix] = accf[D_OFF + n * HW + pix] + out_v;
 }

@@ -28,18 +28,29 @@ layout(constant_id = 14) const uint ACT = 0;
 // x, masks, y and the weights are all fp32 (see common.glsl).
 layout(constant_id = 15) const bool WIDE = false;
 
-#define MAX_COUT 16
+#define MAX_COUT4 4
 #define MAX_WTS 6400
 
 layout(local_size_x = 64, local_size_y = 1, local_size_z = 1) in;
 
-shared afp s_w[MAX_WTS];
+// Weights as [tap][ci][co], 4 output channels per vec4 (zero-padded), so
+// that one load feeds 4 accumulators.
+shared AVEC4 s_w4[MAX_WTS / 4];
 
 void main() {
     const uint KK = K * K;
-    const uint wn = COUT * CIN * KK;
+    const uint COUT4 = (COUT + 3u) / 4u;
+    const uint wn = COUT4 * 4u * CIN * KK;
     for (uint i = gl_LocalInvocationID.x; i < wn; i += 64u) {
-        s_w[i] = afp(load_w(WIDE, W_OFF + i));
+        const uint co = i % (COUT4 * 4u);
+        const uint r = i / (COUT4 * 4u);
+        const uint ci = r % CIN;
+        const uint tap = r / CIN;
+        afp v = afp(0.0);
+        if (co < COUT) {
+            v = afp(load_w(WIDE, W_OFF + (co * CIN + ci) * KK + tap));
+        }
+        s_w4[i >> 2u][i & 3u] = v;
     }
     barrier();
 
@@ -54,9 +65,9 @@ void main() {
     const uint xb = X_OFF + n * X_BSTRIDE;
     const uint mb = M_OFF + n * M_BSTRIDE;
 
-    float acc[MAX_COUT];
-    for (uint co = 0u; co < MAX_COUT; co++) {
-        acc[co] = 0.0;
+    vec4 acc[MAX_COUT4];
+    [[unroll]] for (uint q = 0u; q < MAX_COUT4; q++) {
+        acc[q] = vec4(0.0);
     }
     float cnt = 0.0;
     for (int ky = 0; ky < int(K); ky++) {
@@ -77,8 +88,11 @@ void main() {
             const uint tap = uint(ky) * K + uint(kx);
             for (uint ci = 0u; ci < CIN; ci++) {
                 const afp v = afp(load_act(WIDE, xb + ci * H * W + q));
-                for (uint co = 0u; co < COUT; co++) {
-                    MAC(acc[co], s_w[(co * CIN + ci) * KK + tap], v);
+                const uint wb = (tap * CIN + ci) * COUT4;
+                [[unroll]] for (uint c4 = 0u; c4 < MAX_COUT4; c4++) {
+                    if (c4 < COUT4) {
+                        MAC4(acc[c4], v, s_w4[wb + c4]);
+                    }
                 }
             }
         }
@@ -86,7 +100,7 @@ void main() {
     const float norm = max(cnt, 1.0);
     const uint yb = Y_OFF + n * Y_BSTRIDE;
     for (uint co = 0u; co < COUT; co++) {
-        const float v = acc[co] / norm + load_w(WIDE, B_OFF + co);
+        const float v = acc[co / 4u][co % 4u] / norm + load_w(WIDE, B_OFF + co);
         store_act(WIDE, yb + co * H * W + pix, activate(v, ACT));
     }
     if (MN_OFF != 0xffffffffu) {

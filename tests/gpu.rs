@@ -14,6 +14,15 @@ use vopyd::prep::{self, FrameView, PixelFormat, PointsFrame};
 use vopyd::sample;
 use vopyd::tensor::mean_std;
 
+/// One engine at a time: on a 2-core CI machine, concurrent lavapipe
+/// devices (each with a thread per core) next to the CPU reference only
+/// oversubscribe the cores and make every test slower.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn options(precision: Precision, alias: bool) -> GpuOptions {
     if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
         // The loader only warns without it, but the validation layer counts that as a message.
@@ -27,7 +36,8 @@ fn options(precision: Precision, alias: bool) -> GpuOptions {
         cache_dir: None,
         frame_capacity: 1 << 20,
         alias,
-        fp16_arithmetic: std::env::var_os("VOPYD_TEST_F16S").is_none(),
+        fp16_arithmetic: true,
+        frame_timeout: std::time::Duration::from_secs(600),
     }
 }
 
@@ -175,16 +185,19 @@ fn end_to_end(precision: Precision, mean_tol: f64, max_tol: f64) {
 
 #[test]
 fn fp32_matches_the_cpu_reference_at_256x512() {
+    let _serial = serial();
     end_to_end(Precision::Fp32, 1e-4, 1e-3);
 }
 
 #[test]
 fn fp16_matches_the_cpu_reference_at_256x512() {
+    let _serial = serial();
     end_to_end(Precision::Fp16, 5e-4, 1e-2);
 }
 
 #[test]
 fn pydnet_matches_the_cpu_reference() {
+    let _serial = serial();
     let shape = Shape::new(128, 256).unwrap();
     let sample = Sample::new(shape);
     let (weights, image) = calibrated(Variant::PydNet, shape, &sample, 3);
@@ -472,16 +485,19 @@ fn per_op(precision: Precision, tol: f64) {
 
 #[test]
 fn each_op_matches_the_cpu_fp32() {
+    let _serial = serial();
     per_op(Precision::Fp32, 2e-5);
 }
 
 #[test]
 fn each_op_matches_the_cpu_fp16() {
+    let _serial = serial();
     per_op(Precision::Fp16, 4e-3);
 }
 
 #[test]
 fn frame_conversion_handles_every_format_stride_and_scale() {
+    let _serial = serial();
     let shape = Shape::new(64, 128).unwrap();
     let weights = Weights::glorot(Variant::PydNet, 1);
     let Some(mut gpu) = engine(&weights, shape, &options(Precision::Fp32, false)) else {
@@ -509,6 +525,7 @@ fn frame_conversion_handles_every_format_stride_and_scale() {
 
 #[test]
 fn frames_larger_than_the_reservation_grow_it_once() {
+    let _serial = serial();
     let shape = Shape::new(64, 128).unwrap();
     let weights = Weights::glorot(Variant::PydNet, 1);
     let mut opts = options(Precision::Fp32, true);
@@ -533,6 +550,7 @@ fn frames_larger_than_the_reservation_grow_it_once() {
 
 #[test]
 fn pipeline_cache_is_written_reused_and_survives_corruption() {
+    let _serial = serial();
     let dir = tempfile::tempdir().unwrap();
     let shape = Shape::new(64, 128).unwrap();
     let weights = Weights::glorot(Variant::PydNet, 1);
@@ -566,6 +584,7 @@ fn pipeline_cache_is_written_reused_and_survives_corruption() {
 
 #[test]
 fn bad_device_index_and_bad_inputs_are_errors_not_panics() {
+    let _serial = serial();
     let shape = Shape::new(64, 128).unwrap();
     let weights = Weights::glorot(Variant::VopydNet, 1);
     let mut opts = options(Precision::Fp32, true);
@@ -594,6 +613,7 @@ fn bad_device_index_and_bad_inputs_are_errors_not_panics() {
 
 #[test]
 fn layer_timestamps_cover_every_dispatch() {
+    let _serial = serial();
     let shape = Shape::new(64, 128).unwrap();
     let weights = Weights::glorot(Variant::VopydNet, 1);
     let mut opts = options(Precision::Fp32, true);

@@ -74,6 +74,10 @@ pub struct GpuOptions {
     /// With fp16, multiply in fp16 where the device has shaderFloat16 (sums stay fp32);
     /// off keeps fp16 storage but multiplies in fp32.
     pub fp16_arithmetic: bool,
+    /// How long to wait for a frame before calling the device lost. Real GPUs
+    /// report hangs through their driver's watchdog long before; this bounds
+    /// CPU implementations on an overloaded machine.
+    pub frame_timeout: Duration,
 }
 
 impl Default for GpuOptions {
@@ -87,6 +91,7 @@ impl Default for GpuOptions {
             frame_capacity: 1920 * 1200 * 4,
             alias: true,
             fp16_arithmetic: true,
+            frame_timeout: Duration::from_secs(300),
         }
     }
 }
@@ -161,6 +166,7 @@ pub struct GpuEngine {
     queries: Option<vk::QueryPool>,
     layer_times: Vec<LayerTime>,
     load: LoadReport,
+    timeout: Duration,
 }
 
 impl GpuEngine {
@@ -415,6 +421,7 @@ impl GpuEngine {
                 pipelines: pipelines_time,
                 cache: cache_status,
             },
+            timeout: options.frame_timeout,
         };
         let bytes = weight_bytes(&engine.plan.weights, elem_bytes);
         engine.upload(cmd_list[2], &bytes, engine.wts.buffer)?;
@@ -600,12 +607,13 @@ impl GpuEngine {
         unsafe {
             d.queue_submit(self.dev.queue, &submit, self.fence)
                 .ctx(what)?;
-            // A minute is far beyond any frame: past it the device is as good as lost.
-            match d.wait_for_fences(&[self.fence], true, 60_000_000_000) {
+            let nanos = u64::try_from(self.timeout.as_nanos()).unwrap_or(u64::MAX);
+            match d.wait_for_fences(&[self.fence], true, nanos) {
                 Ok(()) => {}
                 Err(vk::Result::TIMEOUT) => {
                     return Err(GpuError::DeviceLost(format!(
-                        "{what} (no answer within 60 s)"
+                        "{what} (no answer within {:?})",
+                        self.timeout
                     )))
                 }
                 Err(r) => return Err(GpuError::vk(what, r)),

@@ -163,7 +163,7 @@ struct Builder<'a> {
 const NONE: u32 = u32::MAX;
 
 /// Largest shared input tile of conv2d.comp (elements) and its channel chunk.
-const MAX_TILE: usize = 4800;
+const MAX_TILE: usize = 7000;
 const MAX_CHUNK: usize = 8;
 
 impl Builder<'_> {
@@ -261,7 +261,7 @@ impl Builder<'_> {
         let (w_off, b_off) = self.params(prefix, wide);
         let ith = 7 * stride + k;
         // conv2d.comp pads tile rows to a multiple of 4 for vec4 loads.
-        let itw = (31 * stride + k).next_multiple_of(4);
+        let itw = (63 * stride + k).next_multiple_of(4);
         let max_chunk = (MAX_TILE / (ith * itw)).clamp(1, MAX_CHUNK);
         let chunk = (1..=max_chunk.min(cin))
             .rev()
@@ -289,7 +289,7 @@ impl Builder<'_> {
             Spec::Val(wide as u32),
         ];
         let groups = [
-            wout.div_ceil(32) as u32,
+            wout.div_ceil(64) as u32,
             hout.div_ceil(8) as u32,
             cout.div_ceil(8) as u32,
         ];
