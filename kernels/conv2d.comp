@@ -30,6 +30,12 @@ layout(constant_id = 15) const uint CI_CHUNK = 8;
 layout(constant_id = 16) const bool IN_F32 = false;
 layout(constant_id = 17) const bool OUT_F32 = false;
 layout(constant_id = 18) const bool W_F32 = false;
+// The input is a one-channel map x and input channel c is relu(RW[c]·x + RB[c]):
+// the skip module's 1x1 reduce fused into its 3x3 conv, so the reduced
+// 16-channel full-resolution tensor is never stored.
+layout(constant_id = 19) const bool IN_REDUCE = false;
+layout(constant_id = 20) const uint RED_W = 0;
+layout(constant_id = 21) const uint RED_B = 0;
 
 #define LX 8
 #define LY 8
@@ -89,7 +95,12 @@ void main() {
             const uint c = c0 + ci;
             afp v = afp(0.0);
             if (c < CIN && tx < ITW && iy >= 0 && iy < int(HIN) && ix >= 0 && ix < int(WIN)) {
-                v = afp(load_act(IN_F32, in_base + (c * HIN + uint(iy)) * WIN + uint(ix)));
+                if (IN_REDUCE) {
+                    const float x = load_act(IN_F32, in_base + uint(iy) * WIN + uint(ix));
+                    v = afp(max(load_w(W_F32, RED_W + c) * x + load_w(W_F32, RED_B + c), 0.0));
+                } else {
+                    v = afp(load_act(IN_F32, in_base + (c * HIN + uint(iy)) * WIN + uint(ix)));
+                }
             }
             s_in4[i >> 2u][i & 3u] = v;
         }

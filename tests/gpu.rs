@@ -426,8 +426,36 @@ fn per_op(precision: Precision, tol: f64) {
             }
         }
     }
-    conv_check("skip.reduce", "image", 3, "skip.reduce", 0, 1, Relu);
-    conv_check("skip.conv", "skip.reduce", 0, "skip.conv", 0, 1, Relu);
+    // skip.reduce is fused into skip.conv's input: check the pair on the GPU's DD.
+    {
+        let (red, conv) = (weights.layer("skip.reduce"), weights.layer("skip.conv"));
+        let mixed = read("skip.conv");
+        let c = ops::Conv {
+            weight: conv.weight,
+            bias: Some(conv.bias),
+            in_channels: 16,
+            out_channels: 16,
+            kernel: 3,
+            stride: 1,
+            pad: 1,
+        };
+        for b in 0..2 {
+            let dd = &item(&image, b)[3 * hw..];
+            let reduced: Vec<f32> = (0..16)
+                .flat_map(|ch| {
+                    dd.iter()
+                        .map(move |&x| (red.weight[ch] * x + red.bias[ch]).max(0.0))
+                })
+                .collect();
+            let mut cpu = vec![0.0; 16 * hw];
+            ops::conv2d(&reduced, h, w, &c, Relu, &mut cpu);
+            check(
+                &format!("skip.reduce+conv item {b}"),
+                &item(&mixed, b),
+                &cpu,
+            );
+        }
+    }
 
     // PyD-Net's disparity, the fused skip tail, then PP and depth.
     let acc = gpu.read_disparities().unwrap();

@@ -525,10 +525,14 @@ pub fn build(weights: &Weights, shape: Shape, alias: bool, storage_bytes: usize)
 
     let mut post_input = d_off;
     if variant == Variant::VopydNet {
-        let reduce = b.wide("skip.reduce", 16, h, w);
+        // skip.reduce (1x1, 1 -> 16, ReLU) is computed inside skip.conv's
+        // input load, so its 16-channel full-resolution output never exists.
         let mixed = b.wide("skip.conv", 16, h, w);
-        b.conv("skip.reduce", image, 3, reduce, 0, 1, ACT_RELU);
-        b.conv("skip.conv", reduce, 0, mixed, 0, 1, ACT_RELU);
+        b.conv("skip.conv", image, 3, mixed, 0, 1, ACT_RELU);
+        let (rw, rb) = b.params("skip.reduce", true);
+        let last = b.pending.last_mut().expect("skip.conv was just pushed");
+        last.spec
+            .extend([Spec::Val(1), Spec::Val(rw), Spec::Val(rb)]);
         let (we, be) = b.params("skip.expand", true);
         let (ws, bs) = b.params("skip.shortcut", true);
         let (wo, bo) = b.params("skip.out", true);
