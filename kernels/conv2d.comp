@@ -84,25 +84,32 @@ void main() {
 
     for (uint c0 = 0u; c0 < CIN; c0 += CI_CHUNK) {
         barrier();
-        const uint tile_n = CI_CHUNK * ITH * ITWP;
-        for (uint i = lid; i < tile_n; i += LX * LY) {
-            const uint ci = i / (ITH * ITWP);
-            const uint r = i - ci * (ITH * ITWP);
-            const uint ty = r / ITWP;
-            const uint tx = r - ty * ITWP;
+        // Four consecutive tile elements per step, stored as one aligned vec4.
+        const uint ROWV = ITWP / 4u;
+        const uint tile_v = CI_CHUNK * ITH * ROWV;
+        for (uint i = lid; i < tile_v; i += LX * LY) {
+            const uint ci = i / (ITH * ROWV);
+            const uint r = i - ci * (ITH * ROWV);
+            const uint ty = r / ROWV;
+            const uint tx0 = 4u * (r - ty * ROWV);
             const int iy = iy0 + int(ty);
-            const int ix = ix0 + int(tx);
             const uint c = c0 + ci;
-            afp v = afp(0.0);
-            if (c < CIN && tx < ITW && iy >= 0 && iy < int(HIN) && ix >= 0 && ix < int(WIN)) {
-                if (IN_REDUCE) {
-                    const float x = load_act(IN_F32, in_base + uint(iy) * WIN + uint(ix));
-                    v = afp(max(load_w(W_F32, RED_W + c) * x + load_w(W_F32, RED_B + c), 0.0));
-                } else {
-                    v = afp(load_act(IN_F32, in_base + (c * HIN + uint(iy)) * WIN + uint(ix)));
+            AVEC4 v = AVEC4(0.0);
+            if (c < CIN && iy >= 0 && iy < int(HIN)) {
+                const uint row = in_base + (IN_REDUCE ? uint(iy) : c * HIN + uint(iy)) * WIN;
+                [[unroll]] for (uint e = 0u; e < 4u; e++) {
+                    const int ix = ix0 + int(tx0 + e);
+                    if (tx0 + e < ITW && ix >= 0 && ix < int(WIN)) {
+                        const float x = load_act(IN_F32, row + uint(ix));
+                        if (IN_REDUCE) {
+                            v[e] = afp(max(load_w(W_F32, RED_W + c) * x + load_w(W_F32, RED_B + c), 0.0));
+                        } else {
+                            v[e] = afp(x);
+                        }
+                    }
                 }
             }
-            s_in4[i >> 2u][i & 3u] = v;
+            s_in4[i] = v;
         }
         const uint wn = CO_BLK * CI_CHUNK * KK;
         for (uint i = lid; i < wn; i += LX * LY) {
