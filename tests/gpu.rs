@@ -597,7 +597,19 @@ fn pipeline_cache_is_written_reused_and_survives_corruption() {
     let warm = engine(&weights, shape, &opts).unwrap();
     assert_eq!(warm.load_report().cache, CacheStatus::Warm);
     drop(warm);
-    let mut bytes = std::fs::read(&files[0]).unwrap();
+    let good = std::fs::read(&files[0]).unwrap();
+    // Intact, but keyed to another device: ignored, and saying why.
+    let mut foreign = good.clone();
+    foreign[8] ^= 0xff;
+    std::fs::write(&files[0], &foreign).unwrap();
+    let other = engine(&weights, shape, &opts).unwrap();
+    assert!(
+        matches!(&other.load_report().cache, CacheStatus::Ignored(why) if why.contains("another device")),
+        "{:?}",
+        other.load_report().cache
+    );
+    drop(other);
+    let mut bytes = good;
     let last = bytes.len() - 1;
     bytes[last] ^= 0xff;
     bytes.truncate(bytes.len().max(60) - 3);
