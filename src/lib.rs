@@ -9,6 +9,7 @@ pub mod cpu;
 pub mod dataset;
 pub mod engine;
 pub mod ipc;
+pub mod gpu;
 pub mod model;
 pub mod notify;
 pub mod npy;

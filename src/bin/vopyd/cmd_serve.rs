@@ -1,6 +1,6 @@
 //! `vopyd serve`: the shared-memory depth service (docs/ipc.md).
 
-use crate::common::{self, Backend, EngineArgs};
+use crate::common::{self, Backend, EngineArgs, PrecisionArg};
 use anyhow::{bail, Context, Result};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -140,19 +140,28 @@ impl Args {
 
 /// The engine the configuration asks for; the GPU engine plugs in here.
 fn backend(c: &Config) -> Result<Backend> {
-    match c.engine.backend {
-        BackendChoice::Cpu => {}
-        BackendChoice::Auto => {
-            eprintln!("vopyd serve: engine.backend = \"auto\": this build has no GPU engine, using the CPU reference")
-        }
-        BackendChoice::Gpu => bail!(
-            "engine.backend = \"gpu\": this build has no GPU engine; set it to \"cpu\" or \"auto\""
-        ),
-    }
-    if c.engine.precision == Precision::Fp16 {
+    let backend = match c.engine.backend {
+        BackendChoice::Cpu => Backend::Cpu,
+        BackendChoice::Gpu => Backend::Gpu,
+        // A real GPU when there is one. A CPU Vulkan implementation (lavapipe)
+        // is an order of magnitude slower than the CPU reference, so auto does
+        // not pick it; `backend = "gpu"` still can.
+        BackendChoice::Auto => match vopyd::gpu::device::list_devices() {
+            Ok(devices) if devices.iter().any(|d| d.usable && !d.is_cpu()) => Backend::Gpu,
+            Ok(_) => {
+                eprintln!("vopyd serve: engine.backend = \"auto\": no GPU found, using the CPU reference");
+                Backend::Cpu
+            }
+            Err(e) => {
+                eprintln!("vopyd serve: engine.backend = \"auto\": no Vulkan ({e}), using the CPU reference");
+                Backend::Cpu
+            }
+        },
+    };
+    if backend == Backend::Cpu && c.engine.precision == Precision::Fp16 {
         bail!("engine.precision = \"fp16\" needs the GPU engine; the CPU reference runs fp32 (use \"auto\" or \"fp32\")");
     }
-    Ok(Backend::Cpu)
+    Ok(backend)
 }
 
 /// Runs `vopyd serve`.
@@ -178,6 +187,13 @@ pub fn run(args: Args) -> Result<()> {
     let engine_args = EngineArgs {
         backend: backend(&c)?,
         size: shape,
+        precision: match c.engine.precision {
+            Precision::Auto => PrecisionArg::Auto,
+            Precision::Fp16 => PrecisionArg::Fp16,
+            Precision::Fp32 => PrecisionArg::Fp32,
+        },
+        // With "auto" the engine takes the best real GPU, whatever its index.
+        device: (c.engine.backend == BackendChoice::Gpu).then_some(c.engine.device as usize),
     };
     let mut engine = common::build_engine(&engine_args, weights)?;
     let info = engine.info();

@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 
 mod cmd_bench;
 mod cmd_demo;
+mod cmd_devices;
 mod cmd_infer;
 mod cmd_info;
 mod cmd_init;
@@ -44,6 +45,8 @@ enum Command {
     Send(cmd_send::Args),
     /// Print a running server's counters: frames, drops, points, FPS, latency.
     Stats(cmd_stats::Args),
+    /// List Vulkan devices and their fp16 features (for --backend gpu --device N).
+    Devices(cmd_devices::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -59,6 +62,7 @@ fn main() -> std::process::ExitCode {
         Command::Serve(args) => cmd_serve::run(args),
         Command::Send(args) => cmd_send::run(args),
         Command::Stats(args) => cmd_stats::run(args),
+        Command::Devices(args) => cmd_devices::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
