@@ -48,7 +48,8 @@ for suite in "${suites[@]}"; do
     fi
     echo "== $suite (aarch64 under qemu): $exe"
     file "$exe" 2>/dev/null | grep -q aarch64 || readelf -h "$exe" | grep -q AArch64
-    qemu-aarch64 -L "$sysroot" "$exe" --test-threads=2 || status=1
+    # No aarch64 Vulkan loader or driver under qemu: the GPU tests run natively only.
+    qemu-aarch64 -L "$sysroot" "$exe" --test-threads=2 --skip gpu_ || status=1
 done
 rm -f "$list"
 exit "$status"

@@ -8,8 +8,8 @@
 pub mod cpu;
 pub mod dataset;
 pub mod engine;
-pub mod ipc;
 pub mod gpu;
+pub mod ipc;
 pub mod model;
 pub mod notify;
 pub mod npy;

@@ -1259,3 +1259,43 @@ fn systemd_notify_protocol_against_a_fake_socket() {
     }
     assert!(stopping, "no STOPPING=1 on SIGTERM");
 }
+
+/// With `--backend gpu` the server runs the Vulkan engine (lavapipe here) and
+/// answers exactly what `vopyd infer --backend gpu` computes for the frame.
+#[test]
+fn gpu_backend_maps_equal_infer_on_the_gpu() {
+    let f = Fixture::new();
+    let name = unique("gpu");
+    let _server = Server::spawn(&f, &name, &["--backend", "gpu", "--precision", "fp32"]);
+    let mut client = connect(&name);
+    let rgb = frame_rgb(2);
+    let pts = points(200);
+    let (png, txt, npy) = (f.path("g.png"), f.path("g.txt"), f.path("g.npy"));
+    write_png(&png, &rgb);
+    write_points(&txt, &pts);
+    let out = vopyd(&[
+        "infer",
+        "--weights",
+        &f.s("w.safetensors"),
+        "--image",
+        png.to_str().unwrap(),
+        "--points",
+        txt.to_str().unwrap(),
+        "--intrinsics",
+        K_TEXT,
+        "--size",
+        "64x128",
+        "--backend",
+        "gpu",
+        "--precision",
+        "fp32",
+        "--out-depth",
+        npy.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "infer failed: {}", stderr(&out));
+    let (_, want) = vopyd::npy::read_f32(&npy).unwrap();
+    let seq = send_frame(&mut client, &rgb, &pts, PixelFormat::Rgb8, 0);
+    let (h, map) = reply(&client, seq);
+    assert_eq!(Status::from_code(h.status), Some(Status::Ok), "{h:?}");
+    assert_same("gpu depth", &map, &want);
+}

@@ -146,17 +146,19 @@ fn backend(c: &Config) -> Result<Backend> {
         // A real GPU when there is one. A CPU Vulkan implementation (lavapipe)
         // is an order of magnitude slower than the CPU reference, so auto does
         // not pick it; `backend = "gpu"` still can.
-        BackendChoice::Auto => match vopyd::gpu::device::list_devices() {
-            Ok(devices) if devices.iter().any(|d| d.usable && !d.is_cpu()) => Backend::Gpu,
-            Ok(_) => {
-                eprintln!("vopyd serve: engine.backend = \"auto\": no GPU found, using the CPU reference");
-                Backend::Cpu
+        BackendChoice::Auto => {
+            match vopyd::gpu::device::list_devices() {
+                Ok(devices) if devices.iter().any(|d| d.usable && !d.is_cpu()) => Backend::Gpu,
+                Ok(_) => {
+                    eprintln!("vopyd serve: engine.backend = \"auto\": no GPU found, using the CPU reference");
+                    Backend::Cpu
+                }
+                Err(e) => {
+                    eprintln!("vopyd serve: engine.backend = \"auto\": no Vulkan ({e}), using the CPU reference");
+                    Backend::Cpu
+                }
             }
-            Err(e) => {
-                eprintln!("vopyd serve: engine.backend = \"auto\": no Vulkan ({e}), using the CPU reference");
-                Backend::Cpu
-            }
-        },
+        }
     };
     if backend == Backend::Cpu && c.engine.precision == Precision::Fp16 {
         bail!("engine.precision = \"fp16\" needs the GPU engine; the CPU reference runs fp32 (use \"auto\" or \"fp32\")");
