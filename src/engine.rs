@@ -6,6 +6,7 @@
 
 use crate::model::{Shape, Variant};
 use crate::prep::FrameView;
+use std::mem::MaybeUninit;
 
 /// Converts disparity to metric depth: `depth = scale / disparity`, capped.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -34,6 +35,25 @@ pub struct Prediction {
     pub disparity: Vec<f32>,
     /// Depth in metres.
     pub depth: Vec<f32>,
+}
+
+/// Which of the two output maps a caller wants.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MapKind {
+    /// Disparity, a fraction of the width.
+    Disparity,
+    /// Depth in metres.
+    Depth,
+}
+
+impl Prediction {
+    /// One of the two maps.
+    pub fn map(&self, kind: MapKind) -> &[f32] {
+        match kind {
+            MapKind::Disparity => &self.disparity,
+            MapKind::Depth => &self.depth,
+        }
+    }
 }
 
 /// What an engine runs on, for logs and benchmark reports.
@@ -67,6 +87,13 @@ pub trait Engine {
     /// Describes the backend, device and precision.
     fn info(&self) -> EngineInfo;
 
+    /// The fixed network shape and variant, asked for every frame: engines
+    /// override this so that no description strings are built per frame.
+    fn model(&self) -> (Shape, Variant) {
+        let info = self.info();
+        (info.shape, info.variant)
+    }
+
     /// Runs one frame, writing into `out` (its buffers are reused between frames).
     fn infer(
         &mut self,
@@ -74,4 +101,32 @@ pub trait Engine {
         request: &InferRequest<'_>,
         out: &mut Prediction,
     ) -> Result<(), EngineError>;
+
+    /// Runs one frame and writes only the `map` it asks for into `dst` (H×W),
+    /// which may be uninitialised memory such as a loaned shared-memory
+    /// sample. Engines whose output sits in mapped device memory override it
+    /// to copy from there straight into `dst`; this default goes through
+    /// `scratch`.
+    fn infer_map(
+        &mut self,
+        frame: &FrameView<'_>,
+        request: &InferRequest<'_>,
+        map: MapKind,
+        dst: &mut [MaybeUninit<f32>],
+        scratch: &mut Prediction,
+    ) -> Result<(), EngineError> {
+        self.infer(frame, request, scratch)?;
+        let src = scratch.map(map);
+        if src.len() != dst.len() {
+            return Err(EngineError::InvalidInput(format!(
+                "output holds {} values, the map has {}",
+                dst.len(),
+                src.len()
+            )));
+        }
+        for (d, &s) in dst.iter_mut().zip(src) {
+            d.write(s);
+        }
+        Ok(())
+    }
 }

@@ -2,9 +2,10 @@
 //! and report what was used. The CLI, the benchmarks and the service all go
 //! through here, so they cannot drift apart.
 
-use crate::engine::{DepthParams, Engine, EngineError, InferRequest, Prediction};
+use crate::engine::{DepthParams, Engine, EngineError, InferRequest, MapKind, Prediction};
 use crate::prep::{self, FrameView, Intrinsics, PointsFrame, RasterStats};
 use glam::Vec3;
+use std::mem::MaybeUninit;
 
 /// Per-frame settings that do not change between frames.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -48,14 +49,54 @@ impl FrameRunner {
         k: &Intrinsics,
         options: &FrameOptions,
     ) -> Result<&Prediction, EngineError> {
-        k.validate().map_err(EngineError::InvalidInput)?;
-        let info = engine.info();
-        let (gh, gw) = info.shape.level(1);
-        let cam_points: &[Vec3] = if info.variant.uses_points() {
-            points
-        } else {
-            &[]
+        let depth = self.prepare(engine, frame, points, points_frame, k, options)?;
+        let request = InferRequest {
+            sparse: &self.sparse,
+            post_process: options.post_process,
+            depth,
         };
+        engine.infer(frame, &request, &mut self.prediction)?;
+        Ok(&self.prediction)
+    }
+
+    /// [`run`](Self::run), writing only `map` into `dst` (for example a loaned
+    /// shared-memory sample) through [`Engine::infer_map`]; `prediction` is
+    /// then scratch and not meaningful.
+    #[allow(clippy::too_many_arguments)]
+    pub fn run_map(
+        &mut self,
+        engine: &mut dyn Engine,
+        frame: &FrameView<'_>,
+        points: &[Vec3],
+        points_frame: PointsFrame,
+        k: &Intrinsics,
+        options: &FrameOptions,
+        map: MapKind,
+        dst: &mut [MaybeUninit<f32>],
+    ) -> Result<(), EngineError> {
+        let depth = self.prepare(engine, frame, points, points_frame, k, options)?;
+        let request = InferRequest {
+            sparse: &self.sparse,
+            post_process: options.post_process,
+            depth,
+        };
+        engine.infer_map(frame, &request, map, dst, &mut self.prediction)
+    }
+
+    /// Validates the intrinsics and rasterises the points; returns the depth conversion.
+    fn prepare(
+        &mut self,
+        engine: &dyn Engine,
+        frame: &FrameView<'_>,
+        points: &[Vec3],
+        points_frame: PointsFrame,
+        k: &Intrinsics,
+        options: &FrameOptions,
+    ) -> Result<DepthParams, EngineError> {
+        k.validate().map_err(EngineError::InvalidInput)?;
+        let (shape, variant) = engine.model();
+        let (gh, gw) = shape.level(1);
+        let cam_points: &[Vec3] = if variant.uses_points() { points } else { &[] };
         self.points = prep::rasterize(
             cam_points,
             points_frame,
@@ -67,16 +108,10 @@ impl FrameRunner {
             options.baseline_m,
             &mut self.sparse,
         );
-        let request = InferRequest {
-            sparse: &self.sparse,
-            post_process: options.post_process,
-            depth: DepthParams {
-                scale: depth_scale(options.baseline_m, k.fx, frame.width()),
-                max_depth_m: options.max_depth_m,
-            },
-        };
-        engine.infer(frame, &request, &mut self.prediction)?;
-        Ok(&self.prediction)
+        Ok(DepthParams {
+            scale: depth_scale(options.baseline_m, k.fx, frame.width()),
+            max_depth_m: options.max_depth_m,
+        })
     }
 }
 

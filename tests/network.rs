@@ -352,3 +352,46 @@ fn calibration_gives_unit_std_layers_and_a_varying_output() {
     );
     assert_eq!(ENCODER_CHANNELS.len(), 6);
 }
+
+#[test]
+fn infer_map_writes_the_chosen_map_and_checks_its_length() {
+    use std::mem::MaybeUninit;
+    use vopyd::cpu::CpuEngine;
+    use vopyd::engine::{DepthParams, Engine, EngineError, InferRequest, MapKind, Prediction};
+    use vopyd::prep::{FrameView, PixelFormat};
+    let shape = Shape::new(64, 128).unwrap();
+    let mut engine = CpuEngine::new(calibrated(Variant::VopydNet, shape), shape);
+    let rgb: Vec<u8> = random_values(200 * 90 * 3, 30)
+        .iter()
+        .map(|v| ((v + 1.0) * 127.0) as u8)
+        .collect();
+    let frame = FrameView::new(&rgb, 200, 90, 600, PixelFormat::Rgb8).unwrap();
+    let sparse = test_sparse(shape, 31);
+    let request = InferRequest {
+        sparse: &sparse,
+        post_process: false,
+        depth: DepthParams {
+            scale: 0.3,
+            max_depth_m: 80.0,
+        },
+    };
+    let mut full = Prediction::default();
+    engine.infer(&frame, &request, &mut full).unwrap();
+    for kind in [MapKind::Depth, MapKind::Disparity] {
+        let mut dst = vec![MaybeUninit::new(f32::NAN); shape.pixels()];
+        engine
+            .infer_map(&frame, &request, kind, &mut dst, &mut Prediction::default())
+            .unwrap();
+        let got: Vec<f32> = dst.iter().map(|v| unsafe { v.assume_init() }).collect();
+        assert_eq!(got, full.map(kind));
+    }
+    let mut short = vec![MaybeUninit::new(0.0f32); 10];
+    let err = engine.infer_map(
+        &frame,
+        &request,
+        MapKind::Depth,
+        &mut short,
+        &mut Prediction::default(),
+    );
+    assert!(matches!(err, Err(EngineError::InvalidInput(_))), "{err:?}");
+}

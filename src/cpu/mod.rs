@@ -301,6 +301,8 @@ impl CpuNet {
 /// The CPU backend behind the [`Engine`] interface.
 pub struct CpuEngine {
     net: CpuNet,
+    /// Read once: `info()` is asked for every frame.
+    device: String,
 }
 
 impl CpuEngine {
@@ -308,6 +310,7 @@ impl CpuEngine {
     pub fn new(weights: Weights, shape: Shape) -> CpuEngine {
         CpuEngine {
             net: CpuNet::new(weights, shape),
+            device: format!("{} ({} threads)", cpu_name(), rayon::current_num_threads()),
         }
     }
 
@@ -318,10 +321,14 @@ impl CpuEngine {
 }
 
 impl Engine for CpuEngine {
+    fn model(&self) -> (Shape, Variant) {
+        (self.net.shape, self.net.weights.variant())
+    }
+
     fn info(&self) -> EngineInfo {
         EngineInfo {
             backend: "cpu".into(),
-            device: format!("{} ({} threads)", cpu_name(), rayon::current_num_threads()),
+            device: self.device.clone(),
             precision: "fp32".into(),
             variant: self.net.weights.variant(),
             shape: self.net.shape,

@@ -21,12 +21,13 @@ pub use device::{list_devices, DeviceSummary};
 pub use error::GpuError;
 pub use pipelines::{CacheStatus, KernelVariant};
 
-use crate::engine::{Engine, EngineError, EngineInfo, InferRequest, Prediction};
+use crate::engine::{Engine, EngineError, EngineInfo, InferRequest, MapKind, Prediction};
 use crate::model::{Shape, Weights};
 use crate::prep::FrameView;
 use ash::vk;
 use error::VkContext;
 use memory::Buffer;
+use std::mem::MaybeUninit;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -649,7 +650,38 @@ impl GpuEngine {
         request: &InferRequest<'_>,
         out: &mut Prediction,
     ) -> Result<(), GpuError> {
-        let (h, w) = (self.shape.height(), self.shape.width());
+        let n = self.shape.pixels();
+        self.run_frame(frame, request)?;
+        out.disparity.resize(n, 0.0);
+        out.depth.resize(n, 0.0);
+        // SAFETY: both vectors hold n values; run_frame waited for the device.
+        unsafe {
+            self.read_map(MapKind::Disparity, out.disparity.as_mut_ptr());
+            self.read_map(MapKind::Depth, out.depth.as_mut_ptr());
+        }
+        Ok(())
+    }
+
+    /// Copies one output map (H×W values) from mapped device memory to `dst`.
+    ///
+    /// # Safety
+    /// `dst` must hold H×W values, and a frame must have completed.
+    unsafe fn read_map(&self, map: MapKind, dst: *mut f32) {
+        let words = self.io.mapped as *const u32;
+        let offset = match map {
+            MapKind::Disparity => self.plan.io.disparity,
+            MapKind::Depth => self.plan.io.depth,
+        };
+        // The recorded barrier made the device's writes host-visible before the fence.
+        std::ptr::copy_nonoverlapping(words.add(offset) as *const f32, dst, self.shape.pixels());
+    }
+
+    /// Writes the inputs to mapped memory, submits the recorded frame and waits.
+    fn run_frame(
+        &mut self,
+        frame: &FrameView<'_>,
+        request: &InferRequest<'_>,
+    ) -> Result<(), GpuError> {
         let (h2, w2) = self.shape.level(1);
         let io = self.plan.io;
         if self.weights_variant.uses_points() && request.sparse.len() != h2 * w2 {
@@ -692,21 +724,6 @@ impl GpuEngine {
         }
         let pp = request.post_process;
         self.submit_and_wait(self.cmds[pp as usize], "running a frame")?;
-        out.disparity.resize(h * w, 0.0);
-        out.depth.resize(h * w, 0.0);
-        // SAFETY: the fence was waited on and the recorded barrier makes the writes host-visible.
-        unsafe {
-            std::ptr::copy_nonoverlapping(
-                words.add(io.disparity) as *const f32,
-                out.disparity.as_mut_ptr(),
-                h * w,
-            );
-            std::ptr::copy_nonoverlapping(
-                words.add(io.depth) as *const f32,
-                out.depth.as_mut_ptr(),
-                h * w,
-            );
-        }
         if let Some(q) = self.queries {
             self.read_timestamps(q, pp)?;
         }
@@ -922,6 +939,10 @@ impl Drop for GpuEngine {
 }
 
 impl Engine for GpuEngine {
+    fn model(&self) -> (crate::model::Shape, crate::model::Variant) {
+        (self.shape, self.weights_variant)
+    }
+
     fn info(&self) -> EngineInfo {
         EngineInfo {
             backend: "gpu".into(),
@@ -945,9 +966,35 @@ impl Engine for GpuEngine {
         request: &InferRequest<'_>,
         out: &mut Prediction,
     ) -> Result<(), EngineError> {
-        self.run(frame, request, out).map_err(|e| match e {
-            GpuError::InvalidInput(m) => EngineError::InvalidInput(m),
-            e => EngineError::Device(e.to_string()),
-        })
+        self.run(frame, request, out).map_err(engine_error)
+    }
+
+    /// The one copy out: from mapped device memory straight into `dst`.
+    fn infer_map(
+        &mut self,
+        frame: &FrameView<'_>,
+        request: &InferRequest<'_>,
+        map: MapKind,
+        dst: &mut [MaybeUninit<f32>],
+        _scratch: &mut Prediction,
+    ) -> Result<(), EngineError> {
+        if dst.len() != self.shape.pixels() {
+            return Err(EngineError::InvalidInput(format!(
+                "output holds {} values, the map has {}",
+                dst.len(),
+                self.shape.pixels()
+            )));
+        }
+        self.run_frame(frame, request).map_err(engine_error)?;
+        // SAFETY: dst holds H×W values (checked) and the frame completed.
+        unsafe { self.read_map(map, dst.as_mut_ptr() as *mut f32) };
+        Ok(())
+    }
+}
+
+fn engine_error(e: GpuError) -> EngineError {
+    match e {
+        GpuError::InvalidInput(m) => EngineError::InvalidInput(m),
+        e => EngineError::Device(e.to_string()),
     }
 }

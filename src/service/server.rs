@@ -4,7 +4,7 @@
 
 use super::config::Output;
 use super::stats::{write_snapshot, Stats};
-use crate::engine::Engine;
+use crate::engine::{Engine, MapKind};
 use crate::ipc::header::{
     monotonic_ns, DepthHeader, FrameHeader, IPC_VERSION, KIND_DEPTH, KIND_DISPARITY,
 };
@@ -329,28 +329,7 @@ impl<'e> Server<'e> {
             frame.intrinsics.fx,
             frame.view.width(),
         );
-        if let Err(e) = self.runner.run(
-            &mut *self.engine,
-            &frame.view,
-            &self.points,
-            frame.points_frame,
-            &frame.intrinsics,
-            &self.settings.options,
-        ) {
-            eprintln!(
-                "vopyd serve: frame {} failed in the engine: {e}",
-                header.seq
-            );
-            return self.reject(ports, reply, Status::EngineFailed);
-        }
-        let map = match self.settings.output {
-            Output::Depth => &self.runner.prediction.depth,
-            Output::Disparity => &self.runner.prediction.disparity,
-        };
-        (reply.height, reply.width) = self.map_shape;
-        reply.points_used = self.runner.points.used;
-        reply.points_rejected = self.runner.points.rejected();
-        let out = match ports.depth.loan_slice_uninit(map.len()) {
+        let mut out = match ports.depth.loan_slice_uninit(self.map_len()) {
             Ok(out) => out,
             Err(e) => {
                 eprintln!(
@@ -360,8 +339,33 @@ impl<'e> Server<'e> {
                 return;
             }
         };
-        // The one copy out: the engine's output straight into shared memory.
-        let mut out = out.write_from_slice(map);
+        let map = match self.settings.output {
+            Output::Depth => MapKind::Depth,
+            Output::Disparity => MapKind::Disparity,
+        };
+        // The one copy out: the engine writes the map straight into the loaned
+        // sample (from mapped device memory on the GPU).
+        if let Err(e) = self.runner.run_map(
+            &mut *self.engine,
+            &frame.view,
+            &self.points,
+            frame.points_frame,
+            &frame.intrinsics,
+            &self.settings.options,
+            map,
+            out.payload_mut(),
+        ) {
+            eprintln!(
+                "vopyd serve: frame {} failed in the engine: {e}",
+                header.seq
+            );
+            return self.reject(ports, reply, Status::EngineFailed);
+        }
+        // SAFETY: run_map succeeded, so every element of the payload was written.
+        let mut out = unsafe { out.assume_init() };
+        (reply.height, reply.width) = self.map_shape;
+        reply.points_used = self.runner.points.used;
+        reply.points_rejected = self.runner.points.rejected();
         reply.t_finished_ns = monotonic_ns();
         *out.user_header_mut() = reply;
         if self.send(ports, out, header.seq) {
