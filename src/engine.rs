@@ -56,6 +56,17 @@ impl Prediction {
     }
 }
 
+/// The error for an output buffer of `got` values where the map has `want`.
+pub fn check_map_len(got: usize, want: usize) -> Result<(), EngineError> {
+    if got == want {
+        Ok(())
+    } else {
+        Err(EngineError::InvalidInput(format!(
+            "the output buffer holds {got} values, the map has {want}"
+        )))
+    }
+}
+
 /// What an engine runs on, for logs and benchmark reports.
 #[derive(Clone, Debug, PartialEq)]
 pub struct EngineInfo {
@@ -117,13 +128,7 @@ pub trait Engine {
     ) -> Result<(), EngineError> {
         self.infer(frame, request, scratch)?;
         let src = scratch.map(map);
-        if src.len() != dst.len() {
-            return Err(EngineError::InvalidInput(format!(
-                "output holds {} values, the map has {}",
-                dst.len(),
-                src.len()
-            )));
-        }
+        check_map_len(dst.len(), src.len())?;
         for (d, &s) in dst.iter_mut().zip(src) {
             d.write(s);
         }

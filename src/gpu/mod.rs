@@ -978,13 +978,7 @@ impl Engine for GpuEngine {
         dst: &mut [MaybeUninit<f32>],
         _scratch: &mut Prediction,
     ) -> Result<(), EngineError> {
-        if dst.len() != self.shape.pixels() {
-            return Err(EngineError::InvalidInput(format!(
-                "output holds {} values, the map has {}",
-                dst.len(),
-                self.shape.pixels()
-            )));
-        }
+        crate::engine::check_map_len(dst.len(), self.shape.pixels())?;
         self.run_frame(frame, request).map_err(engine_error)?;
         // SAFETY: dst holds H×W values (checked) and the frame completed.
         unsafe { self.read_map(map, dst.as_mut_ptr() as *mut f32) };
