@@ -82,8 +82,9 @@ impl SharedMut {
     }
 }
 
-/// Column-matrix budget per band (floats): 128 Ki floats = 512 KiB, inside L2.
-const BAND_FLOATS: usize = 128 * 1024;
+/// Column-matrix budget per band (floats): 256 Ki floats = 1 MiB, half of a
+/// 2 MiB L2; measured best of 128/256/512 Ki on a Sapphire Rapids core.
+const BAND_FLOATS: usize = 256 * 1024;
 
 /// `out[out_channels, ho, wo] = act(conv(input[in_channels, h, w]) + bias)`.
 pub fn conv2d(
