@@ -8,16 +8,7 @@ use vopyd::cpu::CpuNet;
 use vopyd::model::{Shape, Weights};
 use vopyd::prep::{self, FrameView, Intrinsics, PixelFormat, PointsFrame};
 
-fn vopyd(args: &[&str]) -> Output {
-    common::vopyd_command()
-        .args(args)
-        .output()
-        .expect("the binary runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+use common::{stderr, vopyd};
 
 fn ok(o: Output) -> Output {
     assert!(o.status.success(), "vopyd failed: {}", stderr(&o));

@@ -8,7 +8,7 @@ mod common;
 
 use std::io::Read;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Output, Stdio};
+use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 use vopyd::ipc::header::{monotonic_ns, DepthHeader, FrameHeader, POINTS_WORLD};
@@ -39,16 +39,7 @@ fn unique(tag: &str) -> String {
     )
 }
 
-fn vopyd(args: &[&str]) -> Output {
-    common::vopyd_command()
-        .args(args)
-        .output()
-        .expect("the binary runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+use common::{stderr, vopyd};
 
 /// A temporary folder with seeded weights, a frame and points.
 struct Fixture {

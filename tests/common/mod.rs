@@ -90,3 +90,16 @@ pub fn slowdown() -> u32 {
         .filter(|&v| v >= 1)
         .unwrap_or(1)
 }
+
+/// Runs the binary under test with `args` and collects its output.
+pub fn vopyd(args: &[&str]) -> std::process::Output {
+    vopyd_command()
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+/// A process's stderr as text.
+pub fn stderr(o: &std::process::Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
