@@ -149,11 +149,13 @@ fn infer(
         K_TEXT,
         "--size",
         "64x128",
-        "--backend",
-        "cpu",
         out_flag,
         npy.to_str().unwrap(),
     ];
+    // The CPU backend unless the test picks one.
+    if !extra.contains(&"--backend") {
+        args.extend(["--backend", "cpu"]);
+    }
     args.extend_from_slice(extra);
     let out = vopyd(&args);
     assert!(out.status.success(), "infer failed: {}", stderr(&out));
@@ -1261,30 +1263,14 @@ fn gpu_backend_maps_equal_infer_on_the_gpu() {
     let mut client = connect(&name);
     let rgb = frame_rgb(2);
     let pts = points(200);
-    let (png, txt, npy) = (f.path("g.png"), f.path("g.txt"), f.path("g.npy"));
-    write_png(&png, &rgb);
-    write_points(&txt, &pts);
-    let out = vopyd(&[
-        "infer",
-        "--weights",
-        &f.s("w.safetensors"),
-        "--image",
-        png.to_str().unwrap(),
-        "--points",
-        txt.to_str().unwrap(),
-        "--intrinsics",
-        K_TEXT,
-        "--size",
-        "64x128",
-        "--backend",
-        "gpu",
-        "--precision",
-        "fp32",
-        "--out-depth",
-        npy.to_str().unwrap(),
-    ]);
-    assert!(out.status.success(), "infer failed: {}", stderr(&out));
-    let (_, want) = vopyd::npy::read_f32(&npy).unwrap();
+    let want = infer(
+        &f,
+        "g",
+        &rgb,
+        &pts,
+        &["--backend", "gpu", "--precision", "fp32"],
+        false,
+    );
     let seq = send_frame(&mut client, &rgb, &pts, PixelFormat::Rgb8, 0);
     let (h, map) = reply(&client, seq);
     assert_eq!(Status::from_code(h.status), Some(Status::Ok), "{h:?}");

@@ -164,10 +164,9 @@ impl DepthMap {
     }
 }
 
-/// Reads a KITTI depth PNG: 16-bit grayscale, value / 256 = metres, 0 =
-/// invalid.
-pub fn read_depth_png(path: &Path) -> Result<DepthMap, DatasetError> {
-    let img = image::ImageReader::open(path)
+/// Decodes an image file of any supported format, errors naming the file.
+fn decode(path: &Path) -> Result<image::DynamicImage, DatasetError> {
+    image::ImageReader::open(path)
         .map_err(io(path))?
         .with_guessed_format()
         .map_err(io(path))?
@@ -175,7 +174,13 @@ pub fn read_depth_png(path: &Path) -> Result<DepthMap, DatasetError> {
         .map_err(|source| DatasetError::Image {
             path: path.to_path_buf(),
             source,
-        })?;
+        })
+}
+
+/// Reads a KITTI depth PNG: 16-bit grayscale, value / 256 = metres, 0 =
+/// invalid.
+pub fn read_depth_png(path: &Path) -> Result<DepthMap, DatasetError> {
+    let img = decode(path)?;
     let image::DynamicImage::ImageLuma16(g) = img else {
         return Err(DatasetError::DepthFormat {
             path: path.to_path_buf(),
@@ -192,14 +197,6 @@ pub fn read_depth_png(path: &Path) -> Result<DepthMap, DatasetError> {
 
 /// Reads an image as 8-bit RGB.
 pub fn read_rgb(path: &Path) -> Result<image::RgbImage, DatasetError> {
-    let img = image::ImageReader::open(path)
-        .map_err(io(path))?
-        .with_guessed_format()
-        .map_err(io(path))?
-        .decode()
-        .map_err(|source| DatasetError::Image {
-            path: path.to_path_buf(),
-            source,
-        })?;
+    let img = decode(path)?;
     Ok(img.into_rgb8())
 }
