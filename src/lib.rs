@@ -8,6 +8,7 @@
 pub mod cpu;
 pub mod dataset;
 pub mod engine;
+pub mod eval;
 pub mod gpu;
 pub mod ipc;
 pub mod model;
@@ -21,4 +22,6 @@ pub mod service;
 pub mod stats;
 pub mod synth;
 pub mod tensor;
+#[cfg(feature = "train")]
+pub mod train;
 pub mod viz;

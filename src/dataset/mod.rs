@@ -319,3 +319,37 @@ impl Dataset {
         self.sequences.iter().map(Sequence::len).sum()
     }
 }
+
+/// Which VO points feed the network: the paper trains on stereo VO, then fine-tunes on monocular VO.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PointsSource {
+    /// `vo_stereo/`: dense, metric stereo-VO points.
+    Stereo,
+    /// `vo_mono/`: sparse monocular-VO points with scale drift.
+    Mono,
+}
+
+impl PointsSource {
+    /// The dataset folder name.
+    pub fn folder(self) -> &'static str {
+        match self {
+            PointsSource::Stereo => "vo_stereo",
+            PointsSource::Mono => "vo_mono",
+        }
+    }
+}
+
+impl Sequence {
+    /// The frame's points of `source` and the file they come from (`None`: no file).
+    pub fn points(
+        &self,
+        index: usize,
+        source: PointsSource,
+    ) -> Result<(PathBuf, Option<Vec<[f32; 3]>>), DatasetError> {
+        Ok(match source {
+            PointsSource::Stereo => (self.vo_stereo_path(index)?, self.vo_stereo(index)?),
+            PointsSource::Mono => (self.vo_mono_path(index)?, self.vo_mono(index)?),
+        })
+    }
+}

@@ -4,7 +4,7 @@
 //! Loading validates everything at the boundary (names, shapes, dtypes,
 //! finiteness), so the engines can index tensors without checks.
 
-use super::spec::{self, Variant, DEFAULT_BASELINE_M};
+use super::spec::{self, Shape, Variant, DEFAULT_BASELINE_M};
 use crate::tensor::Tensor;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -135,6 +135,7 @@ pub enum StorageDtype {
 pub struct Weights {
     variant: Variant,
     baseline_m: f32,
+    trained_size: Option<Shape>,
     tensors: BTreeMap<String, Tensor>,
 }
 
@@ -199,6 +200,16 @@ impl Weights {
             },
         };
 
+        let trained_size = match metadata.get("size") {
+            None => None,
+            Some(value) => Some(Shape::parse(value).map_err(|e| WeightsError::BadMetadata {
+                origin: origin.to_string(),
+                key: "size".into(),
+                value: value.clone(),
+                expected: e.to_string(),
+            })?),
+        };
+
         let specs = spec::tensor_specs(variant);
         let known: HashMap<&str, &[usize]> = specs
             .iter()
@@ -247,6 +258,7 @@ impl Weights {
         Ok(Weights {
             variant,
             baseline_m,
+            trained_size,
             tensors,
         })
     }
@@ -278,6 +290,7 @@ impl Weights {
         Weights {
             variant,
             baseline_m: DEFAULT_BASELINE_M,
+            trained_size: None,
             tensors,
         }
     }
@@ -308,10 +321,13 @@ impl Weights {
                 .expect("encoded tensor bytes always match their shape");
             (name.as_str(), view)
         });
-        let metadata = HashMap::from([
+        let mut metadata = HashMap::from([
             ("variant".to_string(), self.variant.name().to_string()),
             ("baseline_m".to_string(), self.baseline_m.to_string()),
         ]);
+        if let Some(size) = self.trained_size {
+            metadata.insert("size".to_string(), size.to_string());
+        }
         let bytes = safetensors::serialize(views, Some(metadata))
             .expect("serialising in-memory tensors cannot fail");
         canonical_header(bytes)
@@ -339,6 +355,17 @@ impl Weights {
     /// Replaces the baseline recorded with the weights.
     pub fn set_baseline_m(&mut self, baseline_m: f32) {
         self.baseline_m = baseline_m;
+    }
+
+    /// The input size the weights were trained at, if recorded (metadata `size`):
+    /// the size engines use when none is asked for.
+    pub fn trained_size(&self) -> Option<Shape> {
+        self.trained_size
+    }
+
+    /// Records the training size with the weights.
+    pub fn set_trained_size(&mut self, size: Option<Shape>) {
+        self.trained_size = size;
     }
 
     /// A tensor by full name.

@@ -74,7 +74,7 @@ struct GpuReport {
 pub fn run(args: Args) -> Result<()> {
     let weights = match &args.weights {
         Some(path) => common::load_weights(path)?,
-        None => sample::seeded_weights(args.variant, args.engine.size),
+        None => sample::seeded_weights(args.variant, args.engine.shape_or_default()),
     };
     let options = FrameOptions {
         baseline_m: weights.baseline_m(),

@@ -35,7 +35,7 @@ pub fn run(args: Args) -> Result<()> {
                  the depth shows the pipeline working, not a learned result",
                 sample::SEED
             );
-            sample::seeded_weights(Variant::VopydNet, args.engine.size)
+            sample::seeded_weights(Variant::VopydNet, args.engine.shape_or_default())
         }
     };
     let image = ImageFile::decode(sample::FRAME_PNG, sample::ORIGIN)?;

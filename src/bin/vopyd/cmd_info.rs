@@ -52,7 +52,7 @@ pub fn run(args: Args) -> Result<()> {
     if args.gpu {
         let engine_args = common::EngineArgs {
             backend: common::Backend::Gpu,
-            size: args.size,
+            size: Some(args.size),
             precision: args.precision,
             device: args.device,
         };

@@ -188,7 +188,7 @@ pub fn run(args: Args) -> Result<()> {
     };
     let engine_args = EngineArgs {
         backend: backend(&c)?,
-        size: shape,
+        size: Some(shape),
         precision: match c.engine.precision {
             Precision::Auto => PrecisionArg::Auto,
             Precision::Fp16 => PrecisionArg::Fp16,

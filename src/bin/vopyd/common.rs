@@ -35,9 +35,10 @@ pub struct EngineArgs {
     /// Backend that runs the network.
     #[arg(long, value_enum, default_value = "cpu")]
     pub backend: Backend,
-    /// Fixed network input size HEIGHTxWIDTH (multiples of 64).
-    #[arg(long, default_value = "256x512", value_parser = parse_shape)]
-    pub size: Shape,
+    /// Fixed network input size HEIGHTxWIDTH (multiples of 64)
+    /// [default: the size the weights were trained at, else 256x512].
+    #[arg(long, value_parser = parse_shape)]
+    pub size: Option<Shape>,
     /// Precision (the cpu backend is fp32 only).
     #[arg(long, value_enum, default_value = "auto")]
     pub precision: PrecisionArg,
@@ -47,6 +48,16 @@ pub struct EngineArgs {
 }
 
 impl EngineArgs {
+    /// The network size: `--size`, else the weights' training size, else 256×512.
+    pub fn shape(&self, weights: &Weights) -> Shape {
+        self.size.or(weights.trained_size()).unwrap_or_default()
+    }
+
+    /// The network size before weights are known (for seeded weights).
+    pub fn shape_or_default(&self) -> Shape {
+        self.size.unwrap_or_default()
+    }
+
     /// GPU engine options from the flags.
     pub fn gpu_options(&self) -> GpuOptions {
         GpuOptions {
@@ -67,7 +78,7 @@ pub fn build_gpu(args: &EngineArgs, weights: &Weights, profile: bool) -> Result<
         profile,
         ..args.gpu_options()
     };
-    Ok(GpuEngine::new(weights, args.size, &options)?)
+    Ok(GpuEngine::new(weights, args.shape(weights), &options)?)
 }
 
 /// clap parser for `HxW`.
@@ -87,7 +98,8 @@ pub fn build_engine(args: &EngineArgs, weights: Weights) -> Result<Box<dyn Engin
             if args.precision == PrecisionArg::Fp16 {
                 bail!("the cpu backend computes in fp32 only: drop --precision fp16 or use --backend gpu");
             }
-            Ok(Box::new(CpuEngine::new(weights, args.size)))
+            let shape = args.shape(&weights);
+            Ok(Box::new(CpuEngine::new(weights, shape)))
         }
         Backend::Gpu => Ok(Box::new(build_gpu(args, &weights, false)?)),
     }
@@ -187,4 +199,34 @@ pub fn points_frame(pose: Option<&PathBuf>) -> Result<PointsFrame> {
 /// clap parser for `FX,FY,CX,CY`.
 pub fn parse_intrinsics(text: &str) -> Result<Intrinsics, String> {
     Intrinsics::parse(text)
+}
+
+/// Which VO points of a dataset to use.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PointsArg {
+    /// `vo_stereo/`: stereo VO (dense, metric).
+    #[value(name = "vo_stereo")]
+    VoStereo,
+    /// `vo_mono/`: monocular VO (sparse, scale drift).
+    #[value(name = "vo_mono")]
+    VoMono,
+}
+
+impl PointsArg {
+    /// The flag's spelling.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            PointsArg::VoStereo => "vo_stereo",
+            PointsArg::VoMono => "vo_mono",
+        }
+    }
+}
+
+impl From<PointsArg> for vopyd::dataset::PointsSource {
+    fn from(p: PointsArg) -> Self {
+        match p {
+            PointsArg::VoStereo => vopyd::dataset::PointsSource::Stereo,
+            PointsArg::VoMono => vopyd::dataset::PointsSource::Mono,
+        }
+    }
 }

@@ -5,6 +5,7 @@ use clap::{Parser, Subcommand};
 mod cmd_bench;
 mod cmd_demo;
 mod cmd_devices;
+mod cmd_eval;
 mod cmd_infer;
 mod cmd_info;
 mod cmd_init;
@@ -13,7 +14,11 @@ mod cmd_send;
 mod cmd_serve;
 mod cmd_stats;
 mod cmd_synth;
+#[cfg(feature = "train")]
+mod cmd_train;
 mod common;
+#[cfg(feature = "train")]
+mod train_chart;
 
 /// Learned depth from a camera frame and visual-odometry points (VOPyD-Net).
 #[derive(Parser)]
@@ -47,6 +52,11 @@ enum Command {
     Stats(cmd_stats::Args),
     /// List Vulkan devices and their fp16 features (for --backend gpu --device N).
     Devices(cmd_devices::Args),
+    /// Eigen depth metrics (abs rel, RMSE, δ<1.25, ...) of a weights file on a dataset with ground truth.
+    Eval(cmd_eval::Args),
+    /// Train VOPyD-Net or PyD-Net self-supervised from stereo pairs and VO points.
+    #[cfg(feature = "train")]
+    Train(cmd_train::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -63,6 +73,9 @@ fn main() -> std::process::ExitCode {
         Command::Send(args) => cmd_send::run(args),
         Command::Stats(args) => cmd_stats::run(args),
         Command::Devices(args) => cmd_devices::run(args),
+        Command::Eval(args) => cmd_eval::run(args),
+        #[cfg(feature = "train")]
+        Command::Train(args) => cmd_train::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

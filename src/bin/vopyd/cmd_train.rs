@@ -1,0 +1,191 @@
+//! `vopyd train`: self-supervised training from stereo pairs and VO points
+//! (built with `--features train`).
+
+use crate::common::PointsArg;
+use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use vopyd::dataset::Dataset;
+use vopyd::model::weights::StorageDtype;
+use vopyd::model::{Shape, Variant, Weights};
+use vopyd::train::{TrainConfig, TrainSet, Trainer};
+
+/// Flags of `vopyd train`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Dataset folder: `vopyd synth` output or KITTI raw (DATE/DRIVE/...) with VO points.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Network to train.
+    #[arg(long, default_value = "vopydnet")]
+    pub variant: Variant,
+    /// Run folder for checkpoints, the loss log and the trained weights.
+    #[arg(long, required_unless_present = "resume")]
+    pub out: Option<PathBuf>,
+    /// Training size HEIGHTxWIDTH (multiples of 64).
+    #[arg(long, default_value = "128x256", value_parser = crate::common::parse_shape)]
+    pub size: Shape,
+    /// Passes over the data.
+    #[arg(long, default_value_t = 10)]
+    pub epochs: usize,
+    /// Frames per step.
+    #[arg(long, default_value_t = 4)]
+    pub batch: usize,
+    /// Continue the run in this folder from its last checkpoint (its settings are kept).
+    #[arg(long, conflicts_with = "out")]
+    pub resume: Option<PathBuf>,
+    /// VO points fed to the network: stereo VO, or monocular VO for fine-tuning ("+ft").
+    #[arg(long, value_enum, default_value = "vo_stereo")]
+    pub points: PointsArg,
+    /// Start from these weights (e.g. a vo_stereo run's model.safetensors for fine-tuning);
+    /// default: seeded weights calibrated to unit activations (LSUV).
+    #[arg(long)]
+    pub init: Option<PathBuf>,
+    /// Adam's learning rate, halved at 3/5 and at 4/5 of the epochs.
+    #[arg(long, default_value_t = 1e-4)]
+    pub lr: f64,
+    /// Seeds the epoch orders and the augmentation.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+fn load_data(data: &Path, shape: Shape, points: vopyd::dataset::PointsSource) -> Result<TrainSet> {
+    let dataset = Dataset::open(data)?;
+    let bar = ProgressBar::new(dataset.frame_count() as u64).with_style(
+        ProgressStyle::with_template("loading {bar:30} {pos}/{len} frames ({eta})").expect("valid template"),
+    );
+    let set = TrainSet::load(&dataset, shape, points, &|| bar.inc(1))?;
+    bar.finish_and_clear();
+    eprintln!(
+        "data: {} frames from {} sequences under {} at {shape}, {} points",
+        set.samples.len(),
+        dataset.sequences.len(),
+        data.display(),
+        points.folder()
+    );
+    Ok(set)
+}
+
+/// Runs `vopyd train`.
+pub fn run(args: Args) -> Result<()> {
+    let mut trainer = match &args.resume {
+        Some(run_dir) => {
+            let trainer = Trainer::resume(run_dir)?;
+            let s = trainer.state();
+            eprintln!(
+                "resuming {} after epoch {} of {} ({} steps)",
+                run_dir.display(),
+                s.epochs_done,
+                trainer.config().epochs,
+                s.steps_done
+            );
+            trainer
+        }
+        None => {
+            let out = args.out.clone().expect("clap requires --out without --resume");
+            let init = match &args.init {
+                Some(path) => Weights::load(path)?,
+                None => vopyd::train::initial_weights(args.variant, args.size),
+            };
+            let config = TrainConfig {
+                variant: args.variant.name().into(),
+                size: args.size.to_string(),
+                epochs: args.epochs,
+                batch: args.batch,
+                learning_rate: args.lr,
+                points: args.points.into(),
+                seed: args.seed,
+                data: args.data.clone(),
+                init: args.init.clone(),
+            };
+            let baseline = Dataset::open(&args.data)?
+                .sequences
+                .first()
+                .map(|s| s.calib.baseline as f32)
+                .unwrap_or(init.baseline_m());
+            Trainer::new(config, &init, baseline, &out)?
+        }
+    };
+    let run_dir = args.resume.clone().or(args.out.clone()).expect("one of them is set");
+    if trainer.finished() {
+        eprintln!("{} has finished all its epochs; nothing to do", run_dir.display());
+        return write_outputs(&trainer, &run_dir);
+    }
+    let config = trainer.config().clone();
+    let set = load_data(&config.data, trainer.shape(), config.points)?;
+    let steps = trainer.steps_per_epoch(&set);
+    let remaining = (config.epochs - trainer.state().epochs_done) * steps;
+    if set.samples.len() < config.batch {
+        bail!("{}: {} frames is fewer than one batch of {}", config.data.display(), set.samples.len(), config.batch);
+    }
+    eprintln!(
+        "training {} at {} for {} epochs of {steps} steps (batch {}, lr {:e}); checkpoint every epoch in {}",
+        config.variant,
+        config.size,
+        config.epochs,
+        config.batch,
+        config.learning_rate,
+        run_dir.display()
+    );
+    let bar = ProgressBar::new(remaining as u64).with_style(
+        ProgressStyle::with_template("{bar:24} {pos}/{len} steps {elapsed} eta {eta}  {msg}").expect("valid template"),
+    );
+    let started = Instant::now();
+    while !trainer.finished() {
+        let mean = trainer.run_epoch(&set, &mut |r| {
+            let t = &r.terms;
+            bar.set_message(format!(
+                "ep {}/{} L {:.4} ap {:.3} ds {:.3} lr {:.4} occ {:.3} in {:.4} out {:.4}",
+                r.epoch + 1,
+                config.epochs,
+                t.total,
+                t.appearance,
+                t.smoothness,
+                t.lr,
+                t.occlusion,
+                t.inner,
+                t.outer
+            ));
+            bar.inc(1);
+        })?;
+        let done = trainer.state().epochs_done;
+        bar.println(format!(
+            "epoch {done}/{}: mean loss {:.4} (appearance {:.4}, lr {:.4}, inner {:.4}, outer {:.4}), {:.0} s so far; checkpoint saved",
+            config.epochs,
+            mean.total,
+            mean.appearance,
+            mean.lr,
+            mean.inner,
+            mean.outer,
+            started.elapsed().as_secs_f64()
+        ));
+        write_chart(&run_dir)?;
+    }
+    bar.finish_and_clear();
+    write_outputs(&trainer, &run_dir)
+}
+
+fn write_outputs(trainer: &Trainer, run_dir: &Path) -> Result<()> {
+    let mut weights = trainer.weights()?;
+    weights.set_trained_size(Some(trainer.shape()));
+    let f32_path = run_dir.join("model.safetensors");
+    let f16_path = run_dir.join("model.f16.safetensors");
+    weights.save(&f32_path, StorageDtype::F32)?;
+    weights.save(&f16_path, StorageDtype::F16)?;
+    write_chart(run_dir)?;
+    eprintln!(
+        "wrote {} (F32), {} (F16, for shipping), {} and {}",
+        f32_path.display(),
+        f16_path.display(),
+        run_dir.join("losses.csv").display(),
+        run_dir.join("losses.png").display()
+    );
+    Ok(())
+}
+
+fn write_chart(run_dir: &Path) -> Result<()> {
+    let rows = vopyd::train::trainer::read_log(&run_dir.join("losses.csv"))?;
+    crate::train_chart::loss_chart(&rows, &run_dir.join("losses.png"))
+        .with_context(|| format!("cannot draw {}", run_dir.join("losses.png").display()))
+}

@@ -1,0 +1,305 @@
+//! Depth evaluation with the Eigen et al. metrics, as Monodepth and the
+//! VOPyD-Net paper report them.
+//!
+//! Per image: the predicted disparity (a fraction of the width) is resized to
+//! the ground truth's size, turned into depth with B·fx/(d·W), clamped to
+//! [1e-3, 80] m, and compared on the pixels whose ground truth lies in the same
+//! range. The reported metrics are the means over images.
+
+use crate::dataset::{Dataset, DatasetError, PointsSource};
+use crate::engine::{Engine, EngineError};
+use crate::pipeline::{FrameOptions, FrameRunner};
+use crate::prep::{FrameView, Intrinsics, PixelFormat, PointsFrame};
+use glam::Vec3;
+use std::path::PathBuf;
+
+/// Nearest depth evaluated, metres.
+pub const MIN_DEPTH_M: f32 = 1e-3;
+/// Farthest depth evaluated, metres (KITTI's usual cap).
+pub const MAX_DEPTH_M: f32 = 80.0;
+
+/// The seven Eigen metrics.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct Metrics {
+    /// mean |d − d*| / d*.
+    pub abs_rel: f64,
+    /// mean (d − d*)² / d*.
+    pub sq_rel: f64,
+    /// sqrt(mean (d − d*)²), metres.
+    pub rmse: f64,
+    /// sqrt(mean (ln d − ln d*)²).
+    pub rmse_log: f64,
+    /// Share of pixels with max(d/d*, d*/d) < 1.25.
+    pub a1: f64,
+    /// … < 1.25².
+    pub a2: f64,
+    /// … < 1.25³.
+    pub a3: f64,
+}
+
+impl Metrics {
+    /// Metrics of one image: `pred` and `gt` are depths of the same pixels;
+    /// `None` if no ground-truth pixel is in range.
+    pub fn of_image(pred: &[f32], gt: &[f32]) -> Option<Metrics> {
+        let mut m = Metrics::default();
+        let mut n = 0usize;
+        for (&p, &g) in pred.iter().zip(gt) {
+            if !(g > MIN_DEPTH_M && g < MAX_DEPTH_M) {
+                continue;
+            }
+            let p = if p.is_finite() { p.clamp(MIN_DEPTH_M, MAX_DEPTH_M) } else { MAX_DEPTH_M } as f64;
+            let g = g as f64;
+            let ratio = (p / g).max(g / p);
+            m.a1 += (ratio < 1.25) as u8 as f64;
+            m.a2 += (ratio < 1.25 * 1.25) as u8 as f64;
+            m.a3 += (ratio < 1.25 * 1.25 * 1.25) as u8 as f64;
+            m.abs_rel += (p - g).abs() / g;
+            m.sq_rel += (p - g) * (p - g) / g;
+            m.rmse += (p - g) * (p - g);
+            m.rmse_log += (p.ln() - g.ln()).powi(2);
+            n += 1;
+        }
+        if n == 0 {
+            return None;
+        }
+        let n = n as f64;
+        Some(Metrics {
+            abs_rel: m.abs_rel / n,
+            sq_rel: m.sq_rel / n,
+            rmse: (m.rmse / n).sqrt(),
+            rmse_log: (m.rmse_log / n).sqrt(),
+            a1: m.a1 / n,
+            a2: m.a2 / n,
+            a3: m.a3 / n,
+        })
+    }
+
+    /// The mean of per-image metrics.
+    pub fn mean(images: &[Metrics]) -> Metrics {
+        let n = images.len().max(1) as f64;
+        let sum = |f: fn(&Metrics) -> f64| images.iter().map(f).sum::<f64>() / n;
+        Metrics {
+            abs_rel: sum(|m| m.abs_rel),
+            sq_rel: sum(|m| m.sq_rel),
+            rmse: sum(|m| m.rmse),
+            rmse_log: sum(|m| m.rmse_log),
+            a1: sum(|m| m.a1),
+            a2: sum(|m| m.a2),
+            a3: sum(|m| m.a3),
+        }
+    }
+}
+
+/// Bilinear resize of a row-major `sw × sh` map to `dw × dh`, half-pixel
+/// centres and edge clamp (OpenCV INTER_LINEAR, which Monodepth's evaluation uses).
+pub fn resize_bilinear(src: &[f32], sw: usize, sh: usize, dw: usize, dh: usize) -> Vec<f32> {
+    let taps = |n_src: usize, n_dst: usize| -> Vec<(usize, usize, f32)> {
+        (0..n_dst)
+            .map(|o| {
+                let x = ((o as f32 + 0.5) * n_src as f32 / n_dst as f32 - 0.5).max(0.0);
+                let i0 = (x.floor() as usize).min(n_src - 1);
+                let i1 = (i0 + 1).min(n_src - 1);
+                (i0, i1, x - i0 as f32)
+            })
+            .collect()
+    };
+    let tx = taps(sw, dw);
+    let ty = taps(sh, dh);
+    let mut out = Vec::with_capacity(dw * dh);
+    for &(y0, y1, fy) in &ty {
+        for &(x0, x1, fx) in &tx {
+            let top = src[y0 * sw + x0] * (1.0 - fx) + src[y0 * sw + x1] * fx;
+            let bottom = src[y1 * sw + x0] * (1.0 - fx) + src[y1 * sw + x1] * fx;
+            out.push(top * (1.0 - fy) + bottom * fy);
+        }
+    }
+    out
+}
+
+/// Depth in metres from a disparity that is a fraction of the width `width`: B·fx/(d·W).
+pub fn disparity_to_depth(disparity: f32, baseline_m: f32, fx: f32, width: usize) -> f32 {
+    baseline_m * fx / (disparity * width as f32)
+}
+
+/// Why an evaluation could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    /// A dataset file is unreadable.
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    /// The engine rejected a frame.
+    #[error("{path}: {source}")]
+    Engine {
+        /// The frame.
+        path: PathBuf,
+        /// Why.
+        source: EngineError,
+    },
+    /// The dataset has no ground truth to compare with.
+    #[error("{root}: no frame has a ground-truth depth map (expected proj_depth/groundtruth/image_02/*.png, as `vopyd synth` writes and KITTI's depth benchmark ships)")]
+    NoGroundTruth {
+        /// The dataset folder.
+        root: PathBuf,
+    },
+    /// The network needs points and a frame has none.
+    #[error("{path}: no VO points file (VOPyD-Net needs one per frame)")]
+    MissingPoints {
+        /// The expected file.
+        path: PathBuf,
+    },
+}
+
+/// The result of evaluating one model on a dataset.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct EvalReport {
+    /// Mean metrics over the evaluated images.
+    pub metrics: Metrics,
+    /// Images with ground truth.
+    pub images: usize,
+    /// Images without ground truth, skipped.
+    pub skipped: usize,
+}
+
+/// Evaluates `engine` on every frame of `dataset` that has ground truth.
+/// `points` picks the VO points for VOPyD-Net; `progress` is called per frame.
+pub fn evaluate(
+    engine: &mut dyn Engine,
+    dataset: &Dataset,
+    points: PointsSource,
+    post_process: bool,
+    baseline_m: f32,
+    progress: &mut dyn FnMut(),
+) -> Result<EvalReport, EvalError> {
+    let (_, variant) = engine.model();
+    let mut runner = FrameRunner::new();
+    let mut per_image = Vec::new();
+    let mut skipped = 0;
+    for seq in &dataset.sequences {
+        let k = Intrinsics {
+            fx: seq.calib.fx as f32,
+            fy: seq.calib.fy as f32,
+            cx: seq.calib.cx as f32,
+            cy: seq.calib.cy as f32,
+        };
+        let rig_baseline = seq.calib.baseline as f32;
+        for i in 0..seq.len() {
+            progress();
+            let Some(gt) = seq.gt_depth(i)? else {
+                skipped += 1;
+                continue;
+            };
+            let image = seq.left(i)?;
+            let (w, h) = (image.width() as usize, image.height() as usize);
+            let frame = FrameView::new(image.as_raw(), w, h, 3 * w, PixelFormat::Rgb8)
+                .expect("decoded RGB rows fill the buffer");
+            let pts: Vec<Vec3> = if variant.uses_points() {
+                let (path, read) = seq.points(i, points)?;
+                read.ok_or(EvalError::MissingPoints { path })?
+                    .into_iter()
+                    .map(Vec3::from_array)
+                    .collect()
+            } else {
+                Vec::new()
+            };
+            let options = FrameOptions {
+                baseline_m,
+                max_depth_m: MAX_DEPTH_M,
+                post_process,
+            };
+            let prediction = runner
+                .run(engine, &frame, &pts, PointsFrame::Camera, &k, &options)
+                .map_err(|source| EvalError::Engine {
+                    path: seq.left_path(i).unwrap_or_default(),
+                    source,
+                })?;
+            let (shape, _) = engine.model();
+            let disparity = resize_bilinear(&prediction.disparity, shape.width(), shape.height(), gt.width, gt.height);
+            // Ground truth may be stored at another size than the image; fx scales with it.
+            let fx = k.fx * gt.width as f32 / w as f32;
+            let depth: Vec<f32> = disparity
+                .iter()
+                .map(|&d| disparity_to_depth(d, rig_baseline, fx, gt.width))
+                .collect();
+            if let Some(m) = Metrics::of_image(&depth, &gt.data) {
+                per_image.push(m);
+            } else {
+                skipped += 1;
+            }
+        }
+    }
+    if per_image.is_empty() {
+        return Err(EvalError::NoGroundTruth {
+            root: dataset.root.clone(),
+        });
+    }
+    Ok(EvalReport {
+        metrics: Metrics::mean(&per_image),
+        images: per_image.len(),
+        skipped,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn metrics_of_a_small_array_by_hand() {
+        // gt 10, 20, 40 m (and one invalid 0 and one beyond 80 m, both ignored);
+        // pred 12, 20, 30 m.
+        let gt = [10.0, 20.0, 40.0, 0.0, 90.0];
+        let pred = [12.0, 20.0, 30.0, 5.0, 5.0];
+        let m = Metrics::of_image(&pred, &gt).unwrap();
+        // abs rel = (0.2 + 0 + 0.25) / 3
+        assert!((m.abs_rel - 0.15).abs() < 1e-12);
+        // sq rel = (4/10 + 0 + 100/40) / 3 = 2.9 / 3
+        assert!((m.sq_rel - 2.9 / 3.0).abs() < 1e-12);
+        // rmse = sqrt((4 + 0 + 100) / 3)
+        assert!((m.rmse - (104.0f64 / 3.0).sqrt()).abs() < 1e-12);
+        let l = [(12.0f64 / 10.0).ln(), 0.0, (30.0f64 / 40.0).ln()];
+        let rmse_log = ((l[0] * l[0] + l[2] * l[2]) / 3.0).sqrt();
+        assert!((m.rmse_log - rmse_log).abs() < 1e-12);
+        // ratios 1.2, 1.0, 1.333: a1 = 2/3, a2 = a3 = 1
+        assert!((m.a1 - 2.0 / 3.0).abs() < 1e-12);
+        assert_eq!((m.a2, m.a3), (1.0, 1.0));
+    }
+
+    #[test]
+    fn predictions_are_clamped_to_the_evaluated_range() {
+        let m = Metrics::of_image(&[1000.0, 0.0], &[40.0, 40.0]).unwrap();
+        // 1000 → 80 (ratio 2), 0 → 1e-3 (ratio 4e4): neither within 1.25³.
+        assert_eq!(m.a3, 0.0);
+        assert!((m.abs_rel - (40.0 / 40.0 + (40.0 - 1e-3) / 40.0) / 2.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn no_valid_ground_truth_gives_none() {
+        assert!(Metrics::of_image(&[1.0, 2.0], &[0.0, 100.0]).is_none());
+    }
+
+    #[test]
+    fn mean_over_images() {
+        let a = Metrics { abs_rel: 0.1, a1: 1.0, ..Metrics::default() };
+        let b = Metrics { abs_rel: 0.3, a1: 0.5, ..Metrics::default() };
+        let m = Metrics::mean(&[a, b]);
+        assert!((m.abs_rel - 0.2).abs() < 1e-12);
+        assert!((m.a1 - 0.75).abs() < 1e-12);
+    }
+
+    #[test]
+    fn resize_matches_hand_values() {
+        // 2×1 → 4×1: half-pixel centres give 1, 1.25, 1.75, 2.
+        let out = resize_bilinear(&[1.0, 2.0], 2, 1, 4, 1);
+        assert_eq!(out, vec![1.0, 1.25, 1.75, 2.0]);
+        // Same size is the identity.
+        let src = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
+        assert_eq!(resize_bilinear(&src, 3, 2, 3, 2), src.to_vec());
+    }
+
+    #[test]
+    fn depth_from_width_fraction() {
+        // 0.54 m baseline, fx 720 px, d = 0.1 of a 1242-px width = 124.2 px → 3.13 m.
+        let z = disparity_to_depth(0.1, 0.54, 720.0, 1242);
+        assert!((z - 0.54 * 720.0 / 124.2).abs() < 1e-5);
+    }
+}

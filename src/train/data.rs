@@ -1,0 +1,274 @@
+//! Training samples: stereo pairs and VO points read from a dataset, resized
+//! to the training size once and held in memory, then augmented per batch.
+
+use super::loss::BatchTensors;
+use super::net::tensor4;
+pub use crate::dataset::PointsSource;
+use crate::dataset::{Dataset, DatasetError, Sequence};
+use crate::model::Shape;
+use crate::prep::{self, FrameView, Intrinsics, PixelFormat, PointsFrame};
+use burn::prelude::Device;
+use glam::Vec3;
+use rand_chacha::rand_core::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use std::path::PathBuf;
+
+/// Why training data could not be loaded; each names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainDataError {
+    /// A dataset file could not be read.
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    /// A frame has no points file.
+    #[error("{path}: no VO points file for this frame (every training frame needs one; run `vopyd synth` or write x y z lines from your VO)")]
+    MissingPoints {
+        /// The expected file.
+        path: PathBuf,
+    },
+    /// A points file has no usable point.
+    #[error("{path}: no VO point lands in the image (the file is empty or every point is behind the camera or outside it)")]
+    EmptyPoints {
+        /// The file.
+        path: PathBuf,
+    },
+    /// The right image's size differs from the left one's.
+    #[error("{path}: right image is {found:?} but the left one is {expected:?}; the stereo pair must be rectified to one size")]
+    SizeMismatch {
+        /// The right image.
+        path: PathBuf,
+        /// The left image's (width, height).
+        expected: (u32, u32),
+        /// The right image's.
+        found: (u32, u32),
+    },
+    /// There is nothing to train on.
+    #[error("{root}: the dataset has no frames")]
+    Empty {
+        /// The dataset folder.
+        root: PathBuf,
+    },
+}
+
+/// One stereo frame at the training size.
+pub struct Sample {
+    /// Left image `3 × H × W` in [0, 1].
+    pub left: Vec<f32>,
+    /// Right image.
+    pub right: Vec<f32>,
+    /// SD_L and SD_R on the network's H/2 × W/2 grid.
+    pub sparse_half: [Vec<f32>; 2],
+    /// SD_L and SD_R on the H × W grid.
+    pub sparse_full: [Vec<f32>; 2],
+}
+
+/// All samples of a dataset at one size.
+pub struct TrainSet {
+    /// The training size.
+    pub shape: Shape,
+    /// The stereo baseline of the rig (metres), from the first sequence's calibration.
+    pub baseline_m: f32,
+    /// The frames.
+    pub samples: Vec<Sample>,
+}
+
+fn load_sample(
+    seq: &Sequence,
+    index: usize,
+    shape: Shape,
+    points: PointsSource,
+) -> Result<Sample, TrainDataError> {
+    let left = seq.left(index)?;
+    let right = seq.right(index)?;
+    if left.dimensions() != right.dimensions() {
+        return Err(TrainDataError::SizeMismatch {
+            path: seq.right_path(index)?,
+            expected: left.dimensions(),
+            found: right.dimensions(),
+        });
+    }
+    let (w, h) = (left.width() as usize, left.height() as usize);
+    let tensor = |img: &image::RgbImage| {
+        let view = FrameView::new(img.as_raw(), w, h, 3 * w, PixelFormat::Rgb8)
+            .expect("decoded RGB rows fill the buffer");
+        prep::frame_to_tensor(&view, shape)
+    };
+    let (path, read) = seq.points(index, points)?;
+    let pts = read.ok_or_else(|| TrainDataError::MissingPoints { path: path.clone() })?;
+    let calib = &seq.calib;
+    let k = Intrinsics {
+        fx: calib.fx as f32,
+        fy: calib.fy as f32,
+        cx: calib.cx as f32,
+        cy: calib.cy as f32,
+    };
+    let baseline = calib.baseline as f32;
+    let left_pts: Vec<Vec3> = pts.iter().map(|p| Vec3::from_array(*p)).collect();
+    // The right camera sits `baseline` to the right of the left one, same rectified intrinsics.
+    let right_pts: Vec<Vec3> = left_pts.iter().map(|p| *p - Vec3::new(baseline, 0.0, 0.0)).collect();
+    let raster = |pts: &[Vec3], gh: usize, gw: usize| {
+        let mut grid = Vec::new();
+        let stats = prep::rasterize(pts, PointsFrame::Camera, &k, w, h, gh, gw, baseline, &mut grid);
+        (grid, stats.used)
+    };
+    let (gh, gw) = shape.level(1);
+    let (half_l, used) = raster(&left_pts, gh, gw);
+    if used == 0 {
+        return Err(TrainDataError::EmptyPoints { path });
+    }
+    let (half_r, _) = raster(&right_pts, gh, gw);
+    let (full_l, _) = raster(&left_pts, shape.height(), shape.width());
+    let (full_r, _) = raster(&right_pts, shape.height(), shape.width());
+    Ok(Sample {
+        left: tensor(&left),
+        right: tensor(&right),
+        sparse_half: [half_l, half_r],
+        sparse_full: [full_l, full_r],
+    })
+}
+
+impl TrainSet {
+    /// Reads every frame of `dataset` at `shape`, in parallel; `progress` is called once per frame.
+    pub fn load(
+        dataset: &Dataset,
+        shape: Shape,
+        points: PointsSource,
+        progress: &(dyn Fn() + Sync),
+    ) -> Result<TrainSet, TrainDataError> {
+        let frames: Vec<(&Sequence, usize)> = dataset
+            .sequences
+            .iter()
+            .flat_map(|s| (0..s.len()).map(move |i| (s, i)))
+            .collect();
+        if frames.is_empty() {
+            return Err(TrainDataError::Empty {
+                root: dataset.root.clone(),
+            });
+        }
+        let samples = frames
+            .par_iter()
+            .map(|&(seq, i)| {
+                let s = load_sample(seq, i, shape, points);
+                progress();
+                s
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(TrainSet {
+            shape,
+            baseline_m: dataset.sequences[0].calib.baseline as f32,
+            samples,
+        })
+    }
+
+    /// The order of samples in `epoch`: a permutation fixed by `seed` and the epoch alone,
+    /// so a resumed run sees the same batches.
+    pub fn epoch_order(&self, seed: u64, epoch: usize) -> Vec<usize> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let mut order: Vec<usize> = (0..self.samples.len()).collect();
+        for i in (1..order.len()).rev() {
+            let j = (rng.next_u64() % (i as u64 + 1)) as usize;
+            order.swap(i, j);
+        }
+        order
+    }
+}
+
+/// Monodepth's augmentation of one sample, each part with probability 1/2.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Augment {
+    /// Mirror both views and swap them (the left image becomes the mirrored right one).
+    pub flip: bool,
+    /// Gamma in [0.8, 1.2] (1 = none).
+    pub gamma: f32,
+    /// Brightness factor in [0.5, 2.0].
+    pub brightness: f32,
+    /// Per-channel colour factors in [0.8, 1.2].
+    pub colour: [f32; 3],
+}
+
+impl Augment {
+    /// No change.
+    pub const NONE: Augment = Augment {
+        flip: false,
+        gamma: 1.0,
+        brightness: 1.0,
+        colour: [1.0; 3],
+    };
+
+    /// Draws one augmentation.
+    pub fn draw(rng: &mut ChaCha8Rng) -> Augment {
+        let mut unit = || (rng.next_u32() >> 8) as f32 / (1u32 << 24) as f32;
+        let mut a = Augment::NONE;
+        if unit() < 0.5 {
+            a.flip = true;
+        }
+        if unit() < 0.5 {
+            a.gamma = 0.8 + 0.4 * unit();
+        }
+        if unit() < 0.5 {
+            a.brightness = 0.5 + 1.5 * unit();
+        }
+        if unit() < 0.5 {
+            a.colour = [0.8 + 0.4 * unit(), 0.8 + 0.4 * unit(), 0.8 + 0.4 * unit()];
+        }
+        a
+    }
+
+    fn colour_in_place(&self, image: &mut [f32]) {
+        let plane = image.len() / 3;
+        for (c, chunk) in image.chunks_mut(plane).enumerate() {
+            let factor = self.brightness * self.colour[c];
+            for v in chunk {
+                *v = (v.powf(self.gamma) * factor).clamp(0.0, 1.0);
+            }
+        }
+    }
+}
+
+fn flipped(data: &[f32], width: usize) -> Vec<f32> {
+    data.chunks(width).flat_map(|row| row.iter().rev().copied()).collect()
+}
+
+/// Applies `aug` to a sample: returns (left, right, [SD_L, SD_R] half, [SD_L, SD_R] full).
+pub fn augmented(s: &Sample, aug: &Augment, shape: Shape) -> (Vec<f32>, Vec<f32>, [Vec<f32>; 2], [Vec<f32>; 2]) {
+    let w = shape.width();
+    let (mut left, mut right, half, full) = if aug.flip {
+        (
+            flipped(&s.right, w),
+            flipped(&s.left, w),
+            [flipped(&s.sparse_half[1], w / 2), flipped(&s.sparse_half[0], w / 2)],
+            [flipped(&s.sparse_full[1], w), flipped(&s.sparse_full[0], w)],
+        )
+    } else {
+        (s.left.clone(), s.right.clone(), s.sparse_half.clone(), s.sparse_full.clone())
+    };
+    if *aug != Augment::NONE {
+        aug.colour_in_place(&mut left);
+        aug.colour_in_place(&mut right);
+    }
+    (left, right, half, full)
+}
+
+/// Stacks samples (augmented by `augments`, one each) into device tensors.
+pub fn batch(set: &TrainSet, indices: &[usize], augments: &[Augment], device: &Device) -> BatchTensors {
+    let shape = set.shape;
+    let (h, w) = (shape.height(), shape.width());
+    let b = indices.len();
+    let mut left = Vec::with_capacity(b * 3 * h * w);
+    let mut right = Vec::with_capacity(b * 3 * h * w);
+    let mut half = Vec::with_capacity(b * 2 * h * w / 4);
+    let mut full = Vec::with_capacity(b * 2 * h * w);
+    for (&i, aug) in indices.iter().zip(augments) {
+        let (l, r, sh, sf) = augmented(&set.samples[i], aug, shape);
+        left.extend(l);
+        right.extend(r);
+        half.extend(sh.concat());
+        full.extend(sf.concat());
+    }
+    BatchTensors {
+        left: tensor4(left, [b, 3, h, w], device),
+        right: tensor4(right, [b, 3, h, w], device),
+        sparse_half: tensor4(half, [b, 2, h / 2, w / 2], device),
+        sparse_full: tensor4(full, [b, 2, h, w], device),
+    }
+}

@@ -1,0 +1,263 @@
+//! The self-supervised loss of Andraghetti et al. 2019 (eq. 1–8), built on
+//! Monodepth's stereo terms (Godard et al. 2017).
+//!
+//! Disparities are fractions of the image width at every scale, so a
+//! disparity d moves a pixel by d·w pixels at width w.
+
+use super::net::TrainOutputs;
+use burn::prelude::*;
+use burn::tensor::module::avg_pool2d;
+use burn::tensor::ops::AvgPoolOptions;
+
+/// SSIM constants of Monodepth (for images in [0, 1]).
+const SSIM_C1: f32 = 0.01 * 0.01;
+const SSIM_C2: f32 = 0.03 * 0.03;
+
+/// The weights of the loss terms, defaulting to the paper's.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LossWeights {
+    /// α_st: the stereo terms summed over scales.
+    pub stereo: f32,
+    /// α_in: the autoencoder's output against the points.
+    pub inner: f32,
+    /// α_out: the final disparity against the points.
+    pub outer: f32,
+    /// β_ap: appearance.
+    pub appearance: f32,
+    /// β_ds numerator: smoothness weight at scale factor r is this / r.
+    pub smoothness: f32,
+    /// β_lr: left-right consistency.
+    pub lr: f32,
+    /// β_o: occlusion (mean disparity).
+    pub occlusion: f32,
+    /// γ: SSIM share of the appearance term.
+    pub ssim_share: f32,
+}
+
+impl Default for LossWeights {
+    fn default() -> Self {
+        LossWeights {
+            stereo: 1.0,
+            inner: 5.0,
+            outer: 2.0,
+            appearance: 1.0,
+            smoothness: 0.1,
+            lr: 1.0,
+            occlusion: 0.01,
+            ssim_share: 0.85,
+        }
+    }
+}
+
+/// The loss terms of one batch as numbers, for progress output and the CSV log.
+///
+/// Each stereo term is summed over the four scales and both views, unweighted;
+/// `total` is the weighted sum that is minimised.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LossTerms {
+    /// The minimised loss L.
+    pub total: f32,
+    /// Σ over scales of L_ap^L + L_ap^R.
+    pub appearance: f32,
+    /// Σ over scales of L_ds^L + L_ds^R.
+    pub smoothness: f32,
+    /// Σ over scales of L_lr^L + L_lr^R.
+    pub lr: f32,
+    /// Σ over scales of L_occ^L + L_occ^R.
+    pub occlusion: f32,
+    /// L_in (0 for PyD-Net).
+    pub inner: f32,
+    /// L_out (0 for PyD-Net).
+    pub outer: f32,
+}
+
+impl LossTerms {
+    /// The CSV header matching [`LossTerms::csv_row`].
+    pub const CSV_HEADER: &'static str = "total,appearance,smoothness,lr,occlusion,inner,outer";
+
+    /// The terms as one CSV row, in [`LossTerms::CSV_HEADER`] order.
+    pub fn csv_row(&self) -> String {
+        format!(
+            "{},{},{},{},{},{},{}",
+            self.total, self.appearance, self.smoothness, self.lr, self.occlusion, self.inner, self.outer
+        )
+    }
+
+    /// Adds `other` into `self` (for epoch means).
+    pub fn accumulate(&mut self, other: &LossTerms) {
+        self.total += other.total;
+        self.appearance += other.appearance;
+        self.smoothness += other.smoothness;
+        self.lr += other.lr;
+        self.occlusion += other.occlusion;
+        self.inner += other.inner;
+        self.outer += other.outer;
+    }
+
+    /// Divides every term by `n`.
+    pub fn scaled(&self, n: f32) -> LossTerms {
+        LossTerms {
+            total: self.total / n,
+            appearance: self.appearance / n,
+            smoothness: self.smoothness / n,
+            lr: self.lr / n,
+            occlusion: self.occlusion / n,
+            inner: self.inner / n,
+            outer: self.outer / n,
+        }
+    }
+}
+
+/// Reads a one-element tensor.
+pub fn scalar(t: &Tensor<1>) -> f32 {
+    super::net::values(t.clone())[0]
+}
+
+/// Samples `image` `[B, C, h, w]` at x + sign·d·w along each row (bilinear, edge clamp),
+/// with `disparity` `[B, 1, h, w]`.
+///
+/// The left view is rebuilt from the right one with sign −1 (a point at x in
+/// the left image is at x − d·w in the right one), the right from the left with +1.
+pub fn warp_horizontal(image: Tensor<4>, disparity: Tensor<4>, sign: f32) -> Tensor<4> {
+    let [_, c, _, w] = image.dims();
+    let device = image.device();
+    let columns = Tensor::<1, Int>::arange(0..w as i64, &device)
+        .float()
+        .reshape([1, 1, 1, w]);
+    let x = (disparity.mul_scalar(sign * w as f32) + columns).clamp(0.0, (w - 1) as f32);
+    let x0 = x.clone().floor().detach();
+    let frac = x - x0.clone();
+    let i0 = x0.clone().int().repeat_dim(1, c);
+    let i1 = x0.add_scalar(1.0).clamp_max((w - 1) as f32).int().repeat_dim(1, c);
+    let v0 = image.clone().gather(3, i0);
+    let v1 = image.gather(3, i1);
+    v0.clone() + (v1 - v0) * frac
+}
+
+fn pool3(x: Tensor<4>) -> Tensor<4> {
+    avg_pool2d(x, AvgPoolOptions::new([3, 3]).with_stride([1, 1]))
+}
+
+/// Monodepth's SSIM dissimilarity map clamp((1 − SSIM)/2, 0, 1) over 3×3
+/// windows (valid positions only, so `[B, C, h − 2, w − 2]`).
+pub fn ssim_dissimilarity(x: Tensor<4>, y: Tensor<4>) -> Tensor<4> {
+    let mu_x = pool3(x.clone());
+    let mu_y = pool3(y.clone());
+    let sigma_x = pool3(x.clone() * x.clone()) - mu_x.clone() * mu_x.clone();
+    let sigma_y = pool3(y.clone() * y.clone()) - mu_y.clone() * mu_y.clone();
+    let sigma_xy = pool3(x * y) - mu_x.clone() * mu_y.clone();
+    let numerator = (mu_x.clone() * mu_y.clone()).mul_scalar(2.0).add_scalar(SSIM_C1)
+        * sigma_xy.mul_scalar(2.0).add_scalar(SSIM_C2);
+    let denominator = (mu_x.clone() * mu_x + mu_y.clone() * mu_y).add_scalar(SSIM_C1)
+        * (sigma_x + sigma_y).add_scalar(SSIM_C2);
+    (numerator / denominator).neg().add_scalar(1.0).div_scalar(2.0).clamp(0.0, 1.0)
+}
+
+/// Appearance term γ·(1 − SSIM)/2 + (1 − γ)·|I − Ĩ|, each averaged over its map.
+pub fn appearance(image: Tensor<4>, rebuilt: Tensor<4>, ssim_share: f32) -> Tensor<1> {
+    let ssim = ssim_dissimilarity(image.clone(), rebuilt.clone()).mean();
+    let l1 = (image - rebuilt).abs().mean();
+    ssim.mul_scalar(ssim_share) + l1.mul_scalar(1.0 - ssim_share)
+}
+
+fn diff_x(t: Tensor<4>) -> Tensor<4> {
+    let w = t.dims()[3];
+    t.clone().narrow(3, 1, w - 1) - t.narrow(3, 0, w - 1)
+}
+
+fn diff_y(t: Tensor<4>) -> Tensor<4> {
+    let h = t.dims()[2];
+    t.clone().narrow(2, 1, h - 1) - t.narrow(2, 0, h - 1)
+}
+
+/// Edge-aware smoothness: first differences of the disparity, each weighted by
+/// exp(−mean over channels of the image's difference at the same place).
+pub fn smoothness(disparity: Tensor<4>, image: Tensor<4>) -> Tensor<1> {
+    let weight_x = diff_x(image.clone()).abs().mean_dim(1).neg().exp();
+    let weight_y = diff_y(image).abs().mean_dim(1).neg().exp();
+    let sx = (diff_x(disparity.clone()).abs() * weight_x).mean();
+    let sy = (diff_y(disparity).abs() * weight_y).mean();
+    sx + sy
+}
+
+/// Left-right consistency of one side: |d − other sampled at the match|.
+///
+/// For the left disparity the match is at x − d·w in the right map (sign −1),
+/// for the right one at x + d·w in the left map (sign +1).
+pub fn lr_consistency(disparity: Tensor<4>, other: Tensor<4>, sign: f32) -> Tensor<1> {
+    let projected = warp_horizontal(other, disparity.clone(), sign);
+    (disparity - projected).abs().mean()
+}
+
+/// L1 of `prediction` against `target` where the target has a point (> 0),
+/// averaged over those pixels; 0 when there is none.
+pub fn masked_l1(prediction: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
+    let mask = target.clone().greater_elem(0.0).float();
+    let count = mask.clone().sum().clamp_min(1.0);
+    ((prediction - target).abs() * mask).sum() / count
+}
+
+/// One training batch on the device: both views, and the points rasterised in both cameras.
+pub struct BatchTensors {
+    /// Left images `[B, 3, H, W]` in [0, 1].
+    pub left: Tensor<4>,
+    /// Right images `[B, 3, H, W]`.
+    pub right: Tensor<4>,
+    /// SD_L, SD_R at H/2 `[B, 2, H/2, W/2]` (the network's input grid).
+    pub sparse_half: Tensor<4>,
+    /// SD_L, SD_R at H `[B, 2, H, W]` (for the outer loss on the final disparity).
+    pub sparse_full: Tensor<4>,
+}
+
+fn halve(t: Tensor<4>) -> Tensor<4> {
+    avg_pool2d(t, AvgPoolOptions::new([2, 2]).with_stride([2, 2]))
+}
+
+/// The paper's loss for one batch: the weighted total to minimise and its terms.
+pub fn total_loss(out: &TrainOutputs, batch: &BatchTensors, weights: &LossWeights) -> (Tensor<1>, LossTerms) {
+    let mut images = (batch.left.clone(), batch.right.clone());
+    let mut stereo: Option<Tensor<1>> = None;
+    let mut terms = LossTerms::default();
+    let scales = std::iter::once(out.full.clone()).chain(out.levels.iter().cloned());
+    for (s, disparity) in scales.enumerate() {
+        if s > 0 {
+            images = (halve(images.0), halve(images.1));
+        }
+        let r = (1u32 << s) as f32;
+        let (left, right) = images.clone();
+        let dl = disparity.clone().narrow(1, 0, 1);
+        let dr = disparity.narrow(1, 1, 1);
+        let rebuilt_left = warp_horizontal(right.clone(), dl.clone(), -1.0);
+        let rebuilt_right = warp_horizontal(left.clone(), dr.clone(), 1.0);
+        let ap = appearance(left.clone(), rebuilt_left, weights.ssim_share)
+            + appearance(right.clone(), rebuilt_right, weights.ssim_share);
+        let ds = smoothness(dl.clone(), left) + smoothness(dr.clone(), right);
+        let lr = lr_consistency(dl.clone(), dr.clone(), -1.0) + lr_consistency(dr.clone(), dl.clone(), 1.0);
+        let occ = dl.mean() + dr.mean();
+        terms.appearance += scalar(&ap);
+        terms.smoothness += scalar(&ds);
+        terms.lr += scalar(&lr);
+        terms.occlusion += scalar(&occ);
+        let scale_loss = ap.mul_scalar(weights.appearance)
+            + ds.mul_scalar(weights.smoothness / r)
+            + lr.mul_scalar(weights.lr)
+            + occ.mul_scalar(weights.occlusion);
+        stereo = Some(match stereo {
+            Some(acc) => acc + scale_loss,
+            None => scale_loss,
+        });
+    }
+    let mut total = stereo.expect("four scales").mul_scalar(weights.stereo);
+    if let Some(dd) = &out.densified {
+        let side = |t: &Tensor<4>, i: usize| t.clone().narrow(1, i, 1);
+        let inner = masked_l1(side(dd, 0), side(&batch.sparse_half, 0))
+            + masked_l1(side(dd, 1), side(&batch.sparse_half, 1));
+        let outer = masked_l1(side(&out.full, 0), side(&batch.sparse_full, 0))
+            + masked_l1(side(&out.full, 1), side(&batch.sparse_full, 1));
+        terms.inner = scalar(&inner);
+        terms.outer = scalar(&outer);
+        total = total + inner.mul_scalar(weights.inner) + outer.mul_scalar(weights.outer);
+    }
+    terms.total = scalar(&total);
+    (total, terms)
+}

@@ -1,0 +1,43 @@
+//! Self-supervised training of VOPyD-Net and PyD-Net from stereo pairs and VO
+//! points (Andraghetti et al. 2019), with burn on its pure-Rust CPU backend.
+//!
+//! Behind the `train` cargo feature: the deployed service carries none of it.
+//! The training model is burn's own definition of `docs/model.md`
+//! ([`net::TrainNet`]); it exports to the same safetensors contract the
+//! engines load, and the tests check that the CPU engine given the export
+//! computes what burn computes.
+
+pub mod data;
+pub mod loss;
+pub mod net;
+pub mod trainer;
+
+pub use data::{PointsSource, TrainDataError, TrainSet};
+pub use loss::{LossTerms, LossWeights};
+pub use net::TrainNet;
+pub use trainer::{learning_rate, StepReport, TrainConfig, TrainError, TrainState, Trainer};
+
+use crate::model::{Shape, Variant, Weights};
+
+/// The default starting point of a run: the seeded weights calibrated to unit
+/// activations (LSUV, Mishkin & Matas 2016), with the output heads scaled down
+/// (×0.1: disparities start near 0.3·sigmoid(0), smooth, instead of unit-std
+/// noise through the sigmoid) and the skip module's last layer zeroed, so the
+/// VO residual starts at 0 and grows as it helps (zero-init residual branch,
+/// Goyal et al. 2017).
+pub fn initial_weights(variant: Variant, shape: Shape) -> Weights {
+    let mut weights = crate::sample::seeded_weights(variant, shape);
+    for k in 1..=6 {
+        for suffix in ["weight", "bias"] {
+            if let Some(t) = weights.tensor_mut(&format!("decoder.{k}.conv.3.{suffix}")) {
+                t.data.iter_mut().for_each(|v| *v *= 0.1);
+            }
+        }
+    }
+    for suffix in ["weight", "bias"] {
+        if let Some(t) = weights.tensor_mut(&format!("skip.out.{suffix}")) {
+            t.data.iter_mut().for_each(|v| *v = 0.0);
+        }
+    }
+    weights
+}

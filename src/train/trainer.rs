@@ -1,0 +1,402 @@
+//! The training loop: Adam with the paper's schedule, a checkpoint at the end
+//! of every epoch, exact resume, and a CSV log of every step's loss terms.
+//!
+//! A run folder holds:
+//! - `config.json`: what was asked (variant, size, epochs, batch, points, seed);
+//! - `checkpoint/model.safetensors` (F32, the weights contract), `checkpoint/optimizer.bpk`
+//!   (Adam's moments) and `checkpoint/state.json` (epochs and steps done);
+//! - `losses.csv`: one row per step;
+//! - `model.safetensors`: the latest weights, F32 (written with the checkpoint).
+
+use super::data::{batch, Augment, PointsSource, TrainDataError, TrainSet};
+use super::loss::{total_loss, LossTerms, LossWeights};
+use super::net::TrainNet;
+use crate::model::weights::StorageDtype;
+use crate::model::{Shape, Variant, Weights, WeightsError};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::prelude::*;
+use rand_chacha::rand_core::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// What a run was asked to do; stored as `config.json` and reused by `--resume`.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrainConfig {
+    /// The network.
+    pub variant: String,
+    /// Training size `HxW`.
+    pub size: String,
+    /// Total epochs.
+    pub epochs: usize,
+    /// Frames per step.
+    pub batch: usize,
+    /// Adam's initial learning rate (halved at 3/5 and 4/5 of the epochs).
+    pub learning_rate: f64,
+    /// Which VO points feed the network.
+    pub points: PointsSource,
+    /// Seeds the epoch orders and augmentations.
+    pub seed: u64,
+    /// The dataset folder, for the record.
+    pub data: PathBuf,
+    /// The initial weights file, if any (else LSUV-calibrated seeded weights).
+    pub init: Option<PathBuf>,
+}
+
+impl TrainConfig {
+    /// The variant named in the config.
+    pub fn variant(&self) -> Result<Variant, TrainError> {
+        Variant::parse(&self.variant).ok_or_else(|| TrainError::Config(format!(
+            "unknown variant {:?}: expected pydnet or vopydnet",
+            self.variant
+        )))
+    }
+
+    /// The training size named in the config.
+    pub fn shape(&self) -> Result<Shape, TrainError> {
+        Shape::parse(&self.size).map_err(|e| TrainError::Config(e.to_string()))
+    }
+}
+
+/// Progress of a run, stored as `checkpoint/state.json`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrainState {
+    /// Epochs finished.
+    pub epochs_done: usize,
+    /// Steps finished over all epochs.
+    pub steps_done: usize,
+}
+
+/// Why training stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// A file of the run folder could not be written or read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Weights could not be read, written or exported.
+    #[error(transparent)]
+    Weights(#[from] WeightsError),
+    /// The training data is unusable.
+    #[error(transparent)]
+    Data(#[from] TrainDataError),
+    /// A checkpoint file is damaged or from another run.
+    #[error("{path}: {reason} (resume from an intact run folder, or start a new one with --out)")]
+    Checkpoint {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The settings make no sense.
+    #[error("{0}")]
+    Config(String),
+}
+
+fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
+    move |source| TrainError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// The learning rate of `epoch` (0-based): halved at 3/5 and again at 4/5 of `epochs`.
+pub fn learning_rate(base: f64, epoch: usize, epochs: usize) -> f64 {
+    let mut lr = base;
+    if 5 * epoch >= 3 * epochs {
+        lr /= 2.0;
+    }
+    if 5 * epoch >= 4 * epochs {
+        lr /= 2.0;
+    }
+    lr
+}
+
+/// One finished step, for progress output.
+#[derive(Clone, Copy, Debug)]
+pub struct StepReport {
+    /// 0-based epoch.
+    pub epoch: usize,
+    /// 0-based step within the epoch.
+    pub step: usize,
+    /// Steps per epoch.
+    pub steps_per_epoch: usize,
+    /// The learning rate used.
+    pub learning_rate: f64,
+    /// The batch's loss terms.
+    pub terms: LossTerms,
+}
+
+/// A training run in progress.
+pub struct Trainer {
+    config: TrainConfig,
+    variant: Variant,
+    shape: Shape,
+    baseline_m: f32,
+    net: TrainNet,
+    optimizer: ModuleOptimizer,
+    device: Device,
+    run_dir: PathBuf,
+    state: TrainState,
+    loss_weights: LossWeights,
+}
+
+fn adam() -> ModuleOptimizer {
+    AdamConfig::new()
+        .with_beta_1(0.9)
+        .with_beta_2(0.999)
+        .with_epsilon(1e-8)
+        .init()
+}
+
+/// The device training runs on: burn's pure-Rust CPU backend with autodiff.
+pub fn training_device() -> Device {
+    Device::flex().autodiff()
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes).map_err(io_error(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(io_error(path))
+}
+
+fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, TrainError> {
+    let text = std::fs::read_to_string(path).map_err(io_error(path))?;
+    serde_json::from_str(&text).map_err(|e| TrainError::Checkpoint {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    })
+}
+
+impl Trainer {
+    /// Starts a new run in `run_dir` (created; it must not hold a run already) from `init`.
+    pub fn new(config: TrainConfig, init: &Weights, baseline_m: f32, run_dir: &Path) -> Result<Trainer, TrainError> {
+        let variant = config.variant()?;
+        let shape = config.shape()?;
+        if init.variant() != variant {
+            return Err(TrainError::Config(format!(
+                "the initial weights are {} but the run trains {variant}",
+                init.variant()
+            )));
+        }
+        if config.epochs == 0 || config.batch == 0 {
+            return Err(TrainError::Config("--epochs and --batch must be at least 1".into()));
+        }
+        if run_dir.join("config.json").exists() {
+            return Err(TrainError::Config(format!(
+                "{} already holds a run; continue it with --resume {0}, or pick another --out",
+                run_dir.display()
+            )));
+        }
+        std::fs::create_dir_all(run_dir.join("checkpoint")).map_err(io_error(run_dir))?;
+        let config_path = run_dir.join("config.json");
+        let json = serde_json::to_string_pretty(&config).expect("the config serialises");
+        write_atomic(&config_path, json.as_bytes())?;
+        let csv = run_dir.join("losses.csv");
+        std::fs::write(&csv, format!("epoch,step,learning_rate,{}\n", LossTerms::CSV_HEADER)).map_err(io_error(&csv))?;
+        let device = training_device();
+        Ok(Trainer {
+            net: TrainNet::from_weights(init, &device),
+            config,
+            variant,
+            shape,
+            baseline_m,
+            optimizer: adam(),
+            device,
+            run_dir: run_dir.to_path_buf(),
+            state: TrainState::default(),
+            loss_weights: LossWeights::default(),
+        })
+    }
+
+    /// Continues the run in `run_dir` from its last checkpoint, exactly as if it had not stopped.
+    pub fn resume(run_dir: &Path) -> Result<Trainer, TrainError> {
+        let config: TrainConfig = read_json(&run_dir.join("config.json"))?;
+        let variant = config.variant()?;
+        let shape = config.shape()?;
+        let checkpoint = run_dir.join("checkpoint");
+        let state: TrainState = read_json(&checkpoint.join("state.json"))?;
+        let weights = Weights::load(checkpoint.join("model.safetensors"))?;
+        if weights.variant() != variant {
+            return Err(TrainError::Checkpoint {
+                path: checkpoint.join("model.safetensors"),
+                reason: format!("holds {} weights but config.json says {variant}", weights.variant()),
+            });
+        }
+        let device = training_device();
+        let net = TrainNet::from_weights(&weights, &device);
+        let optimizer_path = checkpoint.join("optimizer.bpk");
+        let optimizer = adam().load(&optimizer_path).map_err(|e| TrainError::Checkpoint {
+            path: optimizer_path.clone(),
+            reason: format!("{e:?}"),
+        })?;
+        truncate_log(&run_dir.join("losses.csv"), state.steps_done)?;
+        Ok(Trainer {
+            baseline_m: weights.baseline_m(),
+            config,
+            variant,
+            shape,
+            net,
+            optimizer,
+            device,
+            run_dir: run_dir.to_path_buf(),
+            state,
+            loss_weights: LossWeights::default(),
+        })
+    }
+
+    /// The run's settings.
+    pub fn config(&self) -> &TrainConfig {
+        &self.config
+    }
+
+    /// Epochs and steps done.
+    pub fn state(&self) -> TrainState {
+        self.state
+    }
+
+    /// The training size.
+    pub fn shape(&self) -> Shape {
+        self.shape
+    }
+
+    /// Whether every epoch has run.
+    pub fn finished(&self) -> bool {
+        self.state.epochs_done >= self.config.epochs
+    }
+
+    /// Steps in one epoch over `set` (incomplete last batches are dropped).
+    pub fn steps_per_epoch(&self, set: &TrainSet) -> usize {
+        (set.samples.len() / self.config.batch.min(set.samples.len())).max(1)
+    }
+
+    /// One optimisation step on the frames `indices` of `set` with `augments`.
+    pub fn step(&mut self, set: &TrainSet, indices: &[usize], augments: &[Augment], learning_rate: f64) -> LossTerms {
+        let tensors = batch(set, indices, augments, &self.device);
+        let sparse = self.variant.uses_points().then(|| tensors.sparse_half.clone());
+        let out = self.net.forward_train(tensors.left.clone(), sparse);
+        let (loss, terms) = total_loss(&out, &tensors, &self.loss_weights);
+        let grads = GradientsParams::from_grads(loss.backward(), &self.net);
+        self.net = self.optimizer.step(learning_rate, self.net.clone(), grads);
+        terms
+    }
+
+    /// Trains the next epoch, logging every step and checkpointing at its end.
+    pub fn run_epoch(&mut self, set: &TrainSet, on_step: &mut dyn FnMut(&StepReport)) -> Result<LossTerms, TrainError> {
+        if set.shape != self.shape {
+            return Err(TrainError::Config(format!(
+                "the data was loaded at {} but the run trains at {}",
+                set.shape, self.shape
+            )));
+        }
+        let epoch = self.state.epochs_done;
+        let lr = learning_rate(self.config.learning_rate, epoch, self.config.epochs);
+        let order = set.epoch_order(self.config.seed, epoch);
+        let batch_size = self.config.batch.min(order.len());
+        let steps = self.steps_per_epoch(set);
+        let csv_path = self.run_dir.join("losses.csv");
+        let mut csv = std::fs::OpenOptions::new()
+            .append(true)
+            .open(&csv_path)
+            .map_err(io_error(&csv_path))?;
+        let mut sum = LossTerms::default();
+        for step in 0..steps {
+            let indices = &order[step * batch_size..(step + 1) * batch_size];
+            let mut rng = ChaCha8Rng::seed_from_u64(
+                self.config.seed.wrapping_add(1) ^ ((epoch * 1_000_003 + step) as u64).wrapping_mul(0xD6E8_FEB8_6659_FD93),
+            );
+            let augments: Vec<Augment> = indices.iter().map(|_| Augment::draw(&mut rng)).collect();
+            let terms = self.step(set, indices, &augments, lr);
+            if !terms.total.is_finite() {
+                return Err(TrainError::Config(format!(
+                    "the loss became {} at epoch {epoch} step {step}; lower --lr or resume from the last checkpoint",
+                    terms.total
+                )));
+            }
+            writeln!(csv, "{epoch},{step},{lr},{}", terms.csv_row()).map_err(io_error(&csv_path))?;
+            sum.accumulate(&terms);
+            on_step(&StepReport {
+                epoch,
+                step,
+                steps_per_epoch: steps,
+                learning_rate: lr,
+                terms,
+            });
+        }
+        csv.flush().map_err(io_error(&csv_path))?;
+        self.state.epochs_done += 1;
+        self.state.steps_done += steps;
+        self.checkpoint()?;
+        Ok(sum.scaled(steps as f32))
+    }
+
+    /// The current weights in the contract's form.
+    pub fn weights(&self) -> Result<Weights, TrainError> {
+        Ok(self.net.to_weights(self.baseline_m)?)
+    }
+
+    /// The burn model (for tests that compare it with the engines).
+    pub fn net(&self) -> &TrainNet {
+        &self.net
+    }
+
+    fn checkpoint(&self) -> Result<(), TrainError> {
+        let dir = self.run_dir.join("checkpoint");
+        let weights = self.weights()?;
+        let bytes = weights.to_bytes(StorageDtype::F32);
+        write_atomic(&dir.join("model.safetensors"), &bytes)?;
+        let optimizer_path = dir.join("optimizer.bpk");
+        let tmp = dir.join("optimizer.tmp.bpk");
+        self.optimizer.save(&tmp).map_err(|e| TrainError::Checkpoint {
+            path: tmp.clone(),
+            reason: format!("{e:?}"),
+        })?;
+        std::fs::rename(&tmp, &optimizer_path).map_err(io_error(&optimizer_path))?;
+        let state = serde_json::to_string(&self.state).expect("the state serialises");
+        write_atomic(&dir.join("state.json"), state.as_bytes())?;
+        write_atomic(&self.run_dir.join("model.safetensors"), &bytes)
+    }
+}
+
+/// Keeps the header and the first `steps` rows of the log: rows of an epoch
+/// that was interrupted before its checkpoint are trained again on resume.
+fn truncate_log(path: &Path, steps: usize) -> Result<(), TrainError> {
+    let text = std::fs::read_to_string(path).map_err(io_error(path))?;
+    let kept: Vec<&str> = text.lines().take(steps + 1).collect();
+    std::fs::write(path, kept.join("\n") + "\n").map_err(io_error(path))
+}
+
+/// Reads a run's `losses.csv` into (epoch, step, terms) rows, for charts.
+pub fn read_log(path: &Path) -> Result<Vec<(usize, usize, LossTerms)>, TrainError> {
+    let text = std::fs::read_to_string(path).map_err(io_error(path))?;
+    let bad = |line: usize| TrainError::Checkpoint {
+        path: path.to_path_buf(),
+        reason: format!("line {line} is not epoch,step,learning_rate,{}", LossTerms::CSV_HEADER),
+    };
+    let mut rows = Vec::new();
+    for (n, line) in text.lines().enumerate().skip(1) {
+        let v: Vec<&str> = line.split(',').collect();
+        if v.len() != 10 {
+            return Err(bad(n + 1));
+        }
+        let f = |i: usize| v[i].parse::<f32>().map_err(|_| bad(n + 1));
+        rows.push((
+            v[0].parse().map_err(|_| bad(n + 1))?,
+            v[1].parse().map_err(|_| bad(n + 1))?,
+            LossTerms {
+                total: f(3)?,
+                appearance: f(4)?,
+                smoothness: f(5)?,
+                lr: f(6)?,
+                occlusion: f(7)?,
+                inner: f(8)?,
+                outer: f(9)?,
+            },
+        ));
+    }
+    Ok(rows)
+}

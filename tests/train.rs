@@ -1,0 +1,321 @@
+//! Training (feature `train`): each loss term against hand-computed values,
+//! burn's network against the CPU engine, a smoke run, exact resume, and the
+//! errors for bad data.
+
+use burn::prelude::*;
+use std::path::Path;
+use vopyd::cpu::CpuNet;
+use vopyd::dataset::{Dataset, PointsSource};
+use vopyd::model::{Shape, Variant};
+use vopyd::synth::{self, SynthConfig};
+use vopyd::train::data::{batch, Augment};
+use vopyd::train::loss::{
+    appearance, lr_consistency, masked_l1, smoothness, ssim_dissimilarity, warp_horizontal,
+};
+use vopyd::train::net::{tensor4, upsample2, values};
+use vopyd::train::trainer::training_device;
+use vopyd::train::{learning_rate, TrainConfig, TrainDataError, TrainNet, TrainSet, Trainer};
+
+mod common;
+
+fn device() -> Device {
+    Device::flex()
+}
+
+fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+}
+
+fn row_image(rows: &[&[f32]]) -> Tensor<4> {
+    let w = rows[0].len();
+    let data: Vec<f32> = rows.iter().flat_map(|r| r.iter().copied()).collect();
+    tensor4(data, [1, 1, rows.len(), w], &device())
+}
+
+#[test]
+fn ssim_dissimilarity_of_identical_images_is_zero() {
+    let x = tensor4(common::random_values(2 * 3 * 8 * 9, 11).iter().map(|v| v.abs()).collect(), [2, 3, 8, 9], &device());
+    let d = values(ssim_dissimilarity(x.clone(), x));
+    assert_eq!(d.len(), 2 * 3 * 6 * 7, "valid 3x3 windows only");
+    assert!(d.iter().all(|v| v.abs() < 1e-6), "max {}", d.iter().fold(0.0f32, |m, v| m.max(v.abs())));
+}
+
+#[test]
+fn appearance_of_two_flat_images_by_hand() {
+    // x = 0, y = 0.1 everywhere: μx = 0, μy = 0.1, no variance, so
+    // SSIM = C1·C2 / ((0.01 + C1)·C2) = C1 / (0.01 + C1).
+    let x = tensor4(vec![0.0; 25], [1, 1, 5, 5], &device());
+    let y = tensor4(vec![0.1; 25], [1, 1, 5, 5], &device());
+    let c1 = 0.01f32 * 0.01;
+    let ssim = c1 / (0.01 + c1);
+    let expected = 0.85 * (1.0 - ssim) / 2.0 + 0.15 * 0.1;
+    let got = values(appearance(x.clone(), y, 0.85))[0];
+    assert!((got - expected).abs() < 1e-5, "{got} vs {expected}");
+    assert!(values(appearance(x.clone(), x, 0.85))[0].abs() < 1e-7);
+}
+
+#[test]
+fn warping_by_a_constant_disparity_shifts_by_d_times_width() {
+    let w = 8;
+    let row: Vec<f32> = (0..w).map(|x| (x * x) as f32).collect();
+    let image = row_image(&[&row, &row]);
+    // d = 2/w: +1 samples two pixels to the right, edge clamped.
+    let d = tensor4(vec![2.0 / w as f32; 2 * w], [1, 1, 2, w], &device());
+    let right = values(warp_horizontal(image.clone(), d.clone(), 1.0));
+    let want: Vec<f32> = (0..w).map(|x| row[(x + 2).min(w - 1)]).collect();
+    assert_eq!(&right[..w], &want[..]);
+    // −1 samples two to the left.
+    let left = values(warp_horizontal(image.clone(), d, -1.0));
+    let want: Vec<f32> = (0..w).map(|x| row[x.saturating_sub(2)]).collect();
+    assert_eq!(&left[w..], &want[..]);
+    // Half a pixel: the mean of the two neighbours.
+    let half = tensor4(vec![0.5 / w as f32; 2 * w], [1, 1, 2, w], &device());
+    let got = values(warp_horizontal(image, half, 1.0));
+    for x in 0..w - 1 {
+        assert!((got[x] - (row[x] + row[x + 1]) / 2.0).abs() < 1e-4, "x {x}: {}", got[x]);
+    }
+}
+
+#[test]
+fn warping_reaches_every_channel() {
+    let w = 4;
+    let data: Vec<f32> = (0..2 * w).map(|i| i as f32).collect();
+    let image = tensor4(data, [1, 2, 1, w], &device());
+    let d = tensor4(vec![1.0 / w as f32; w], [1, 1, 1, w], &device());
+    let got = values(warp_horizontal(image, d, 1.0));
+    assert_eq!(got, vec![1.0, 2.0, 3.0, 3.0, 5.0, 6.0, 7.0, 7.0]);
+}
+
+#[test]
+fn lr_consistency_is_zero_for_consistent_disparities_and_measures_the_mismatch() {
+    let w = 16;
+    let d = |v: f32| tensor4(vec![v / w as f32; 3 * w], [1, 1, 3, w], &device());
+    assert!(values(lr_consistency(d(3.0), d(3.0), -1.0))[0].abs() < 1e-7);
+    assert!(values(lr_consistency(d(3.0), d(3.0), 1.0))[0].abs() < 1e-7);
+    // Left 2 px, right 4 px everywhere: |2 − 4| / w.
+    let got = values(lr_consistency(d(2.0), d(4.0), -1.0))[0];
+    assert!((got - 2.0 / w as f32).abs() < 1e-6, "{got}");
+}
+
+#[test]
+fn smoothness_by_hand() {
+    // Disparity steps by 1 between the columns, image flat: mean |∂x d| = 1, ∂y d = 0.
+    let d = row_image(&[&[0.0, 1.0], &[0.0, 1.0]]);
+    let flat = tensor4(vec![0.5; 3 * 4], [1, 3, 2, 2], &device());
+    assert!((values(smoothness(d.clone(), flat))[0] - 1.0).abs() < 1e-6);
+    // The same step over an image edge of 1 in every channel is weighted by exp(−1).
+    let edge = tensor4([[0.0f32, 1.0, 0.0, 1.0]; 3].concat(), [1, 3, 2, 2], &device());
+    let got = values(smoothness(d.clone(), edge))[0];
+    assert!((got - (-1.0f32).exp()).abs() < 1e-6, "{got}");
+    let constant = row_image(&[&[0.3, 0.3], &[0.3, 0.3]]);
+    assert_eq!(values(smoothness(constant, tensor4(vec![0.0; 12], [1, 3, 2, 2], &device())))[0], 0.0);
+}
+
+#[test]
+fn masked_l1_ignores_pixels_without_points() {
+    let target = row_image(&[&[0.0, 0.2, 0.0, 0.4]]);
+    let prediction = row_image(&[&[9.0, 0.1, -7.0, 0.1]]);
+    // Only pixels 1 and 3 count: (0.1 + 0.3) / 2.
+    let got = values(masked_l1(prediction.clone(), target))[0];
+    assert!((got - 0.2).abs() < 1e-6, "{got}");
+    let empty = row_image(&[&[0.0, 0.0, 0.0, 0.0]]);
+    assert_eq!(values(masked_l1(prediction, empty))[0], 0.0);
+}
+
+#[test]
+fn upsampling_by_hand() {
+    let up = values(upsample2(row_image(&[&[1.0, 2.0]])));
+    // 1×2 → 2×4: rows repeat (one source row), columns 1, 1.25, 1.75, 2.
+    assert_eq!(up, vec![1.0, 1.25, 1.75, 2.0, 1.0, 1.25, 1.75, 2.0]);
+}
+
+#[test]
+fn learning_rate_halves_at_three_and_four_fifths() {
+    let lrs: Vec<f64> = (0..10).map(|e| learning_rate(1e-4, e, 10)).collect();
+    assert_eq!(lrs[..6], [1e-4; 6]);
+    assert_eq!(lrs[6..8], [5e-5; 2]);
+    assert_eq!(lrs[8..], [2.5e-5; 2]);
+}
+
+/// burn's forward on weights, against the CPU engine on the same weights.
+fn check_against_cpu(variant: Variant) {
+    let shape = Shape::new(64, 128).unwrap();
+    let weights = vopyd::sample::seeded_weights(variant, shape);
+    let image: Vec<f32> = common::random_values(3 * shape.pixels(), 5).iter().map(|v| 0.5 + 0.5 * v).collect();
+    let (gh, gw) = shape.level(1);
+    let sparse: Vec<f32> = (0..gh * gw).map(|i| if i % 37 == 0 { 0.02 + 0.001 * (i % 50) as f32 } else { 0.0 }).collect();
+    let cpu = CpuNet::new(weights.clone(), shape).forward(&image, Some(&sparse)).disparity;
+    let net = TrainNet::from_weights(&weights, &device());
+    let burn = values(net.forward(
+        tensor4(image, [1, 3, 64, 128], &device()),
+        variant.uses_points().then(|| tensor4(sparse, [1, 1, gh, gw], &device())),
+    ));
+    let std = {
+        let m = cpu.iter().sum::<f32>() / cpu.len() as f32;
+        (cpu.iter().map(|v| (v - m) * (v - m)).sum::<f32>() / cpu.len() as f32).sqrt()
+    };
+    assert!(std > 1e-3, "the output must vary for the comparison to mean anything (std {std})");
+    let diff = max_abs_diff(&cpu, &burn);
+    assert!(diff <= 1e-4, "{variant}: burn vs CPU engine max abs {diff}");
+    // And the export is exactly the weights it came from.
+    assert_eq!(net.to_weights(weights.baseline_m()).unwrap(), weights);
+}
+
+#[test]
+fn burn_network_matches_the_cpu_engine_vopydnet() {
+    check_against_cpu(Variant::VopydNet);
+}
+
+#[test]
+fn burn_network_matches_the_cpu_engine_pydnet() {
+    check_against_cpu(Variant::PydNet);
+}
+
+/// A tiny synthetic dataset: 2 sequences × 3 frames at 256×80.
+fn tiny_dataset(dir: &Path) -> Dataset {
+    let mut cfg = SynthConfig::new(256, 80);
+    cfg.sequences = 2;
+    cfg.frames = 3;
+    cfg.samples = 1;
+    cfg.seed = 3;
+    synth::generate(&cfg, dir, &mut || {}).unwrap();
+    Dataset::open(dir).unwrap()
+}
+
+fn config(variant: Variant, data: &Path, epochs: usize) -> TrainConfig {
+    TrainConfig {
+        variant: variant.name().into(),
+        size: "64x128".into(),
+        epochs,
+        batch: 2,
+        learning_rate: 1e-3,
+        points: PointsSource::Stereo,
+        seed: 7,
+        data: data.to_path_buf(),
+        init: None,
+    }
+}
+
+#[test]
+fn a_few_steps_lower_the_loss_and_the_checkpoint_resumes_exactly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data_dir = tmp.path().join("data");
+    let dataset = tiny_dataset(&data_dir);
+    let shape = Shape::new(64, 128).unwrap();
+    let set = TrainSet::load(&dataset, shape, PointsSource::Stereo, &|| {}).unwrap();
+    assert_eq!(set.samples.len(), 6);
+    let init = vopyd::sample::seeded_weights(Variant::VopydNet, shape);
+
+    // Smoke: the same batch, unaugmented, for a few steps.
+    let mut trainer = Trainer::new(config(Variant::VopydNet, &data_dir, 4), &init, 0.54, &tmp.path().join("smoke")).unwrap();
+    let fixed = [0, 3];
+    let none = [Augment::NONE; 2];
+    let first = trainer.step(&set, &fixed, &none, 1e-3).total;
+    for _ in 0..5 {
+        trainer.step(&set, &fixed, &none, 1e-3);
+    }
+    let last = trainer.step(&set, &fixed, &none, 1e-3).total;
+    assert!(last < first, "6 steps did not lower the loss: {first} -> {last}");
+
+    // Resume: run A continues past its first checkpoint; B is resumed from a copy of it.
+    let a = tmp.path().join("a");
+    let mut run_a = Trainer::new(config(Variant::VopydNet, &data_dir, 2), &init, 0.54, &a).unwrap();
+    run_a.run_epoch(&set, &mut |_| {}).unwrap();
+    let b = tmp.path().join("b");
+    copy_dir(&a, &b);
+    let mut continued = Vec::new();
+    run_a.run_epoch(&set, &mut |r| continued.push(r.terms.total)).unwrap();
+    let mut run_b = Trainer::resume(&b).unwrap();
+    assert_eq!(run_b.state().epochs_done, 1);
+    let mut resumed = Vec::new();
+    run_b.run_epoch(&set, &mut |r| resumed.push(r.terms.total)).unwrap();
+    assert_eq!(continued.len(), resumed.len());
+    let rel = (continued[0] - resumed[0]).abs() / continued[0].abs();
+    assert!(rel < 1e-5, "next-step loss after resume {} vs uninterrupted {}", resumed[0], continued[0]);
+    // Both logs hold every step once.
+    let rows = vopyd::train::trainer::read_log(&b.join("losses.csv")).unwrap();
+    assert_eq!(rows.len(), 2 * trainer.steps_per_epoch(&set));
+    assert!(Trainer::new(config(Variant::VopydNet, &data_dir, 2), &init, 0.54, &a).is_err(), "a used run folder is refused");
+}
+
+#[test]
+fn pydnet_trains_without_points() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dataset = tiny_dataset(&tmp.path().join("data"));
+    let shape = Shape::new(64, 128).unwrap();
+    let set = TrainSet::load(&dataset, shape, PointsSource::Mono, &|| {}).unwrap();
+    let init = vopyd::sample::seeded_weights(Variant::PydNet, shape);
+    let mut t = Trainer::new(config(Variant::PydNet, &tmp.path().join("data"), 1), &init, 0.54, &tmp.path().join("run")).unwrap();
+    let terms = t.step(&set, &[1, 2], &[Augment::NONE; 2], 1e-4);
+    assert!(terms.total.is_finite() && terms.appearance > 0.0);
+    assert_eq!((terms.inner, terms.outer), (0.0, 0.0), "no VO terms without the autoencoder");
+}
+
+#[test]
+fn flip_augmentation_swaps_and_mirrors_the_views() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dataset = tiny_dataset(&tmp.path().join("data"));
+    let shape = Shape::new(64, 128).unwrap();
+    let set = TrainSet::load(&dataset, shape, PointsSource::Stereo, &|| {}).unwrap();
+    let flip = Augment { flip: true, ..Augment::NONE };
+    let b = batch(&set, &[0], &[flip], &training_device());
+    let left = values(b.left);
+    let s = &set.samples[0];
+    let w = 128;
+    // Left pixel (c, y, x) is the right image's (c, y, w − 1 − x).
+    for (c, y, x) in [(0, 0, 0), (1, 10, 5), (2, 63, 127)] {
+        assert_eq!(left[(c * 64 + y) * w + x], s.right[(c * 64 + y) * w + (w - 1 - x)]);
+    }
+    let half = values(b.sparse_half);
+    let (gh, gw) = (32, 64);
+    for y in 0..gh {
+        for x in 0..gw {
+            assert_eq!(half[y * gw + x], s.sparse_half[1][y * gw + (gw - 1 - x)]);
+        }
+    }
+}
+
+#[test]
+fn bad_data_names_the_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    tiny_dataset(&data);
+    let shape = Shape::new(64, 128).unwrap();
+    let seq = data.join("seq_0001");
+
+    // An empty points file.
+    let empty = seq.join("vo_mono/data/0000000001.txt");
+    let empty = if empty.exists() { empty } else { seq.join("vo_mono/0000000001.txt") };
+    std::fs::write(&empty, "").unwrap();
+    let err = TrainSet::load(&Dataset::open(&data).unwrap(), shape, PointsSource::Mono, &|| {}).err().unwrap();
+    assert!(matches!(err, TrainDataError::EmptyPoints { .. }), "{err}");
+    assert!(err.to_string().contains(&empty.display().to_string()), "{err}");
+
+    // A missing points file.
+    std::fs::remove_file(&empty).unwrap();
+    let err = TrainSet::load(&Dataset::open(&data).unwrap(), shape, PointsSource::Mono, &|| {}).err().unwrap();
+    assert!(matches!(err, TrainDataError::MissingPoints { .. }), "{err}");
+    assert!(err.to_string().contains(&empty.display().to_string()), "{err}");
+
+    // A right image of another size.
+    let ds = Dataset::open(&data).unwrap();
+    let right = ds.sequences[0].right_path(0).unwrap();
+    image::RgbImage::new(100, 40).save(&right).unwrap();
+    let err = TrainSet::load(&ds, shape, PointsSource::Stereo, &|| {}).err().unwrap();
+    assert!(matches!(err, TrainDataError::SizeMismatch { .. }), "{err}");
+    assert!(err.to_string().contains(&right.display().to_string()), "{err}");
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), target).unwrap();
+        }
+    }
+}
