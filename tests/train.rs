@@ -319,3 +319,37 @@ fn copy_dir(from: &Path, to: &Path) {
         }
     }
 }
+
+#[test]
+fn the_train_command_writes_checkpoint_log_chart_and_f16_model() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    tiny_dataset(&data);
+    let run = tmp.path().join("run");
+    let s = |p: &Path| p.display().to_string();
+    let out = common::vopyd(&[
+        "train", "--data", &s(&data), "--variant", "pydnet", "--out", &s(&run), "--size", "64x128", "--epochs", "1",
+        "--batch", "3",
+    ]);
+    assert!(out.status.success(), "{}", common::stderr(&out));
+    let log = common::stderr(&out);
+    assert!(log.contains("epoch 1/1") && log.contains("checkpoint saved"), "{log}");
+    // 6 frames, batch 3: two steps, one row each after the header.
+    let csv = std::fs::read_to_string(run.join("losses.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 3, "{csv}");
+    let chart = image::open(run.join("losses.png")).unwrap();
+    assert!(chart.width() >= 400 && chart.height() >= 200);
+    let shipped = vopyd::model::Weights::load(run.join("model.f16.safetensors")).unwrap();
+    assert_eq!(shipped.trained_size(), Some(Shape::new(64, 128).unwrap()));
+    let f32_bytes = std::fs::metadata(run.join("model.safetensors")).unwrap().len();
+    let f16_bytes = std::fs::metadata(run.join("model.f16.safetensors")).unwrap().len();
+    assert!(f16_bytes * 2 < f32_bytes + 4096, "F16 is half the size: {f16_bytes} vs {f32_bytes}");
+    let again = common::vopyd(&["train", "--data", &s(&data), "--resume", &s(&run)]);
+    assert!(again.status.success() && common::stderr(&again).contains("nothing to do"), "{}", common::stderr(&again));
+
+    let empty = tmp.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let out = common::vopyd(&["train", "--data", &s(&empty), "--out", &s(&tmp.path().join("r2"))]);
+    assert!(!out.status.success());
+    assert!(common::stderr(&out).contains(&s(&empty)), "{}", common::stderr(&out));
+}

@@ -14,9 +14,10 @@ use vopyd::train::{TrainConfig, TrainSet, Trainer};
 /// Flags of `vopyd train`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Dataset folder: `vopyd synth` output or KITTI raw (DATE/DRIVE/...) with VO points.
-    #[arg(long)]
-    pub data: PathBuf,
+    /// Dataset folder: `vopyd synth` output or KITTI raw (DATE/DRIVE/...) with VO points
+    /// (a resumed run reads the folder it was started on).
+    #[arg(long, required_unless_present = "resume")]
+    pub data: Option<PathBuf>,
     /// Network to train.
     #[arg(long, default_value = "vopydnet")]
     pub variant: Variant,
@@ -69,7 +70,8 @@ fn load_data(data: &Path, shape: Shape, points: vopyd::dataset::PointsSource) ->
 
 /// Runs `vopyd train`.
 pub fn run(args: Args) -> Result<()> {
-    let mut trainer = match &args.resume {
+    // Data is read before a new run folder is made, so bad data leaves nothing behind.
+    let (mut trainer, set) = match &args.resume {
         Some(run_dir) => {
             let trainer = Trainer::resume(run_dir)?;
             let s = trainer.state();
@@ -80,10 +82,17 @@ pub fn run(args: Args) -> Result<()> {
                 trainer.config().epochs,
                 s.steps_done
             );
-            trainer
+            if trainer.finished() {
+                eprintln!("{} has finished all its epochs; nothing to do", run_dir.display());
+                return write_outputs(&trainer, run_dir);
+            }
+            let config = trainer.config().clone();
+            let set = load_data(&config.data, trainer.shape(), config.points)?;
+            (trainer, set)
         }
         None => {
             let out = args.out.clone().expect("clap requires --out without --resume");
+            let data = args.data.clone().expect("clap requires --data without --resume");
             let init = match &args.init {
                 Some(path) => Weights::load(path)?,
                 None => vopyd::train::initial_weights(args.variant, args.size),
@@ -96,29 +105,26 @@ pub fn run(args: Args) -> Result<()> {
                 learning_rate: args.lr,
                 points: args.points.into(),
                 seed: args.seed,
-                data: args.data.clone(),
+                data: data.clone(),
                 init: args.init.clone(),
             };
-            let baseline = Dataset::open(&args.data)?
-                .sequences
-                .first()
-                .map(|s| s.calib.baseline as f32)
-                .unwrap_or(init.baseline_m());
-            Trainer::new(config, &init, baseline, &out)?
+            let set = load_data(&data, args.size, config.points)?;
+            if set.samples.len() < config.batch {
+                bail!(
+                    "{}: {} frames is fewer than one batch of {}",
+                    data.display(),
+                    set.samples.len(),
+                    config.batch
+                );
+            }
+            let baseline = set.baseline_m;
+            (Trainer::new(config, &init, baseline, &out)?, set)
         }
     };
     let run_dir = args.resume.clone().or(args.out.clone()).expect("one of them is set");
-    if trainer.finished() {
-        eprintln!("{} has finished all its epochs; nothing to do", run_dir.display());
-        return write_outputs(&trainer, &run_dir);
-    }
     let config = trainer.config().clone();
-    let set = load_data(&config.data, trainer.shape(), config.points)?;
     let steps = trainer.steps_per_epoch(&set);
     let remaining = (config.epochs - trainer.state().epochs_done) * steps;
-    if set.samples.len() < config.batch {
-        bail!("{}: {} frames is fewer than one batch of {}", config.data.display(), set.samples.len(), config.batch);
-    }
     eprintln!(
         "training {} at {} for {} epochs of {steps} steps (batch {}, lr {:e}); checkpoint every epoch in {}",
         config.variant,
