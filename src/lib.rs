@@ -13,6 +13,7 @@ pub mod ipc;
 pub mod model;
 pub mod notify;
 pub mod npy;
+pub mod onnx;
 pub mod pipeline;
 pub mod post;
 pub mod prep;

@@ -795,30 +795,9 @@ fn every_malformed_field_gets_its_own_status() {
 
 #[test]
 fn python_example_matches_infer() {
-    // VOPYD_PYTHON, else the .venv that .ci/setup makes, else python3 on PATH.
-    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python3");
-    let python = std::env::var("VOPYD_PYTHON").unwrap_or_else(|_| {
-        if venv.exists() {
-            venv.display().to_string()
-        } else {
-            "python3".into()
-        }
-    });
-    let probe = Command::new(&python)
-        .args(["-c", "import iceoryx2"])
-        .output();
-    if !matches!(&probe, Ok(o) if o.status.success()) {
-        // CI sets up .venv (.ci/setup); there a missing iceoryx2 is a failure, not a skip.
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "{python} cannot import iceoryx2: run bash .ci/setup"
-        );
-        eprintln!(
-            "SKIPPED python_example_matches_infer: {python} cannot import iceoryx2 \
-             (bash .ci/setup makes .venv with iceoryx2==0.10.0, see docs/ipc.md)"
-        );
+    let Some(python) = common::python_with(&["iceoryx2"], "python_example_matches_infer") else {
         return;
-    }
+    };
     let f = Fixture::new();
     let name = unique("py");
     let _server = Server::spawn(&f, &name, &[]);

@@ -103,3 +103,33 @@ pub fn vopyd(args: &[&str]) -> std::process::Output {
 pub fn stderr(o: &std::process::Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
+
+/// A Python interpreter that can import every one of `modules`:
+/// `VOPYD_PYTHON`, else the `.venv` that .ci/setup makes, else `python3` on
+/// PATH. Where it cannot, `None` after a note naming `test`, so that the test
+/// skips; under CI (where .ci/setup has made .venv) that is a failure instead.
+pub fn python_with(modules: &[&str], test: &str) -> Option<String> {
+    let venv = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python3");
+    let python = std::env::var("VOPYD_PYTHON").unwrap_or_else(|_| {
+        if venv.exists() {
+            venv.display().to_string()
+        } else {
+            "python3".into()
+        }
+    });
+    let imports = format!("import {}", modules.join(", "));
+    let probe = std::process::Command::new(&python)
+        .args(["-c", &imports])
+        .output();
+    if matches!(&probe, Ok(o) if o.status.success()) {
+        return Some(python);
+    }
+    assert!(
+        std::env::var_os("CI").is_none(),
+        "{python} cannot run `{imports}`: run bash .ci/setup"
+    );
+    eprintln!(
+        "SKIPPED {test}: {python} cannot run `{imports}` (bash .ci/setup makes .venv with them)"
+    );
+    None
+}

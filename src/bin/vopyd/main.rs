@@ -5,6 +5,7 @@ use clap::{Parser, Subcommand};
 mod cmd_bench;
 mod cmd_demo;
 mod cmd_devices;
+mod cmd_export_onnx;
 mod cmd_infer;
 mod cmd_info;
 mod cmd_init;
@@ -37,6 +38,8 @@ enum Command {
     Demo(cmd_demo::Args),
     /// Write the calibrated seeded weights (and sample inputs) for checking other runtimes.
     ExportSeeded(cmd_seeded::Args),
+    /// Write the network as a standard ONNX graph (opset 17) for onnxruntime, Netron or TensorRT.
+    ExportOnnx(cmd_export_onnx::Args),
     /// Render synthetic stereo driving sequences with ground-truth depth and VO points.
     Synth(cmd_synth::Args),
     /// Serve depth over iceoryx2 shared memory to camera and VO processes (docs/ipc.md).
@@ -58,6 +61,7 @@ fn main() -> std::process::ExitCode {
         Command::Bench(args) => cmd_bench::run(args),
         Command::Demo(args) => cmd_demo::run(args),
         Command::ExportSeeded(args) => cmd_seeded::run(args),
+        Command::ExportOnnx(args) => cmd_export_onnx::run(args),
         Command::Synth(args) => cmd_synth::run(args),
         Command::Serve(args) => cmd_serve::run(args),
         Command::Send(args) => cmd_send::run(args),

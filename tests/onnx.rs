@@ -1,0 +1,266 @@
+//! `vopyd export-onnx` end to end: the exported graph run in onnxruntime
+//! agrees with the CPU backend, and bad arguments get errors that name them.
+
+mod common;
+
+use common::{max_abs_diff, stderr, vopyd};
+use std::path::Path;
+use std::process::{Command, Output};
+use vopyd::cpu::CpuNet;
+use vopyd::model::{Shape, Variant, Weights};
+use vopyd::npy;
+
+/// The bound of the issue: onnxruntime against the CPU backend, max abs disparity.
+const TOLERANCE: f32 = 1e-4;
+/// Small enough for a quick run, and not the default size, so `--size` is exercised.
+const SIZE: &str = "128x256";
+
+fn ok(o: Output) -> Output {
+    assert!(o.status.success(), "vopyd failed: {}", stderr(&o));
+    o
+}
+
+fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+/// Runs each model on its feeds in onnxruntime's CPU provider and saves the output.
+/// One line per model: `model.onnx out.npy name=in.npy...`; inputs gain the batch dimension.
+const RUN_ORT: &str = r#"
+import sys
+import numpy as np
+import onnxruntime as ort
+for line in sys.stdin.read().splitlines():
+    model, out, *feeds = line.split("\t")
+    sess = ort.InferenceSession(model, providers=["CPUExecutionProvider"])
+    inputs = {}
+    for feed in feeds:
+        name, path = feed.split("=", 1)
+        inputs[name] = np.load(path)[None].astype(np.float32)
+        if inputs[name].ndim == 3:
+            inputs[name] = inputs[name][:, None]
+    want = sorted(i.name for i in sess.get_inputs())
+    assert sorted(inputs) == want, (sorted(inputs), want)
+    (result,) = sess.run(["disparity"], inputs)
+    np.save(out, np.ascontiguousarray(result, dtype=np.float32))
+"#;
+
+#[test]
+fn onnxruntime_matches_the_cpu_backend_for_both_variants_with_and_without_pp() {
+    let Some(python) = common::python_with(
+        &["onnxruntime", "numpy"],
+        "onnxruntime_matches_the_cpu_backend_for_both_variants_with_and_without_pp",
+    ) else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let shape = Shape::parse(SIZE).unwrap();
+    let mut jobs = String::new();
+    let mut cases = Vec::new();
+    for variant in [Variant::PydNet, Variant::VopydNet] {
+        // Calibrated seeded weights: activations O(1), so 1e-4 is a real bound
+        // (Glorot weights would let the output collapse to a near-constant).
+        let vdir = dir.path().join(variant.name());
+        std::fs::create_dir(&vdir).unwrap();
+        let weights = vdir.join("w.safetensors");
+        ok(vopyd(&[
+            "export-seeded",
+            "--variant",
+            variant.name(),
+            "--size",
+            SIZE,
+            "--out",
+            &s(&weights),
+            "--inputs",
+            &s(&vdir),
+        ]));
+        for pp in [false, true] {
+            let (weights_s, model_s) = (s(&weights), s(&vdir.join(format!("pp{pp}.onnx"))));
+            let mut args = vec!["export-onnx", "--weights", &weights_s, "--size", SIZE];
+            args.extend(["--out", &model_s]);
+            if pp {
+                args.push("--pp");
+            }
+            let out = ok(vopyd(&args));
+            assert!(stderr(&out).contains("opset 17"), "{}", stderr(&out));
+            let result = vdir.join(format!("ort_pp{pp}.npy"));
+            jobs += &format!(
+                "{model_s}\t{}\timage={}",
+                s(&result),
+                s(&vdir.join("image.npy"))
+            );
+            if variant.uses_points() {
+                jobs += &format!("\tsparse={}", s(&vdir.join("sparse.npy")));
+            }
+            jobs.push('\n');
+            cases.push((variant, pp, weights.clone(), vdir.clone(), result));
+        }
+    }
+    let mut child = Command::new(&python)
+        .args(["-c", RUN_ORT])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::io::Write::write_all(&mut child.stdin.take().unwrap(), jobs.as_bytes()).unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "onnxruntime failed: {}", stderr(&out));
+
+    let (h, w) = (shape.height() as u64, shape.width() as u64);
+    let mut direct = None;
+    for (variant, pp, weights, vdir, result) in cases {
+        let (_, image) = npy::read_f32(&vdir.join("image.npy")).unwrap();
+        let (_, sparse) = npy::read_f32(&vdir.join("sparse.npy")).unwrap();
+        let net = CpuNet::new(Weights::load(&weights).unwrap(), shape);
+        let sparse = variant.uses_points().then_some(sparse.as_slice());
+        let want = net.disparity(&image, sparse, pp);
+        let (dims, got) = npy::read_f32(&result).unwrap();
+        assert_eq!(dims, vec![1, 1, h, w], "{variant} pp={pp}");
+        let diff = max_abs_diff(&got, &want);
+        let (mean, std) = vopyd::tensor::mean_std(&want);
+        eprintln!("{variant} pp={pp}: max abs {diff:.2e} (disparity mean {mean:.3}, std {std:.3})");
+        assert!(
+            diff <= TOLERANCE,
+            "{variant} pp={pp}: onnxruntime differs from cpu by {diff:e}"
+        );
+        // The bound means something only if the map is not flat.
+        assert!(
+            std > 0.01,
+            "{variant}: disparity std {std} is too flat to compare"
+        );
+        if pp {
+            // And the PP graph really post-processes: it differs from the direct pass.
+            let d: &Vec<f32> = direct.as_ref().unwrap();
+            assert!(
+                max_abs_diff(&got, d) > 1e-3,
+                "{variant}: --pp changed nothing"
+            );
+        } else {
+            direct = Some(want);
+        }
+    }
+}
+
+#[test]
+fn seeded_export_equals_export_of_the_seeded_weights_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let weights = dir.path().join("w.safetensors");
+    let (a, b) = (dir.path().join("a.onnx"), dir.path().join("b.onnx"));
+    ok(vopyd(&[
+        "export-seeded",
+        "--variant",
+        "pydnet",
+        "--size",
+        SIZE,
+        "--out",
+        &s(&weights),
+    ]));
+    ok(vopyd(&[
+        "export-onnx",
+        "--variant",
+        "pydnet",
+        "--size",
+        SIZE,
+        "--out",
+        &s(&a),
+        "--pp",
+    ]));
+    ok(vopyd(&[
+        "export-onnx",
+        "--weights",
+        &s(&weights),
+        "--size",
+        SIZE,
+        "--out",
+        &s(&b),
+        "--pp",
+    ]));
+    let bytes = std::fs::read(&a).unwrap();
+    // 1,971,624 f32 parameters, plus the graph.
+    assert!(bytes.len() > 4 * 1_971_624, "{} bytes", bytes.len());
+    assert_eq!(bytes, std::fs::read(&b).unwrap());
+}
+
+#[test]
+fn bad_arguments_get_errors_that_name_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let weights = dir.path().join("w.safetensors");
+    Weights::glorot(Variant::PydNet, 3)
+        .save(&weights, vopyd::model::weights::StorageDtype::F32)
+        .unwrap();
+    let out = dir.path().join("m.onnx");
+    let fails = |args: &[&str], needles: &[&str]| {
+        let o = vopyd(args);
+        assert!(!o.status.success(), "{args:?} succeeded");
+        let text = stderr(&o);
+        for n in needles {
+            assert!(text.contains(n), "{args:?}: {text:?} lacks {n:?}");
+        }
+        assert!(!text.contains("panicked"), "{text}");
+    };
+    let missing = dir.path().join("nope.safetensors");
+    fails(
+        &["export-onnx", "--weights", &s(&missing), "--out", &s(&out)],
+        &["nope.safetensors"],
+    );
+    std::fs::write(dir.path().join("junk.safetensors"), b"not weights").unwrap();
+    fails(
+        &[
+            "export-onnx",
+            "--weights",
+            &s(&dir.path().join("junk.safetensors")),
+            "--out",
+            &s(&out),
+        ],
+        &["junk.safetensors", "not a valid safetensors file"],
+    );
+    fails(
+        &[
+            "export-onnx",
+            "--weights",
+            &s(&weights),
+            "--variant",
+            "vopydnet",
+            "--out",
+            &s(&out),
+        ],
+        &["holds pydnet weights, not vopydnet"],
+    );
+    let unwritable = dir.path().join("missing-dir/m.onnx");
+    fails(
+        &[
+            "export-onnx",
+            "--weights",
+            &s(&weights),
+            "--out",
+            &s(&unwritable),
+        ],
+        &["missing-dir/m.onnx", "writable"],
+    );
+    fails(
+        &[
+            "export-onnx",
+            "--weights",
+            &s(&weights),
+            "--out",
+            &s(&out),
+            "--opset",
+            "11",
+        ],
+        &["opset 11 is not supported"],
+    );
+    fails(
+        &[
+            "export-onnx",
+            "--weights",
+            &s(&weights),
+            "--out",
+            &s(&out),
+            "--size",
+            "100x200",
+        ],
+        &["multiples of 64"],
+    );
+    assert!(!out.exists(), "a failed export left a file");
+}
