@@ -1,6 +1,6 @@
 //! `vopyd export-seeded`: the calibrated seeded weights that `demo` and
 //! `bench` use, plus the sample frame's network inputs and CPU output, for
-//! checking other runtimes against vopyd (bench/ort_cpu.py).
+//! checking other runtimes against vopyd (bench/ort_export.py).
 
 use crate::common;
 use anyhow::Result;
@@ -26,6 +26,9 @@ pub struct Args {
     /// Also write image.npy [3,H,W], sparse.npy [H/2,W/2] and disparity.npy [H,W] (CPU, no PP) here.
     #[arg(long)]
     pub inputs: Option<PathBuf>,
+    /// With --inputs, also write disparity_pp.npy [H,W], the CPU output with flip post-processing.
+    #[arg(long)]
+    pub pp: bool,
 }
 
 /// Runs `vopyd export-seeded`.
@@ -58,16 +61,19 @@ pub fn run(args: Args) -> Result<()> {
         weights.baseline_m(),
         &mut sparse,
     );
-    let disparity = CpuNet::new(weights, args.size)
-        .forward(&image, Some(&sparse))
-        .disparity;
+    let net = CpuNet::new(weights, args.size);
+    let disparity = net.forward(&image, Some(&sparse)).disparity;
     let (nh, nw) = (args.size.height() as u64, args.size.width() as u64);
     vopyd::npy::write_f32(&dir.join("image.npy"), &[3, nh, nw], &image)?;
     vopyd::npy::write_f32(&dir.join("sparse.npy"), &[gh as u64, gw as u64], &sparse)?;
     vopyd::npy::write_f32(&dir.join("disparity.npy"), &[nh, nw], &disparity)?;
-    eprintln!(
-        "wrote image.npy, sparse.npy and disparity.npy to {}",
-        dir.display()
-    );
+    let mut written = "image.npy, sparse.npy, disparity.npy".to_string();
+    if args.pp {
+        let sparse = net.weights().variant().uses_points().then_some(sparse.as_slice());
+        let pp = net.disparity(&image, sparse, true);
+        vopyd::npy::write_f32(&dir.join("disparity_pp.npy"), &[nh, nw], &pp)?;
+        written += ", disparity_pp.npy";
+    }
+    eprintln!("wrote {written} to {}", dir.display());
     Ok(())
 }
