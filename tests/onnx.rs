@@ -185,13 +185,19 @@ fn seeded_export_equals_export_of_the_seeded_weights_file() {
 #[test]
 fn bad_arguments_get_errors_that_name_them() {
     let dir = tempfile::tempdir().unwrap();
-    let weights = dir.path().join("w.safetensors");
+    let good = dir.path().join("w.safetensors");
     Weights::glorot(Variant::PydNet, 3)
-        .save(&weights, vopyd::model::weights::StorageDtype::F32)
+        .save(&good, vopyd::model::weights::StorageDtype::F32)
         .unwrap();
+    let junk = dir.path().join("junk.safetensors");
+    std::fs::write(&junk, b"not weights").unwrap();
     let out = dir.path().join("m.onnx");
-    let fails = |args: &[&str], needles: &[&str]| {
-        let o = vopyd(args);
+    // export-onnx --weights WEIGHTS --out OUT EXTRA... must fail naming every needle.
+    let fails = |weights: &Path, out: &Path, extra: &[&str], needles: &[&str]| {
+        let (weights, out) = (s(weights), s(out));
+        let mut args = vec!["export-onnx", "--weights", &weights, "--out", &out];
+        args.extend(extra);
+        let o = vopyd(&args);
         assert!(!o.status.success(), "{args:?} succeeded");
         let text = stderr(&o);
         for n in needles {
@@ -200,67 +206,27 @@ fn bad_arguments_get_errors_that_name_them() {
         assert!(!text.contains("panicked"), "{text}");
     };
     let missing = dir.path().join("nope.safetensors");
+    fails(&missing, &out, &[], &["nope.safetensors"]);
     fails(
-        &["export-onnx", "--weights", &s(&missing), "--out", &s(&out)],
-        &["nope.safetensors"],
-    );
-    std::fs::write(dir.path().join("junk.safetensors"), b"not weights").unwrap();
-    fails(
-        &[
-            "export-onnx",
-            "--weights",
-            &s(&dir.path().join("junk.safetensors")),
-            "--out",
-            &s(&out),
-        ],
+        &junk,
+        &out,
+        &[],
         &["junk.safetensors", "not a valid safetensors file"],
     );
     fails(
-        &[
-            "export-onnx",
-            "--weights",
-            &s(&weights),
-            "--variant",
-            "vopydnet",
-            "--out",
-            &s(&out),
-        ],
+        &good,
+        &out,
+        &["--variant", "vopydnet"],
         &["holds pydnet weights, not vopydnet"],
     );
     let unwritable = dir.path().join("missing-dir/m.onnx");
+    fails(&good, &unwritable, &[], &["missing-dir/m.onnx", "writable"]);
     fails(
-        &[
-            "export-onnx",
-            "--weights",
-            &s(&weights),
-            "--out",
-            &s(&unwritable),
-        ],
-        &["missing-dir/m.onnx", "writable"],
-    );
-    fails(
-        &[
-            "export-onnx",
-            "--weights",
-            &s(&weights),
-            "--out",
-            &s(&out),
-            "--opset",
-            "11",
-        ],
+        &good,
+        &out,
+        &["--opset", "11"],
         &["opset 11 is not supported"],
     );
-    fails(
-        &[
-            "export-onnx",
-            "--weights",
-            &s(&weights),
-            "--out",
-            &s(&out),
-            "--size",
-            "100x200",
-        ],
-        &["multiples of 64"],
-    );
+    fails(&good, &out, &["--size", "100x200"], &["multiples of 64"]);
     assert!(!out.exists(), "a failed export left a file");
 }

@@ -69,7 +69,11 @@ pub fn run(args: Args) -> Result<()> {
     vopyd::npy::write_f32(&dir.join("disparity.npy"), &[nh, nw], &disparity)?;
     let mut written = "image.npy, sparse.npy, disparity.npy".to_string();
     if args.pp {
-        let sparse = net.weights().variant().uses_points().then_some(sparse.as_slice());
+        let sparse = net
+            .weights()
+            .variant()
+            .uses_points()
+            .then_some(sparse.as_slice());
         let pp = net.disparity(&image, sparse, true);
         vopyd::npy::write_f32(&dir.join("disparity_pp.npy"), &[nh, nw], &pp)?;
         written += ", disparity_pp.npy";
