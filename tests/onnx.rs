@@ -25,7 +25,8 @@ fn s(p: &Path) -> String {
 }
 
 /// Runs each model on its feeds in onnxruntime's CPU provider and saves the output.
-/// One line per model: `model.onnx out.npy name=in.npy...`; inputs gain the batch dimension.
+/// One line per model: `model.onnx out.npy name=in.npy...`; inputs gain leading
+/// dimensions up to NCHW (`[3, H, W]` → `[1, 3, H, W]`, `[h, w]` → `[1, 1, h, w]`).
 const RUN_ORT: &str = r#"
 import sys
 import numpy as np
@@ -36,14 +37,29 @@ for line in sys.stdin.read().splitlines():
     inputs = {}
     for feed in feeds:
         name, path = feed.split("=", 1)
-        inputs[name] = np.load(path)[None].astype(np.float32)
-        if inputs[name].ndim == 3:
-            inputs[name] = inputs[name][:, None]
+        x = np.load(path).astype(np.float32)
+        while x.ndim < 4:
+            x = x[None]
+        inputs[name] = x
     want = sorted(i.name for i in sess.get_inputs())
     assert sorted(inputs) == want, (sorted(inputs), want)
     (result,) = sess.run(["disparity"], inputs)
     np.save(out, np.ascontiguousarray(result, dtype=np.float32))
 "#;
+
+/// Runs [`RUN_ORT`] on `jobs`, failing the test with Python's stderr if it fails.
+fn run_ort(python: &str, jobs: &str) {
+    let mut child = Command::new(python)
+        .args(["-c", RUN_ORT])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::io::Write::write_all(&mut child.stdin.take().unwrap(), jobs.as_bytes()).unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "onnxruntime failed: {}", stderr(&out));
+}
 
 #[test]
 fn onnxruntime_matches_the_cpu_backend_for_both_variants_with_and_without_pp() {
@@ -96,16 +112,7 @@ fn onnxruntime_matches_the_cpu_backend_for_both_variants_with_and_without_pp() {
             cases.push((variant, pp, weights.clone(), vdir.clone(), result));
         }
     }
-    let mut child = Command::new(&python)
-        .args(["-c", RUN_ORT])
-        .stdin(std::process::Stdio::piped())
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    std::io::Write::write_all(&mut child.stdin.take().unwrap(), jobs.as_bytes()).unwrap();
-    let out = child.wait_with_output().unwrap();
-    assert!(out.status.success(), "onnxruntime failed: {}", stderr(&out));
+    run_ort(&python, &jobs);
 
     let (h, w) = (shape.height() as u64, shape.width() as u64);
     let mut direct = None;
@@ -140,6 +147,82 @@ fn onnxruntime_matches_the_cpu_backend_for_both_variants_with_and_without_pp() {
             direct = Some(want);
         }
     }
+}
+
+#[test]
+fn dynamic_batch_pp_graph_post_processes_each_image_on_its_own() {
+    let Some(python) = common::python_with(
+        &["onnxruntime", "numpy"],
+        "dynamic_batch_pp_graph_post_processes_each_image_on_its_own",
+    ) else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let p = |name: &str| s(&dir.path().join(name));
+    let shape = Shape::parse(SIZE).unwrap();
+    ok(vopyd(&[
+        "export-seeded",
+        "--size",
+        SIZE,
+        "--out",
+        &p("w.safetensors"),
+        "--inputs",
+        &p(""),
+    ]));
+    ok(vopyd(&[
+        "export-onnx",
+        "--weights",
+        &p("w.safetensors"),
+        "--size",
+        SIZE,
+        "--pp",
+        "--dynamic-batch",
+        "--out",
+        &p("m.onnx"),
+    ]));
+    // A batch of two different images: the sample and its mirror image (with its points mirrored).
+    let (_, image) = npy::read_f32(&dir.path().join("image.npy")).unwrap();
+    let (_, sparse) = npy::read_f32(&dir.path().join("sparse.npy")).unwrap();
+    let (h, w) = (shape.height(), shape.width());
+    let mirror = |v: &[f32], w: usize| -> Vec<f32> {
+        v.chunks_exact(w)
+            .flat_map(|row| row.iter().rev().copied())
+            .collect()
+    };
+    let (image2, sparse2) = (mirror(&image, w), mirror(&sparse, w / 2));
+    let images = [image.clone(), image2.clone()].concat();
+    let sparses = [sparse.clone(), sparse2.clone()].concat();
+    let (h, w64, h2, w2) = (h as u64, w as u64, h as u64 / 2, w as u64 / 2);
+    npy::write_f32(&dir.path().join("images.npy"), &[2, 3, h, w64], &images).unwrap();
+    npy::write_f32(&dir.path().join("sparses.npy"), &[2, 1, h2, w2], &sparses).unwrap();
+    let jobs = format!(
+        "{}\t{}\timage={}\tsparse={}\n",
+        p("m.onnx"),
+        p("out.npy"),
+        p("images.npy"),
+        p("sparses.npy")
+    );
+    run_ort(&python, &jobs);
+    let (dims, got) = npy::read_f32(&dir.path().join("out.npy")).unwrap();
+    assert_eq!(dims, vec![2, 1, h, w64]);
+    let net = CpuNet::new(
+        Weights::load(dir.path().join("w.safetensors")).unwrap(),
+        shape,
+    );
+    let n = (h * w64) as usize;
+    for (i, (img, sd)) in [(&image, &sparse), (&image2, &sparse2)]
+        .into_iter()
+        .enumerate()
+    {
+        let want = net.disparity(img, Some(sd), true);
+        let diff = max_abs_diff(&got[i * n..(i + 1) * n], &want);
+        assert!(
+            diff <= TOLERANCE,
+            "batch item {i}: onnxruntime differs from cpu by {diff:e}"
+        );
+    }
+    // The two items differ, so a graph that mixed them up would fail above.
+    assert!(max_abs_diff(&got[..n], &got[n..]) > 1e-3);
 }
 
 #[test]
