@@ -102,21 +102,12 @@ impl Builder {
         self.tensor(name, dims, DATA_TYPE_INT64, raw)
     }
 
-    /// A shared constant, created on first use.
-    fn shared_f32(&mut self, name: &str, dims: &[usize], data: &[f32]) -> String {
+    /// A constant shared by several nodes: `make` creates it on first use.
+    fn shared(&mut self, name: &str, make: impl FnOnce(&mut Self) -> String) -> String {
         if self.names.contains(name) {
             name.to_string()
         } else {
-            self.f32s(name, dims, data)
-        }
-    }
-
-    /// A shared int64 constant, created on first use.
-    fn shared_i64(&mut self, name: &str, dims: &[usize], data: &[i64]) -> String {
-        if self.names.contains(name) {
-            name.to_string()
-        } else {
-            self.i64s(name, dims, data)
+            make(self)
         }
     }
 
@@ -141,7 +132,7 @@ impl Builder {
     }
 
     fn scalar(&mut self, name: &str, value: f32) -> String {
-        self.shared_f32(name, &[], &[value])
+        self.shared(name, |b| b.f32s(name, &[], &[value]))
     }
 
     /// Square convolution, stride `stride`, zero padding k/2, with the layer's weights.
@@ -171,7 +162,8 @@ impl Builder {
     /// Bilinear ×2 with half-pixel centres: ONNX clamps the source coordinate
     /// into the input, which is the spec's max(·, 0) and last-row clamp.
     fn upsample2x(&mut self, x: &str, output: &str) -> String {
-        let scales = self.shared_f32("upsample2x/scales", &[4], &[1.0, 1.0, 2.0, 2.0]);
+        let name = "upsample2x/scales";
+        let scales = self.shared(name, |b| b.f32s(name, &[4], &[1.0, 1.0, 2.0, 2.0]));
         let attrs = vec![
             attribute("mode", Attr::Str("linear")),
             attribute("coordinate_transformation_mode", Attr::Str("half_pixel")),
@@ -182,7 +174,8 @@ impl Builder {
     /// Mirrors the last axis (width `w`) by gathering reversed column indices.
     fn flip(&mut self, x: &str, w: usize, output: &str) -> String {
         let reversed: Vec<i64> = (0..w as i64).rev().collect();
-        let index = self.shared_i64(&format!("flip/index_{w}"), &[w], &reversed);
+        let name = format!("flip/index_{w}");
+        let index = self.shared(&name, |b| b.i64s(&name, &[w], &reversed));
         self.node(
             "Gather",
             output,
@@ -213,11 +206,8 @@ fn sparse_autoencoder(b: &mut Builder, w: &Weights, sparse: &str) -> String {
         let prefix = format!("sparse.{i}");
         let masked = b.node("Mul", &format!("{prefix}/masked"), &[&x, &mask], vec![]);
         let num = b.conv(w, &prefix, &masked, 1, false);
-        let ones = b.shared_f32(
-            &format!("const/ones_{k}x{k}"),
-            &[1, 1, k, k],
-            &vec![1.0; k * k],
-        );
+        let name = format!("const/ones_{k}x{k}");
+        let ones = b.shared(&name, |b| b.f32s(&name, &[1, 1, k, k], &vec![1.0; k * k]));
         let count = b.node(
             "Conv",
             &format!("{prefix}/count"),
