@@ -5,6 +5,7 @@
 //! an engine ([`cpu`] here, the Vulkan plan later) runs the network
 //! described by [`model`], and [`post`] turns its disparity into depth.
 
+pub mod chart;
 pub mod cpu;
 pub mod dataset;
 pub mod engine;
@@ -15,6 +16,7 @@ pub mod notify;
 pub mod npy;
 pub mod pipeline;
 pub mod post;
+pub mod power;
 pub mod prep;
 pub mod sample;
 pub mod service;

@@ -1,0 +1,481 @@
+//! Small PNG charts for people: horizontal bar charts (one value per label)
+//! and line charts of named series, drawn with
+//! [plotters](https://crates.io/crates/plotters) into memory with an
+//! embedded font (DejaVu Sans, `assets/fonts`), so that no system fonts are
+//! needed. Panels are [`RgbImage`]s: [`stack`] puts several into one figure
+//! and [`save_png`] writes it.
+//!
+//! ```ignore
+//! use vopyd::chart::{self, LineChart, Series};
+//! let loss = Series::new("train", vec![(0.0, 1.2), (1.0, 0.8), (2.0, 0.6)]);
+//! let spec = LineChart { title: "loss".into(), x_label: "epoch".into(), y_label: "L1".into(),
+//!                        log_y: true, ..LineChart::default() };
+//! chart::save_png(&chart::line_chart(&spec, &[loss])?, "loss.png".as_ref())?;
+//! ```
+
+use image::RgbImage;
+use plotters::coord::ranged1d::{IntoSegmentedCoord, SegmentValue, ValueFormatter};
+use plotters::coord::types::RangedCoordf64;
+use plotters::prelude::*;
+use std::path::Path;
+use std::sync::OnceLock;
+
+/// The embedded font (DejaVu Sans; its licence is in `assets/fonts/LICENSE`).
+static FONT: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
+const FAMILY: &str = "sans-serif";
+
+/// Why a chart could not be drawn or written.
+#[derive(Debug, thiserror::Error)]
+pub enum ChartError {
+    /// The data cannot be drawn (no points, non-finite values, a zero size).
+    #[error("cannot draw chart {title:?}: {problem}")]
+    Data {
+        /// The chart's title.
+        title: String,
+        /// What is wrong with the data.
+        problem: String,
+    },
+    /// plotters failed while drawing.
+    #[error("drawing chart {title:?} failed: {reason}")]
+    Draw {
+        /// The chart's title.
+        title: String,
+        /// plotters' error.
+        reason: String,
+    },
+    /// The PNG could not be written.
+    #[error("cannot write {path}: {reason}")]
+    Write {
+        /// The file.
+        path: String,
+        /// The encoder's or the OS's error.
+        reason: String,
+    },
+}
+
+/// A named line of (x, y) points, in drawing order.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Series {
+    /// Legend entry.
+    pub name: String,
+    /// Points; non-finite ones are an error.
+    pub points: Vec<(f64, f64)>,
+}
+
+impl Series {
+    /// A series from its name and points.
+    pub fn new(name: impl Into<String>, points: Vec<(f64, f64)>) -> Series {
+        Series {
+            name: name.into(),
+            points,
+        }
+    }
+}
+
+/// Layout of a line chart.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LineChart {
+    /// Caption above the plot.
+    pub title: String,
+    /// Label of the x axis.
+    pub x_label: String,
+    /// Label of the y axis.
+    pub y_label: String,
+    /// Logarithmic y axis (every y must then be positive), as for loss curves.
+    pub log_y: bool,
+    /// Image width, pixels.
+    pub width: u32,
+    /// Image height, pixels.
+    pub height: u32,
+}
+
+impl Default for LineChart {
+    fn default() -> LineChart {
+        LineChart {
+            title: String::new(),
+            x_label: String::new(),
+            y_label: String::new(),
+            log_y: false,
+            width: 900,
+            height: 500,
+        }
+    }
+}
+
+/// Layout of a horizontal bar chart: one bar per label, the value along x.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BarChart {
+    /// Caption above the plot.
+    pub title: String,
+    /// Label of the value axis.
+    pub value_label: String,
+    /// Image width, pixels.
+    pub width: u32,
+    /// Image height, pixels; [`BarChart::height_for`] gives one that fits the bars.
+    pub height: u32,
+}
+
+impl BarChart {
+    /// A height that gives each of `bars` bars room for its label.
+    pub fn height_for(bars: usize) -> u32 {
+        (110 + 28 * bars as u32).max(200)
+    }
+}
+
+/// Colour `i` of the palette (Tableau 10, repeating).
+pub fn colour(i: usize) -> RGBColor {
+    let c = colorous::TABLEAU10[i % colorous::TABLEAU10.len()];
+    RGBColor(c.r, c.g, c.b)
+}
+
+fn register_font() {
+    static DONE: OnceLock<()> = OnceLock::new();
+    DONE.get_or_init(|| {
+        plotters::style::register_font(FAMILY, FontStyle::Normal, FONT)
+            .unwrap_or_else(|_| panic!("the embedded font {FAMILY} parses"));
+    });
+}
+
+/// Runs `draw` on a white `width × height` canvas and returns the pixels.
+fn render(
+    title: &str,
+    width: u32,
+    height: u32,
+    draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<(), String>,
+) -> Result<RgbImage, ChartError> {
+    if width < 64 || height < 64 {
+        return Err(ChartError::Data {
+            title: title.into(),
+            problem: format!("{width}x{height} pixels is too small (at least 64x64)"),
+        });
+    }
+    register_font();
+    let mut buf = vec![255u8; width as usize * height as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (width, height)).into_drawing_area();
+        draw(&root).map_err(|reason| ChartError::Draw {
+            title: title.into(),
+            reason,
+        })?;
+        root.present().map_err(|e| ChartError::Draw {
+            title: title.into(),
+            reason: e.to_string(),
+        })?;
+    }
+    Ok(RgbImage::from_raw(width, height, buf).expect("the buffer holds width × height RGB pixels"))
+}
+
+/// A horizontal bar chart of `bars` (label, value), top to bottom in the given
+/// order, each bar labelled with its value.
+pub fn bar_chart(spec: &BarChart, bars: &[(String, f64)]) -> Result<RgbImage, ChartError> {
+    let data_err = |problem: String| ChartError::Data {
+        title: spec.title.clone(),
+        problem,
+    };
+    if bars.is_empty() {
+        return Err(data_err("no bars".into()));
+    }
+    if let Some((l, v)) = bars.iter().find(|(_, v)| !v.is_finite() || *v < 0.0) {
+        return Err(data_err(format!("bar {l:?} has value {v}; values must be finite and ≥ 0")));
+    }
+    let max = bars.iter().map(|b| b.1).fold(0.0, f64::max);
+    let x_max = if max > 0.0 { max * 1.18 } else { 1.0 };
+    let longest = bars.iter().map(|b| b.0.chars().count()).max().unwrap_or(1) as u32;
+    let n = bars.len();
+    render(&spec.title, spec.width, spec.height, |root| {
+        let e = |e: &dyn std::fmt::Display| e.to_string();
+        root.fill(&WHITE).map_err(|x| e(&x))?;
+        let mut chart = ChartBuilder::on(root)
+            .caption(&spec.title, (FAMILY, 22))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size((longest * 8 + 16).min(spec.width / 2))
+            // Bar 0 at the top: the segments count down.
+            .build_cartesian_2d(0.0..x_max, (0..n).into_segmented())
+            .map_err(|x| e(&x))?;
+        chart
+            .configure_mesh()
+            .disable_y_mesh()
+            .y_labels(n)
+            .y_label_formatter(&|v| match v {
+                SegmentValue::CenterOf(i) | SegmentValue::Exact(i) if *i < n => {
+                    bars[n - 1 - *i].0.clone()
+                }
+                _ => String::new(),
+            })
+            .x_desc(&spec.value_label)
+            .label_style((FAMILY, 14))
+            .axis_desc_style((FAMILY, 15))
+            .draw()
+            .map_err(|x| e(&x))?;
+        chart
+            .draw_series(bars.iter().enumerate().map(|(k, (_, v))| {
+                let i = n - 1 - k;
+                let mut bar = Rectangle::new(
+                    [(0.0, SegmentValue::Exact(i)), (*v, SegmentValue::Exact(i + 1))],
+                    colour(0).filled(),
+                );
+                bar.set_margin(4, 4, 0, 0);
+                bar
+            }))
+            .map_err(|x| e(&x))?;
+        chart
+            .draw_series(bars.iter().enumerate().map(|(k, (_, v))| {
+                let i = n - 1 - k;
+                Text::new(
+                    format_value(*v),
+                    (*v + x_max * 0.01, SegmentValue::CenterOf(i)),
+                    (FAMILY, 13).into_font().color(&BLACK).pos(plotters::style::text_anchor::Pos::new(
+                        plotters::style::text_anchor::HPos::Left,
+                        plotters::style::text_anchor::VPos::Center,
+                    )),
+                )
+            }))
+            .map_err(|x| e(&x))?;
+        Ok(())
+    })
+}
+
+/// A value with three significant figures, the way the bar labels show it.
+fn format_value(v: f64) -> String {
+    if v >= 100.0 {
+        format!("{v:.0}")
+    } else if v >= 10.0 {
+        format!("{v:.1}")
+    } else {
+        format!("{v:.2}")
+    }
+}
+
+/// A line chart of `series`, each in its own colour, with a legend.
+pub fn line_chart(spec: &LineChart, series: &[Series]) -> Result<RgbImage, ChartError> {
+    let data_err = |problem: String| ChartError::Data {
+        title: spec.title.clone(),
+        problem,
+    };
+    let points: Vec<(f64, f64)> = series.iter().flat_map(|s| s.points.iter().copied()).collect();
+    if points.is_empty() {
+        return Err(data_err("no points".into()));
+    }
+    for s in series {
+        if let Some(p) = s.points.iter().find(|(x, y)| !x.is_finite() || !y.is_finite()) {
+            return Err(data_err(format!("series {:?} has the non-finite point {p:?}", s.name)));
+        }
+        if spec.log_y {
+            if let Some(p) = s.points.iter().find(|(_, y)| *y <= 0.0) {
+                return Err(data_err(format!(
+                    "series {:?} has y ≤ 0 at {p:?}, which a log axis cannot show",
+                    s.name
+                )));
+            }
+        }
+    }
+    let (x0, x1) = padded(points.iter().map(|p| p.0), false);
+    let (y0, y1) = padded(points.iter().map(|p| p.1), spec.log_y);
+    render(&spec.title, spec.width, spec.height, |root| {
+        root.fill(&WHITE).map_err(|x| x.to_string())?;
+        let builder = || {
+            let mut b = ChartBuilder::on(root);
+            b.caption(&spec.title, (FAMILY, 22))
+                .margin(14)
+                .x_label_area_size(42)
+                .y_label_area_size(64);
+            b
+        };
+        if spec.log_y {
+            let chart = builder()
+                .build_cartesian_2d(x0..x1, (y0..y1).log_scale())
+                .map_err(|x| x.to_string())?;
+            draw_lines(chart, spec, series)
+        } else {
+            let chart = builder()
+                .build_cartesian_2d(x0..x1, y0..y1)
+                .map_err(|x| x.to_string())?;
+            draw_lines(chart, spec, series)
+        }
+    })
+}
+
+/// The mesh, the series and the legend, for either kind of y axis.
+fn draw_lines<'a, Y>(
+    mut chart: ChartContext<'a, BitMapBackend<'a>, Cartesian2d<RangedCoordf64, Y>>,
+    spec: &LineChart,
+    series: &[Series],
+) -> Result<(), String>
+where
+    Y: Ranged<ValueType = f64> + ValueFormatter<f64>,
+{
+    chart
+        .configure_mesh()
+        .x_desc(&spec.x_label)
+        .y_desc(&spec.y_label)
+        .label_style((FAMILY, 14))
+        .axis_desc_style((FAMILY, 15))
+        .draw()
+        .map_err(|x| x.to_string())?;
+    for (i, s) in series.iter().enumerate() {
+        let style = colour(i).stroke_width(2);
+        chart
+            .draw_series(LineSeries::new(s.points.iter().copied(), style))
+            .map_err(|x| x.to_string())?
+            .label(&s.name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font((FAMILY, 14))
+        .draw()
+        .map_err(|x| x.to_string())?;
+    Ok(())
+}
+
+/// Axis range of `values` with a little room, never empty.
+fn padded(values: impl Iterator<Item = f64>, log: bool) -> (f64, f64) {
+    let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+        (a.min(v), b.max(v))
+    });
+    if log {
+        return (lo / 1.2, hi * 1.2);
+    }
+    let span = hi - lo;
+    if span > 0.0 {
+        (lo - 0.05 * span, hi + 0.05 * span)
+    } else {
+        (lo - 1.0, hi + 1.0)
+    }
+}
+
+/// A panel that only says something, for a chart that cannot be drawn (e.g. no data of its kind).
+pub fn message_panel(
+    title: &str,
+    message: &str,
+    width: u32,
+    height: u32,
+) -> Result<RgbImage, ChartError> {
+    render(title, width, height, |root| {
+        root.fill(&WHITE).map_err(|x| x.to_string())?;
+        let area = root.titled(title, (FAMILY, 22)).map_err(|x| x.to_string())?;
+        let (w, h) = area.dim_in_pixel();
+        area.draw(&Text::new(
+            message.to_string(),
+            (w as i32 / 2, h as i32 / 2),
+            (FAMILY, 16).into_font().color(&RGBColor(90, 90, 90)).pos(
+                plotters::style::text_anchor::Pos::new(
+                    plotters::style::text_anchor::HPos::Center,
+                    plotters::style::text_anchor::VPos::Center,
+                ),
+            ),
+        ))
+        .map_err(|x| x.to_string())
+    })
+}
+
+/// Panels one above the other, left-aligned on white, as wide as the widest.
+pub fn stack(panels: &[RgbImage]) -> RgbImage {
+    let width = panels.iter().map(|p| p.width()).max().unwrap_or(1);
+    let height = panels.iter().map(|p| p.height()).sum::<u32>().max(1);
+    let mut out = RgbImage::from_pixel(width, height, image::Rgb([255, 255, 255]));
+    let mut y = 0;
+    for p in panels {
+        image::imageops::replace(&mut out, p, 0, i64::from(y));
+        y += p.height();
+    }
+    out
+}
+
+/// Writes `image` as a PNG file.
+pub fn save_png(image: &RgbImage, path: &Path) -> Result<(), ChartError> {
+    image.save(path).map_err(|e| ChartError::Write {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn non_white(img: &RgbImage) -> usize {
+        img.pixels().filter(|p| p.0 != [255, 255, 255]).count()
+    }
+
+    #[test]
+    fn bar_lengths_follow_the_values() {
+        let spec = BarChart {
+            title: "t".into(),
+            value_label: "FPS".into(),
+            width: 600,
+            height: BarChart::height_for(2),
+        };
+        let img = bar_chart(&spec, &[("a".into(), 10.0), ("b".into(), 5.0)]).unwrap();
+        let bar = colour(0);
+        // Widest run of bar colour per row: bar a is twice as long as bar b.
+        let mut runs: Vec<u32> = (0..img.height())
+            .map(|y| {
+                (0..img.width())
+                    .filter(|&x| img.get_pixel(x, y).0 == [bar.0, bar.1, bar.2])
+                    .count() as u32
+            })
+            .filter(|&n| n > 0)
+            .collect();
+        runs.sort();
+        runs.dedup();
+        let (short, long) = (runs[0] as f64, *runs.last().unwrap() as f64);
+        assert!((long / short - 2.0).abs() < 0.05, "{short} {long}");
+    }
+
+    #[test]
+    fn line_chart_draws_every_series_colour() {
+        let spec = LineChart {
+            title: "loss".into(),
+            log_y: true,
+            ..LineChart::default()
+        };
+        let a = Series::new("a", vec![(0.0, 1.0), (1.0, 0.5), (2.0, 0.25)]);
+        let b = Series::new("b", vec![(0.0, 2.0), (2.0, 0.1)]);
+        let img = line_chart(&spec, &[a, b]).unwrap();
+        assert_eq!(img.dimensions(), (900, 500));
+        for i in 0..2 {
+            let c = colour(i);
+            assert!(
+                img.pixels().any(|p| p.0 == [c.0, c.1, c.2]),
+                "series {i} not drawn"
+            );
+        }
+    }
+
+    #[test]
+    fn bad_data_is_named() {
+        let spec = LineChart {
+            title: "loss".into(),
+            log_y: true,
+            ..LineChart::default()
+        };
+        let e = line_chart(&spec, &[Series::new("val", vec![(0.0, 0.0)])])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("val") && e.contains("log"), "{e}");
+        let e = bar_chart(
+            &BarChart {
+                title: "fps".into(),
+                value_label: String::new(),
+                width: 300,
+                height: 200,
+            },
+            &[("x".into(), f64::NAN)],
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("\"x\""), "{e}");
+    }
+
+    #[test]
+    fn message_and_stack() {
+        let m = message_panel("layers", "no GPU run", 400, 120).unwrap();
+        assert!(non_white(&m) > 100, "text drawn");
+        let s = stack(&[m.clone(), RgbImage::new(300, 50)]);
+        assert_eq!(s.dimensions(), (400, 170));
+    }
+}
