@@ -223,11 +223,11 @@ def main():
         jpath = os.path.join(tmp, "bench.json")
         subprocess.run(
             [args.vopyd, "bench", "--backend", "gpu", "--precision", args.precision, "--variant", args.variant,
-             "--frames", str(args.frames), "--warmup", str(args.warmup), "--json", jpath],
+             "--pp", "off", "--power", "off", "--frames", str(args.frames), "--warmup", str(args.warmup), "--json", jpath],
             check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         )
         with open(jpath) as f:
-            report = json.load(f)
+            report = json.load(f)["configurations"][0]
     ours = report["latency_ms"]["p50"]
     print("%-9s %-5s on %s" % (args.variant, args.precision, report["device"]))
     print("  ncnn  %9.1f ms/frame (median of %d)" % (ncnn_ms, args.frames))

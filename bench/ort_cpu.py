@@ -171,10 +171,10 @@ def main():
         ort_ms = float(np.median(times))
 
         jpath = os.path.join(tmp, "bench.json")
-        subprocess.run([args.vopyd, "bench", "--variant", args.variant, "--size", args.size,
+        subprocess.run([args.vopyd, "bench", "--variant", args.variant, "--pp", "off", "--power", "off", "--size", args.size,
                         "--frames", str(args.frames), "--json", jpath], check=True,
                        env=dict(os.environ, RAYON_NUM_THREADS=str(args.threads)), stdout=subprocess.DEVNULL)
-        ours_ms = json.load(open(jpath))["latency_ms"]["p50"]
+        ours_ms = json.load(open(jpath))["configurations"][0]["latency_ms"]["p50"]
     print(f"{args.variant} {args.size}, {args.threads} threads, median of {args.frames} frames:")
     print(f"  onnxruntime {ort.__version__}: {ort_ms:8.1f} ms")
     print(f"  vopyd cpu           : {ours_ms:8.1f} ms   (ratio vopyd/ort = {ours_ms / ort_ms:.2f})")

@@ -14,7 +14,7 @@
 //! ```
 
 use image::RgbImage;
-use plotters::coord::ranged1d::{IntoSegmentedCoord, SegmentValue, ValueFormatter};
+use plotters::coord::ranged1d::ValueFormatter;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use std::path::Path;
@@ -190,48 +190,51 @@ pub fn bar_chart(spec: &BarChart, bars: &[(String, f64)]) -> Result<RgbImage, Ch
             .margin(12)
             .x_label_area_size(40)
             .y_label_area_size((longest * 8 + 16).min(spec.width / 2))
-            // Bar 0 at the top: the segments count down.
-            .build_cartesian_2d(0.0..x_max, (0..n).into_segmented())
+            .build_cartesian_2d(0.0..x_max, 0.0..n as f64)
             .map_err(|x| e(&x))?;
         chart
             .configure_mesh()
             .disable_y_mesh()
-            .y_labels(n)
-            .y_label_formatter(&|v| match v {
-                SegmentValue::CenterOf(i) | SegmentValue::Exact(i) if *i < n => {
-                    bars[n - 1 - *i].0.clone()
-                }
-                _ => String::new(),
-            })
+            // The bar labels are drawn beside each bar below, not at numeric ticks.
+            .y_labels(0)
             .x_desc(&spec.value_label)
             .label_style((FAMILY, 14))
             .axis_desc_style((FAMILY, 15))
             .draw()
             .map_err(|x| e(&x))?;
+        // Bar k (0 = first) spans [n-k-1, n-k] in y, so the first is at the top.
+        let top = |k: usize| (n - k) as f64;
         chart
             .draw_series(bars.iter().enumerate().map(|(k, (_, v))| {
-                let i = n - 1 - k;
-                let mut bar = Rectangle::new(
-                    [(0.0, SegmentValue::Exact(i)), (*v, SegmentValue::Exact(i + 1))],
-                    colour(0).filled(),
-                );
-                bar.set_margin(4, 4, 0, 0);
-                bar
+                Rectangle::new([(0.0, top(k) - 0.15), (*v, top(k) - 0.85)], colour(0).filled())
             }))
             .map_err(|x| e(&x))?;
+        let anchor = |h| plotters::style::text_anchor::Pos::new(h, plotters::style::text_anchor::VPos::Center);
         chart
             .draw_series(bars.iter().enumerate().map(|(k, (_, v))| {
-                let i = n - 1 - k;
                 Text::new(
                     format_value(*v),
-                    (*v + x_max * 0.01, SegmentValue::CenterOf(i)),
-                    (FAMILY, 13).into_font().color(&BLACK).pos(plotters::style::text_anchor::Pos::new(
-                        plotters::style::text_anchor::HPos::Left,
-                        plotters::style::text_anchor::VPos::Center,
-                    )),
+                    (*v + x_max * 0.01, top(k) - 0.5),
+                    (FAMILY, 13)
+                        .into_font()
+                        .color(&BLACK)
+                        .pos(anchor(plotters::style::text_anchor::HPos::Left)),
                 )
             }))
             .map_err(|x| e(&x))?;
+        // Labels left of the axis, on the root area (the plot area would clip them).
+        for (k, (label, _)) in bars.iter().enumerate() {
+            let (x, y) = chart.backend_coord(&(0.0, top(k) - 0.5));
+            root.draw(&Text::new(
+                label.clone(),
+                (x - 8, y),
+                (FAMILY, 14)
+                    .into_font()
+                    .color(&BLACK)
+                    .pos(anchor(plotters::style::text_anchor::HPos::Right)),
+            ))
+            .map_err(|x| e(&x))?;
+        }
         Ok(())
     })
 }

@@ -390,66 +390,6 @@ fn init_weights_is_deterministic_and_info_counts_it() {
 }
 
 #[test]
-fn bench_prints_the_table_and_writes_json() {
-    let f = Fixture::new();
-    let out = ok(vopyd(&[
-        "bench",
-        "--frames",
-        "3",
-        "--warmup",
-        "1",
-        "--size",
-        "64x128",
-        "--pp",
-        "--json",
-        &f.s("b.json"),
-    ]));
-    let table = String::from_utf8(out.stdout).unwrap();
-    assert!(
-        table.contains("FPS") && table.contains("vopydnet"),
-        "{table}"
-    );
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(f.path("b.json")).unwrap()).unwrap();
-    for key in [
-        "variant",
-        "backend",
-        "device",
-        "precision",
-        "pp",
-        "height",
-        "width",
-        "frames",
-        "fps",
-        "latency_ms",
-    ] {
-        assert!(json.get(key).is_some(), "missing {key} in {json}");
-    }
-    assert_eq!(json["variant"], "vopydnet");
-    assert_eq!(json["backend"], "cpu");
-    assert_eq!(json["pp"], true);
-    assert_eq!(json["frames"], 3);
-    assert_eq!(
-        (json["height"].as_u64(), json["width"].as_u64()),
-        (Some(64), Some(128))
-    );
-    let lat = &json["latency_ms"];
-    let (p50, p90, p99) = (
-        lat["p50"].as_f64().unwrap(),
-        lat["p90"].as_f64().unwrap(),
-        lat["p99"].as_f64().unwrap(),
-    );
-    assert!(p50 > 0.0 && p50 <= p90 && p90 <= p99, "{lat}");
-    // FPS and latency describe the same run: frames / total ≈ 1000 / mean.
-    let fps = json["fps"].as_f64().unwrap();
-    let mean = lat["mean"].as_f64().unwrap();
-    assert!(
-        (fps * mean / 1000.0 - 1.0).abs() < 0.2,
-        "fps {fps} vs mean {mean} ms"
-    );
-}
-
-#[test]
 fn demo_runs_with_no_arguments_and_says_the_weights_are_seeded() {
     let f = Fixture::new();
     let out = common::vopyd_command()

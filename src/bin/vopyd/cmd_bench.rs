@@ -1,208 +1,291 @@
-//! `vopyd bench`: FPS and latency of one engine configuration on the sample frame.
+//! `vopyd bench`: FPS, latency, peak memory and energy per frame over a
+//! matrix of configurations (variant × PP × precision × backend), printed in
+//! the form of the paper's Table 3, as JSON and as a PNG chart; or, with
+//! `--service`, the same frame streamed through a running server.
 
-use crate::common::{self, Backend, EngineArgs, ImageFile};
+mod figure;
+mod matrix;
+mod report;
+mod service;
+mod table;
+
+use crate::common::{self, Backend, PrecisionArg};
 use anyhow::{Context, Result};
-use serde::Serialize;
-use std::path::PathBuf;
-use std::time::Instant;
-use vopyd::model::Variant;
-use vopyd::pipeline::{FrameOptions, FrameRunner};
-use vopyd::prep::{parse_points, PointsFrame};
+use std::path::{Path, PathBuf};
+use vopyd::model::{Shape, Variant};
+use vopyd::power::{self, PowerChoice};
 use vopyd::sample;
-use vopyd::stats::{self, LatencySummary};
+
+/// Which variants to run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum VariantArg {
+    /// PyD-Net and VOPyD-Net.
+    All,
+    /// PyD-Net only.
+    Pydnet,
+    /// VOPyD-Net only.
+    Vopydnet,
+}
+
+/// Which post-processing settings to run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PpArg {
+    /// One pass per frame.
+    Off,
+    /// Flip post-processing: two passes per frame.
+    On,
+    /// Both, off first.
+    Both,
+}
+
+/// Which power reader to use.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PowerArg {
+    /// INA3221 rails (Jetson) if readable, else RAPL (x86) if readable, else none.
+    Auto,
+    /// Do not measure power.
+    Off,
+    /// Jetson INA3221 rails through sysfs.
+    Ina3221,
+    /// Intel RAPL energy counters (powercap; usually root only).
+    Rapl,
+    /// A `tegrastats --interval 100` child process.
+    Tegrastats,
+}
 
 /// Flags of `vopyd bench`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Weights file (default: seeded, calibrated weights of --variant: same speed as trained ones).
+    /// Weights file (default: seeded, calibrated weights of each variant: same speed as trained ones).
+    /// A file fixes the variant to its own.
     #[arg(long)]
     pub weights: Option<PathBuf>,
-    /// Variant for seeded weights when no file is given.
-    #[arg(long, default_value = "vopydnet")]
-    pub variant: Variant,
-    #[command(flatten)]
-    pub engine: EngineArgs,
-    /// Flip post-processing (two passes per frame).
+    /// Variants to run.
+    #[arg(long, value_enum, default_value = "all")]
+    pub variant: VariantArg,
+    /// Post-processing settings to run; `--pp` alone means on.
+    #[arg(long, value_enum, default_value = "both", num_args = 0..=1, default_missing_value = "on")]
+    pub pp: PpArg,
+    /// Backends to run, comma-separated (cpu,gpu).
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "cpu")]
+    pub backend: Vec<Backend>,
+    /// Precisions to run, comma-separated (auto,fp16,fp32); the cpu backend is fp32 only.
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "auto")]
+    pub precision: Vec<PrecisionArg>,
+    /// Fixed network input size HEIGHTxWIDTH (multiples of 64).
+    #[arg(long, default_value = "256x512", value_parser = common::parse_shape)]
+    pub size: Shape,
+    /// Vulkan device index from `vopyd devices` (gpu backend; default: the best GPU).
     #[arg(long)]
-    pub pp: bool,
-    /// Timed frames.
-    #[arg(long, default_value_t = 50)]
+    pub device: Option<usize>,
+    /// Timed frames per configuration (the paper averages over 200).
+    #[arg(long, default_value_t = 200)]
     pub frames: usize,
     /// Untimed frames first (caches, thread pool, clocks).
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 5)]
     pub warmup: usize,
-    /// Also write the result as JSON.
+    /// Also write the results as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
-    /// GPU backend: GPU time of every dispatch of the last frame (timestamps).
+    /// Also draw a PNG chart: FPS per configuration, GPU time per dispatch of the first GPU one.
+    #[arg(long)]
+    pub chart: Option<PathBuf>,
+    /// Print the GPU time of every dispatch of the last frame (timestamps; --chart turns them on too).
     #[arg(long)]
     pub layers: bool,
+    /// Power reader.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub power: PowerArg,
+    /// Filesystem root the power readers look under (a recorded sysfs tree for testing).
+    #[arg(long, default_value = "/")]
+    pub sysfs_root: PathBuf,
+    /// One-line machine description for the table, JSON and chart (default: generated).
+    #[arg(long)]
+    pub machine: Option<String>,
+    /// Also print the table as Markdown.
+    #[arg(long)]
+    pub markdown: bool,
+
+    /// Drive a running `vopyd serve` instead of an engine in this process.
+    #[arg(long, help_heading = "Service (--service)")]
+    pub service: bool,
+    /// Service name of the server.
+    #[arg(long, default_value = "vopyd", help_heading = "Service (--service)")]
+    pub name: String,
+    /// Frames per second to send.
+    #[arg(long, default_value_t = 30.0, help_heading = "Service (--service)")]
+    pub rate: f64,
+    /// The server's pid, for its CPU use (default: the pid in its stats file).
+    #[arg(long, help_heading = "Service (--service)")]
+    pub server_pid: Option<u32>,
+    /// The server's stats file, when it was given service.stats_file.
+    #[arg(long, help_heading = "Service (--service)")]
+    pub stats_file: Option<PathBuf>,
+    /// How long to wait for the last replies, milliseconds.
+    #[arg(long, default_value_t = 10000, help_heading = "Service (--service)")]
+    pub timeout_ms: u64,
 }
 
-/// The JSON record of one run.
-#[derive(Serialize)]
-struct Report {
-    variant: String,
-    backend: String,
-    device: String,
-    precision: String,
-    pp: bool,
-    height: usize,
-    width: usize,
-    frames: usize,
-    warmup: usize,
-    fps: f64,
-    latency_ms: LatencySummary,
-    gmacs_per_frame: f64,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    gpu: Option<GpuReport>,
-}
-
-/// What only the GPU backend reports.
-#[derive(Serialize)]
-struct GpuReport {
-    device_memory_bytes: u64,
-    activation_bytes: u64,
-    activation_bytes_unaliased: u64,
-    load_ms: f64,
-    pipelines_ms: f64,
-    pipeline_cache: String,
-    layers_ms: Vec<(String, f64)>,
+/// Writes `value` as pretty JSON.
+pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
+    let text = serde_json::to_string_pretty(value)?;
+    std::fs::write(path, text + "\n").with_context(|| format!("cannot write {}", path.display()))?;
+    eprintln!("wrote {}", path.display());
+    Ok(())
 }
 
 /// Runs `vopyd bench`.
 pub fn run(args: Args) -> Result<()> {
-    let weights = match &args.weights {
-        Some(path) => common::load_weights(path)?,
-        None => sample::seeded_weights(args.variant, args.engine.size),
-    };
-    let options = FrameOptions {
-        baseline_m: weights.baseline_m(),
-        max_depth_m: 80.0,
-        post_process: args.pp,
-    };
-    let mut gpu_engine = None;
-    let mut boxed = None;
-    let engine: &mut dyn vopyd::engine::Engine = if args.engine.backend == Backend::Gpu {
-        gpu_engine.insert(common::build_gpu(&args.engine, &weights, args.layers)?)
-    } else {
-        boxed
-            .insert(common::build_engine(&args.engine, weights)?)
-            .as_mut()
-    };
-    let info = engine.info();
-    let image = ImageFile::decode(sample::FRAME_PNG, sample::ORIGIN)?;
-    let points = parse_points(sample::POINTS_TXT, sample::ORIGIN)?;
-    let frame = image.view();
-    let mut runner = FrameRunner::new();
-    let mut run_once = |runner: &mut FrameRunner| {
-        runner
-            .run(
-                &mut *engine,
-                &frame,
-                &points,
-                PointsFrame::Camera,
-                &sample::INTRINSICS,
-                &options,
+    if args.service {
+        return service::run(&args);
+    }
+    let file_weights = args.weights.as_deref().map(common::load_weights).transpose()?;
+    let variants: Vec<Variant> = match (&file_weights, args.variant) {
+        (Some(w), VariantArg::All) => vec![w.variant()],
+        (Some(w), v) if (v == VariantArg::Pydnet) != (w.variant() == Variant::PydNet) => {
+            anyhow::bail!(
+                "--variant {} but {} holds {}: drop --variant or pick the other file",
+                if v == VariantArg::Pydnet { "pydnet" } else { "vopydnet" },
+                args.weights.as_ref().expect("a file").display(),
+                w.variant().name()
             )
-            .map(|_| ())
+        }
+        (Some(w), _) => vec![w.variant()],
+        (None, VariantArg::All) => vec![Variant::PydNet, Variant::VopydNet],
+        (None, VariantArg::Pydnet) => vec![Variant::PydNet],
+        (None, VariantArg::Vopydnet) => vec![Variant::VopydNet],
     };
-    eprintln!(
-        "bench: {} {} on {} ({}), {}{}, {} warm-up + {} frames",
-        info.variant,
-        info.backend,
-        info.device,
-        info.precision,
-        info.shape,
-        if args.pp { " with PP" } else { "" },
-        args.warmup,
-        args.frames
-    );
-    for _ in 0..args.warmup {
-        run_once(&mut runner)?;
-    }
-    let mut latencies = Vec::with_capacity(args.frames);
-    let total = Instant::now();
-    for _ in 0..args.frames.max(1) {
-        let t = Instant::now();
-        run_once(&mut runner)?;
-        latencies.push(t.elapsed().as_secs_f64() * 1e3);
-    }
-    let seconds = total.elapsed().as_secs_f64();
-    let latency = stats::summarize(&latencies);
-    let passes = if args.pp { 2 } else { 1 };
-    let report = Report {
-        variant: info.variant.to_string(),
-        backend: info.backend.clone(),
-        device: info.device.clone(),
-        precision: info.precision.clone(),
-        pp: args.pp,
-        height: info.shape.height(),
-        width: info.shape.width(),
-        frames: latencies.len(),
-        warmup: args.warmup,
-        fps: latencies.len() as f64 / seconds,
-        latency_ms: latency,
-        gmacs_per_frame: passes as f64 * vopyd::model::spec::macs(info.variant, info.shape) as f64
-            / 1e9,
-        gpu: gpu_engine.as_ref().map(|g| {
-            let memory = g.memory();
-            let load = g.load_report();
-            GpuReport {
-                device_memory_bytes: memory.total(),
-                activation_bytes: memory.activations,
-                activation_bytes_unaliased: memory.activations_unaliased,
-                load_ms: load.total.as_secs_f64() * 1e3,
-                pipelines_ms: load.pipelines.as_secs_f64() * 1e3,
-                pipeline_cache: format!("{:?}", load.cache),
-                layers_ms: g
-                    .layer_times()
-                    .iter()
-                    .map(|l| (l.name.clone(), l.ms))
-                    .collect(),
+    let pps: &[bool] = match args.pp {
+        PpArg::Off => &[false],
+        PpArg::On => &[true],
+        PpArg::Both => &[false, true],
+    };
+    let frames = args.frames.max(1);
+    let mut notes = Vec::new();
+    let engines = matrix::engines(&args.backend, &args.precision, &variants, &mut notes)?;
+    let choice = match args.power {
+        PowerArg::Auto => PowerChoice::Auto,
+        PowerArg::Off => PowerChoice::Off,
+        PowerArg::Ina3221 => PowerChoice::Ina3221,
+        PowerArg::Rapl => PowerChoice::Rapl,
+        PowerArg::Tegrastats => PowerChoice::Tegrastats,
+    };
+    let mut power_notes = Vec::new();
+    let mut reader = power::open(choice, &args.sysfs_root, &mut power_notes)
+        .context("cannot open the power reader asked for (--power auto tries each and goes on without)")?;
+    let power_info = report::PowerInfo {
+        source: reader.as_ref().map(|r| {
+            format!("{}, total {}", r.name(), r.total().describe())
+        }),
+        unavailable: reader.is_none().then(|| {
+            if choice == PowerChoice::Off {
+                "--power off".to_string()
+            } else {
+                power_notes.join("; ")
             }
         }),
     };
-    println!(
-        "{:<9} {:<4} {:<5} {:<3} {:>8} {:>9} {:>9} {:>9}",
-        "method", "bk", "prec", "PP", "FPS", "p50 ms", "p90 ms", "p99 ms"
+    let machine = report::Machine::describe(args.machine.as_deref());
+    let input = matrix::Input::sample()?;
+    let runs = engines.len() * pps.len();
+    eprintln!(
+        "bench: {runs} configurations at {}, {} warm-up + {frames} frames each, on {}",
+        args.size, args.warmup, machine.description
     );
-    println!(
-        "{:<9} {:<4} {:<5} {:<3} {:>8.2} {:>9.2} {:>9.2} {:>9.2}",
-        report.variant,
-        report.backend,
-        report.precision,
-        if report.pp { "yes" } else { "no" },
-        report.fps,
-        latency.p50,
-        latency.p90,
-        latency.p99
-    );
-    if let Some(gpu) = &report.gpu {
-        println!(
-            "device memory {:.1} MiB (activations {:.1} MiB, {:.1} MiB without liveness sharing); load {:.0} ms, pipelines {:.0} ms, cache {}",
-            gpu.device_memory_bytes as f64 / 1048576.0,
-            gpu.activation_bytes as f64 / 1048576.0,
-            gpu.activation_bytes_unaliased as f64 / 1048576.0,
-            gpu.load_ms,
-            gpu.pipelines_ms,
-            gpu.pipeline_cache
-        );
-        if args.layers {
-            let total: f64 = gpu.layers_ms.iter().map(|l| l.1).sum();
-            println!("{:<22} {:>9} {:>6}", "dispatch", "GPU ms", "%");
-            for (name, ms) in &gpu.layers_ms {
-                println!("{name:<22} {ms:>9.3} {:>6.1}", 100.0 * ms / total.max(1e-9));
-            }
-            println!("{:<22} {total:>9.3}", "total");
+    for n in &notes {
+        eprintln!("note: {n}");
+    }
+    let profile = args.layers || args.chart.is_some();
+    let bar = matrix::progress_bar();
+    let mut records = Vec::new();
+    for config in &engines {
+        let weights = match &file_weights {
+            Some(w) => w.clone(),
+            None => sample::seeded_weights(config.variant, args.size),
+        };
+        let baseline_m = weights.baseline_m();
+        let mut built = matrix::Built::new(config, args.size, args.device, weights, profile)
+            .with_context(|| {
+                format!(
+                    "cannot build the {} {} engine",
+                    matrix::method(config.variant),
+                    match config.backend {
+                        Backend::Cpu => "cpu",
+                        Backend::Gpu => "gpu",
+                    }
+                )
+            })?;
+        for &pp in pps {
+            let record = matrix::run(
+                &mut built,
+                &input,
+                pp,
+                matrix::RunSettings {
+                    warmup: args.warmup,
+                    frames,
+                    baseline_m,
+                    power: &mut reader,
+                    progress: &bar,
+                },
+            )?;
+            bar.suspend(|| {
+                eprintln!(
+                    "  {} PP {} {} {}: {:.2} FPS, p50 {:.2} ms",
+                    record.method,
+                    if pp { "on" } else { "off" },
+                    record.backend,
+                    record.precision,
+                    record.fps,
+                    record.latency_ms.p50
+                )
+            });
+            records.push(record);
         }
-    } else if args.layers {
+    }
+    bar.finish_and_clear();
+    let report = report::MatrixReport {
+        machine,
+        power: power_info,
+        configurations: records,
+    };
+    print!("{}", table::format(&report));
+    if args.markdown {
+        print!("\n{}", table::markdown(&report));
+    }
+    for (i, r) in report.configurations.iter().enumerate() {
+        let Some(gpu) = &r.gpu else { continue };
+        // PP runs on the same engine as the row before it: its plan is not repeated.
+        let same_engine = i > 0 && {
+            let p = &report.configurations[i - 1];
+            p.pp != r.pp && p.variant == r.variant && p.backend == r.backend && p.precision == r.precision
+        };
+        if !same_engine {
+            println!(
+                "{} {} on {}: device memory {} (activations {}, {} without liveness sharing); load {:.0} ms, pipelines {:.0} ms, cache {}",
+                r.method,
+                r.precision,
+                r.device,
+                table::mib(gpu.device_memory_bytes),
+                table::mib(gpu.activation_bytes),
+                table::mib(gpu.activation_bytes_unaliased),
+                gpu.load_ms,
+                gpu.pipelines_ms,
+                gpu.pipeline_cache
+            );
+        }
+        if args.layers {
+            println!("{} PP {}:", r.method, if r.pp { "on" } else { "off" });
+            print!("{}", table::layers(&gpu.layers_ms));
+        }
+    }
+    if args.layers && report.configurations.iter().all(|r| r.gpu.is_none()) {
         eprintln!("--layers needs --backend gpu; ignored");
     }
     if let Some(path) = &args.json {
-        let text = serde_json::to_string_pretty(&report)?;
-        std::fs::write(path, text + "\n")
-            .with_context(|| format!("cannot write {}", path.display()))?;
+        write_json(path, &report)?;
+    }
+    if let Some(path) = &args.chart {
+        figure::write(&report, path)?;
         eprintln!("wrote {}", path.display());
     }
     Ok(())

@@ -1,0 +1,295 @@
+//! The configurations of a bench run and the timed loop of one of them.
+
+use super::report::{GpuReport, PeakMemory, Record};
+use crate::common::{self, Backend, EngineArgs, ImageFile, PrecisionArg};
+use anyhow::{bail, Context, Result};
+use glam::Vec3;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::time::Instant;
+use vopyd::engine::Engine;
+use vopyd::gpu::GpuEngine;
+use vopyd::model::{Shape, Variant, Weights};
+use vopyd::pipeline::{FrameOptions, FrameRunner};
+use vopyd::power::{PowerReader, Sampler};
+use vopyd::prep::PointsFrame;
+use vopyd::sample;
+use vopyd::stats;
+
+/// One engine to build: backend, precision, variant. PP varies per frame on the same engine.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EngineConfig {
+    /// Backend.
+    pub backend: Backend,
+    /// Requested precision.
+    pub precision: PrecisionArg,
+    /// Network variant.
+    pub variant: Variant,
+}
+
+/// The engines to build, in the order they run (backend, precision, variant),
+/// and a note for every combination left out.
+pub fn engines(
+    backends: &[Backend],
+    precisions: &[PrecisionArg],
+    variants: &[Variant],
+    notes: &mut Vec<String>,
+) -> Result<Vec<EngineConfig>> {
+    let mut out = Vec::new();
+    for &backend in backends {
+        for &precision in precisions {
+            if backend == Backend::Cpu && precision == PrecisionArg::Fp16 {
+                notes.push("cpu × fp16 left out: the cpu backend computes in fp32 only".into());
+                continue;
+            }
+            // `auto` and `fp32` are the same engine on the CPU: run it once.
+            if backend == Backend::Cpu && out.iter().any(|c: &EngineConfig| c.backend == Backend::Cpu) {
+                continue;
+            }
+            for &variant in variants {
+                out.push(EngineConfig {
+                    backend,
+                    precision,
+                    variant,
+                });
+            }
+        }
+    }
+    if out.is_empty() {
+        bail!("no configuration to run: the cpu backend computes in fp32 only, so --backend cpu needs --precision fp32 or auto (or add --backend gpu)");
+    }
+    Ok(out)
+}
+
+/// The paper's name of a variant.
+pub fn method(variant: Variant) -> &'static str {
+    match variant {
+        Variant::PydNet => "PyD-Net",
+        Variant::VopydNet => "VOPyD-Net",
+    }
+}
+
+/// A built engine, with the GPU engine's extra reports reachable.
+pub enum Built {
+    /// The CPU reference engine (or any without extra reports).
+    Plain(Box<dyn Engine>),
+    /// The Vulkan engine.
+    Gpu(Box<GpuEngine>),
+}
+
+impl Built {
+    /// Builds `config` at `size` from `weights`; `profile` turns on GPU timestamps per dispatch.
+    pub fn new(
+        config: &EngineConfig,
+        size: Shape,
+        device: Option<usize>,
+        weights: Weights,
+        profile: bool,
+    ) -> Result<Built> {
+        let args = EngineArgs {
+            backend: config.backend,
+            size,
+            precision: config.precision,
+            device,
+        };
+        Ok(match config.backend {
+            Backend::Gpu => Built::Gpu(Box::new(common::build_gpu(&args, &weights, profile)?)),
+            Backend::Cpu => Built::Plain(common::build_engine(&args, weights)?),
+        })
+    }
+
+    fn engine(&mut self) -> &mut dyn Engine {
+        match self {
+            Built::Plain(e) => e.as_mut(),
+            Built::Gpu(g) => g.as_mut(),
+        }
+    }
+
+    fn gpu_report(&self) -> Option<GpuReport> {
+        let Built::Gpu(g) = self else { return None };
+        let memory = g.memory();
+        let load = g.load_report();
+        Some(GpuReport {
+            device_memory_bytes: memory.total(),
+            activation_bytes: memory.activations,
+            activation_bytes_unaliased: memory.activations_unaliased,
+            load_ms: load.total.as_secs_f64() * 1e3,
+            pipelines_ms: load.pipelines.as_secs_f64() * 1e3,
+            pipeline_cache: format!("{:?}", load.cache),
+            layers_ms: g
+                .layer_times()
+                .iter()
+                .map(|l| (l.name.clone(), l.ms))
+                .collect(),
+        })
+    }
+}
+
+/// The frame every configuration runs: the embedded sample and its VO points.
+pub struct Input {
+    image: ImageFile,
+    points: Vec<Vec3>,
+}
+
+impl Input {
+    /// Decodes the embedded sample.
+    pub fn sample() -> Result<Input> {
+        Ok(Input {
+            image: ImageFile::decode(sample::FRAME_PNG, sample::ORIGIN)?,
+            points: vopyd::prep::parse_points(sample::POINTS_TXT, sample::ORIGIN)?,
+        })
+    }
+
+    /// The frame and its points.
+    pub fn parts(&self) -> (&ImageFile, &[Vec3]) {
+        (&self.image, &self.points)
+    }
+}
+
+/// How many frames, and the power reader to sample while they run.
+pub struct RunSettings<'a> {
+    /// Untimed frames first.
+    pub warmup: usize,
+    /// Timed frames.
+    pub frames: usize,
+    /// Depth conversion baseline.
+    pub baseline_m: f32,
+    /// The power reader, handed to a sampler for the timed frames and back.
+    pub power: &'a mut Option<Box<dyn PowerReader>>,
+    /// Progress output.
+    pub progress: &'a ProgressBar,
+}
+
+/// Runs one configuration (an engine and a PP setting) and measures it.
+pub fn run(
+    built: &mut Built,
+    input: &Input,
+    pp: bool,
+    settings: RunSettings<'_>,
+) -> Result<Record> {
+    let info = built.engine().info();
+    let options = FrameOptions {
+        baseline_m: settings.baseline_m,
+        max_depth_m: 80.0,
+        post_process: pp,
+    };
+    let frame = input.image.view();
+    let mut runner = FrameRunner::new();
+    let name = format!(
+        "{} {} {}{}",
+        method(info.variant),
+        info.backend,
+        info.precision,
+        if pp { " PP" } else { "" }
+    );
+    let bar = settings.progress;
+    bar.set_length((settings.warmup + settings.frames) as u64);
+    bar.set_position(0);
+    bar.set_message(format!("{name} warm-up"));
+    let rss_reset = reset_peak_rss();
+    let mut once = |runner: &mut FrameRunner| {
+        runner
+            .run(
+                built.engine(),
+                &frame,
+                &input.points,
+                PointsFrame::Camera,
+                &sample::INTRINSICS,
+                &options,
+            )
+            .map(|_| ())
+            .with_context(|| format!("{name} failed"))
+    };
+    for _ in 0..settings.warmup {
+        once(&mut runner)?;
+        bar.inc(1);
+    }
+    bar.set_message(name.clone());
+    let sampler = settings.power.take().map(Sampler::start);
+    let mut latencies = Vec::with_capacity(settings.frames);
+    let total = Instant::now();
+    for _ in 0..settings.frames {
+        let t = Instant::now();
+        once(&mut runner)?;
+        latencies.push(t.elapsed().as_secs_f64() * 1e3);
+        bar.inc(1);
+    }
+    let seconds = total.elapsed().as_secs_f64();
+    let energy = match sampler {
+        Some(s) => {
+            let (reader, integrated) = s.stop().context("the power reader failed during the run")?;
+            let report = integrated.report(
+                reader.name(),
+                reader.rails(),
+                &reader.total(),
+                seconds,
+                latencies.len(),
+            );
+            *settings.power = Some(reader);
+            report
+        }
+        None => None,
+    };
+    let latency = stats::summarize(&latencies);
+    let gpu = built.gpu_report();
+    let peak_memory = match &gpu {
+        Some(g) => PeakMemory {
+            bytes: Some(g.device_memory_bytes),
+            what: "gpu_device_memory",
+        },
+        None => PeakMemory {
+            bytes: peak_rss_bytes(),
+            what: if rss_reset {
+                "process_peak_rss"
+            } else {
+                "process_peak_rss_since_start"
+            },
+        },
+    };
+    let passes = if pp { 2 } else { 1 };
+    Ok(Record {
+        method: method(info.variant).into(),
+        variant: info.variant.name().into(),
+        backend: info.backend.clone(),
+        device: info.device.clone(),
+        precision: info.precision.clone(),
+        pp,
+        height: info.shape.height(),
+        width: info.shape.width(),
+        frames: latencies.len(),
+        warmup: settings.warmup,
+        seconds,
+        fps: 1e3 / latency.mean,
+        latency_ms: latency,
+        gmacs_per_frame: passes as f64 * vopyd::model::spec::macs(info.variant, info.shape) as f64
+            / 1e9,
+        peak_memory,
+        energy,
+        gpu,
+    })
+}
+
+/// Resets the process's peak RSS (VmHWM) so the next reading covers one
+/// configuration only; false where the kernel does not allow it.
+fn reset_peak_rss() -> bool {
+    // "5" resets the peak resident set size (Linux ≥ 4.0, proc(5)).
+    std::fs::write("/proc/self/clear_refs", "5").is_ok()
+}
+
+/// VmHWM of /proc/self/status in bytes.
+fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// A progress bar on stderr (hidden when stderr is not a terminal).
+pub fn progress_bar() -> ProgressBar {
+    let bar = ProgressBar::new(0);
+    bar.set_style(
+        ProgressStyle::with_template("{msg:28} [{bar:30}] {pos}/{len} frames, {per_sec}")
+            .expect("a valid template")
+            .progress_chars("=> "),
+    );
+    bar
+}

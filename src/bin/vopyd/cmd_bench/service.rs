@@ -1,0 +1,262 @@
+//! `vopyd bench --service`: drives a running `vopyd serve` through the Rust
+//! client at a fixed frame rate, as a camera would, and measures what the
+//! camera sees (end-to-end latency, replies missing) and what the server costs
+//! (its CPU time from /proc).
+
+use super::Args;
+use anyhow::{bail, Context, Result};
+use serde::Serialize;
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+use vopyd::ipc::{Client, FrameSpec, Status};
+use vopyd::prep::PixelFormat;
+use vopyd::service::{stats, StatsSnapshot};
+use vopyd::stats::{summarize, LatencySummary};
+
+/// The JSON record of a service run.
+#[derive(Serialize)]
+pub struct ServiceReport {
+    /// Where the numbers come from.
+    pub machine: super::report::Machine,
+    /// Service name.
+    pub service: String,
+    /// Frames per second asked for.
+    pub rate_hz: f64,
+    /// Frame width and height.
+    pub frame: (u32, u32),
+    /// VO points per frame.
+    pub points: usize,
+    /// Untimed frames before the run (each waited for).
+    pub warmup: usize,
+    /// Frames sent in the timed run.
+    pub sent: u64,
+    /// Replies to them: `ok + rejected`.
+    pub received: u64,
+    /// Replies with a map.
+    pub ok: u64,
+    /// Replies with a negative status.
+    pub rejected: u64,
+    /// Frames without a reply within the timeout: `sent − received`.
+    pub dropped: u64,
+    /// `dropped / sent`.
+    pub drop_rate: f64,
+    /// Wall time from the first send to the last reply or timeout, seconds.
+    pub seconds: f64,
+    /// Send → reply in hand, over the replies, ms; null without replies.
+    pub latency_ms: Option<LatencySummary>,
+    /// The server's process id; null when it could not be found.
+    pub server_pid: Option<u32>,
+    /// How the pid was found: `--server-pid` or `stats file PATH`.
+    pub server_pid_from: Option<String>,
+    /// Server CPU time over the run per wall second, percent of one core; null without a pid.
+    pub server_cpu_percent: Option<f64>,
+    /// Drops the server counted over the run (from its stats file), when it could be read.
+    pub server_counted_drops: Option<u64>,
+}
+
+/// User plus system CPU seconds of process `pid` (/proc/PID/stat fields 14 and 15).
+pub fn cpu_seconds(pid: u32) -> Result<f64> {
+    let path = format!("/proc/{pid}/stat");
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {path}: is the server (pid {pid}) running?"))?;
+    // The command name (field 2) may hold spaces and parentheses: split after the last ')'.
+    let rest = text
+        .rsplit_once(')')
+        .map(|(_, r)| r)
+        .with_context(|| format!("{path} is not a stat line"))?;
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = |i: usize| -> Result<u64> {
+        fields
+            .get(i)
+            .and_then(|f| f.parse().ok())
+            .with_context(|| format!("{path}: field {} is not a tick count", i + 3))
+    };
+    // fields[0] is field 3 (state): utime is field 14, stime 15.
+    let total = ticks(11)? + ticks(12)?;
+    // SAFETY: sysconf has no preconditions.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+    Ok(total as f64 / if hz > 0 { hz as f64 } else { 100.0 })
+}
+
+fn stats_path(args: &Args) -> PathBuf {
+    args.stats_file
+        .clone()
+        .unwrap_or_else(|| stats::default_stats_path(&args.name))
+}
+
+/// The server's pid: `--server-pid`, else the pid in its stats file.
+fn server_pid(args: &Args, notes: &mut Vec<String>) -> Option<(u32, String)> {
+    if let Some(pid) = args.server_pid {
+        return Some((pid, "--server-pid".into()));
+    }
+    let path = stats_path(args);
+    match StatsSnapshot::read(&path) {
+        Ok(s) if s.state == "running" => Some((s.pid, format!("stats file {}", path.display()))),
+        Ok(s) => {
+            notes.push(format!(
+                "the stats file {} says the server is {}; pass --server-pid",
+                path.display(),
+                s.state
+            ));
+            None
+        }
+        Err(e) => {
+            notes.push(format!("{e}; pass --server-pid for the server's CPU use"));
+            None
+        }
+    }
+}
+
+/// Runs the service bench.
+pub fn run(args: &Args) -> Result<()> {
+    crate::cmd_serve::quiet_iceoryx2();
+    if !(args.rate > 0.0 && args.rate.is_finite()) {
+        bail!("--rate {} is not a frame rate: give frames per second > 0", args.rate);
+    }
+    let input = super::matrix::Input::sample()?;
+    let (image, points) = input.parts();
+    let spec = FrameSpec::packed(
+        image.width as u32,
+        image.height as u32,
+        PixelFormat::Rgb8,
+        points.len() as u32,
+        vopyd::sample::INTRINSICS,
+    );
+    let mut client = Client::connect(&args.name)?;
+    client.drain()?;
+    let timeout = Duration::from_millis(args.timeout_ms);
+    let send = |client: &mut Client| -> Result<u64> {
+        let mut frame = client.loan_frame(&spec)?;
+        frame.write_image(&image.rgb, image.width * 3)?;
+        frame.write_points(points)?;
+        Ok(client.send(frame)?)
+    };
+    for i in 0..args.warmup {
+        let seq = send(&mut client)?;
+        if client.receive_for(seq, timeout)?.is_none() {
+            bail!(
+                "no reply to warm-up frame {i} within {} ms: is `vopyd serve --name {}` running?",
+                args.timeout_ms,
+                args.name
+            );
+        }
+    }
+    let mut notes = Vec::new();
+    let pid = server_pid(args, &mut notes);
+    let drops_before = StatsSnapshot::read(&stats_path(args)).ok().map(|s| s.frames_dropped);
+    let cpu_before = pid.as_ref().map(|(p, _)| cpu_seconds(*p)).transpose()?;
+    let bar = super::matrix::progress_bar();
+    bar.set_length(args.frames as u64);
+    bar.set_message(format!("{} at {} Hz", args.name, args.rate));
+    let period = Duration::from_secs_f64(1.0 / args.rate);
+    let mut in_flight: HashMap<u64, Instant> = HashMap::new();
+    let (mut ok, mut rejected) = (0u64, 0u64);
+    let mut latencies = Vec::new();
+    let mut take = |client: &Client, wait: Duration, in_flight: &mut HashMap<u64, Instant>| -> Result<()> {
+        if let Some(reply) = client.receive(wait)? {
+            if let Some(sent) = in_flight.remove(&reply.header().seq) {
+                latencies.push(sent.elapsed().as_secs_f64() * 1e3);
+                match reply.status() {
+                    Ok(Status::Ok) => ok += 1,
+                    _ => rejected += 1,
+                }
+            }
+        }
+        Ok(())
+    };
+    let start = Instant::now();
+    for k in 0..args.frames {
+        let due = start + period * k as u32;
+        // Take replies while waiting for the frame's time slot.
+        loop {
+            let now = Instant::now();
+            if now >= due {
+                break;
+            }
+            take(&client, due - now, &mut in_flight)?;
+        }
+        let t = Instant::now();
+        let seq = send(&mut client)?;
+        in_flight.insert(seq, t);
+        bar.inc(1);
+    }
+    let last_send = Instant::now();
+    while !in_flight.is_empty() && last_send.elapsed() < timeout {
+        take(&client, timeout.saturating_sub(last_send.elapsed()), &mut in_flight)?;
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    bar.finish_and_clear();
+    let cpu_after = pid.as_ref().map(|(p, _)| cpu_seconds(*p)).transpose()?;
+    let drops_after = StatsSnapshot::read(&stats_path(args)).ok().map(|s| s.frames_dropped);
+    let sent = args.frames as u64;
+    let received = ok + rejected;
+    let report = ServiceReport {
+        machine: super::report::Machine::describe(args.machine.as_deref()),
+        service: args.name.clone(),
+        rate_hz: args.rate,
+        frame: (spec.width, spec.height),
+        points: points.len(),
+        warmup: args.warmup,
+        sent,
+        received,
+        ok,
+        rejected,
+        dropped: sent - received,
+        drop_rate: if sent > 0 {
+            (sent - received) as f64 / sent as f64
+        } else {
+            0.0
+        },
+        seconds,
+        latency_ms: (!latencies.is_empty()).then(|| summarize(&latencies)),
+        server_pid: pid.as_ref().map(|p| p.0),
+        server_pid_from: pid.as_ref().map(|p| p.1.clone()),
+        server_cpu_percent: cpu_before
+            .zip(cpu_after)
+            .map(|(a, b)| 100.0 * (b - a) / seconds.max(1e-9)),
+        // The stats file is rewritten every stats interval, so this lags by up to one.
+        server_counted_drops: drops_before
+            .zip(drops_after)
+            .map(|(a, b)| b.saturating_sub(a)),
+    };
+    for n in &notes {
+        eprintln!("note: {n}");
+    }
+    print!("{}", format(&report));
+    if let Some(path) = &args.json {
+        super::write_json(path, &report)?;
+    }
+    Ok(())
+}
+
+/// The human-readable summary.
+pub fn format(r: &ServiceReport) -> String {
+    let mut out = format!(
+        "machine: {}\nservice {} at {:.1} Hz, {}x{} RGB frames with {} VO points, {} frames after {} warm-up\n",
+        r.machine.description, r.service, r.rate_hz, r.frame.0, r.frame.1, r.points, r.sent, r.warmup
+    );
+    out += &format!(
+        "sent {}, replies {} ({} ok, {} rejected), dropped {} ({:.1} %)\n",
+        r.sent,
+        r.received,
+        r.ok,
+        r.rejected,
+        r.dropped,
+        100.0 * r.drop_rate
+    );
+    out += &match &r.latency_ms {
+        Some(l) => format!(
+            "end-to-end latency (send → reply in hand): p50 {:.2} ms, p99 {:.2} ms\n",
+            l.p50, l.p99
+        ),
+        None => "end-to-end latency: no replies\n".into(),
+    };
+    out += &match (r.server_pid, &r.server_pid_from, r.server_cpu_percent) {
+        (Some(pid), Some(from), Some(cpu)) => {
+            format!("server pid {pid} (from {from}): {cpu:.1} % of one core over the run\n")
+        }
+        _ => "server CPU use: unavailable (no server pid: pass --server-pid)\n".into(),
+    };
+    out
+}

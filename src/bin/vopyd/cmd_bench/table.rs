@@ -1,0 +1,100 @@
+//! The bench table in the form of the paper's Table 3 (method, PP, FPS),
+//! with latency, peak memory and energy per frame beside it.
+
+use super::report::{MatrixReport, Record};
+
+/// `12.3 MiB` from bytes.
+pub fn mib(bytes: u64) -> String {
+    format!("{:.1} MiB", bytes as f64 / 1048576.0)
+}
+
+/// Peak memory with what it counts: `RSS` for the process, `dev` for GPU device memory.
+fn memory_cell(r: &Record) -> String {
+    match r.peak_memory.bytes {
+        Some(b) => format!(
+            "{} {}",
+            mib(b),
+            if r.peak_memory.what == "gpu_device_memory" {
+                "dev"
+            } else {
+                "RSS"
+            }
+        ),
+        None => "unavailable".into(),
+    }
+}
+
+/// The table, one row per configuration, under a header line naming the machine.
+pub fn format(report: &MatrixReport) -> String {
+    let mut out = format!("machine: {}\n", report.machine.description);
+    out += &match &report.power.source {
+        Some(s) => format!("power: {s}\n"),
+        None => format!(
+            "power: unavailable ({})\n",
+            report.power.unavailable.as_deref().unwrap_or("not measured")
+        ),
+    };
+    out += &format!(
+        "{:<10} {:<3} {:<4} {:<5} {:>8} {:>9} {:>9} {:>15} {:>9} {:>11}\n",
+        "method", "PP", "bk", "prec", "FPS", "p50 ms", "p99 ms", "peak memory", "W", "mJ/frame"
+    );
+    for r in &report.configurations {
+        let (watts, mj) = match &r.energy {
+            Some(e) => (format!("{:.2}", e.total_w), format!("{:.1}", e.mj_per_frame)),
+            None => ("-".into(), "unavailable".into()),
+        };
+        out += &format!(
+            "{:<10} {:<3} {:<4} {:<5} {:>8.2} {:>9.2} {:>9.2} {:>15} {:>9} {:>11}\n",
+            r.method,
+            if r.pp { "yes" } else { "no" },
+            r.backend,
+            r.precision,
+            r.fps,
+            r.latency_ms.p50,
+            r.latency_ms.p99,
+            memory_cell(r),
+            watts,
+            mj
+        );
+    }
+    out
+}
+
+/// The same rows as a Markdown table (for READMEs).
+pub fn markdown(report: &MatrixReport) -> String {
+    let mut out = String::from(
+        "| method | PP | backend | precision | FPS | p50 ms | p99 ms | peak memory | mJ/frame |\n\
+         | --- | --- | --- | --- | ---: | ---: | ---: | ---: | ---: |\n",
+    );
+    for r in &report.configurations {
+        out += &format!(
+            "| {} | {} | {} | {} | {:.2} | {:.1} | {:.1} | {} | {} |\n",
+            r.method,
+            if r.pp { "yes" } else { "no" },
+            r.backend,
+            r.precision,
+            r.fps,
+            r.latency_ms.p50,
+            r.latency_ms.p99,
+            memory_cell(r),
+            r.energy
+                .as_ref()
+                .map_or("unavailable".into(), |e| format!("{:.1}", e.mj_per_frame))
+        );
+    }
+    out
+}
+
+/// The per-dispatch GPU times of one configuration, with shares.
+pub fn layers(layers_ms: &[(String, f64)]) -> String {
+    let total: f64 = layers_ms.iter().map(|l| l.1).sum();
+    let mut out = format!("{:<22} {:>9} {:>6}\n", "dispatch", "GPU ms", "%");
+    for (name, ms) in layers_ms {
+        out += &format!(
+            "{name:<22} {ms:>9.3} {:>6.1}\n",
+            100.0 * ms / total.max(1e-9)
+        );
+    }
+    out += &format!("{:<22} {total:>9.3}\n", "total");
+    out
+}
