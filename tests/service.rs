@@ -1276,3 +1276,59 @@ fn gpu_backend_maps_equal_infer_on_the_gpu() {
     assert_eq!(Status::from_code(h.status), Some(Status::Ok), "{h:?}");
     assert_same("gpu depth", &map, &want);
 }
+
+#[test]
+fn bench_service_counts_add_up() {
+    let f = Fixture::new();
+    let name = unique("bench");
+    let server = Server::spawn(&f, &name, &[]);
+    let json = f.path("service.json");
+    let out = vopyd(&[
+        "bench",
+        "--service",
+        "--name",
+        &name,
+        "--stats-file",
+        server.stats.to_str().unwrap(),
+        "--rate",
+        "5",
+        "--frames",
+        "6",
+        "--warmup",
+        "1",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}\n{}", stderr(&out), server.log());
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let n = |k: &str| r[k].as_u64().unwrap_or_else(|| panic!("{k} missing: {r}"));
+    assert_eq!(n("sent"), 6);
+    assert_eq!(n("sent"), n("received") + n("dropped"), "{r}");
+    assert_eq!(n("received"), n("ok") + n("rejected"), "{r}");
+    assert_eq!(n("rejected"), 0, "valid frames: {r}");
+    let drop_rate = r["drop_rate"].as_f64().unwrap();
+    assert!((drop_rate - n("dropped") as f64 / 6.0).abs() < 1e-12, "{r}");
+    // The sample frame at the camera's size.
+    assert_eq!(r["frame"], serde_json::json!([1242, 375]));
+    // The pid came from the server's stats file, and it is this child.
+    assert_eq!(n("server_pid"), u64::from(server.child.id()));
+    assert!(r["server_pid_from"].as_str().unwrap().starts_with("stats file"), "{r}");
+    assert!(r["server_cpu_percent"].as_f64().unwrap() >= 0.0, "{r}");
+    if n("received") > 0 {
+        let lat = &r["latency_ms"];
+        assert!(lat["p50"].as_f64().unwrap() <= lat["p99"].as_f64().unwrap(), "{r}");
+    }
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(
+        text.contains(&format!("sent 6, replies {}", n("received"))),
+        "{text}"
+    );
+}
+
+#[test]
+fn bench_service_without_a_server_says_to_start_one() {
+    let name = unique("nobench");
+    let out = vopyd(&["bench", "--service", "--name", &name, "--frames", "1"]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("vopyd serve"), "{}", stderr(&out));
+}

@@ -121,8 +121,8 @@ pub struct Args {
     /// The server's stats file, when it was given service.stats_file.
     #[arg(long, help_heading = "Service (--service)")]
     pub stats_file: Option<PathBuf>,
-    /// How long to wait for the last replies, milliseconds.
-    #[arg(long, default_value_t = 10000, help_heading = "Service (--service)")]
+    /// Stop waiting for replies once none came for this long after the last send or reply, ms.
+    #[arg(long, default_value_t = 5000, help_heading = "Service (--service)")]
     pub timeout_ms: u64,
 }
 

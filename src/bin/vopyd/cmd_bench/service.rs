@@ -41,7 +41,7 @@ pub struct ServiceReport {
     pub dropped: u64,
     /// `dropped / sent`.
     pub drop_rate: f64,
-    /// Wall time from the first send to the last reply or timeout, seconds.
+    /// Wall time from the first send to the last reply (or send), seconds.
     pub seconds: f64,
     /// Send → reply in hand, over the replies, ms; null without replies.
     pub latency_ms: Option<LatencySummary>,
@@ -92,11 +92,15 @@ fn server_pid(args: &Args, notes: &mut Vec<String>) -> Option<(u32, String)> {
     }
     let path = stats_path(args);
     match StatsSnapshot::read(&path) {
-        Ok(s) if s.state == "running" => Some((s.pid, format!("stats file {}", path.display()))),
+        // A server killed with SIGKILL leaves "running" behind: check the pid lives.
+        Ok(s) if s.state == "running" && cpu_seconds(s.pid).is_ok() => {
+            Some((s.pid, format!("stats file {}", path.display())))
+        }
         Ok(s) => {
             notes.push(format!(
-                "the stats file {} says the server is {}; pass --server-pid",
+                "the stats file {} names pid {} ({}), which is not running; pass --server-pid",
                 path.display(),
+                s.pid,
                 s.state
             ));
             None
@@ -151,20 +155,7 @@ pub fn run(args: &Args) -> Result<()> {
     bar.set_message(format!("{} at {} Hz", args.name, args.rate));
     let period = Duration::from_secs_f64(1.0 / args.rate);
     let mut in_flight: HashMap<u64, Instant> = HashMap::new();
-    let (mut ok, mut rejected) = (0u64, 0u64);
-    let mut latencies = Vec::new();
-    let mut take = |client: &Client, wait: Duration, in_flight: &mut HashMap<u64, Instant>| -> Result<()> {
-        if let Some(reply) = client.receive(wait)? {
-            if let Some(sent) = in_flight.remove(&reply.header().seq) {
-                latencies.push(sent.elapsed().as_secs_f64() * 1e3);
-                match reply.status() {
-                    Ok(Status::Ok) => ok += 1,
-                    _ => rejected += 1,
-                }
-            }
-        }
-        Ok(())
-    };
+    let mut tally = Tally::default();
     let start = Instant::now();
     for k in 0..args.frames {
         let due = start + period * k as u32;
@@ -174,7 +165,7 @@ pub fn run(args: &Args) -> Result<()> {
             if now >= due {
                 break;
             }
-            take(&client, due - now, &mut in_flight)?;
+            tally.take(&client, due - now, &mut in_flight)?;
         }
         let t = Instant::now();
         let seq = send(&mut client)?;
@@ -182,14 +173,25 @@ pub fn run(args: &Args) -> Result<()> {
         bar.inc(1);
     }
     let last_send = Instant::now();
-    while !in_flight.is_empty() && last_send.elapsed() < timeout {
-        take(&client, timeout.saturating_sub(last_send.elapsed()), &mut in_flight)?;
+    // Frames the server dropped never get a reply: stop once it has been
+    // quiet for the timeout after the last send or reply.
+    loop {
+        let quiet_since = tally.last_reply.map_or(last_send, |r: Instant| r.max(last_send));
+        let quiet = quiet_since.elapsed();
+        if in_flight.is_empty() || quiet >= timeout {
+            break;
+        }
+        tally.take(&client, timeout - quiet, &mut in_flight)?;
     }
-    let seconds = start.elapsed().as_secs_f64();
+    // The active window: to the last reply (or send); the quiet wait after
+    // it would only dilute the server's CPU share.
+    let end = tally.last_reply.map_or(last_send, |r: Instant| r.max(last_send));
+    let seconds = end.duration_since(start).as_secs_f64();
     bar.finish_and_clear();
     let cpu_after = pid.as_ref().map(|(p, _)| cpu_seconds(*p)).transpose()?;
     let drops_after = StatsSnapshot::read(&stats_path(args)).ok().map(|s| s.frames_dropped);
     let sent = args.frames as u64;
+    let Tally { ok, rejected, latencies, .. } = tally;
     let received = ok + rejected;
     let report = ServiceReport {
         machine: super::report::Machine::describe(args.machine.as_deref()),
@@ -228,6 +230,38 @@ pub fn run(args: &Args) -> Result<()> {
         super::write_json(path, &report)?;
     }
     Ok(())
+}
+
+/// The replies to this run's frames.
+#[derive(Default)]
+struct Tally {
+    ok: u64,
+    rejected: u64,
+    latencies: Vec<f64>,
+    last_reply: Option<Instant>,
+}
+
+impl Tally {
+    /// Waits up to `wait` for one reply and counts it if it answers one of `in_flight`.
+    fn take(
+        &mut self,
+        client: &Client,
+        wait: Duration,
+        in_flight: &mut HashMap<u64, Instant>,
+    ) -> Result<()> {
+        if let Some(reply) = client.receive(wait)? {
+            // Replies to other clients' frames reach every client: not ours to count.
+            if let Some(sent) = in_flight.remove(&reply.header().seq) {
+                self.latencies.push(sent.elapsed().as_secs_f64() * 1e3);
+                self.last_reply = Some(Instant::now());
+                match reply.status() {
+                    Ok(Status::Ok) => self.ok += 1,
+                    _ => self.rejected += 1,
+                }
+            }
+        }
+        Ok(())
+    }
 }
 
 /// The human-readable summary.
