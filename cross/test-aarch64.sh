@@ -21,7 +21,7 @@ export VOPYD_TEST_SLOWDOWN=20
 suites=("$@")
 # synth holds the golden render fingerprint: passing here proves the renderer
 # is bit-identical on aarch64, as `vopyd synth` promises.
-[ ${#suites[@]} -gt 0 ] || suites=(vopyd weights prep ops network dataset synth cli service)
+[ ${#suites[@]} -gt 0 ] || suites=(vopyd weights prep ops network dataset synth cli service power)
 
 list=$(mktemp)
 cargo zigbuild --locked --release --tests --target "$ZIG_TARGET" --message-format=json-render-diagnostics \

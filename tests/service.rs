@@ -1283,9 +1283,12 @@ fn bench_service_counts_add_up() {
     let name = unique("bench");
     let server = Server::spawn(&f, &name, &[]);
     let json = f.path("service.json");
+    let timeout_ms = reply_timeout().as_millis().to_string();
     let out = vopyd(&[
         "bench",
         "--service",
+        "--timeout-ms",
+        &timeout_ms,
         "--name",
         &name,
         "--stats-file",

@@ -15,8 +15,6 @@
 use super::{read_integer, read_text, sorted_entries, under, PowerError, PowerReader, Reading, Total};
 use std::path::{Path, PathBuf};
 
-/// Rails that measure the whole module's input, in order of preference.
-const TOTAL_RAILS: [&str; 2] = ["VDD_IN", "POM_5V_IN"];
 
 /// How one channel is read.
 #[derive(Clone, Debug, PartialEq)]
@@ -139,11 +137,7 @@ impl PowerReader for Ina3221 {
     }
 
     fn total(&self) -> Total {
-        TOTAL_RAILS
-            .iter()
-            .find(|t| self.rails.iter().any(|r| r == *t))
-            .map(|t| Total::Rail(t.to_string()))
-            .unwrap_or_else(|| Total::Sum(self.rails.clone()))
+        super::jetson_total(&self.rails)
     }
 
     fn read(&mut self) -> Result<Reading, PowerError> {

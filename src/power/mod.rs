@@ -103,6 +103,19 @@ pub trait PowerReader: Send {
     }
 }
 
+/// Rails that measure a Jetson module's whole input, in order of preference.
+const MODULE_INPUT_RAILS: [&str; 2] = ["VDD_IN", "POM_5V_IN"];
+
+/// The total of a Jetson's rails: its input rail where it has one (the others
+/// are fed from it), else the sum of all (AGX Xavier has no input rail).
+pub(crate) fn jetson_total(rails: &[String]) -> Total {
+    MODULE_INPUT_RAILS
+        .iter()
+        .find(|t| rails.iter().any(|r| r == *t))
+        .map(|t| Total::Rail(t.to_string()))
+        .unwrap_or_else(|| Total::Sum(rails.to_vec()))
+}
+
 /// Which reader the bench uses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum PowerChoice {

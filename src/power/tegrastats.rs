@@ -59,8 +59,6 @@ fn milliwatts(text: &str) -> Option<f64> {
     digits.parse().ok()
 }
 
-/// Rails that measure the whole module's input, in order of preference.
-const TOTAL_RAILS: [&str; 2] = ["VDD_IN", "POM_5V_IN"];
 
 /// A reader over tegrastats lines: a running `tegrastats` or recorded output.
 pub struct Tegrastats {
@@ -149,11 +147,7 @@ impl PowerReader for Tegrastats {
     }
 
     fn total(&self) -> Total {
-        TOTAL_RAILS
-            .iter()
-            .find(|t| self.rails.iter().any(|r| r == *t))
-            .map(|t| Total::Rail(t.to_string()))
-            .unwrap_or_else(|| Total::Sum(self.rails.clone()))
+        super::jetson_total(&self.rails)
     }
 
     /// The current values of the next line (the first call returns the line read at opening).

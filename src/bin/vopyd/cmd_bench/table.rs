@@ -24,6 +24,39 @@ fn memory_cell(r: &Record) -> String {
     }
 }
 
+/// The cells of one row, in column order.
+struct Cells {
+    method: String,
+    pp: &'static str,
+    backend: String,
+    precision: String,
+    fps: String,
+    p50: String,
+    p99: String,
+    memory: String,
+    watts: String,
+    mj: String,
+}
+
+fn cells(r: &Record) -> Cells {
+    let (watts, mj) = match &r.energy {
+        Some(e) => (format!("{:.2}", e.total_w), format!("{:.1}", e.mj_per_frame)),
+        None => ("-".into(), "unavailable".into()),
+    };
+    Cells {
+        method: r.method.clone(),
+        pp: if r.pp { "yes" } else { "no" },
+        backend: r.backend.clone(),
+        precision: r.precision.clone(),
+        fps: format!("{:.2}", r.fps),
+        p50: format!("{:.2}", r.latency_ms.p50),
+        p99: format!("{:.2}", r.latency_ms.p99),
+        memory: memory_cell(r),
+        watts,
+        mj,
+    }
+}
+
 /// The table, one row per configuration, under a header line naming the machine.
 pub fn format(report: &MatrixReport) -> String {
     let mut out = format!("machine: {}\n", report.machine.description);
@@ -38,23 +71,10 @@ pub fn format(report: &MatrixReport) -> String {
         "{:<10} {:<3} {:<4} {:<5} {:>8} {:>9} {:>9} {:>15} {:>9} {:>11}\n",
         "method", "PP", "bk", "prec", "FPS", "p50 ms", "p99 ms", "peak memory", "W", "mJ/frame"
     );
-    for r in &report.configurations {
-        let (watts, mj) = match &r.energy {
-            Some(e) => (format!("{:.2}", e.total_w), format!("{:.1}", e.mj_per_frame)),
-            None => ("-".into(), "unavailable".into()),
-        };
+    for c in report.configurations.iter().map(cells) {
         out += &format!(
-            "{:<10} {:<3} {:<4} {:<5} {:>8.2} {:>9.2} {:>9.2} {:>15} {:>9} {:>11}\n",
-            r.method,
-            if r.pp { "yes" } else { "no" },
-            r.backend,
-            r.precision,
-            r.fps,
-            r.latency_ms.p50,
-            r.latency_ms.p99,
-            memory_cell(r),
-            watts,
-            mj
+            "{:<10} {:<3} {:<4} {:<5} {:>8} {:>9} {:>9} {:>15} {:>9} {:>11}\n",
+            c.method, c.pp, c.backend, c.precision, c.fps, c.p50, c.p99, c.memory, c.watts, c.mj
         );
     }
     out
@@ -63,23 +83,13 @@ pub fn format(report: &MatrixReport) -> String {
 /// The same rows as a Markdown table (for READMEs).
 pub fn markdown(report: &MatrixReport) -> String {
     let mut out = String::from(
-        "| method | PP | backend | precision | FPS | p50 ms | p99 ms | peak memory | mJ/frame |\n\
-         | --- | --- | --- | --- | ---: | ---: | ---: | ---: | ---: |\n",
+        "| method | PP | backend | precision | FPS | p50 ms | p99 ms | peak memory | W | mJ/frame |\n\
+         | --- | --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |\n",
     );
-    for r in &report.configurations {
+    for c in report.configurations.iter().map(cells) {
         out += &format!(
-            "| {} | {} | {} | {} | {:.2} | {:.1} | {:.1} | {} | {} |\n",
-            r.method,
-            if r.pp { "yes" } else { "no" },
-            r.backend,
-            r.precision,
-            r.fps,
-            r.latency_ms.p50,
-            r.latency_ms.p99,
-            memory_cell(r),
-            r.energy
-                .as_ref()
-                .map_or("unavailable".into(), |e| format!("{:.1}", e.mj_per_frame))
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            c.method, c.pp, c.backend, c.precision, c.fps, c.p50, c.p99, c.memory, c.watts, c.mj
         );
     }
     out
