@@ -146,9 +146,9 @@ pub fn open(
         PowerChoice::Ina3221 => Ok(Some(Box::new(ina3221::Ina3221::discover(root)?))),
         PowerChoice::Rapl => Ok(Some(Box::new(rapl::Rapl::discover(root)?))),
         PowerChoice::Tegrastats => Ok(Some(Box::new(
-            tegrastats::Tegrastats::spawn(100).map_err(|e| PowerError::Io {
-                path: "tegrastats".into(),
-                source: e,
+            tegrastats::Tegrastats::spawn(100).map_err(|e| PowerError::Parse {
+                origin: "tegrastats --interval 100".into(),
+                problem: format!("cannot start it or read its first line: {e} (it ships with L4T: is this a Jetson, and tegrastats on PATH?)"),
             })?,
         ))),
         PowerChoice::Auto => {

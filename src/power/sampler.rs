@@ -132,7 +132,7 @@ impl Integrator {
 /// A reader being sampled in a background thread.
 pub struct Sampler {
     stop: Arc<AtomicBool>,
-    thread: JoinHandle<(Box<dyn PowerReader>, Integrator, Option<PowerError>)>,
+    thread: Option<JoinHandle<(Box<dyn PowerReader>, Integrator, Option<PowerError>)>>,
 }
 
 impl Sampler {
@@ -164,20 +164,32 @@ impl Sampler {
             }
             (reader, integrator, error)
         });
-        Sampler { stop, thread }
+        Sampler {
+            stop,
+            thread: Some(thread),
+        }
     }
 
     /// Stops after one last reading (so counters cover the whole run) and
     /// hands back the reader for the next run with what was sampled.
-    pub fn stop(self) -> Result<(Box<dyn PowerReader>, Integrator), PowerError> {
+    pub fn stop(mut self) -> Result<(Box<dyn PowerReader>, Integrator), PowerError> {
         self.stop.store(true, Ordering::Release);
         let (reader, integrator, error) = self
             .thread
+            .take()
+            .expect("only stop() takes the thread")
             .join()
             .expect("the power sampler thread does not panic");
         match error {
             Some(e) => Err(e),
             None => Ok((reader, integrator)),
         }
+    }
+}
+
+impl Drop for Sampler {
+    /// A run that fails half-way drops its sampler: the thread ends too.
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Release);
     }
 }
