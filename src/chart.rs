@@ -176,7 +176,9 @@ pub fn bar_chart(spec: &BarChart, bars: &[(String, f64)]) -> Result<RgbImage, Ch
         return Err(data_err("no bars".into()));
     }
     if let Some((l, v)) = bars.iter().find(|(_, v)| !v.is_finite() || *v < 0.0) {
-        return Err(data_err(format!("bar {l:?} has value {v}; values must be finite and ≥ 0")));
+        return Err(data_err(format!(
+            "bar {l:?} has value {v}; values must be finite and ≥ 0"
+        )));
     }
     let max = bars.iter().map(|b| b.1).fold(0.0, f64::max);
     let x_max = if max > 0.0 { max * 1.18 } else { 1.0 };
@@ -206,10 +208,15 @@ pub fn bar_chart(spec: &BarChart, bars: &[(String, f64)]) -> Result<RgbImage, Ch
         let top = |k: usize| (n - k) as f64;
         chart
             .draw_series(bars.iter().enumerate().map(|(k, (_, v))| {
-                Rectangle::new([(0.0, top(k) - 0.15), (*v, top(k) - 0.85)], colour(0).filled())
+                Rectangle::new(
+                    [(0.0, top(k) - 0.15), (*v, top(k) - 0.85)],
+                    colour(0).filled(),
+                )
             }))
             .map_err(|x| e(&x))?;
-        let anchor = |h| plotters::style::text_anchor::Pos::new(h, plotters::style::text_anchor::VPos::Center);
+        let anchor = |h| {
+            plotters::style::text_anchor::Pos::new(h, plotters::style::text_anchor::VPos::Center)
+        };
         chart
             .draw_series(bars.iter().enumerate().map(|(k, (_, v))| {
                 Text::new(
@@ -256,13 +263,23 @@ pub fn line_chart(spec: &LineChart, series: &[Series]) -> Result<RgbImage, Chart
         title: spec.title.clone(),
         problem,
     };
-    let points: Vec<(f64, f64)> = series.iter().flat_map(|s| s.points.iter().copied()).collect();
+    let points: Vec<(f64, f64)> = series
+        .iter()
+        .flat_map(|s| s.points.iter().copied())
+        .collect();
     if points.is_empty() {
         return Err(data_err("no points".into()));
     }
     for s in series {
-        if let Some(p) = s.points.iter().find(|(x, y)| !x.is_finite() || !y.is_finite()) {
-            return Err(data_err(format!("series {:?} has the non-finite point {p:?}", s.name)));
+        if let Some(p) = s
+            .points
+            .iter()
+            .find(|(x, y)| !x.is_finite() || !y.is_finite())
+        {
+            return Err(data_err(format!(
+                "series {:?} has the non-finite point {p:?}",
+                s.name
+            )));
         }
         if spec.log_y {
             if let Some(p) = s.points.iter().find(|(_, y)| *y <= 0.0) {
@@ -359,7 +376,9 @@ pub fn message_panel(
 ) -> Result<RgbImage, ChartError> {
     render(title, width, height, |root| {
         root.fill(&WHITE).map_err(|x| x.to_string())?;
-        let area = root.titled(title, (FAMILY, 22)).map_err(|x| x.to_string())?;
+        let area = root
+            .titled(title, (FAMILY, 22))
+            .map_err(|x| x.to_string())?;
         let (w, h) = area.dim_in_pixel();
         area.draw(&Text::new(
             message.to_string(),

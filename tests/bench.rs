@@ -24,7 +24,9 @@ fn power_tree(name: &str) -> String {
 /// Runs `vopyd bench ARGS --json FILE` and returns stdout and the parsed JSON.
 fn bench(dir: &Path, args: &[&str]) -> (String, Value) {
     let json = dir.join("bench.json");
-    let mut all = vec!["bench", "--frames", "3", "--warmup", "1", "--size", "64x128"];
+    let mut all = vec![
+        "bench", "--frames", "3", "--warmup", "1", "--size", "64x128",
+    ];
     all.extend_from_slice(args);
     all.extend(["--json", json.to_str().unwrap()]);
     let out = ok(vopyd(&all));
@@ -39,16 +41,34 @@ fn f(v: &Value) -> f64 {
 /// What every record must satisfy, whatever the configuration.
 fn check_record(r: &Value, frames: u64) {
     assert_eq!(r["frames"], frames, "{r}");
-    assert_eq!((r["height"].as_u64(), r["width"].as_u64()), (Some(64), Some(128)));
+    assert_eq!(
+        (r["height"].as_u64(), r["width"].as_u64()),
+        (Some(64), Some(128))
+    );
     let lat = &r["latency_ms"];
-    let (p50, p90, p99, mean) = (f(&lat["p50"]), f(&lat["p90"]), f(&lat["p99"]), f(&lat["mean"]));
+    let (p50, p90, p99, mean) = (
+        f(&lat["p50"]),
+        f(&lat["p90"]),
+        f(&lat["p99"]),
+        f(&lat["mean"]),
+    );
     assert!(p50 > 0.0 && p50 <= p90 && p90 <= p99, "{lat}");
     // FPS is 1000 / mean latency, to rounding.
     assert!((f(&r["fps"]) * mean / 1000.0 - 1.0).abs() < 1e-9, "{r}");
     // The wall time of the timed frames holds at least their latencies.
-    assert!(f(&r["seconds"]) * 1e3 >= mean * frames as f64 * (1.0 - 1e-9), "{r}");
+    assert!(
+        f(&r["seconds"]) * 1e3 >= mean * frames as f64 * (1.0 - 1e-9),
+        "{r}"
+    );
     assert!(r["peak_memory"]["bytes"].as_u64().unwrap() > 0, "{r}");
-    assert_eq!(r["method"], if r["variant"] == "pydnet" { "PyD-Net" } else { "VOPyD-Net" });
+    assert_eq!(
+        r["method"],
+        if r["variant"] == "pydnet" {
+            "PyD-Net"
+        } else {
+            "VOPyD-Net"
+        }
+    );
 }
 
 #[test]
@@ -67,18 +87,35 @@ fn default_matrix_table_json_and_chart() {
         .collect();
     assert_eq!(
         got,
-        [("pydnet", false), ("pydnet", true), ("vopydnet", false), ("vopydnet", true)]
+        [
+            ("pydnet", false),
+            ("pydnet", true),
+            ("vopydnet", false),
+            ("vopydnet", true)
+        ]
     );
     for r in configs {
         check_record(r, 3);
-        assert_eq!((r["backend"].as_str(), r["precision"].as_str()), (Some("cpu"), Some("fp32")));
-        assert!(r["energy"].is_null(), "no power reader: energy is null, {r}");
-        assert!(r["peak_memory"]["what"].as_str().unwrap().starts_with("process_peak_rss"));
+        assert_eq!(
+            (r["backend"].as_str(), r["precision"].as_str()),
+            (Some("cpu"), Some("fp32"))
+        );
+        assert!(
+            r["energy"].is_null(),
+            "no power reader: energy is null, {r}"
+        );
+        assert!(r["peak_memory"]["what"]
+            .as_str()
+            .unwrap()
+            .starts_with("process_peak_rss"));
         assert!(r.get("gpu").is_none());
     }
     // PP is two passes: twice the MACs of the same variant.
     for pair in configs.chunks(2) {
-        let (off, on) = (f(&pair[0]["gmacs_per_frame"]), f(&pair[1]["gmacs_per_frame"]));
+        let (off, on) = (
+            f(&pair[0]["gmacs_per_frame"]),
+            f(&pair[1]["gmacs_per_frame"]),
+        );
         assert!((on / off - 2.0).abs() < 1e-12, "{off} {on}");
     }
     assert_eq!(json["power"]["source"], Value::Null);
@@ -91,13 +128,25 @@ fn default_matrix_table_json_and_chart() {
     let lines: Vec<&str> = table.lines().collect();
     assert!(lines[0].starts_with("machine: "), "{table}");
     assert!(lines[1].starts_with("power: unavailable"), "{table}");
-    for col in ["method", "PP", "FPS", "p50 ms", "p99 ms", "peak memory", "mJ/frame"] {
+    for col in [
+        "method",
+        "PP",
+        "FPS",
+        "p50 ms",
+        "p99 ms",
+        "peak memory",
+        "mJ/frame",
+    ] {
         assert!(lines[2].contains(col), "{col} missing: {table}");
     }
     for (line, r) in lines[3..7].iter().zip(configs) {
         let cells: Vec<&str> = line.split_whitespace().collect();
         assert_eq!(cells[0], r["method"].as_str().unwrap(), "{line}");
-        assert_eq!(cells[1], if r["pp"] == true { "yes" } else { "no" }, "{line}");
+        assert_eq!(
+            cells[1],
+            if r["pp"] == true { "yes" } else { "no" },
+            "{line}"
+        );
         assert_eq!(cells[4], format!("{:.2}", f(&r["fps"])), "{line}");
         assert_eq!(*cells.last().unwrap(), "unavailable", "{line}");
     }
@@ -118,7 +167,10 @@ fn power_from_a_recorded_l4t32_tree() {
         dir.path(),
         &["--variant", "pydnet", "--pp", "off", "--sysfs-root", &root],
     );
-    assert_eq!(json["power"]["source"], "INA3221 (L4T 32 iio), total VDD_IN");
+    assert_eq!(
+        json["power"]["source"],
+        "INA3221 (L4T 32 iio), total VDD_IN"
+    );
     let configs = json["configurations"].as_array().unwrap();
     assert_eq!(configs.len(), 1);
     let r = &configs[0];
@@ -132,16 +184,25 @@ fn power_from_a_recorded_l4t32_tree() {
     assert!((f(&e["mj_per_frame"]) / want_mj - 1.0).abs() < 1e-9, "{e}");
     assert!(e["samples"].as_u64().unwrap() >= 2, "{e}");
     let row = table.lines().nth(3).unwrap();
-    assert!(row.contains("6.41") && row.contains(&format!("{:.1}", f(&e["mj_per_frame"]))), "{table}");
+    assert!(
+        row.contains("6.41") && row.contains(&format!("{:.1}", f(&e["mj_per_frame"]))),
+        "{table}"
+    );
 }
 
 #[test]
 fn pp_flag_alone_means_on_and_one_configuration_runs() {
     let dir = tempfile::tempdir().unwrap();
-    let (_, json) = bench(dir.path(), &["--variant", "vopydnet", "--pp", "--power", "off"]);
+    let (_, json) = bench(
+        dir.path(),
+        &["--variant", "vopydnet", "--pp", "--power", "off"],
+    );
     let configs = json["configurations"].as_array().unwrap();
     assert_eq!(configs.len(), 1);
-    assert_eq!((configs[0]["variant"].as_str(), configs[0]["pp"].as_bool()), (Some("vopydnet"), Some(true)));
+    assert_eq!(
+        (configs[0]["variant"].as_str(), configs[0]["pp"].as_bool()),
+        (Some("vopydnet"), Some(true))
+    );
 }
 
 #[test]
@@ -151,39 +212,88 @@ fn gpu_rows_report_device_memory_and_dispatch_times() {
     let (table, json) = bench(
         dir.path(),
         &[
-            "--backend", "gpu", "--precision", "fp32", "--variant", "pydnet", "--pp", "off",
-            "--power", "off", "--layers", "--chart", chart.to_str().unwrap(),
+            "--backend",
+            "gpu",
+            "--precision",
+            "fp32",
+            "--variant",
+            "pydnet",
+            "--pp",
+            "off",
+            "--power",
+            "off",
+            "--layers",
+            "--chart",
+            chart.to_str().unwrap(),
         ],
     );
     let r = &json["configurations"][0];
     check_record(r, 3);
-    assert_eq!((r["backend"].as_str(), r["precision"].as_str()), (Some("gpu"), Some("fp32")));
+    assert_eq!(
+        (r["backend"].as_str(), r["precision"].as_str()),
+        (Some("gpu"), Some("fp32"))
+    );
     assert_eq!(r["peak_memory"]["what"], "gpu_device_memory");
     assert_eq!(r["peak_memory"]["bytes"], r["gpu"]["device_memory_bytes"]);
     let layers = r["gpu"]["layers_ms"].as_array().unwrap();
     assert!(layers.len() > 10, "{r}");
-    assert!(table.contains("dispatch") && table.contains("dev"), "{table}");
+    assert!(
+        table.contains("dispatch") && table.contains("dev"),
+        "{table}"
+    );
     let png = image::open(&chart).unwrap();
     let bars = vopyd::chart::BarChart::height_for;
-    assert_eq!((png.width(), png.height()), (900, bars(1) + bars(layers.len())));
+    assert_eq!(
+        (png.width(), png.height()),
+        (900, bars(1) + bars(layers.len()))
+    );
 }
 
 #[test]
 fn bad_selections_are_named() {
-    let o = vopyd(&["bench", "--frames", "1", "--backend", "cpu", "--precision", "fp16"]);
+    let o = vopyd(&[
+        "bench",
+        "--frames",
+        "1",
+        "--backend",
+        "cpu",
+        "--precision",
+        "fp16",
+    ]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("fp32 only"), "{}", stderr(&o));
     let empty = tempfile::tempdir().unwrap();
     let o = vopyd(&[
-        "bench", "--frames", "1", "--size", "64x128", "--power", "rapl", "--sysfs-root",
+        "bench",
+        "--frames",
+        "1",
+        "--size",
+        "64x128",
+        "--power",
+        "rapl",
+        "--sysfs-root",
         empty.path().to_str().unwrap(),
     ]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("RAPL"), "{}", stderr(&o));
     let dir = tempfile::tempdir().unwrap();
     let w = dir.path().join("p.safetensors");
-    ok(vopyd(&["init-weights", "--variant", "pydnet", "--out", w.to_str().unwrap()]));
-    let o = vopyd(&["bench", "--frames", "1", "--weights", w.to_str().unwrap(), "--variant", "vopydnet"]);
+    ok(vopyd(&[
+        "init-weights",
+        "--variant",
+        "pydnet",
+        "--out",
+        w.to_str().unwrap(),
+    ]));
+    let o = vopyd(&[
+        "bench",
+        "--frames",
+        "1",
+        "--weights",
+        w.to_str().unwrap(),
+        "--variant",
+        "vopydnet",
+    ]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("holds pydnet"), "{}", stderr(&o));
 }

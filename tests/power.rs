@@ -48,8 +48,15 @@ fn l4t28_tx2_rails_from_the_devices_tree() {
     assert_eq!(
         r.rails(),
         [
-            "VDD_SYS_GPU", "VDD_SYS_SOC", "VDD_4V0_WIFI", "VDD_IN", "VDD_SYS_CPU", "VDD_SYS_DDR",
-            "VDD_MUX", "VDD_5V0_IO_SYS", "VDD_3V3_SYS"
+            "VDD_SYS_GPU",
+            "VDD_SYS_SOC",
+            "VDD_4V0_WIFI",
+            "VDD_IN",
+            "VDD_SYS_CPU",
+            "VDD_SYS_DDR",
+            "VDD_MUX",
+            "VDD_5V0_IO_SYS",
+            "VDD_3V3_SYS"
         ]
     );
     assert_eq!(r.total(), Total::Rail("VDD_IN".into()));
@@ -65,7 +72,14 @@ fn l4t32_tx2_rails_from_the_driver_tree() {
     assert_eq!(r.name(), "INA3221 (L4T 32 iio)");
     assert_eq!(
         r.rails(),
-        ["VDD_SYS_GPU", "VDD_SYS_SOC", "VDD_4V0_WIFI", "VDD_IN", "VDD_SYS_CPU", "VDD_SYS_DDR"]
+        [
+            "VDD_SYS_GPU",
+            "VDD_SYS_SOC",
+            "VDD_4V0_WIFI",
+            "VDD_IN",
+            "VDD_SYS_CPU",
+            "VDD_SYS_DDR"
+        ]
     );
     assert_eq!(r.total(), Total::Rail("VDD_IN".into()));
     assert_close(&watts(&mut r), &[1.831, 0.917, 0.038, 6.414, 1.527, 1.221]);
@@ -132,7 +146,10 @@ fn unreadable_sensor_file_names_the_file() {
         .join("sys/bus/i2c/drivers/ina3221x/0-0040/iio:device0/in_power1_input");
     std::fs::write(&file, "n/a\n").unwrap();
     let e = Ina3221::discover(tmp.path()).unwrap_err().to_string();
-    assert!(e.contains("in_power1_input") && e.contains("not an integer"), "{e}");
+    assert!(
+        e.contains("in_power1_input") && e.contains("not an integer"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -145,7 +162,12 @@ fn rapl_unwraps_the_counter_and_totals_the_packages() {
     assert_eq!(r.total(), Total::Sum(vec!["package-0".into()]));
     let mut i = Integrator::new();
     i.push(0.0, r.read().unwrap());
-    let zone = |z: &str| tmp.path().join("sys/class/powercap").join(z).join("energy_uj");
+    let zone = |z: &str| {
+        tmp.path()
+            .join("sys/class/powercap")
+            .join(z)
+            .join("energy_uj")
+    };
     // package-0 wraps: 262143000000 → max 262143328850 (+328850 µJ) → 671150 (+671150 µJ) = 1 J.
     std::fs::write(zone("intel-rapl:0"), "671150\n").unwrap();
     std::fs::write(zone("intel-rapl:0:0"), "1500000\n").unwrap();
@@ -190,11 +212,21 @@ fn tegrastats_tx2_line_rails_by_hand() {
     // RAM 2344/7852MB and SWAP 0/3926MB carry a unit: not rails.
     assert_eq!(
         names,
-        ["VDD_SYS_GPU", "VDD_SYS_SOC", "VDD_4V0_WIFI", "VDD_IN", "VDD_SYS_CPU", "VDD_SYS_DDR"]
+        [
+            "VDD_SYS_GPU",
+            "VDD_SYS_SOC",
+            "VDD_4V0_WIFI",
+            "VDD_IN",
+            "VDD_SYS_CPU",
+            "VDD_SYS_DDR"
+        ]
     );
     assert_eq!((rails[3].current_mw, rails[3].average_mw), (3056.0, 3056.0));
     let second = parse_line(text.lines().nth(1).unwrap());
-    assert_eq!((second[0].current_mw, second[0].average_mw), (3431.0, 1791.0));
+    assert_eq!(
+        (second[0].current_mw, second[0].average_mw),
+        (3431.0, 1791.0)
+    );
 }
 
 #[test]
@@ -213,13 +245,17 @@ fn tegrastats_orin_line_with_units() {
             ("VDD_SOC", 1942.0, 1686.0)
         ]
     );
-    assert!(parse_line("RAM 1839/7620MB (lfb 4x2MB) IRAM 0/252kB(lfb 252kB) APE 174 GPU@35C").is_empty());
+    assert!(
+        parse_line("RAM 1839/7620MB (lfb 4x2MB) IRAM 0/252kB(lfb 252kB) APE 174 GPU@35C")
+            .is_empty()
+    );
 }
 
 #[test]
 fn tegrastats_reader_means_over_recorded_lines() {
     let file = std::fs::File::open(data("tegrastats-tx2.txt")).unwrap();
-    let mut r = Tegrastats::from_lines(std::io::BufReader::new(file), "tegrastats-tx2.txt").unwrap();
+    let mut r =
+        Tegrastats::from_lines(std::io::BufReader::new(file), "tegrastats-tx2.txt").unwrap();
     assert_eq!(r.total(), Total::Rail("VDD_IN".into()));
     let mut i = Integrator::new();
     for t in 0..3 {
@@ -257,22 +293,35 @@ fn sampler_thread_on_a_static_tree_reports_the_tree() {
     assert!(i.samples() >= 2, "{}", i.samples());
     let report = i.report(r.name(), r.rails(), &r.total(), 0.12, 3).unwrap();
     assert!((report.total_w - 6.414).abs() < 1e-9, "{report:?}");
-    assert!((report.mj_per_frame - 6.414 * 0.04 * 1e3).abs() < 1e-6, "{report:?}");
+    assert!(
+        (report.mj_per_frame - 6.414 * 0.04 * 1e3).abs() < 1e-6,
+        "{report:?}"
+    );
 }
 
 #[test]
 fn auto_finds_ina3221_then_rapl_else_nothing() {
     let mut notes = Vec::new();
-    let r = power::open(PowerChoice::Auto, &data("l4t28-tx2"), &mut notes).unwrap().unwrap();
+    let r = power::open(PowerChoice::Auto, &data("l4t28-tx2"), &mut notes)
+        .unwrap()
+        .unwrap();
     assert_eq!(r.name(), "INA3221 (L4T 28 iio)");
     let tmp = tempfile::tempdir().unwrap();
     copy_tree(&data("rapl"), tmp.path());
-    let r = power::open(PowerChoice::Auto, tmp.path(), &mut notes).unwrap().unwrap();
+    let r = power::open(PowerChoice::Auto, tmp.path(), &mut notes)
+        .unwrap()
+        .unwrap();
     assert_eq!(r.name(), "RAPL (powercap)");
     let empty = tempfile::tempdir().unwrap();
     notes.clear();
-    assert!(power::open(PowerChoice::Auto, empty.path(), &mut notes).unwrap().is_none());
+    assert!(power::open(PowerChoice::Auto, empty.path(), &mut notes)
+        .unwrap()
+        .is_none());
     assert_eq!(notes.len(), 2, "{notes:?}");
     assert!(power::open(PowerChoice::Rapl, empty.path(), &mut notes).is_err());
-    assert!(power::open(PowerChoice::Off, &data("l4t28-tx2"), &mut notes).unwrap().is_none());
+    assert!(
+        power::open(PowerChoice::Off, &data("l4t28-tx2"), &mut notes)
+            .unwrap()
+            .is_none()
+    );
 }

@@ -1303,7 +1303,8 @@ fn bench_service_counts_add_up() {
         json.to_str().unwrap(),
     ]);
     assert!(out.status.success(), "{}\n{}", stderr(&out), server.log());
-    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let n = |k: &str| r[k].as_u64().unwrap_or_else(|| panic!("{k} missing: {r}"));
     assert_eq!(n("sent"), 6);
     assert_eq!(n("sent"), n("received") + n("dropped"), "{r}");
@@ -1315,11 +1316,20 @@ fn bench_service_counts_add_up() {
     assert_eq!(r["frame"], serde_json::json!([1242, 375]));
     // The pid came from the server's stats file, and it is this child.
     assert_eq!(n("server_pid"), u64::from(server.child.id()));
-    assert!(r["server_pid_from"].as_str().unwrap().starts_with("stats file"), "{r}");
+    assert!(
+        r["server_pid_from"]
+            .as_str()
+            .unwrap()
+            .starts_with("stats file"),
+        "{r}"
+    );
     assert!(r["server_cpu_percent"].as_f64().unwrap() >= 0.0, "{r}");
     if n("received") > 0 {
         let lat = &r["latency_ms"];
-        assert!(lat["p50"].as_f64().unwrap() <= lat["p99"].as_f64().unwrap(), "{r}");
+        assert!(
+            lat["p50"].as_f64().unwrap() <= lat["p99"].as_f64().unwrap(),
+            "{r}"
+        );
     }
     let text = String::from_utf8(out.stdout).unwrap();
     assert!(

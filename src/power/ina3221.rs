@@ -12,9 +12,10 @@
 //! same directories may also be reachable through `/sys/bus/i2c/drivers`;
 //! each channel is read once.
 
-use super::{read_integer, read_text, sorted_entries, under, PowerError, PowerReader, Reading, Total};
+use super::{
+    read_integer, read_text, sorted_entries, under, PowerError, PowerReader, Reading, Total,
+};
 use std::path::{Path, PathBuf};
-
 
 /// How one channel is read.
 #[derive(Clone, Debug, PartialEq)]

@@ -8,7 +8,9 @@
 //! The counters are cumulative, so the sampler only has to read often enough
 //! that no counter wraps twice between reads; each wrap is unwrapped here.
 
-use super::{read_integer, read_text, sorted_entries, under, PowerError, PowerReader, Reading, Total};
+use super::{
+    read_integer, read_text, sorted_entries, under, PowerError, PowerReader, Reading, Total,
+};
 use std::path::{Path, PathBuf};
 
 /// One RAPL zone.

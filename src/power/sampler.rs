@@ -129,10 +129,13 @@ impl Integrator {
     }
 }
 
+/// What the sampling thread hands back: the reader, its readings, and the error that ended it early.
+type Outcome = (Box<dyn PowerReader>, Integrator, Option<PowerError>);
+
 /// A reader being sampled in a background thread.
 pub struct Sampler {
     stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<(Box<dyn PowerReader>, Integrator, Option<PowerError>)>>,
+    thread: Option<JoinHandle<Outcome>>,
 }
 
 impl Sampler {

@@ -33,9 +33,7 @@ pub fn parse_line(line: &str) -> Vec<RailSample> {
         .windows(2)
         .filter_map(|w| {
             let (name, value) = (w[0], w[1]);
-            if !name
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || c == '_')
+            if !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
                 || !name.starts_with(|c: char| c.is_ascii_alphabetic())
             {
                 return None;
@@ -58,7 +56,6 @@ fn milliwatts(text: &str) -> Option<f64> {
     }
     digits.parse().ok()
 }
-
 
 /// A reader over tegrastats lines: a running `tegrastats` or recorded output.
 pub struct Tegrastats {

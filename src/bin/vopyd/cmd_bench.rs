@@ -129,7 +129,8 @@ pub struct Args {
 /// Writes `value` as pretty JSON.
 pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
     let text = serde_json::to_string_pretty(value)?;
-    std::fs::write(path, text + "\n").with_context(|| format!("cannot write {}", path.display()))?;
+    std::fs::write(path, text + "\n")
+        .with_context(|| format!("cannot write {}", path.display()))?;
     eprintln!("wrote {}", path.display());
     Ok(())
 }
@@ -139,13 +140,21 @@ pub fn run(args: Args) -> Result<()> {
     if args.service {
         return service::run(&args);
     }
-    let file_weights = args.weights.as_deref().map(common::load_weights).transpose()?;
+    let file_weights = args
+        .weights
+        .as_deref()
+        .map(common::load_weights)
+        .transpose()?;
     let variants: Vec<Variant> = match (&file_weights, args.variant) {
         (Some(w), VariantArg::All) => vec![w.variant()],
         (Some(w), v) if (v == VariantArg::Pydnet) != (w.variant() == Variant::PydNet) => {
             anyhow::bail!(
                 "--variant {} but {} holds {}: drop --variant or pick the other file",
-                if v == VariantArg::Pydnet { "pydnet" } else { "vopydnet" },
+                if v == VariantArg::Pydnet {
+                    "pydnet"
+                } else {
+                    "vopydnet"
+                },
                 args.weights.as_ref().expect("a file").display(),
                 w.variant().name()
             )
@@ -171,12 +180,13 @@ pub fn run(args: Args) -> Result<()> {
         PowerArg::Tegrastats => PowerChoice::Tegrastats,
     };
     let mut power_notes = Vec::new();
-    let mut reader = power::open(choice, &args.sysfs_root, &mut power_notes)
-        .context("cannot open the power reader asked for (--power auto tries each and goes on without)")?;
+    let mut reader = power::open(choice, &args.sysfs_root, &mut power_notes).context(
+        "cannot open the power reader asked for (--power auto tries each and goes on without)",
+    )?;
     let power_info = report::PowerInfo {
-        source: reader.as_ref().map(|r| {
-            format!("{}, total {}", r.name(), r.total().describe())
-        }),
+        source: reader
+            .as_ref()
+            .map(|r| format!("{}, total {}", r.name(), r.total().describe())),
         unavailable: reader.is_none().then(|| {
             if choice == PowerChoice::Off {
                 "--power off".to_string()
@@ -257,7 +267,10 @@ pub fn run(args: Args) -> Result<()> {
         // PP runs on the same engine as the row before it: its plan is not repeated.
         let same_engine = i > 0 && {
             let p = &report.configurations[i - 1];
-            p.pp != r.pp && p.variant == r.variant && p.backend == r.backend && p.precision == r.precision
+            p.pp != r.pp
+                && p.variant == r.variant
+                && p.backend == r.backend
+                && p.precision == r.precision
         };
         if !same_engine {
             println!(

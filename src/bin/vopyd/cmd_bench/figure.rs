@@ -52,7 +52,10 @@ pub fn write(report: &MatrixReport, path: &Path) -> Result<()> {
                 "FPS per configuration, {}x{}, {} frames",
                 first.height, first.width, first.frames
             ),
-            value_label: format!("FPS (1000 / mean latency) on {}", report.machine.description),
+            value_label: format!(
+                "FPS (1000 / mean latency) on {}",
+                report.machine.description
+            ),
             width: WIDTH,
             height: BarChart::height_for(fps.len()),
         },

@@ -42,7 +42,9 @@ pub fn engines(
                 continue;
             }
             // `auto` and `fp32` are the same engine on the CPU: run it once.
-            if backend == Backend::Cpu && out.iter().any(|c: &EngineConfig| c.backend == Backend::Cpu) {
+            if backend == Backend::Cpu
+                && out.iter().any(|c: &EngineConfig| c.backend == Backend::Cpu)
+            {
                 continue;
             }
             for &variant in variants {
@@ -216,7 +218,8 @@ pub fn run(
     let seconds = total.elapsed().as_secs_f64();
     let energy = match sampler {
         Some(s) => {
-            let (reader, integrated) = s.stop().context("the power reader failed during the run")?;
+            let (reader, integrated) =
+                s.stop().context("the power reader failed during the run")?;
             let report = integrated.report(
                 reader.name(),
                 reader.rails(),

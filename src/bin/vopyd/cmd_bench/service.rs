@@ -116,7 +116,10 @@ fn server_pid(args: &Args, notes: &mut Vec<String>) -> Option<(u32, String)> {
 pub fn run(args: &Args) -> Result<()> {
     crate::cmd_serve::quiet_iceoryx2();
     if !(args.rate > 0.0 && args.rate.is_finite()) {
-        bail!("--rate {} is not a frame rate: give frames per second > 0", args.rate);
+        bail!(
+            "--rate {} is not a frame rate: give frames per second > 0",
+            args.rate
+        );
     }
     let input = super::matrix::Input::sample()?;
     let (image, points) = input.parts();
@@ -148,7 +151,9 @@ pub fn run(args: &Args) -> Result<()> {
     }
     let mut notes = Vec::new();
     let pid = server_pid(args, &mut notes);
-    let drops_before = StatsSnapshot::read(&stats_path(args)).ok().map(|s| s.frames_dropped);
+    let drops_before = StatsSnapshot::read(&stats_path(args))
+        .ok()
+        .map(|s| s.frames_dropped);
     let cpu_before = pid.as_ref().map(|(p, _)| cpu_seconds(*p)).transpose()?;
     let bar = super::matrix::progress_bar();
     bar.set_length(args.frames as u64);
@@ -176,7 +181,9 @@ pub fn run(args: &Args) -> Result<()> {
     // Frames the server dropped never get a reply: stop once it has been
     // quiet for the timeout after the last send or reply.
     loop {
-        let quiet_since = tally.last_reply.map_or(last_send, |r: Instant| r.max(last_send));
+        let quiet_since = tally
+            .last_reply
+            .map_or(last_send, |r: Instant| r.max(last_send));
         let quiet = quiet_since.elapsed();
         if in_flight.is_empty() || quiet >= timeout {
             break;
@@ -185,13 +192,22 @@ pub fn run(args: &Args) -> Result<()> {
     }
     // The active window: to the last reply (or send); the quiet wait after
     // it would only dilute the server's CPU share.
-    let end = tally.last_reply.map_or(last_send, |r: Instant| r.max(last_send));
+    let end = tally
+        .last_reply
+        .map_or(last_send, |r: Instant| r.max(last_send));
     let seconds = end.duration_since(start).as_secs_f64();
     bar.finish_and_clear();
     let cpu_after = pid.as_ref().map(|(p, _)| cpu_seconds(*p)).transpose()?;
-    let drops_after = StatsSnapshot::read(&stats_path(args)).ok().map(|s| s.frames_dropped);
+    let drops_after = StatsSnapshot::read(&stats_path(args))
+        .ok()
+        .map(|s| s.frames_dropped);
     let sent = args.frames as u64;
-    let Tally { ok, rejected, latencies, .. } = tally;
+    let Tally {
+        ok,
+        rejected,
+        latencies,
+        ..
+    } = tally;
     let received = ok + rejected;
     let report = ServiceReport {
         machine: super::report::Machine::describe(args.machine.as_deref()),

@@ -40,7 +40,10 @@ struct Cells {
 
 fn cells(r: &Record) -> Cells {
     let (watts, mj) = match &r.energy {
-        Some(e) => (format!("{:.2}", e.total_w), format!("{:.1}", e.mj_per_frame)),
+        Some(e) => (
+            format!("{:.2}", e.total_w),
+            format!("{:.1}", e.mj_per_frame),
+        ),
         None => ("-".into(), "unavailable".into()),
     };
     Cells {
@@ -64,7 +67,11 @@ pub fn format(report: &MatrixReport) -> String {
         Some(s) => format!("power: {s}\n"),
         None => format!(
             "power: unavailable ({})\n",
-            report.power.unavailable.as_deref().unwrap_or("not measured")
+            report
+                .power
+                .unavailable
+                .as_deref()
+                .unwrap_or("not measured")
         ),
     };
     out += &format!(
