@@ -41,24 +41,23 @@ fn copy_tree(from: &Path, to: &Path) {
     }
 }
 
+/// The rails of a TX2 module's two INA3221s (0-0040, 0-0041), as L4T names them.
+const TX2_RAILS: [&str; 6] = [
+    "VDD_SYS_GPU",
+    "VDD_SYS_SOC",
+    "VDD_4V0_WIFI",
+    "VDD_IN",
+    "VDD_SYS_CPU",
+    "VDD_SYS_DDR",
+];
+
 #[test]
 fn l4t28_tx2_rails_from_the_devices_tree() {
     let mut r = Ina3221::discover(&data("l4t28-tx2")).unwrap();
     assert_eq!(r.name(), "INA3221 (L4T 28 iio)");
-    assert_eq!(
-        r.rails(),
-        [
-            "VDD_SYS_GPU",
-            "VDD_SYS_SOC",
-            "VDD_4V0_WIFI",
-            "VDD_IN",
-            "VDD_SYS_CPU",
-            "VDD_SYS_DDR",
-            "VDD_MUX",
-            "VDD_5V0_IO_SYS",
-            "VDD_3V3_SYS"
-        ]
-    );
+    // The module's two monitors, then the developer kit carrier's (0-0042).
+    let carrier = ["VDD_MUX", "VDD_5V0_IO_SYS", "VDD_3V3_SYS"];
+    assert_eq!(r.rails(), [&TX2_RAILS[..], &carrier[..]].concat());
     assert_eq!(r.total(), Total::Rail("VDD_IN".into()));
     assert_close(
         &watts(&mut r),
@@ -70,17 +69,7 @@ fn l4t28_tx2_rails_from_the_devices_tree() {
 fn l4t32_tx2_rails_from_the_driver_tree() {
     let mut r = Ina3221::discover(&data("l4t32-tx2")).unwrap();
     assert_eq!(r.name(), "INA3221 (L4T 32 iio)");
-    assert_eq!(
-        r.rails(),
-        [
-            "VDD_SYS_GPU",
-            "VDD_SYS_SOC",
-            "VDD_4V0_WIFI",
-            "VDD_IN",
-            "VDD_SYS_CPU",
-            "VDD_SYS_DDR"
-        ]
-    );
+    assert_eq!(r.rails(), TX2_RAILS);
     assert_eq!(r.total(), Total::Rail("VDD_IN".into()));
     assert_close(&watts(&mut r), &[1.831, 0.917, 0.038, 6.414, 1.527, 1.221]);
 }
@@ -210,17 +199,7 @@ fn tegrastats_tx2_line_rails_by_hand() {
     let rails = parse_line(text.lines().next().unwrap());
     let names: Vec<&str> = rails.iter().map(|r| r.name.as_str()).collect();
     // RAM 2344/7852MB and SWAP 0/3926MB carry a unit: not rails.
-    assert_eq!(
-        names,
-        [
-            "VDD_SYS_GPU",
-            "VDD_SYS_SOC",
-            "VDD_4V0_WIFI",
-            "VDD_IN",
-            "VDD_SYS_CPU",
-            "VDD_SYS_DDR"
-        ]
-    );
+    assert_eq!(names, TX2_RAILS);
     assert_eq!((rails[3].current_mw, rails[3].average_mw), (3056.0, 3056.0));
     let second = parse_line(text.lines().nth(1).unwrap());
     assert_eq!(
