@@ -297,3 +297,66 @@ fn bad_selections_are_named() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("holds pydnet"), "{}", stderr(&o));
 }
+
+#[test]
+fn tegrastats_child_process_feeds_the_energy() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = tempfile::tempdir().unwrap();
+    // A stand-in `tegrastats` that prints one recorded Orin line at the interval it is asked for.
+    let line = std::fs::read_to_string(power_tree("tegrastats-orin.txt")).unwrap();
+    let line = line.lines().next().unwrap();
+    let script = dir.path().join("tegrastats");
+    std::fs::write(
+        &script,
+        format!(
+            "#!/bin/sh\n[ \"$1\" = --interval ] && [ \"$2\" = 100 ] || {{ echo \"bad args: $*\" >&2; exit 2; }}\n\
+             while :; do echo '{line}'; sleep 0.1; done\n"
+        ),
+    )
+    .unwrap();
+    std::fs::set_permissions(&script, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let path = format!(
+        "{}:{}",
+        dir.path().display(),
+        std::env::var("PATH").unwrap_or_default()
+    );
+    let json = dir.path().join("t.json");
+    let out = ok(common::vopyd_command()
+        .env("PATH", path)
+        .args([
+            "bench",
+            "--frames",
+            "3",
+            "--warmup",
+            "1",
+            "--size",
+            "64x128",
+            "--variant",
+            "pydnet",
+            "--pp",
+            "off",
+            "--power",
+            "tegrastats",
+            "--json",
+            json.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap());
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(
+        v["power"]["source"],
+        "tegrastats, total VDD_IN",
+        "{}",
+        stderr(&out)
+    );
+    let e = &v["configurations"][0]["energy"];
+    // Every line reads VDD_IN 5071 mW.
+    assert!((f(&e["total_w"]) - 5.071).abs() < 1e-9, "{e}");
+    let names: Vec<&str> = e["rails"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["rail"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["VDD_IN", "VDD_CPU_GPU_CV", "VDD_SOC"]);
+}
