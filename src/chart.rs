@@ -122,10 +122,16 @@ impl BarChart {
     }
 }
 
-/// Colour `i` of the palette (Tableau 10, repeating).
-pub fn colour(i: usize) -> RGBColor {
+/// Colour `i` of the palette (Tableau 10, repeating) as RGB: series `i` of a
+/// line chart is drawn in it, and every bar in colour 0.
+pub fn colour(i: usize) -> [u8; 3] {
     let c = colorous::TABLEAU10[i % colorous::TABLEAU10.len()];
-    RGBColor(c.r, c.g, c.b)
+    [c.r, c.g, c.b]
+}
+
+fn plot_colour(i: usize) -> RGBColor {
+    let [r, g, b] = colour(i);
+    RGBColor(r, g, b)
 }
 
 fn register_font() {
@@ -210,7 +216,7 @@ pub fn bar_chart(spec: &BarChart, bars: &[(String, f64)]) -> Result<RgbImage, Ch
             .draw_series(bars.iter().enumerate().map(|(k, (_, v))| {
                 Rectangle::new(
                     [(0.0, top(k) - 0.15), (*v, top(k) - 0.85)],
-                    colour(0).filled(),
+                    plot_colour(0).filled(),
                 )
             }))
             .map_err(|x| e(&x))?;
@@ -334,7 +340,7 @@ where
         .draw()
         .map_err(|x| x.to_string())?;
     for (i, s) in series.iter().enumerate() {
-        let style = colour(i).stroke_width(2);
+        let style = plot_colour(i).stroke_width(2);
         chart
             .draw_series(LineSeries::new(s.points.iter().copied(), style))
             .map_err(|x| x.to_string())?
@@ -437,7 +443,7 @@ mod tests {
         let mut runs: Vec<u32> = (0..img.height())
             .map(|y| {
                 (0..img.width())
-                    .filter(|&x| img.get_pixel(x, y).0 == [bar.0, bar.1, bar.2])
+                    .filter(|&x| img.get_pixel(x, y).0 == bar)
                     .count() as u32
             })
             .filter(|&n| n > 0)
@@ -461,10 +467,7 @@ mod tests {
         assert_eq!(img.dimensions(), (900, 500));
         for i in 0..2 {
             let c = colour(i);
-            assert!(
-                img.pixels().any(|p| p.0 == [c.0, c.1, c.2]),
-                "series {i} not drawn"
-            );
+            assert!(img.pixels().any(|p| p.0 == c), "series {i} not drawn");
         }
     }
 
