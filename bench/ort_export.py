@@ -114,12 +114,12 @@ def main():
                 times.append((time.perf_counter() - t) * 1e3)
             ort_ms.append(float(np.median(times)))
             run([args.vopyd, "bench", "--weights", weights, "--size", args.size,
-                 "--frames", str(args.frames), "--warmup", str(args.warmup), "--json", jpath]
-                + (["--pp"] if args.pp else []),
+                 "--frames", str(args.frames), "--warmup", str(args.warmup), "--json", jpath,
+                 "--pp", "on" if args.pp else "off", "--power", "off"],
                 env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             with open(jpath) as f:
                 report = json.load(f)
-            ours_ms.append(report["latency_ms"]["p50"])
+            ours_ms.append(report["configurations"][0]["latency_ms"]["p50"])
 
     ort_median = float(np.median(ort_ms))
     ours_median = float(np.median(ours_ms))
