@@ -37,8 +37,11 @@ layout(constant_id = 19) const bool IN_REDUCE = false;
 layout(constant_id = 20) const uint RED_W = 0;
 layout(constant_id = 21) const uint RED_B = 0;
 
-#define LX 8
-#define LY 8
+// Invocations per workgroup along x and y: 8 x 8, fewer where the output is
+// narrower or lower than one 64 x 8 tile (the H/32 and H/64 levels), so no
+// workgroup computes mostly padding.
+layout(constant_id = 22) const uint LX = 8;
+layout(constant_id = 23) const uint LY = 8;
 #define PX 8
 #define CO_BLK 8
 #define TW (LX * PX)
@@ -48,7 +51,7 @@ layout(constant_id = 21) const uint RED_B = 0;
 #define MAX_WTS (CO_BLK * 8 * 9)
 #define MAX_ROW 20
 
-layout(local_size_x = LX, local_size_y = LY, local_size_z = 1) in;
+layout(local_size_x_id = 22, local_size_y_id = 23, local_size_z = 1) in;
 
 // Both tiles are read as vec4: input rows are padded to a multiple of 4 so
 // that each invocation's row segment starts on a vec4, and weights are laid

@@ -668,7 +668,7 @@ fn layer_timestamps_cover_every_dispatch() {
     let names: Vec<&str> = gpu.layer_times().iter().map(|l| l.name.as_str()).collect();
     assert_eq!(names.first(), Some(&"frame_to_tensor"));
     assert_eq!(names.last(), Some(&"post.pp"));
-    assert!(names.contains(&"decoder.1.conv.0") && !names.contains(&"post"));
+    assert!(names.contains(&"decoder.1.conv.0.gemm") && !names.contains(&"post"));
     assert!(gpu.memory().activations < gpu.memory().activations_unaliased);
     assert_clean(&gpu);
 }

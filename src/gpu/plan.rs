@@ -258,10 +258,18 @@ impl Builder<'_> {
         let (hin, win) = (self.defs[input].h, self.defs[input].w);
         let (hout, wout) = (self.defs[output].h, self.defs[output].w);
         let wide = self.defs[input].wide && self.defs[output].wide;
+        if k == 3 && stride == 1 && !wide {
+            self.winograd(prefix, input, in_ch, output, out_ch, act);
+            return;
+        }
         let (w_off, b_off) = self.params(prefix, wide);
-        let ith = 7 * stride + k;
+        // Invocations per workgroup (conv2d.comp's LX, LY): 8 × 8, fewer for
+        // outputs narrower than 64 or lower than 8, each computing 8 pixels.
+        let lx = wout.div_ceil(8).next_power_of_two().min(8);
+        let ly = hout.next_power_of_two().min(8);
+        let ith = (ly - 1) * stride + k;
         // conv2d.comp pads tile rows to a multiple of 4 for vec4 loads.
-        let itw = (63 * stride + k).next_multiple_of(4);
+        let itw = ((8 * lx - 1) * stride + k).next_multiple_of(4);
         let max_chunk = (MAX_TILE / (ith * itw)).clamp(1, MAX_CHUNK);
         let chunk = (1..=max_chunk.min(cin))
             .rev()
@@ -287,10 +295,16 @@ impl Builder<'_> {
             self.flag(input),
             self.flag(output),
             Spec::Val(wide as u32),
+            // IN_REDUCE, RED_W, RED_B: set by the caller for skip.conv.
+            Spec::Val(0),
+            Spec::Val(0),
+            Spec::Val(0),
+            Spec::Val(lx as u32),
+            Spec::Val(ly as u32),
         ];
         let groups = [
-            wout.div_ceil(64) as u32,
-            hout.div_ceil(8) as u32,
+            wout.div_ceil(8 * lx) as u32,
+            hout.div_ceil(ly) as u32,
             cout.div_ceil(8) as u32,
         ];
         self.push(
@@ -305,6 +319,148 @@ impl Builder<'_> {
             self.fp32_math();
         }
     }
+}
+
+impl Builder<'_> {
+    /// A stride-1 3×3 convolution as Winograd F(4×4, 3×3): input transform,
+    /// 36 matrix products, output transform with bias, activation and the
+    /// channel-slice write (kernels/wino_*.comp). The transformed weights
+    /// U = G g Gᵀ are computed here, once, in f64.
+    fn winograd(
+        &mut self,
+        prefix: &str,
+        input: usize,
+        in_ch: usize,
+        output: usize,
+        out_ch: usize,
+        act: u32,
+    ) {
+        let layer = self.weights.layer(prefix);
+        let (cout, cin) = (layer.shape[0], layer.shape[1]);
+        let (hin, win) = (self.defs[input].h, self.defs[input].w);
+        let (hout, wout) = (self.defs[output].h, self.defs[output].w);
+        let (th, tw) = (hout.div_ceil(4), wout.div_ceil(4));
+        let tiles = th * tw;
+        let cop = cout.next_multiple_of(WINO_CB);
+        // U is kept fp32 (the weights buffer of the fp32 branch): rounding it
+        // to fp16 is amplified by the output transform to ~4e-3 of the range.
+        let u_off = self.packed32.len() as u32;
+        self.packed32
+            .extend(winograd_weights(layer.weight, cout, cin, cop));
+        let b_off = self.packed.len() as u32;
+        self.packed.extend_from_slice(layer.bias);
+        let v = self.tensor(format!("{prefix}.wino.v"), 36 * cin, 1, tiles);
+        // M stays fp32 in fp16 plans: the output transform sums its 36
+        // values with weights up to 64 that cancel, and fp16 rounding of M
+        // there costs ~4e-3 of the layer's range (V in fp16 costs 10x less).
+        let m = self.wide(format!("{prefix}.wino.m"), 36 * cout, 1, tiles);
+        let spec = vec![
+            Spec::Val(cin as u32),
+            Spec::Val(hin as u32),
+            Spec::Val(win as u32),
+            Spec::Val(th as u32),
+            Spec::Val(tw as u32),
+            Spec::Act(input, in_ch * hin * win),
+            self.bstride(input),
+            Spec::Act(v, 0),
+            self.bstride(v),
+            self.flag(input),
+            self.flag(v),
+        ];
+        let groups = [tiles.div_ceil(64) as u32, cin as u32, 1];
+        self.push(
+            format!("{prefix}.in"),
+            "wino_in",
+            spec,
+            groups,
+            Batch::Axis(2),
+            vec![input, v],
+        );
+        let spec = vec![
+            Spec::Val(cin as u32),
+            Spec::Val(cout as u32),
+            Spec::Val(tiles as u32),
+            Spec::Act(v, 0),
+            self.bstride(v),
+            Spec::Act(m, 0),
+            self.bstride(m),
+            Spec::Val(u_off),
+            Spec::Val(cop as u32),
+            self.flag(v),
+            self.flag(m),
+        ];
+        let invocations = tiles.div_ceil(WINO_TB) * (cop / WINO_CB);
+        let groups = [invocations.div_ceil(64) as u32, 1, 36];
+        self.push(
+            format!("{prefix}.gemm"),
+            "wino_gemm",
+            spec,
+            groups,
+            Batch::Axis(2),
+            vec![v, m],
+        );
+        let spec = vec![
+            Spec::Val(cout as u32),
+            Spec::Val(hout as u32),
+            Spec::Val(wout as u32),
+            Spec::Val(th as u32),
+            Spec::Val(tw as u32),
+            Spec::Act(m, 0),
+            self.bstride(m),
+            Spec::Act(output, out_ch * hout * wout),
+            self.bstride(output),
+            Spec::Val(b_off),
+            Spec::Val(act),
+            self.flag(m),
+            self.flag(output),
+            Spec::Val(0),
+        ];
+        let groups = [tiles.div_ceil(64) as u32, cout as u32, 1];
+        self.push(
+            format!("{prefix}.out"),
+            "wino_out",
+            spec,
+            groups,
+            Batch::Axis(2),
+            vec![m, output],
+        );
+    }
+}
+
+/// Tiles × output channels per invocation of kernels/wino_gemm.comp (its TB, CB).
+const WINO_TB: usize = 8;
+const WINO_CB: usize = 16;
+
+/// Winograd F(4×4, 3×3) weights U = G g Gᵀ of a `[cout][cin][3][3]` kernel,
+/// laid out `[36][cin][cop]` (output channels innermost, zero beyond `cout`)
+/// so that kernels/wino_gemm.comp reads a block of output channels at once.
+pub fn winograd_weights(weight: &[f32], cout: usize, cin: usize, cop: usize) -> Vec<f32> {
+    const G: [[f64; 3]; 6] = [
+        [0.25, 0.0, 0.0],
+        [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
+        [-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
+        [1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0],
+        [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0],
+        [0.0, 0.0, 1.0],
+    ];
+    let mut u = vec![0.0f32; 36 * cin * cop];
+    for co in 0..cout {
+        for ci in 0..cin {
+            let g = &weight[(co * cin + ci) * 9..][..9];
+            for i in 0..6 {
+                for j in 0..6 {
+                    let mut s = 0.0f64;
+                    for a in 0..3 {
+                        for b in 0..3 {
+                            s += G[i][a] * g[a * 3 + b] as f64 * G[j][b];
+                        }
+                    }
+                    u[((i * 6 + j) * cin + ci) * cop + co] = s as f32;
+                }
+            }
+        }
+    }
+    u
 }
 
 const ACT_LINEAR: u32 = 0;
@@ -531,8 +687,7 @@ pub fn build(weights: &Weights, shape: Shape, alias: bool, storage_bytes: usize)
         b.conv("skip.conv", image, 3, mixed, 0, 1, ACT_RELU);
         let (rw, rb) = b.params("skip.reduce", true);
         let last = b.pending.last_mut().expect("skip.conv was just pushed");
-        last.spec
-            .extend([Spec::Val(1), Spec::Val(rw), Spec::Val(rb)]);
+        last.spec[19..22].copy_from_slice(&[Spec::Val(1), Spec::Val(rw), Spec::Val(rb)]);
         let (we, be) = b.params("skip.expand", true);
         let (ws, bs) = b.params("skip.shortcut", true);
         let (wo, bo) = b.params("skip.out", true);
@@ -667,14 +822,100 @@ mod tests {
         for variant in [Variant::PydNet, Variant::VopydNet] {
             let weights = Weights::glorot(variant, 1);
             let plan = build(&weights, Shape::default(), true, 2);
+            // Winograd layers hold 36 transformed values per 9 weights,
+            // output channels padded to the GEMM's block.
+            let extra: usize = plan
+                .dispatches
+                .iter()
+                .filter(|d| d.kernel == "wino_gemm")
+                .map(|d| {
+                    let (cin, cout, cop) = (d.spec[0] as usize, d.spec[1] as usize, d.spec[8] as usize);
+                    36 * cin * cop - 9 * cin * cout
+                })
+                .sum();
+            assert!(extra > 0);
             assert_eq!(
                 plan.weights.len() + plan.weights32.len(),
-                spec::parameter_count(variant)
+                spec::parameter_count(variant) + extra
             );
             assert!(plan.act_elements * 2 < plan.unaliased_elements, "{variant}");
             let names: Vec<_> = plan.dispatches.iter().map(|d| d.name.as_str()).collect();
             assert_eq!(names.first(), Some(&"frame_to_tensor"));
             assert_eq!(names.last(), Some(&"post.pp"));
+        }
+    }
+
+    /// Y = Aᵀ [U ⊙ (Bᵀ d B)] A on a 6×6 patch, with the kernels' Bᵀ and Aᵀ.
+    fn winograd_tile(u: &[f32], d: &[[f64; 6]; 6]) -> [[f64; 4]; 4] {
+        const BT: [[f64; 6]; 6] = [
+            [4.0, 0.0, -5.0, 0.0, 1.0, 0.0],
+            [0.0, -4.0, -4.0, 1.0, 1.0, 0.0],
+            [0.0, 4.0, -4.0, -1.0, 1.0, 0.0],
+            [0.0, -2.0, -1.0, 2.0, 1.0, 0.0],
+            [0.0, 2.0, -1.0, -2.0, 1.0, 0.0],
+            [0.0, 4.0, 0.0, -5.0, 0.0, 1.0],
+        ];
+        const AT: [[f64; 6]; 4] = [
+            [1.0, 1.0, 1.0, 1.0, 1.0, 0.0],
+            [0.0, 1.0, -1.0, 2.0, -2.0, 0.0],
+            [0.0, 1.0, 1.0, 4.0, 4.0, 0.0],
+            [0.0, 1.0, -1.0, 8.0, -8.0, 1.0],
+        ];
+        let mut m = [[0.0f64; 6]; 6];
+        for i in 0..6 {
+            for j in 0..6 {
+                let mut v = 0.0;
+                for a in 0..6 {
+                    for b in 0..6 {
+                        v += BT[i][a] * d[a][b] * BT[j][b];
+                    }
+                }
+                m[i][j] = v * u[i * 6 + j] as f64;
+            }
+        }
+        let mut y = [[0.0f64; 4]; 4];
+        for (i, row) in y.iter_mut().enumerate() {
+            for (j, out) in row.iter_mut().enumerate() {
+                for a in 0..6 {
+                    for b in 0..6 {
+                        *out += AT[i][a] * m[a][b] * AT[j][b];
+                    }
+                }
+            }
+        }
+        y
+    }
+
+    #[test]
+    fn winograd_weights_reproduce_the_direct_3x3_convolution() {
+        // One output channel of two (the second padded to 16), input channel 1 of 3.
+        let (cout, cin, cop) = (2, 3, 16);
+        let weight: Vec<f32> = (0..cout * cin * 9)
+            .map(|i| ((i * 7919) % 23) as f32 / 11.0 - 1.0)
+            .collect();
+        let u = winograd_weights(&weight, cout, cin, cop);
+        assert_eq!(u.len(), 36 * cin * cop);
+        let (co, ci) = (1, 1);
+        let uc: Vec<f32> = (0..36).map(|c| u[(c * cin + ci) * cop + co]).collect();
+        assert!((0..36).all(|c| u[(c * cin + ci) * cop + 5] == 0.0), "padding is zero");
+        let mut d = [[0.0f64; 6]; 6];
+        for (y, row) in d.iter_mut().enumerate() {
+            for (x, v) in row.iter_mut().enumerate() {
+                *v = ((y * 6 + x) as f64 * 0.37).sin();
+            }
+        }
+        let g = &weight[(co * cin + ci) * 9..][..9];
+        let y = winograd_tile(&uc, &d);
+        for oy in 0..4 {
+            for ox in 0..4 {
+                let mut direct = 0.0f64;
+                for a in 0..3 {
+                    for b in 0..3 {
+                        direct += g[a * 3 + b] as f64 * d[oy + a][ox + b];
+                    }
+                }
+                assert!((y[oy][ox] - direct).abs() < 1e-5, "({oy},{ox}): {} vs {direct}", y[oy][ox]);
+            }
         }
     }
 }
