@@ -14,6 +14,40 @@ use vopyd::prep::{self, FrameView, PixelFormat, PointsFrame};
 use vopyd::sample;
 use vopyd::tensor::mean_std;
 
+/// Counts this thread's heap allocations, so a test can show that a frame
+/// allocates nothing (the engine's own Rust code; the Vulkan driver's C
+/// allocations are not seen, and the issue is about what we create).
+struct CountingAlloc;
+
+thread_local! {
+    static ALLOCATIONS: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+}
+
+fn count_allocation() {
+    let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+}
+
+unsafe impl std::alloc::GlobalAlloc for CountingAlloc {
+    unsafe fn alloc(&self, layout: std::alloc::Layout) -> *mut u8 {
+        count_allocation();
+        std::alloc::System.alloc(layout)
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: std::alloc::Layout) {
+        std::alloc::System.dealloc(ptr, layout)
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: std::alloc::Layout, size: usize) -> *mut u8 {
+        count_allocation();
+        std::alloc::System.realloc(ptr, layout, size)
+    }
+}
+
+#[global_allocator]
+static ALLOC: CountingAlloc = CountingAlloc;
+
+fn allocations() -> usize {
+    ALLOCATIONS.with(|c| c.get())
+}
+
 /// One engine at a time: on a 2-core CI machine, concurrent lavapipe
 /// devices (each with a thread per core) next to the CPU reference only
 /// oversubscribe the cores and make every test slower.
@@ -664,6 +698,22 @@ fn layer_timestamps_cover_every_dispatch() {
     let sample = Sample::new(shape);
     let mut out = Prediction::default();
     gpu.run(&sample.frame(), &request(&sample.sparse, true), &mut out)
+        .unwrap();
+    // Later frames, profiled, without and with PP, allocate nothing.
+    let frame = sample.frame();
+    for pp in [false, true, false] {
+        let req = request(&sample.sparse, pp);
+        gpu.run(&frame, &req, &mut out).unwrap();
+        let before = allocations();
+        gpu.run(&frame, &req, &mut out).unwrap();
+        assert_eq!(
+            allocations() - before,
+            0,
+            "a profiled frame allocated (pp {pp})"
+        );
+        assert!(gpu.layer_times().iter().any(|l| l.ms > 0.0));
+    }
+    gpu.run(&frame, &request(&sample.sparse, true), &mut out)
         .unwrap();
     let names: Vec<&str> = gpu.layer_times().iter().map(|l| l.name.as_str()).collect();
     assert_eq!(names.first(), Some(&"frame_to_tensor"));

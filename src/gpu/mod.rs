@@ -165,7 +165,11 @@ pub struct GpuEngine {
     cmds: [vk::CommandBuffer; 2],
     fence: vk::Fence,
     queries: Option<vk::QueryPool>,
-    layer_times: Vec<LayerTime>,
+    /// Per command buffer [without PP, with PP]: the dispatches it runs, named
+    /// once at load; each profiled frame only overwrites the times.
+    layer_times: [Vec<LayerTime>; 2],
+    /// Which of `layer_times` the last profiled frame filled.
+    last_profiled: Option<usize>,
     load: LoadReport,
     timeout: Duration,
 }
@@ -393,6 +397,19 @@ impl GpuEngine {
             }
             None
         };
+        let layer_times = [false, true].map(|pp| {
+            if queries.is_none() {
+                return Vec::new();
+            }
+            plan.dispatches
+                .iter()
+                .filter(|d| d.only_pp.is_none_or(|p| p == pp))
+                .map(|d| LayerTime {
+                    name: d.name.clone(),
+                    ms: 0.0,
+                })
+                .collect()
+        });
         let mut engine = GpuEngine {
             instance,
             dev,
@@ -415,8 +432,9 @@ impl GpuEngine {
             cmd_pool,
             cmds: [cmd_list[0], cmd_list[1]],
             fence,
+            layer_times,
+            last_profiled: None,
             queries,
-            layer_times: Vec::new(),
             load: LoadReport {
                 total: Duration::ZERO,
                 pipelines: pipelines_time,
@@ -730,48 +748,47 @@ impl GpuEngine {
         Ok(())
     }
 
+    /// Turns the last frame's timestamps into per-dispatch times, in place:
+    /// nothing is allocated per frame, profiled or not.
     fn read_timestamps(&mut self, q: vk::QueryPool, pp: bool) -> Result<(), GpuError> {
-        let n = self.plan.dispatches.len() + 1;
-        let mut stamps = vec![0u64; n];
-        let mut valid = vec![false; n];
-        valid[0] = true;
-        for (i, d) in self.plan.dispatches.iter().enumerate() {
-            valid[i + 1] = d.only_pp.is_none_or(|p| p == pp);
-        }
+        let period = self.dev.props.limits.timestamp_period as f64;
+        let times = &mut self.layer_times[pp as usize];
+        let device = &self.dev.device;
         // Queries of dispatches not in this command buffer were reset but
         // never written, so read one at a time and only those written.
-        let period = self.dev.props.limits.timestamp_period as f64;
-        self.layer_times.clear();
-        let mut last = None;
-        for i in 0..n {
-            if !valid[i] {
-                continue;
-            }
+        let read = |i: usize| -> Result<u64, GpuError> {
+            let mut stamp = [0u64; 1];
             unsafe {
-                self.dev
-                    .device
+                device
                     .get_query_pool_results(
                         q,
                         i as u32,
-                        &mut stamps[i..i + 1],
+                        &mut stamp,
                         vk::QueryResultFlags::TYPE_64 | vk::QueryResultFlags::WAIT,
                     )
                     .ctx("reading timestamps")?;
             }
-            if let Some(prev) = last {
-                self.layer_times.push(LayerTime {
-                    name: self.plan.dispatches[i - 1].name.clone(),
-                    ms: stamps[i].saturating_sub(prev) as f64 * period / 1e6,
-                });
+            Ok(stamp[0])
+        };
+        let mut prev = read(0)?;
+        let mut slot = times.iter_mut();
+        for (i, d) in self.plan.dispatches.iter().enumerate() {
+            if d.only_pp.is_some_and(|p| p != pp) {
+                continue;
             }
-            last = Some(stamps[i]);
+            let stamp = read(i + 1)?;
+            let t = slot.next().expect("one time per recorded dispatch");
+            t.ms = stamp.saturating_sub(prev) as f64 * period / 1e6;
+            prev = stamp;
         }
+        self.last_profiled = Some(pp as usize);
         Ok(())
     }
 
     /// GPU time of every dispatch of the last frame (empty unless profiling).
     pub fn layer_times(&self) -> &[LayerTime] {
-        &self.layer_times
+        self.last_profiled
+            .map_or(&[][..], |pp| &self.layer_times[pp])
     }
 
     /// The chosen device.

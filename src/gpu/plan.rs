@@ -829,7 +829,8 @@ mod tests {
                 .iter()
                 .filter(|d| d.kernel == "wino_gemm")
                 .map(|d| {
-                    let (cin, cout, cop) = (d.spec[0] as usize, d.spec[1] as usize, d.spec[8] as usize);
+                    let (cin, cout, cop) =
+                        (d.spec[0] as usize, d.spec[1] as usize, d.spec[8] as usize);
                     36 * cin * cop - 9 * cin * cout
                 })
                 .sum();
@@ -897,7 +898,10 @@ mod tests {
         assert_eq!(u.len(), 36 * cin * cop);
         let (co, ci) = (1, 1);
         let uc: Vec<f32> = (0..36).map(|c| u[(c * cin + ci) * cop + co]).collect();
-        assert!((0..36).all(|c| u[(c * cin + ci) * cop + 5] == 0.0), "padding is zero");
+        assert!(
+            (0..36).all(|c| u[(c * cin + ci) * cop + 5] == 0.0),
+            "padding is zero"
+        );
         let mut d = [[0.0f64; 6]; 6];
         for (y, row) in d.iter_mut().enumerate() {
             for (x, v) in row.iter_mut().enumerate() {
@@ -914,7 +918,11 @@ mod tests {
                         direct += g[a * 3 + b] as f64 * d[oy + a][ox + b];
                     }
                 }
-                assert!((y[oy][ox] - direct).abs() < 1e-5, "({oy},{ox}): {} vs {direct}", y[oy][ox]);
+                assert!(
+                    (y[oy][ox] - direct).abs() < 1e-5,
+                    "({oy},{ox}): {} vs {direct}",
+                    y[oy][ox]
+                );
             }
         }
     }
