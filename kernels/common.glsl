@@ -16,8 +16,10 @@
 #if VOPYD_FP16_STORAGE
 #extension GL_EXT_shader_16bit_storage : require
 #define sfp float16_t
+#define SVEC4 f16vec4
 #else
 #define sfp float
+#define SVEC4 vec4
 #endif
 
 #if VOPYD_FP16_ARITH

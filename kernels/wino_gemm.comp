@@ -7,82 +7,84 @@
 // where U = G g Gᵀ was computed once at load (src/gpu/plan.rs). This is where
 // the multiplies are: 36 per 16 outputs and input channel instead of 144.
 //
-// Register-blocked: each invocation holds TB tiles x CB output channels of
-// accumulators (128, fp32), so each V value is used CB times and each U value
-// TB times from registers. Invocations are numbered tile-block fastest, so
-// lanes of a warp read consecutive V addresses and, at the large levels
-// where the time is, the same U address (one broadcast from cache). The grid
-// is exactly ceil(T/TB) x COUT/CB invocations, so the small levels (2 tiles
-// at H/64) waste no lanes. No shared memory and no barriers: the many
-// independent FMAs per loop step hide latency at the low occupancy that 128
-// accumulators leave on Pascal.
+// Register-blocked: each invocation holds TB = 8 consecutive tiles x CB = 16
+// output channels of fp32 accumulators (128), so each V value is used 16
+// times and each U value 8 times from registers. Operands arrive as vec4
+// loads (f16vec4 for fp16 V): a warp reads one contiguous run of V, and at
+// the large levels, where the time is, all its lanes read the same U (one
+// broadcast from cache). Rows of V and M are padded to TP, a multiple of 8
+// tiles, so these loads need no bounds checks; padding tiles are computed
+// and never read. The grid is exactly TP/8 x COP/16 invocations, so the
+// small levels (2 tiles at H/64) waste no lanes. No shared memory and no
+// barriers: the many independent FMAs per step hide latency at the low
+// occupancy 128 accumulators leave on Pascal.
 
 layout(constant_id = 0) const uint CIN = 1;
 layout(constant_id = 1) const uint COUT = 1;
-// Tiles per batch item.
-layout(constant_id = 2) const uint T = 1;
+// Tiles per batch item rounded up to 8 (the row length of V and M).
+layout(constant_id = 2) const uint TP = 8;
 layout(constant_id = 3) const uint V_OFF = 0;
 layout(constant_id = 4) const uint V_BSTRIDE = 0;
+// M is fp32 (act32 offsets).
 layout(constant_id = 5) const uint M_OFF = 0;
 layout(constant_id = 6) const uint M_BSTRIDE = 0;
+// U, fp32 in the wts32 buffer, a multiple of 4.
 layout(constant_id = 7) const uint U_OFF = 0;
 // COUT rounded up to CB: U is zero-padded, so its loads need no bounds check.
 layout(constant_id = 8) const uint COP = 16;
-layout(constant_id = 9) const bool V_F32 = false;
-layout(constant_id = 10) const bool M_F32 = false;
+
+// vec4 views of the activation, fp32 activation and fp32 weight buffers.
+layout(std430, set = 0, binding = 0) readonly buffer ActV4 { SVEC4 act_v4[]; };
+layout(std430, set = 0, binding = 5) writeonly buffer Act32V4 { vec4 act32_v4[]; };
+layout(std430, set = 0, binding = 6) readonly buffer Wts32V4 { vec4 wts32_v4[]; };
 
 #define LX 64
 #define TB 8
 #define CB 16
+#define TB4 (TB / 4)
 
 layout(local_size_x = LX, local_size_y = 1, local_size_z = 1) in;
 
 void main() {
     const uint c = gl_WorkGroupID.z % 36u;
     const uint n = gl_WorkGroupID.z / 36u;
-    const uint TQ = (T + TB - 1u) / TB;
+    const uint TQ = TP / TB;
     const uint gid = gl_GlobalInvocationID.x;
     if (gid >= TQ * (COP / CB)) {
         return;
     }
     const uint cq = gid / TQ;
-    const uint t0 = gid - cq * TQ;
+    const uint tq = gid - cq * TQ;
     const uint co0 = cq * CB;
-    const uint vbase = V_OFF + n * V_BSTRIDE + c * CIN * T;
-    const uint ubase = U_OFF + c * CIN * COP + co0;
+    // In vec4 units.
+    const uint vbase = (V_OFF + n * V_BSTRIDE + c * CIN * TP) / 4u + tq * TB4;
+    const uint ubase = (U_OFF + c * CIN * COP + co0) / 4u;
 
-    // Tiles past T read the last tile (always valid memory) and are not stored.
-    uint tl[TB];
-    [[unroll]] for (uint j = 0u; j < TB; j++) {
-        tl[j] = min(t0 + j * TQ, T - 1u);
-    }
-    float acc[TB * CB];
-    [[unroll]] for (uint i = 0u; i < TB * CB; i++) {
-        acc[i] = 0.0;
+    vec4 acc[TB4 * CB];
+    [[unroll]] for (uint i = 0u; i < TB4 * CB; i++) {
+        acc[i] = vec4(0.0);
     }
     for (uint ci = 0u; ci < CIN; ci++) {
-        float v[TB];
-        [[unroll]] for (uint j = 0u; j < TB; j++) {
-            v[j] = load_act(V_F32, vbase + ci * T + tl[j]);
+        vec4 v[TB4];
+        [[unroll]] for (uint h = 0u; h < TB4; h++) {
+            v[h] = vec4(act_v4[vbase + ci * (TP / 4u) + h]);
         }
-        const uint ub = ubase + ci * COP;
-        [[unroll]] for (uint q = 0u; q < CB; q++) {
-            const float u = wts32[ub + q];
-            [[unroll]] for (uint j = 0u; j < TB; j++) {
-                acc[j * CB + q] = fma(u, v[j], acc[j * CB + q]);
+        [[unroll]] for (uint q4 = 0u; q4 < CB / 4u; q4++) {
+            const vec4 u = wts32_v4[ubase + ci * (COP / 4u) + q4];
+            [[unroll]] for (uint e = 0u; e < 4u; e++) {
+                [[unroll]] for (uint h = 0u; h < TB4; h++) {
+                    acc[h * CB + 4u * q4 + e] = fma(vec4(u[e]), v[h], acc[h * CB + 4u * q4 + e]);
+                }
             }
         }
     }
 
-    const uint mbase = M_OFF + n * M_BSTRIDE + c * COUT * T;
+    const uint mbase = (M_OFF + n * M_BSTRIDE + c * COUT * TP) / 4u + tq * TB4;
     [[unroll]] for (uint q = 0u; q < CB; q++) {
         const uint co = co0 + q;
         if (co < COUT) {
-            [[unroll]] for (uint j = 0u; j < TB; j++) {
-                const uint t = t0 + j * TQ;
-                if (t < T) {
-                    store_act(M_F32, mbase + co * T + t, acc[j * CB + q]);
-                }
+            [[unroll]] for (uint h = 0u; h < TB4; h++) {
+                act32_v4[mbase + co * (TP / 4u) + h] = acc[h * CB + q];
             }
         }
     }

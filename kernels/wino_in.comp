@@ -14,6 +14,8 @@ layout(constant_id = 2) const uint WIN = 1;
 // Tile rows and columns: ceil(H/4), ceil(W/4).
 layout(constant_id = 3) const uint TH = 1;
 layout(constant_id = 4) const uint TW = 1;
+// Row length of V: tiles rounded up to 8 (kernels/wino_gemm.comp).
+layout(constant_id = 11) const uint TP = 8;
 layout(constant_id = 5) const uint IN_OFF = 0;
 layout(constant_id = 6) const uint IN_BSTRIDE = 0;
 layout(constant_id = 7) const uint V_OFF = 0;
@@ -56,8 +58,8 @@ void main() {
         r[y][4] = 2.0 * (x[1] - x[3]) - x[2] + x[4];
         r[y][5] = 4.0 * x[1] - 5.0 * x[3] + x[5];
     }
-    const uint base = V_OFF + n * V_BSTRIDE + ci * T + t;
-    const uint cstride = CIN * T;
+    const uint base = V_OFF + n * V_BSTRIDE + ci * TP + t;
+    const uint cstride = CIN * TP;
     [[unroll]] for (uint k = 0u; k < 6u; k++) {
         const float x0 = r[0][k], x1 = r[1][k], x2 = r[2][k], x3 = r[3][k], x4 = r[4][k], x5 = r[5][k];
         float v[6];

@@ -13,6 +13,8 @@ layout(constant_id = 1) const uint HOUT = 1;
 layout(constant_id = 2) const uint WOUT = 1;
 layout(constant_id = 3) const uint TH = 1;
 layout(constant_id = 4) const uint TW = 1;
+// Row length of M: tiles rounded up to 8 (kernels/wino_gemm.comp).
+layout(constant_id = 14) const uint TP = 8;
 layout(constant_id = 5) const uint M_OFF = 0;
 layout(constant_id = 6) const uint M_BSTRIDE = 0;
 layout(constant_id = 7) const uint OUT_OFF = 0;
@@ -33,8 +35,8 @@ void main() {
     if (t >= T) {
         return;
     }
-    const uint base = M_OFF + n * M_BSTRIDE + co * T + t;
-    const uint cstride = COUT * T;
+    const uint base = M_OFF + n * M_BSTRIDE + co * TP + t;
+    const uint cstride = COUT * TP;
     // Aᵀ M, one column of M at a time: 4x6 floats live.
     float r[4][6];
     [[unroll]] for (uint k = 0u; k < 6u; k++) {

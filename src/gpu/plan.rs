@@ -341,19 +341,23 @@ impl Builder<'_> {
         let (hout, wout) = (self.defs[output].h, self.defs[output].w);
         let (th, tw) = (hout.div_ceil(4), wout.div_ceil(4));
         let tiles = th * tw;
+        // Rows of V and M padded for wino_gemm's vec4 loads of TB tiles.
+        let tp = tiles.next_multiple_of(WINO_TB);
         let cop = cout.next_multiple_of(WINO_CB);
         // U is kept fp32 (the weights buffer of the fp32 branch): rounding it
         // to fp16 is amplified by the output transform to ~4e-3 of the range.
+        self.packed32
+            .resize(self.packed32.len().next_multiple_of(4), 0.0);
         let u_off = self.packed32.len() as u32;
         self.packed32
             .extend(winograd_weights(layer.weight, cout, cin, cop));
         let b_off = self.packed.len() as u32;
         self.packed.extend_from_slice(layer.bias);
-        let v = self.tensor(format!("{prefix}.wino.v"), 36 * cin, 1, tiles);
+        let v = self.tensor(format!("{prefix}.wino.v"), 36 * cin, 1, tp);
         // M stays fp32 in fp16 plans: the output transform sums its 36
         // values with weights up to 64 that cancel, and fp16 rounding of M
         // there costs ~4e-3 of the layer's range (V in fp16 costs 10x less).
-        let m = self.wide(format!("{prefix}.wino.m"), 36 * cout, 1, tiles);
+        let m = self.wide(format!("{prefix}.wino.m"), 36 * cout, 1, tp);
         let spec = vec![
             Spec::Val(cin as u32),
             Spec::Val(hin as u32),
@@ -366,6 +370,7 @@ impl Builder<'_> {
             self.bstride(v),
             self.flag(input),
             self.flag(v),
+            Spec::Val(tp as u32),
         ];
         let groups = [tiles.div_ceil(64) as u32, cin as u32, 1];
         self.push(
@@ -379,17 +384,15 @@ impl Builder<'_> {
         let spec = vec![
             Spec::Val(cin as u32),
             Spec::Val(cout as u32),
-            Spec::Val(tiles as u32),
+            Spec::Val(tp as u32),
             Spec::Act(v, 0),
             self.bstride(v),
             Spec::Act(m, 0),
             self.bstride(m),
             Spec::Val(u_off),
             Spec::Val(cop as u32),
-            self.flag(v),
-            self.flag(m),
         ];
-        let invocations = tiles.div_ceil(WINO_TB) * (cop / WINO_CB);
+        let invocations = tp / WINO_TB * (cop / WINO_CB);
         let groups = [invocations.div_ceil(64) as u32, 1, 36];
         self.push(
             format!("{prefix}.gemm"),
@@ -414,6 +417,7 @@ impl Builder<'_> {
             self.flag(m),
             self.flag(output),
             Spec::Val(0),
+            Spec::Val(tp as u32),
         ];
         let groups = [tiles.div_ceil(64) as u32, cout as u32, 1];
         self.push(
@@ -823,11 +827,15 @@ mod tests {
             let weights = Weights::glorot(variant, 1);
             let plan = build(&weights, Shape::default(), true, 2);
             // Winograd layers hold 36 transformed values per 9 weights,
-            // output channels padded to the GEMM's block.
-            let extra: usize = plan
+            // output channels padded to the GEMM's block, and start on a
+            // vec4 (up to 3 zeros before each).
+            let wino: Vec<_> = plan
                 .dispatches
                 .iter()
                 .filter(|d| d.kernel == "wino_gemm")
+                .collect();
+            let extra: usize = wino
+                .iter()
                 .map(|d| {
                     let (cin, cout, cop) =
                         (d.spec[0] as usize, d.spec[1] as usize, d.spec[8] as usize);
@@ -835,9 +843,11 @@ mod tests {
                 })
                 .sum();
             assert!(extra > 0);
-            assert_eq!(
-                plan.weights.len() + plan.weights32.len(),
-                spec::parameter_count(variant) + extra
+            let packed = plan.weights.len() + plan.weights32.len();
+            let expected = spec::parameter_count(variant) + extra;
+            assert!(
+                (expected..expected + 4 * wino.len()).contains(&packed),
+                "{packed} packed, {expected} expected"
             );
             assert!(plan.act_elements * 2 < plan.unaliased_elements, "{variant}");
             let names: Vec<_> = plan.dispatches.iter().map(|d| d.name.as_str()).collect();
