@@ -369,10 +369,9 @@ impl Builder<'_> {
             Spec::Act(v, 0),
             self.bstride(v),
             self.flag(input),
-            self.flag(v),
             Spec::Val(tp as u32),
         ];
-        let groups = [tiles.div_ceil(64) as u32, cin as u32, 1];
+        let groups = [tiles.div_ceil(4 * 64) as u32, cin as u32, 1];
         self.push(
             format!("{prefix}.in"),
             "wino_in",
@@ -414,12 +413,10 @@ impl Builder<'_> {
             self.bstride(output),
             Spec::Val(b_off),
             Spec::Val(act),
-            self.flag(m),
             self.flag(output),
-            Spec::Val(0),
             Spec::Val(tp as u32),
         ];
-        let groups = [tiles.div_ceil(64) as u32, cout as u32, 1];
+        let groups = [tiles.div_ceil(4 * 64) as u32, cout as u32, 1];
         self.push(
             format!("{prefix}.out"),
             "wino_out",
