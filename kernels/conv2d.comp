@@ -10,6 +10,7 @@
 // value is fetched from global memory once per workgroup, not K*K*COUT times.
 // The output may be a channel slice of a larger tensor (OUT_OFF, OUT_BSTRIDE),
 // which is how the decoder's concatenations are formed without a copy.
+// Stride-1 3x3 convolutions go through Winograd (wino_*.comp) instead.
 
 layout(constant_id = 0) const uint CIN = 1;
 layout(constant_id = 1) const uint COUT = 1;
@@ -30,18 +31,12 @@ layout(constant_id = 15) const uint CI_CHUNK = 8;
 layout(constant_id = 16) const bool IN_F32 = false;
 layout(constant_id = 17) const bool OUT_F32 = false;
 layout(constant_id = 18) const bool W_F32 = false;
-// The input is a one-channel map x and input channel c is relu(RW[c]·x + RB[c]):
-// the skip module's 1x1 reduce fused into its 3x3 conv, so the reduced
-// 16-channel full-resolution tensor is never stored.
-layout(constant_id = 19) const bool IN_REDUCE = false;
-layout(constant_id = 20) const uint RED_W = 0;
-layout(constant_id = 21) const uint RED_B = 0;
 
 // Invocations per workgroup along x and y: 8 x 8, fewer where the output is
 // narrower or lower than one 64 x 8 tile (the H/32 and H/64 levels), so no
 // workgroup computes mostly padding.
-layout(constant_id = 22) const uint LX = 8;
-layout(constant_id = 23) const uint LY = 8;
+layout(constant_id = 19) const uint LX = 8;
+layout(constant_id = 20) const uint LY = 8;
 #define PX 8
 #define CO_BLK 8
 #define TW (LX * PX)
@@ -51,7 +46,7 @@ layout(constant_id = 23) const uint LY = 8;
 #define MAX_WTS (CO_BLK * 8 * 9)
 #define MAX_ROW 20
 
-layout(local_size_x_id = 22, local_size_y_id = 23, local_size_z = 1) in;
+layout(local_size_x_id = 19, local_size_y_id = 20, local_size_z = 1) in;
 
 // Both tiles are read as vec4: input rows are padded to a multiple of 4 so
 // that each invocation's row segment starts on a vec4, and weights are laid
@@ -99,16 +94,11 @@ void main() {
             const uint c = c0 + ci;
             AVEC4 v = AVEC4(0.0);
             if (c < CIN && iy >= 0 && iy < int(HIN)) {
-                const uint row = in_base + (IN_REDUCE ? uint(iy) : c * HIN + uint(iy)) * WIN;
+                const uint row = in_base + (c * HIN + uint(iy)) * WIN;
                 [[unroll]] for (uint e = 0u; e < 4u; e++) {
                     const int ix = ix0 + int(tx0 + e);
                     if (tx0 + e < ITW && ix >= 0 && ix < int(WIN)) {
-                        const float x = load_act(IN_F32, row + uint(ix));
-                        if (IN_REDUCE) {
-                            v[e] = afp(max(load_w(W_F32, RED_W + c) * x + load_w(W_F32, RED_B + c), 0.0));
-                        } else {
-                            v[e] = afp(x);
-                        }
+                        v[e] = afp(load_act(IN_F32, row + uint(ix)));
                     }
                 }
             }

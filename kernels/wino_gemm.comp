@@ -32,10 +32,12 @@ layout(constant_id = 6) const uint M_BSTRIDE = 0;
 layout(constant_id = 7) const uint U_OFF = 0;
 // COUT rounded up to CB: U is zero-padded, so its loads need no bounds check.
 layout(constant_id = 8) const uint COP = 16;
+// V is fp32 (act32 offsets; the fp32 branch) instead of storage precision.
+layout(constant_id = 9) const bool V_F32 = false;
 
 // vec4 views of the activation, fp32 activation and fp32 weight buffers.
 layout(std430, set = 0, binding = 0) readonly buffer ActV4 { SVEC4 act_v4[]; };
-layout(std430, set = 0, binding = 5) writeonly buffer Act32V4 { vec4 act32_v4[]; };
+layout(std430, set = 0, binding = 5) buffer Act32V4 { vec4 act32_v4[]; };
 layout(std430, set = 0, binding = 6) readonly buffer Wts32V4 { vec4 wts32_v4[]; };
 
 #define LX 64
@@ -67,7 +69,8 @@ void main() {
     for (uint ci = 0u; ci < CIN; ci++) {
         vec4 v[TB4];
         [[unroll]] for (uint h = 0u; h < TB4; h++) {
-            v[h] = vec4(act_v4[vbase + ci * (TP / 4u) + h]);
+            const uint i = vbase + ci * (TP / 4u) + h;
+            v[h] = V_F32 ? act32_v4[i] : vec4(act_v4[i]);
         }
         [[unroll]] for (uint q4 = 0u; q4 < CB / 4u; q4++) {
             const vec4 u = wts32_v4[ubase + ci * (COP / 4u) + q4];

@@ -25,9 +25,18 @@ layout(constant_id = 8) const uint V_BSTRIDE = 0;
 layout(constant_id = 9) const bool IN_F32 = false;
 // Row length of V: tiles rounded up to 8.
 layout(constant_id = 10) const uint TP = 8;
+// V in fp32 (the fp32 branch: skip.conv) instead of storage precision.
+layout(constant_id = 11) const bool V_F32 = false;
+// The input is a one-channel map x and input channel c is relu(RW[c]·x + RB[c])
+// (fp32 weights): skip.reduce fused into skip.conv, as in conv2d.comp, so the
+// 16-channel full-resolution tensor is never stored. Padding stays zero.
+layout(constant_id = 12) const bool IN_REDUCE = false;
+layout(constant_id = 13) const uint RED_W = 0;
+layout(constant_id = 14) const uint RED_B = 0;
 
 layout(std430, set = 0, binding = 0) readonly buffer ActInV4 { SVEC4 act_in4[]; };
 layout(std430, set = 0, binding = 0) writeonly buffer ActOutV4 { SVEC4 act_out4[]; };
+layout(std430, set = 0, binding = 5) writeonly buffer Act32OutV4 { vec4 act32_out4[]; };
 
 layout(local_size_x = 64, local_size_y = 1, local_size_z = 1) in;
 
@@ -39,9 +48,11 @@ void main() {
     if (4u * g >= T) {
         return;
     }
-    const uint plane = IN_OFF + n * IN_BSTRIDE + ci * HIN * WIN;
+    const uint plane = IN_OFF + n * IN_BSTRIDE + (IN_REDUCE ? 0u : ci * HIN * WIN);
+    const float red_w = IN_REDUCE ? wts32[RED_W + ci] : 1.0;
+    const float red_b = IN_REDUCE ? wts32[RED_B + ci] : 0.0;
     // The 4 tiles lie in one row and every input row starts on a vec4.
-    const bool VEC_IN = !IN_F32 && TW % 4u == 0u && WIN % 4u == 0u && IN_OFF % 4u == 0u
+    const bool VEC_IN = !IN_F32 && !IN_REDUCE && TW % 4u == 0u && WIN % 4u == 0u && IN_OFF % 4u == 0u
         && IN_BSTRIDE % 4u == 0u && (HIN * WIN) % 4u == 0u;
 
     // r[y][k]: input row y transformed along x; component j is tile 4g + j.
@@ -79,9 +90,14 @@ void main() {
                 const int iy = int(4u * ty + y) - 1;
                 [[unroll]] for (uint k = 0u; k < 6u; k++) {
                     const int ix = int(4u * tx + k) - 1;
-                    x[k][j] = (iy >= 0 && iy < int(HIN) && ix >= 0 && ix < int(WIN))
-                        ? load_act(IN_F32, plane + uint(iy) * WIN + uint(ix))
-                        : 0.0;
+                    float v = 0.0;
+                    if (iy >= 0 && iy < int(HIN) && ix >= 0 && ix < int(WIN)) {
+                        v = load_act(IN_F32, plane + uint(iy) * WIN + uint(ix));
+                        if (IN_REDUCE) {
+                            v = max(red_w * v + red_b, 0.0);
+                        }
+                    }
+                    x[k][j] = v;
                 }
             }
         }
@@ -105,7 +121,11 @@ void main() {
         v[4] = 2.0 * (x1 - x3) - x2 + x4;
         v[5] = 4.0 * x1 - 5.0 * x3 + x5;
         [[unroll]] for (uint y = 0u; y < 6u; y++) {
-            act_out4[base + (y * 6u + k) * cstride] = SVEC4(v[y]);
+            if (V_F32) {
+                act32_out4[base + (y * 6u + k) * cstride] = v[y];
+            } else {
+                act_out4[base + (y * 6u + k) * cstride] = SVEC4(v[y]);
+            }
         }
     }
 }

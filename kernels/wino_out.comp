@@ -25,6 +25,8 @@ layout(constant_id = 10) const uint ACT = 0;
 layout(constant_id = 11) const bool OUT_F32 = false;
 // Row length of M: tiles rounded up to 8.
 layout(constant_id = 12) const uint TP = 8;
+// The bias is in the fp32 weight buffer (the fp32 branch).
+layout(constant_id = 13) const bool W_F32 = false;
 
 layout(std430, set = 0, binding = 5) readonly buffer Act32V4 { vec4 act32_v4[]; };
 layout(std430, set = 0, binding = 0) writeonly buffer ActOutV4 { SVEC4 act_out4[]; };
@@ -54,7 +56,7 @@ void main() {
         r[2][k] = (m[1] + m[2]) + 4.0 * (m[3] + m[4]);
         r[3][k] = (m[1] - m[2]) + 8.0 * (m[3] - m[4]) + m[5];
     }
-    const float b = float(wts[B_OFF + co]);
+    const float b = load_w(W_F32, B_OFF + co);
     const uint plane = OUT_OFF + n * OUT_BSTRIDE + co * HOUT * WOUT;
     const bool VEC_OUT = !OUT_F32 && TW % 4u == 0u && WOUT % 4u == 0u && OUT_OFF % 4u == 0u
         && OUT_BSTRIDE % 4u == 0u && (HOUT * WOUT) % 4u == 0u;

@@ -258,8 +258,8 @@ impl Builder<'_> {
         let (hin, win) = (self.defs[input].h, self.defs[input].w);
         let (hout, wout) = (self.defs[output].h, self.defs[output].w);
         let wide = self.defs[input].wide && self.defs[output].wide;
-        if k == 3 && stride == 1 && !wide {
-            self.winograd(prefix, input, in_ch, output, out_ch, act);
+        if k == 3 && stride == 1 {
+            self.winograd(prefix, input, in_ch, output, out_ch, act, None);
             return;
         }
         let (w_off, b_off) = self.params(prefix, wide);
@@ -295,10 +295,6 @@ impl Builder<'_> {
             self.flag(input),
             self.flag(output),
             Spec::Val(wide as u32),
-            // IN_REDUCE, RED_W, RED_B: set by the caller for skip.conv.
-            Spec::Val(0),
-            Spec::Val(0),
-            Spec::Val(0),
             Spec::Val(lx as u32),
             Spec::Val(ly as u32),
         ];
@@ -325,7 +321,10 @@ impl Builder<'_> {
     /// A stride-1 3×3 convolution as Winograd F(4×4, 3×3): input transform,
     /// 36 matrix products, output transform with bias, activation and the
     /// channel-slice write (kernels/wino_*.comp). The transformed weights
-    /// U = G g Gᵀ are computed here, once, in f64.
+    /// U = G g Gᵀ are computed here, once, in f64. `reduce` (the offsets of
+    /// a fused 1→Cin 1×1 conv + ReLU, in the fp32 weights) makes the input a
+    /// one-channel map, as for skip.conv.
+    #[allow(clippy::too_many_arguments)]
     fn winograd(
         &mut self,
         prefix: &str,
@@ -334,9 +333,12 @@ impl Builder<'_> {
         output: usize,
         out_ch: usize,
         act: u32,
+        reduce: Option<(u32, u32)>,
     ) {
         let layer = self.weights.layer(prefix);
         let (cout, cin) = (layer.shape[0], layer.shape[1]);
+        // The fp32 branch (see TensorInfo::wide) keeps V, bias and output fp32.
+        let wide = self.defs[input].wide && self.defs[output].wide;
         let (hin, win) = (self.defs[input].h, self.defs[input].w);
         let (hout, wout) = (self.defs[output].h, self.defs[output].w);
         let (th, tw) = (hout.div_ceil(4), wout.div_ceil(4));
@@ -351,9 +353,20 @@ impl Builder<'_> {
         let u_off = self.packed32.len() as u32;
         self.packed32
             .extend(winograd_weights(layer.weight, cout, cin, cop));
-        let b_off = self.packed.len() as u32;
-        self.packed.extend_from_slice(layer.bias);
-        let v = self.tensor(format!("{prefix}.wino.v"), 36 * cin, 1, tp);
+        let bias = if wide {
+            &mut self.packed32
+        } else {
+            &mut self.packed
+        };
+        let b_off = bias.len() as u32;
+        bias.extend_from_slice(layer.bias);
+        let v_name = format!("{prefix}.wino.v");
+        let v = if wide {
+            self.wide(v_name, 36 * cin, 1, tp)
+        } else {
+            self.tensor(v_name, 36 * cin, 1, tp)
+        };
+        let (red, red_w, red_b) = reduce.map_or((0, 0, 0), |(w, b)| (1, w, b));
         // M stays fp32 in fp16 plans: the output transform sums its 36
         // values with weights up to 64 that cancel, and fp16 rounding of M
         // there costs ~4e-3 of the layer's range (V in fp16 costs 10x less).
@@ -370,6 +383,10 @@ impl Builder<'_> {
             self.bstride(v),
             self.flag(input),
             Spec::Val(tp as u32),
+            self.flag(v),
+            Spec::Val(red),
+            Spec::Val(red_w),
+            Spec::Val(red_b),
         ];
         let groups = [tiles.div_ceil(4 * 64) as u32, cin as u32, 1];
         self.push(
@@ -380,6 +397,9 @@ impl Builder<'_> {
             Batch::Axis(2),
             vec![input, v],
         );
+        if wide {
+            self.fp32_math();
+        }
         let spec = vec![
             Spec::Val(cin as u32),
             Spec::Val(cout as u32),
@@ -390,6 +410,7 @@ impl Builder<'_> {
             self.bstride(m),
             Spec::Val(u_off),
             Spec::Val(cop as u32),
+            self.flag(v),
         ];
         let invocations = tp / WINO_TB * (cop / WINO_CB);
         let groups = [invocations.div_ceil(64) as u32, 1, 36];
@@ -401,6 +422,9 @@ impl Builder<'_> {
             Batch::Axis(2),
             vec![v, m],
         );
+        if wide {
+            self.fp32_math();
+        }
         let spec = vec![
             Spec::Val(cout as u32),
             Spec::Val(hout as u32),
@@ -415,6 +439,7 @@ impl Builder<'_> {
             Spec::Val(act),
             self.flag(output),
             Spec::Val(tp as u32),
+            Spec::Val(wide as u32),
         ];
         let groups = [tiles.div_ceil(4 * 64) as u32, cout as u32, 1];
         self.push(
@@ -425,6 +450,9 @@ impl Builder<'_> {
             Batch::Axis(2),
             vec![m, output],
         );
+        if wide {
+            self.fp32_math();
+        }
     }
 }
 
@@ -685,10 +713,8 @@ pub fn build(weights: &Weights, shape: Shape, alias: bool, storage_bytes: usize)
         // skip.reduce (1x1, 1 -> 16, ReLU) is computed inside skip.conv's
         // input load, so its 16-channel full-resolution output never exists.
         let mixed = b.wide("skip.conv", 16, h, w);
-        b.conv("skip.conv", image, 3, mixed, 0, 1, ACT_RELU);
         let (rw, rb) = b.params("skip.reduce", true);
-        let last = b.pending.last_mut().expect("skip.conv was just pushed");
-        last.spec[19..22].copy_from_slice(&[Spec::Val(1), Spec::Val(rw), Spec::Val(rb)]);
+        b.winograd("skip.conv", image, 3, mixed, 0, ACT_RELU, Some((rw, rb)));
         let (we, be) = b.params("skip.expand", true);
         let (ws, bs) = b.params("skip.shortcut", true);
         let (wo, bo) = b.params("skip.out", true);
