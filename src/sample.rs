@@ -17,6 +17,18 @@ pub const POINTS_TXT: &str =
 /// The sample's calibration file, KITTI `calib_cam_to_cam.txt` form.
 pub const CALIB_TXT: &str = include_str!("../examples/data/sample/seq_0000/calib_cam_to_cam.txt");
 
+/// The shipped VOPyD-Net model (F16), trained self-supervised at 128×256 on
+/// synthetic driving sequences (docs/training.md); `vopyd demo`'s default.
+pub const VOPYDNET_MODEL: &[u8] = include_bytes!("../models/vopydnet.safetensors");
+
+/// Where [`VOPYDNET_MODEL`] comes from, for messages.
+pub const VOPYDNET_MODEL_ORIGIN: &str = "models/vopydnet.safetensors (embedded)";
+
+/// The shipped VOPyD-Net model, decoded.
+pub fn trained_vopydnet() -> Weights {
+    Weights::from_bytes(VOPYDNET_MODEL, VOPYDNET_MODEL_ORIGIN).expect("the shipped model is a valid weights file")
+}
+
 /// Where the sample comes from, for messages.
 pub const ORIGIN: &str = "examples/data/sample/seq_0000 frame 0";
 

@@ -390,7 +390,7 @@ fn init_weights_is_deterministic_and_info_counts_it() {
 }
 
 #[test]
-fn demo_runs_with_no_arguments_and_says_the_weights_are_seeded() {
+fn demo_runs_with_no_arguments_on_the_shipped_model() {
     let f = Fixture::new();
     let out = common::vopyd_command()
         .arg("demo")
@@ -399,10 +399,11 @@ fn demo_runs_with_no_arguments_and_says_the_weights_are_seeded() {
         .unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
     let log = stderr(&out);
-    assert!(log.contains("seeded"), "{log}");
+    assert!(log.contains("models/vopydnet.safetensors") && log.contains("trained"), "{log}");
+    // The shipped model runs at the size it was trained at.
     let picture = image::open(f.path("vopyd-demo.png")).unwrap();
-    assert_eq!(picture.width(), 512);
-    assert!(picture.height() > 256);
+    assert_eq!(picture.width(), 256);
+    assert!(picture.height() > 128);
 }
 
 #[test]

@@ -343,7 +343,8 @@ fn the_train_command_writes_checkpoint_log_chart_and_f16_model() {
     assert_eq!(shipped.trained_size(), Some(Shape::new(64, 128).unwrap()));
     let f32_bytes = std::fs::metadata(run.join("model.safetensors")).unwrap().len();
     let f16_bytes = std::fs::metadata(run.join("model.f16.safetensors")).unwrap().len();
-    assert!(f16_bytes * 2 < f32_bytes + 4096, "F16 is half the size: {f16_bytes} vs {f32_bytes}");
+    // Half the tensor bytes; the headers (a few KiB each) are the same.
+    assert!(f16_bytes * 2 < f32_bytes + 16 * 1024, "F16 is half the size: {f16_bytes} vs {f32_bytes}");
     let again = common::vopyd(&["train", "--data", &s(&data), "--resume", &s(&run)]);
     assert!(again.status.success() && common::stderr(&again).contains("nothing to do"), "{}", common::stderr(&again));
 
@@ -352,4 +353,22 @@ fn the_train_command_writes_checkpoint_log_chart_and_f16_model() {
     let out = common::vopyd(&["train", "--data", &s(&empty), "--out", &s(&tmp.path().join("r2"))]);
     assert!(!out.status.success());
     assert!(common::stderr(&out).contains(&s(&empty)), "{}", common::stderr(&out));
+}
+
+#[test]
+fn the_photometric_gradient_reaches_the_disparity() {
+    // Sampling a ramp image(x) = x² at x + d·w: ∂/∂d = 2x'·w on the rebuilt pixel,
+    // here with d = 0.5 px: the derivative of the bilinear blend is (v1 − v0)·w.
+    let device = training_device();
+    let w = 8;
+    let row: Vec<f32> = (0..w).map(|x| (x * x) as f32).collect();
+    let image = tensor4(row.clone(), [1, 1, 1, w], &device);
+    let d = tensor4(vec![0.5 / w as f32; w], [1, 1, 1, w], &device).require_grad();
+    let out = warp_horizontal(image, d.clone(), 1.0).sum();
+    let grads = out.backward();
+    let g = values(d.grad(&grads).expect("the disparity gets a gradient"));
+    for x in 0..w - 1 {
+        let want = (row[x + 1] - row[x]) * w as f32;
+        assert!((g[x] - want).abs() < 1e-3 * want.abs().max(1.0), "x {x}: {} vs {want}", g[x]);
+    }
 }

@@ -19,12 +19,20 @@ pub use trainer::{learning_rate, StepReport, TrainConfig, TrainError, TrainState
 
 use crate::model::{Shape, Variant, Weights};
 
+/// Disparity (fraction of the width) the estimator's heads start at: about
+/// 16 m on a KITTI-like rig, a plausible median for a driving scene.
+pub const INITIAL_DISPARITY: f32 = 0.02;
+
 /// The default starting point of a run: the seeded weights calibrated to unit
 /// activations (LSUV, Mishkin & Matas 2016), with the output heads scaled down
-/// (×0.1: disparities start near 0.3·sigmoid(0), smooth, instead of unit-std
-/// noise through the sigmoid) and the skip module's last layer zeroed, so the
-/// VO residual starts at 0 and grows as it helps (zero-init residual branch,
-/// Goyal et al. 2017).
+/// (×0.1) and their disparity channels biased to [`INITIAL_DISPARITY`], and the
+/// skip module's last layer zeroed, so the VO residual starts at 0 and grows as
+/// it helps (zero-init residual branch, Goyal et al. 2017).
+///
+/// The bias matters for short runs: 0.3·sigmoid(0) = 0.15 of the width is
+/// far too near for most of a street, and Adam moves a bias by about the
+/// learning rate per step, so from there a 1e-4 run needs thousands of steps
+/// just to reach plausible depths.
 pub fn initial_weights(variant: Variant, shape: Shape) -> Weights {
     let mut weights = crate::sample::seeded_weights(variant, shape);
     for k in 1..=6 {
@@ -32,6 +40,14 @@ pub fn initial_weights(variant: Variant, shape: Shape) -> Weights {
             if let Some(t) = weights.tensor_mut(&format!("decoder.{k}.conv.3.{suffix}")) {
                 t.data.iter_mut().for_each(|v| *v *= 0.1);
             }
+        }
+    }
+    let logit = (INITIAL_DISPARITY / crate::model::spec::DISPARITY_SCALE).ln()
+        - (1.0 - INITIAL_DISPARITY / crate::model::spec::DISPARITY_SCALE).ln();
+    for k in 1..=6 {
+        if let Some(t) = weights.tensor_mut(&format!("decoder.{k}.conv.3.bias")) {
+            t.data[0] = logit;
+            t.data[1] = logit;
         }
     }
     for suffix in ["weight", "bias"] {

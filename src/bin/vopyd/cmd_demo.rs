@@ -4,7 +4,6 @@ use crate::cmd_infer::{self, Outputs};
 use crate::common::{self, EngineArgs, ImageFile};
 use anyhow::Result;
 use std::path::PathBuf;
-use vopyd::model::Variant;
 use vopyd::pipeline::FrameOptions;
 use vopyd::prep::{parse_points, PointsFrame};
 use vopyd::sample;
@@ -12,7 +11,7 @@ use vopyd::sample;
 /// Flags of `vopyd demo`; all optional.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Weights file (default: seeded VOPyD-Net weights).
+    /// Weights file (default: the shipped VOPyD-Net model, models/vopydnet.safetensors).
     #[arg(long)]
     pub weights: Option<PathBuf>,
     /// Where to write the picture.
@@ -30,12 +29,13 @@ pub fn run(args: Args) -> Result<()> {
     let weights = match &args.weights {
         Some(path) => common::load_weights(path)?,
         None => {
+            let weights = sample::trained_vopydnet();
             eprintln!(
-                "note: these weights are seeded (Glorot, seed {}, calibrated to unit activations), not trained: \
-                 the depth shows the pipeline working, not a learned result",
-                sample::SEED
+                "weights: {}, VOPyD-Net trained self-supervised on synthetic stereo sequences at {} (docs/training.md)",
+                sample::VOPYDNET_MODEL_ORIGIN,
+                weights.trained_size().map_or("?".into(), |s| s.to_string())
             );
-            sample::seeded_weights(Variant::VopydNet, args.engine.shape_or_default())
+            weights
         }
     };
     let image = ImageFile::decode(sample::FRAME_PNG, sample::ORIGIN)?;

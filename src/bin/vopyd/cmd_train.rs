@@ -141,7 +141,7 @@ pub fn run(args: Args) -> Result<()> {
     while !trainer.finished() {
         let mean = trainer.run_epoch(&set, &mut |r| {
             let t = &r.terms;
-            bar.set_message(format!(
+            let message = format!(
                 "ep {}/{} L {:.4} ap {:.3} ds {:.3} lr {:.4} occ {:.3} in {:.4} out {:.4}",
                 r.epoch + 1,
                 config.epochs,
@@ -152,11 +152,16 @@ pub fn run(args: Args) -> Result<()> {
                 t.occlusion,
                 t.inner,
                 t.outer
-            ));
+            );
+            // Without a terminal (a log file, systemd) the bar is hidden: print a line per tenth of an epoch.
+            if bar.is_hidden() && (r.step + 1) % (r.steps_per_epoch / 10).max(1) == 0 {
+                eprintln!("step {}/{} {message} ({:.0} s)", r.step + 1, r.steps_per_epoch, started.elapsed().as_secs_f64());
+            }
+            bar.set_message(message);
             bar.inc(1);
         })?;
         let done = trainer.state().epochs_done;
-        bar.println(format!(
+        let summary = format!(
             "epoch {done}/{}: mean loss {:.4} (appearance {:.4}, lr {:.4}, inner {:.4}, outer {:.4}), {:.0} s so far; checkpoint saved",
             config.epochs,
             mean.total,
@@ -165,7 +170,12 @@ pub fn run(args: Args) -> Result<()> {
             mean.inner,
             mean.outer,
             started.elapsed().as_secs_f64()
-        ));
+        );
+        if bar.is_hidden() {
+            eprintln!("{summary}");
+        } else {
+            bar.println(summary);
+        }
         write_chart(&run_dir)?;
     }
     bar.finish_and_clear();

@@ -53,11 +53,6 @@ impl EngineArgs {
         self.size.or(weights.trained_size()).unwrap_or_default()
     }
 
-    /// The network size before weights are known (for seeded weights).
-    pub fn shape_or_default(&self) -> Shape {
-        self.size.unwrap_or_default()
-    }
-
     /// GPU engine options from the flags.
     pub fn gpu_options(&self) -> GpuOptions {
         GpuOptions {

@@ -89,7 +89,7 @@ impl Built {
     ) -> Result<Built> {
         let args = EngineArgs {
             backend: config.backend,
-            size,
+            size: Some(size),
             precision: config.precision,
             device,
         };
