@@ -218,6 +218,22 @@ fn a_few_steps_lower_the_loss_and_the_checkpoint_resumes_exactly() {
     let last = trainer.step(&set, &fixed, &none, 1e-3).total;
     assert!(last < first, "6 steps did not lower the loss: {first} -> {last}");
 
+    // The trained (no longer initial) weights, exported to the file format and
+    // loaded back, give the CPU engine burn's own forward.
+    let path = tmp.path().join("trained.safetensors");
+    trainer.weights().unwrap().save(&path, vopyd::model::weights::StorageDtype::F32).unwrap();
+    let exported = vopyd::model::Weights::load(&path).unwrap();
+    assert_ne!(exported, init, "training changed the weights");
+    let s = &set.samples[0];
+    let cpu = CpuNet::new(exported, shape).forward(&s.left, Some(&s.sparse_half[0])).disparity;
+    let dev = training_device();
+    let burn = values(trainer.net().forward(
+        tensor4(s.left.clone(), [1, 3, 64, 128], &dev),
+        Some(tensor4(s.sparse_half[0].clone(), [1, 1, 32, 64], &dev)),
+    ));
+    let diff = max_abs_diff(&cpu, &burn);
+    assert!(diff <= 1e-4, "exported trained weights: CPU engine vs burn max abs {diff}");
+
     // Resume: run A continues past its first checkpoint; B is resumed from a copy of it.
     let a = tmp.path().join("a");
     let mut run_a = Trainer::new(config(Variant::VopydNet, &data_dir, 2), &init, 0.54, &a).unwrap();
