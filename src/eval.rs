@@ -47,7 +47,11 @@ impl Metrics {
             if !(g > MIN_DEPTH_M && g < MAX_DEPTH_M) {
                 continue;
             }
-            let p = if p.is_finite() { p.clamp(MIN_DEPTH_M, MAX_DEPTH_M) } else { MAX_DEPTH_M } as f64;
+            let p = if p.is_finite() {
+                p.clamp(MIN_DEPTH_M, MAX_DEPTH_M)
+            } else {
+                MAX_DEPTH_M
+            } as f64;
             let g = g as f64;
             let ratio = (p / g).max(g / p);
             m.a1 += (ratio < 1.25) as u8 as f64;
@@ -213,7 +217,13 @@ pub fn evaluate(
                     source,
                 })?;
             let (shape, _) = engine.model();
-            let disparity = resize_bilinear(&prediction.disparity, shape.width(), shape.height(), gt.width, gt.height);
+            let disparity = resize_bilinear(
+                &prediction.disparity,
+                shape.width(),
+                shape.height(),
+                gt.width,
+                gt.height,
+            );
             // Ground truth may be stored at another size than the image; fx scales with it.
             let fx = k.fx * gt.width as f32 / w as f32;
             let depth: Vec<f32> = disparity
@@ -279,8 +289,16 @@ mod tests {
 
     #[test]
     fn mean_over_images() {
-        let a = Metrics { abs_rel: 0.1, a1: 1.0, ..Metrics::default() };
-        let b = Metrics { abs_rel: 0.3, a1: 0.5, ..Metrics::default() };
+        let a = Metrics {
+            abs_rel: 0.1,
+            a1: 1.0,
+            ..Metrics::default()
+        };
+        let b = Metrics {
+            abs_rel: 0.3,
+            a1: 0.5,
+            ..Metrics::default()
+        };
         let m = Metrics::mean(&[a, b]);
         assert!((m.abs_rel - 0.2).abs() < 1e-12);
         assert!((m.a1 - 0.75).abs() < 1e-12);

@@ -26,7 +26,8 @@ pub const VOPYDNET_MODEL_ORIGIN: &str = "models/vopydnet.safetensors (embedded)"
 
 /// The shipped VOPyD-Net model, decoded.
 pub fn trained_vopydnet() -> Weights {
-    Weights::from_bytes(VOPYDNET_MODEL, VOPYDNET_MODEL_ORIGIN).expect("the shipped model is a valid weights file")
+    Weights::from_bytes(VOPYDNET_MODEL, VOPYDNET_MODEL_ORIGIN)
+        .expect("the shipped model is a valid weights file")
 }
 
 /// Where the sample comes from, for messages.

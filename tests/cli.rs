@@ -399,7 +399,10 @@ fn demo_runs_with_no_arguments_on_the_shipped_model() {
         .unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
     let log = stderr(&out);
-    assert!(log.contains("models/vopydnet.safetensors") && log.contains("trained"), "{log}");
+    assert!(
+        log.contains("models/vopydnet.safetensors") && log.contains("trained"),
+        "{log}"
+    );
     // The shipped model runs at the size it was trained at.
     let picture = image::open(f.path("vopyd-demo.png")).unwrap();
     assert_eq!(picture.width(), 256);
@@ -433,10 +436,15 @@ fn constant_disparity_weights(path: &Path, b: f32) -> f32 {
     let mut w = Weights::glorot(vopyd::model::Variant::PydNet, 0);
     let names: Vec<String> = w.tensors().map(|(n, _)| n.to_string()).collect();
     for n in names {
-        w.tensor_mut(&n).unwrap().data.iter_mut().for_each(|v| *v = 0.0);
+        w.tensor_mut(&n)
+            .unwrap()
+            .data
+            .iter_mut()
+            .for_each(|v| *v = 0.0);
     }
     w.tensor_mut("decoder.1.conv.3.bias").unwrap().data[0] = b;
-    w.save(path, vopyd::model::weights::StorageDtype::F32).unwrap();
+    w.save(path, vopyd::model::weights::StorageDtype::F32)
+        .unwrap();
     0.3 / (1.0 + (-b).exp())
 }
 
@@ -444,14 +452,38 @@ fn constant_disparity_weights(path: &Path, b: f32) -> f32 {
 fn eval_matches_metrics_computed_here_from_the_ground_truth() {
     let f = Fixture::new();
     let data = f.s("data");
-    ok(vopyd(&["synth", "--out", &data, "--sequences", "1", "--frames", "2", "--size", "256x80", "--samples", "1"]));
+    ok(vopyd(&[
+        "synth",
+        "--out",
+        &data,
+        "--sequences",
+        "1",
+        "--frames",
+        "2",
+        "--size",
+        "256x80",
+        "--samples",
+        "1",
+    ]));
     let d = constant_disparity_weights(&f.path("const.safetensors"), -2.0);
     let out = ok(vopyd(&[
-        "eval", "--data", &data, "--weights", &f.s("const.safetensors"), "--size", "64x128", "--json", &f.s("m.json"),
+        "eval",
+        "--data",
+        &data,
+        "--weights",
+        &f.s("const.safetensors"),
+        "--size",
+        "64x128",
+        "--json",
+        &f.s("m.json"),
     ]));
     let table = String::from_utf8_lossy(&out.stdout);
-    assert!(table.contains("| Abs Rel | Sq Rel | RMSE |") && table.contains("| pydnet |"), "{table}");
-    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(f.path("m.json")).unwrap()).unwrap();
+    assert!(
+        table.contains("| Abs Rel | Sq Rel | RMSE |") && table.contains("| pydnet |"),
+        "{table}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(f.path("m.json")).unwrap()).unwrap();
     assert_eq!(json["images"], 2);
 
     // The same numbers, computed independently: depth = B·fx/(d·W) everywhere.
@@ -464,7 +496,12 @@ fn eval_matches_metrics_computed_here_from_the_ground_truth() {
         )
         .unwrap();
         let z = (calib.baseline * calib.fx / (d as f64 * gt.width as f64)).clamp(1e-3, 80.0);
-        let valid: Vec<f64> = gt.data.iter().filter(|&&g| g > 1e-3 && g < 80.0).map(|&g| g as f64).collect();
+        let valid: Vec<f64> = gt
+            .data
+            .iter()
+            .filter(|&&g| g > 1e-3 && g < 80.0)
+            .map(|&g| g as f64)
+            .collect();
         let n = valid.len() as f64;
         abs_rel += valid.iter().map(|g| (z - g).abs() / g).sum::<f64>() / n / 2.0;
         rmse += (valid.iter().map(|g| (z - g) * (z - g)).sum::<f64>() / n).sqrt() / 2.0;
@@ -473,20 +510,49 @@ fn eval_matches_metrics_computed_here_from_the_ground_truth() {
     let m = &json["metrics"];
     for (name, want) in [("abs_rel", abs_rel), ("rmse", rmse), ("a1", a1)] {
         let got = m[name].as_f64().unwrap();
-        assert!((got - want).abs() <= 1e-4 * want.abs().max(1.0), "{name}: eval {got}, here {want}");
+        assert!(
+            (got - want).abs() <= 1e-4 * want.abs().max(1.0),
+            "{name}: eval {got}, here {want}"
+        );
     }
-    assert!(abs_rel > 0.05, "a constant prediction must be visibly wrong ({abs_rel})");
+    assert!(
+        abs_rel > 0.05,
+        "a constant prediction must be visibly wrong ({abs_rel})"
+    );
 }
 
 #[test]
 fn eval_without_ground_truth_says_where_it_looked() {
     let f = Fixture::new();
     let data = f.s("data");
-    ok(vopyd(&["synth", "--out", &data, "--sequences", "1", "--frames", "1", "--size", "256x80", "--samples", "1"]));
+    ok(vopyd(&[
+        "synth",
+        "--out",
+        &data,
+        "--sequences",
+        "1",
+        "--frames",
+        "1",
+        "--size",
+        "256x80",
+        "--samples",
+        "1",
+    ]));
     std::fs::remove_dir_all(f.path("data/seq_0000/proj_depth")).unwrap();
     constant_disparity_weights(&f.path("w.safetensors"), 0.0);
-    let out = vopyd(&["eval", "--data", &data, "--weights", &f.s("w.safetensors"), "--size", "64x128"]);
+    let out = vopyd(&[
+        "eval",
+        "--data",
+        &data,
+        "--weights",
+        &f.s("w.safetensors"),
+        "--size",
+        "64x128",
+    ]);
     assert!(!out.status.success());
     let log = stderr(&out);
-    assert!(log.contains("no frame has a ground-truth depth map") && log.contains("proj_depth"), "{log}");
+    assert!(
+        log.contains("no frame has a ground-truth depth map") && log.contains("proj_depth"),
+        "{log}"
+    );
 }

@@ -7,34 +7,61 @@ use vopyd::eval::{self, Metrics};
 use vopyd::model::{Shape, Variant, Weights};
 
 fn model(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("models").join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("models")
+        .join(name)
 }
 
 #[test]
 fn shipped_models_are_f16_and_record_their_training_size() {
-    for (file, variant) in [("vopydnet.safetensors", Variant::VopydNet), ("pydnet.safetensors", Variant::PydNet)] {
+    for (file, variant) in [
+        ("vopydnet.safetensors", Variant::VopydNet),
+        ("pydnet.safetensors", Variant::PydNet),
+    ] {
         let bytes = std::fs::read(model(file)).unwrap();
         let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
         assert!(
-            st.tensors().iter().all(|(_, t)| t.dtype() == safetensors::Dtype::F16),
+            st.tensors()
+                .iter()
+                .all(|(_, t)| t.dtype() == safetensors::Dtype::F16),
             "{file} must be stored as F16"
         );
         let w = Weights::load(model(file)).unwrap();
         assert_eq!(w.variant(), variant, "{file}");
-        assert_eq!(w.trained_size(), Some(Shape::new(128, 256).unwrap()), "{file}");
+        assert_eq!(
+            w.trained_size(),
+            Some(Shape::new(128, 256).unwrap()),
+            "{file}"
+        );
     }
     // The demo's embedded default is the file in models/.
-    assert_eq!(vopyd::sample::VOPYDNET_MODEL, &std::fs::read(model("vopydnet.safetensors")).unwrap()[..]);
+    assert_eq!(
+        vopyd::sample::VOPYDNET_MODEL,
+        &std::fs::read(model("vopydnet.safetensors")).unwrap()[..]
+    );
 }
 
 fn sample_metrics(weights: Weights) -> Metrics {
-    let dataset = Dataset::open(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/examples/data/sample"))).unwrap();
+    let dataset = Dataset::open(Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/examples/data/sample"
+    )))
+    .unwrap();
     let baseline = weights.baseline_m();
-    let shape = weights.trained_size().unwrap_or(Shape::new(128, 256).unwrap());
+    let shape = weights
+        .trained_size()
+        .unwrap_or(Shape::new(128, 256).unwrap());
     let mut engine = CpuEngine::new(weights, shape);
-    eval::evaluate(&mut engine, &dataset, vopyd::dataset::PointsSource::Mono, false, baseline, &mut || {})
-        .unwrap()
-        .metrics
+    eval::evaluate(
+        &mut engine,
+        &dataset,
+        vopyd::dataset::PointsSource::Mono,
+        false,
+        baseline,
+        &mut || {},
+    )
+    .unwrap()
+    .metrics
 }
 
 #[test]
@@ -46,6 +73,9 @@ fn the_shipped_models_are_trained_not_seeded() {
     let vopyd = sample_metrics(Weights::load(model("vopydnet.safetensors")).unwrap());
     let pydnet = sample_metrics(Weights::load(model("pydnet.safetensors")).unwrap());
     assert!(seeded.abs_rel > 0.5, "seeded abs rel {}", seeded.abs_rel);
-    assert!(vopyd.abs_rel < 0.3 && vopyd.a1 > 0.6, "VOPyD-Net: {vopyd:?}");
+    assert!(
+        vopyd.abs_rel < 0.3 && vopyd.a1 > 0.6,
+        "VOPyD-Net: {vopyd:?}"
+    );
     assert!(pydnet.abs_rel < 0.4, "PyD-Net: {pydnet:?}");
 }

@@ -24,7 +24,10 @@ fn device() -> Device {
 
 fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
 }
 
 fn row_image(rows: &[&[f32]]) -> Tensor<4> {
@@ -35,10 +38,21 @@ fn row_image(rows: &[&[f32]]) -> Tensor<4> {
 
 #[test]
 fn ssim_dissimilarity_of_identical_images_is_zero() {
-    let x = tensor4(common::random_values(2 * 3 * 8 * 9, 11).iter().map(|v| v.abs()).collect(), [2, 3, 8, 9], &device());
+    let x = tensor4(
+        common::random_values(2 * 3 * 8 * 9, 11)
+            .iter()
+            .map(|v| v.abs())
+            .collect(),
+        [2, 3, 8, 9],
+        &device(),
+    );
     let d = values(ssim_dissimilarity(x.clone(), x));
     assert_eq!(d.len(), 2 * 3 * 6 * 7, "valid 3x3 windows only");
-    assert!(d.iter().all(|v| v.abs() < 1e-6), "max {}", d.iter().fold(0.0f32, |m, v| m.max(v.abs())));
+    assert!(
+        d.iter().all(|v| v.abs() < 1e-6),
+        "max {}",
+        d.iter().fold(0.0f32, |m, v| m.max(v.abs()))
+    );
 }
 
 #[test]
@@ -73,7 +87,11 @@ fn warping_by_a_constant_disparity_shifts_by_d_times_width() {
     let half = tensor4(vec![0.5 / w as f32; 2 * w], [1, 1, 2, w], &device());
     let got = values(warp_horizontal(image, half, 1.0));
     for x in 0..w - 1 {
-        assert!((got[x] - (row[x] + row[x + 1]) / 2.0).abs() < 1e-4, "x {x}: {}", got[x]);
+        assert!(
+            (got[x] - (row[x] + row[x + 1]) / 2.0).abs() < 1e-4,
+            "x {x}: {}",
+            got[x]
+        );
     }
 }
 
@@ -105,11 +123,21 @@ fn smoothness_by_hand() {
     let flat = tensor4(vec![0.5; 3 * 4], [1, 3, 2, 2], &device());
     assert!((values(smoothness(d.clone(), flat))[0] - 1.0).abs() < 1e-6);
     // The same step over an image edge of 1 in every channel is weighted by exp(−1).
-    let edge = tensor4([[0.0f32, 1.0, 0.0, 1.0]; 3].concat(), [1, 3, 2, 2], &device());
+    let edge = tensor4(
+        [[0.0f32, 1.0, 0.0, 1.0]; 3].concat(),
+        [1, 3, 2, 2],
+        &device(),
+    );
     let got = values(smoothness(d.clone(), edge))[0];
     assert!((got - (-1.0f32).exp()).abs() < 1e-6, "{got}");
     let constant = row_image(&[&[0.3, 0.3], &[0.3, 0.3]]);
-    assert_eq!(values(smoothness(constant, tensor4(vec![0.0; 12], [1, 3, 2, 2], &device())))[0], 0.0);
+    assert_eq!(
+        values(smoothness(
+            constant,
+            tensor4(vec![0.0; 12], [1, 3, 2, 2], &device())
+        ))[0],
+        0.0
+    );
 }
 
 #[test]
@@ -142,20 +170,40 @@ fn learning_rate_halves_at_three_and_four_fifths() {
 fn check_against_cpu(variant: Variant) {
     let shape = Shape::new(64, 128).unwrap();
     let weights = vopyd::sample::seeded_weights(variant, shape);
-    let image: Vec<f32> = common::random_values(3 * shape.pixels(), 5).iter().map(|v| 0.5 + 0.5 * v).collect();
+    let image: Vec<f32> = common::random_values(3 * shape.pixels(), 5)
+        .iter()
+        .map(|v| 0.5 + 0.5 * v)
+        .collect();
     let (gh, gw) = shape.level(1);
-    let sparse: Vec<f32> = (0..gh * gw).map(|i| if i % 37 == 0 { 0.02 + 0.001 * (i % 50) as f32 } else { 0.0 }).collect();
-    let cpu = CpuNet::new(weights.clone(), shape).forward(&image, Some(&sparse)).disparity;
+    let sparse: Vec<f32> = (0..gh * gw)
+        .map(|i| {
+            if i % 37 == 0 {
+                0.02 + 0.001 * (i % 50) as f32
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let cpu = CpuNet::new(weights.clone(), shape)
+        .forward(&image, Some(&sparse))
+        .disparity;
     let net = TrainNet::from_weights(&weights, &device());
-    let burn = values(net.forward(
-        tensor4(image, [1, 3, 64, 128], &device()),
-        variant.uses_points().then(|| tensor4(sparse, [1, 1, gh, gw], &device())),
-    ));
+    let burn = values(
+        net.forward(
+            tensor4(image, [1, 3, 64, 128], &device()),
+            variant
+                .uses_points()
+                .then(|| tensor4(sparse, [1, 1, gh, gw], &device())),
+        ),
+    );
     let std = {
         let m = cpu.iter().sum::<f32>() / cpu.len() as f32;
         (cpu.iter().map(|v| (v - m) * (v - m)).sum::<f32>() / cpu.len() as f32).sqrt()
     };
-    assert!(std > 1e-3, "the output must vary for the comparison to mean anything (std {std})");
+    assert!(
+        std > 1e-3,
+        "the output must vary for the comparison to mean anything (std {std})"
+    );
     let diff = max_abs_diff(&cpu, &burn);
     assert!(diff <= 1e-4, "{variant}: burn vs CPU engine max abs {diff}");
     // And the export is exactly the weights it came from.
@@ -208,7 +256,13 @@ fn a_few_steps_lower_the_loss_and_the_checkpoint_resumes_exactly() {
     let init = vopyd::sample::seeded_weights(Variant::VopydNet, shape);
 
     // Smoke: the same batch, unaugmented, for a few steps.
-    let mut trainer = Trainer::new(config(Variant::VopydNet, &data_dir, 4), &init, 0.54, &tmp.path().join("smoke")).unwrap();
+    let mut trainer = Trainer::new(
+        config(Variant::VopydNet, &data_dir, 4),
+        &init,
+        0.54,
+        &tmp.path().join("smoke"),
+    )
+    .unwrap();
     let fixed = [0, 3];
     let none = [Augment::NONE; 2];
     let first = trainer.step(&set, &fixed, &none, 1e-3).total;
@@ -216,23 +270,35 @@ fn a_few_steps_lower_the_loss_and_the_checkpoint_resumes_exactly() {
         trainer.step(&set, &fixed, &none, 1e-3);
     }
     let last = trainer.step(&set, &fixed, &none, 1e-3).total;
-    assert!(last < first, "6 steps did not lower the loss: {first} -> {last}");
+    assert!(
+        last < first,
+        "6 steps did not lower the loss: {first} -> {last}"
+    );
 
     // The trained (no longer initial) weights, exported to the file format and
     // loaded back, give the CPU engine burn's own forward.
     let path = tmp.path().join("trained.safetensors");
-    trainer.weights().unwrap().save(&path, vopyd::model::weights::StorageDtype::F32).unwrap();
+    trainer
+        .weights()
+        .unwrap()
+        .save(&path, vopyd::model::weights::StorageDtype::F32)
+        .unwrap();
     let exported = vopyd::model::Weights::load(&path).unwrap();
     assert_ne!(exported, init, "training changed the weights");
     let s = &set.samples[0];
-    let cpu = CpuNet::new(exported, shape).forward(&s.left, Some(&s.sparse_half[0])).disparity;
+    let cpu = CpuNet::new(exported, shape)
+        .forward(&s.left, Some(&s.sparse_half[0]))
+        .disparity;
     let dev = training_device();
     let burn = values(trainer.net().forward(
         tensor4(s.left.clone(), [1, 3, 64, 128], &dev),
         Some(tensor4(s.sparse_half[0].clone(), [1, 1, 32, 64], &dev)),
     ));
     let diff = max_abs_diff(&cpu, &burn);
-    assert!(diff <= 1e-4, "exported trained weights: CPU engine vs burn max abs {diff}");
+    assert!(
+        diff <= 1e-4,
+        "exported trained weights: CPU engine vs burn max abs {diff}"
+    );
 
     // Resume: run A continues past its first checkpoint; B is resumed from a copy of it.
     let a = tmp.path().join("a");
@@ -241,18 +307,30 @@ fn a_few_steps_lower_the_loss_and_the_checkpoint_resumes_exactly() {
     let b = tmp.path().join("b");
     copy_dir(&a, &b);
     let mut continued = Vec::new();
-    run_a.run_epoch(&set, &mut |r| continued.push(r.terms.total)).unwrap();
+    run_a
+        .run_epoch(&set, &mut |r| continued.push(r.terms.total))
+        .unwrap();
     let mut run_b = Trainer::resume(&b).unwrap();
     assert_eq!(run_b.state().epochs_done, 1);
     let mut resumed = Vec::new();
-    run_b.run_epoch(&set, &mut |r| resumed.push(r.terms.total)).unwrap();
+    run_b
+        .run_epoch(&set, &mut |r| resumed.push(r.terms.total))
+        .unwrap();
     assert_eq!(continued.len(), resumed.len());
     let rel = (continued[0] - resumed[0]).abs() / continued[0].abs();
-    assert!(rel < 1e-5, "next-step loss after resume {} vs uninterrupted {}", resumed[0], continued[0]);
+    assert!(
+        rel < 1e-5,
+        "next-step loss after resume {} vs uninterrupted {}",
+        resumed[0],
+        continued[0]
+    );
     // Both logs hold every step once.
     let rows = vopyd::train::trainer::read_log(&b.join("losses.csv")).unwrap();
     assert_eq!(rows.len(), 2 * trainer.steps_per_epoch(&set));
-    assert!(Trainer::new(config(Variant::VopydNet, &data_dir, 2), &init, 0.54, &a).is_err(), "a used run folder is refused");
+    assert!(
+        Trainer::new(config(Variant::VopydNet, &data_dir, 2), &init, 0.54, &a).is_err(),
+        "a used run folder is refused"
+    );
 }
 
 #[test]
@@ -262,10 +340,20 @@ fn pydnet_trains_without_points() {
     let shape = Shape::new(64, 128).unwrap();
     let set = TrainSet::load(&dataset, shape, PointsSource::Mono, &|| {}).unwrap();
     let init = vopyd::sample::seeded_weights(Variant::PydNet, shape);
-    let mut t = Trainer::new(config(Variant::PydNet, &tmp.path().join("data"), 1), &init, 0.54, &tmp.path().join("run")).unwrap();
+    let mut t = Trainer::new(
+        config(Variant::PydNet, &tmp.path().join("data"), 1),
+        &init,
+        0.54,
+        &tmp.path().join("run"),
+    )
+    .unwrap();
     let terms = t.step(&set, &[1, 2], &[Augment::NONE; 2], 1e-4);
     assert!(terms.total.is_finite() && terms.appearance > 0.0);
-    assert_eq!((terms.inner, terms.outer), (0.0, 0.0), "no VO terms without the autoencoder");
+    assert_eq!(
+        (terms.inner, terms.outer),
+        (0.0, 0.0),
+        "no VO terms without the autoencoder"
+    );
 }
 
 #[test]
@@ -274,14 +362,20 @@ fn flip_augmentation_swaps_and_mirrors_the_views() {
     let dataset = tiny_dataset(&tmp.path().join("data"));
     let shape = Shape::new(64, 128).unwrap();
     let set = TrainSet::load(&dataset, shape, PointsSource::Stereo, &|| {}).unwrap();
-    let flip = Augment { flip: true, ..Augment::NONE };
+    let flip = Augment {
+        flip: true,
+        ..Augment::NONE
+    };
     let b = batch(&set, &[0], &[flip], &training_device());
     let left = values(b.left);
     let s = &set.samples[0];
     let w = 128;
     // Left pixel (c, y, x) is the right image's (c, y, w − 1 − x).
     for (c, y, x) in [(0, 0, 0), (1, 10, 5), (2, 63, 127)] {
-        assert_eq!(left[(c * 64 + y) * w + x], s.right[(c * 64 + y) * w + (w - 1 - x)]);
+        assert_eq!(
+            left[(c * 64 + y) * w + x],
+            s.right[(c * 64 + y) * w + (w - 1 - x)]
+        );
     }
     let half = values(b.sparse_half);
     let (gh, gw) = (32, 64);
@@ -302,25 +396,54 @@ fn bad_data_names_the_file() {
 
     // An empty points file.
     let empty = seq.join("vo_mono/data/0000000001.txt");
-    let empty = if empty.exists() { empty } else { seq.join("vo_mono/0000000001.txt") };
+    let empty = if empty.exists() {
+        empty
+    } else {
+        seq.join("vo_mono/0000000001.txt")
+    };
     std::fs::write(&empty, "").unwrap();
-    let err = TrainSet::load(&Dataset::open(&data).unwrap(), shape, PointsSource::Mono, &|| {}).err().unwrap();
+    let err = TrainSet::load(
+        &Dataset::open(&data).unwrap(),
+        shape,
+        PointsSource::Mono,
+        &|| {},
+    )
+    .err()
+    .unwrap();
     assert!(matches!(err, TrainDataError::EmptyPoints { .. }), "{err}");
-    assert!(err.to_string().contains(&empty.display().to_string()), "{err}");
+    assert!(
+        err.to_string().contains(&empty.display().to_string()),
+        "{err}"
+    );
 
     // A missing points file.
     std::fs::remove_file(&empty).unwrap();
-    let err = TrainSet::load(&Dataset::open(&data).unwrap(), shape, PointsSource::Mono, &|| {}).err().unwrap();
+    let err = TrainSet::load(
+        &Dataset::open(&data).unwrap(),
+        shape,
+        PointsSource::Mono,
+        &|| {},
+    )
+    .err()
+    .unwrap();
     assert!(matches!(err, TrainDataError::MissingPoints { .. }), "{err}");
-    assert!(err.to_string().contains(&empty.display().to_string()), "{err}");
+    assert!(
+        err.to_string().contains(&empty.display().to_string()),
+        "{err}"
+    );
 
     // A right image of another size.
     let ds = Dataset::open(&data).unwrap();
     let right = ds.sequences[0].right_path(0).unwrap();
     image::RgbImage::new(100, 40).save(&right).unwrap();
-    let err = TrainSet::load(&ds, shape, PointsSource::Stereo, &|| {}).err().unwrap();
+    let err = TrainSet::load(&ds, shape, PointsSource::Stereo, &|| {})
+        .err()
+        .unwrap();
     assert!(matches!(err, TrainDataError::SizeMismatch { .. }), "{err}");
-    assert!(err.to_string().contains(&right.display().to_string()), "{err}");
+    assert!(
+        err.to_string().contains(&right.display().to_string()),
+        "{err}"
+    );
 }
 
 fn copy_dir(from: &Path, to: &Path) {
@@ -344,12 +467,26 @@ fn the_train_command_writes_checkpoint_log_chart_and_f16_model() {
     let run = tmp.path().join("run");
     let s = |p: &Path| p.display().to_string();
     let out = common::vopyd(&[
-        "train", "--data", &s(&data), "--variant", "pydnet", "--out", &s(&run), "--size", "64x128", "--epochs", "1",
-        "--batch", "3",
+        "train",
+        "--data",
+        &s(&data),
+        "--variant",
+        "pydnet",
+        "--out",
+        &s(&run),
+        "--size",
+        "64x128",
+        "--epochs",
+        "1",
+        "--batch",
+        "3",
     ]);
     assert!(out.status.success(), "{}", common::stderr(&out));
     let log = common::stderr(&out);
-    assert!(log.contains("epoch 1/1") && log.contains("checkpoint saved"), "{log}");
+    assert!(
+        log.contains("epoch 1/1") && log.contains("checkpoint saved"),
+        "{log}"
+    );
     // 6 frames, batch 3: two steps, one row each after the header.
     let csv = std::fs::read_to_string(run.join("losses.csv")).unwrap();
     assert_eq!(csv.lines().count(), 3, "{csv}");
@@ -357,18 +494,39 @@ fn the_train_command_writes_checkpoint_log_chart_and_f16_model() {
     assert!(chart.width() >= 400 && chart.height() >= 200);
     let shipped = vopyd::model::Weights::load(run.join("model.f16.safetensors")).unwrap();
     assert_eq!(shipped.trained_size(), Some(Shape::new(64, 128).unwrap()));
-    let f32_bytes = std::fs::metadata(run.join("model.safetensors")).unwrap().len();
-    let f16_bytes = std::fs::metadata(run.join("model.f16.safetensors")).unwrap().len();
+    let f32_bytes = std::fs::metadata(run.join("model.safetensors"))
+        .unwrap()
+        .len();
+    let f16_bytes = std::fs::metadata(run.join("model.f16.safetensors"))
+        .unwrap()
+        .len();
     // Half the tensor bytes; the headers (a few KiB each) are the same.
-    assert!(f16_bytes * 2 < f32_bytes + 16 * 1024, "F16 is half the size: {f16_bytes} vs {f32_bytes}");
+    assert!(
+        f16_bytes * 2 < f32_bytes + 16 * 1024,
+        "F16 is half the size: {f16_bytes} vs {f32_bytes}"
+    );
     let again = common::vopyd(&["train", "--data", &s(&data), "--resume", &s(&run)]);
-    assert!(again.status.success() && common::stderr(&again).contains("nothing to do"), "{}", common::stderr(&again));
+    assert!(
+        again.status.success() && common::stderr(&again).contains("nothing to do"),
+        "{}",
+        common::stderr(&again)
+    );
 
     let empty = tmp.path().join("empty");
     std::fs::create_dir_all(&empty).unwrap();
-    let out = common::vopyd(&["train", "--data", &s(&empty), "--out", &s(&tmp.path().join("r2"))]);
+    let out = common::vopyd(&[
+        "train",
+        "--data",
+        &s(&empty),
+        "--out",
+        &s(&tmp.path().join("r2")),
+    ]);
     assert!(!out.status.success());
-    assert!(common::stderr(&out).contains(&s(&empty)), "{}", common::stderr(&out));
+    assert!(
+        common::stderr(&out).contains(&s(&empty)),
+        "{}",
+        common::stderr(&out)
+    );
 }
 
 #[test]
@@ -385,6 +543,10 @@ fn the_photometric_gradient_reaches_the_disparity() {
     let g = values(d.grad(&grads).expect("the disparity gets a gradient"));
     for x in 0..w - 1 {
         let want = (row[x + 1] - row[x]) * w as f32;
-        assert!((g[x] - want).abs() < 1e-3 * want.abs().max(1.0), "x {x}: {} vs {want}", g[x]);
+        assert!(
+            (g[x] - want).abs() < 1e-3 * want.abs().max(1.0),
+            "x {x}: {} vs {want}",
+            g[x]
+        );
     }
 }

@@ -105,10 +105,23 @@ fn load_sample(
     let baseline = calib.baseline as f32;
     let left_pts: Vec<Vec3> = pts.iter().map(|p| Vec3::from_array(*p)).collect();
     // The right camera sits `baseline` to the right of the left one, same rectified intrinsics.
-    let right_pts: Vec<Vec3> = left_pts.iter().map(|p| *p - Vec3::new(baseline, 0.0, 0.0)).collect();
+    let right_pts: Vec<Vec3> = left_pts
+        .iter()
+        .map(|p| *p - Vec3::new(baseline, 0.0, 0.0))
+        .collect();
     let raster = |pts: &[Vec3], gh: usize, gw: usize| {
         let mut grid = Vec::new();
-        let stats = prep::rasterize(pts, PointsFrame::Camera, &k, w, h, gh, gw, baseline, &mut grid);
+        let stats = prep::rasterize(
+            pts,
+            PointsFrame::Camera,
+            &k,
+            w,
+            h,
+            gh,
+            gw,
+            baseline,
+            &mut grid,
+        );
         (grid, stats.used)
     };
     let (gh, gw) = shape.level(1);
@@ -163,7 +176,8 @@ impl TrainSet {
     /// The order of samples in `epoch`: a permutation fixed by `seed` and the epoch alone,
     /// so a resumed run sees the same batches.
     pub fn epoch_order(&self, seed: u64, epoch: usize) -> Vec<usize> {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let mut rng =
+            ChaCha8Rng::seed_from_u64(seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
         let mut order: Vec<usize> = (0..self.samples.len()).collect();
         for i in (1..order.len()).rev() {
             let j = (rng.next_u64() % (i as u64 + 1)) as usize;
@@ -226,21 +240,35 @@ impl Augment {
 }
 
 fn flipped(data: &[f32], width: usize) -> Vec<f32> {
-    data.chunks(width).flat_map(|row| row.iter().rev().copied()).collect()
+    data.chunks(width)
+        .flat_map(|row| row.iter().rev().copied())
+        .collect()
 }
 
 /// Applies `aug` to a sample: returns (left, right, [SD_L, SD_R] half, [SD_L, SD_R] full).
-pub fn augmented(s: &Sample, aug: &Augment, shape: Shape) -> (Vec<f32>, Vec<f32>, [Vec<f32>; 2], [Vec<f32>; 2]) {
+pub fn augmented(
+    s: &Sample,
+    aug: &Augment,
+    shape: Shape,
+) -> (Vec<f32>, Vec<f32>, [Vec<f32>; 2], [Vec<f32>; 2]) {
     let w = shape.width();
     let (mut left, mut right, half, full) = if aug.flip {
         (
             flipped(&s.right, w),
             flipped(&s.left, w),
-            [flipped(&s.sparse_half[1], w / 2), flipped(&s.sparse_half[0], w / 2)],
+            [
+                flipped(&s.sparse_half[1], w / 2),
+                flipped(&s.sparse_half[0], w / 2),
+            ],
             [flipped(&s.sparse_full[1], w), flipped(&s.sparse_full[0], w)],
         )
     } else {
-        (s.left.clone(), s.right.clone(), s.sparse_half.clone(), s.sparse_full.clone())
+        (
+            s.left.clone(),
+            s.right.clone(),
+            s.sparse_half.clone(),
+            s.sparse_full.clone(),
+        )
     };
     if *aug != Augment::NONE {
         aug.colour_in_place(&mut left);
@@ -250,7 +278,12 @@ pub fn augmented(s: &Sample, aug: &Augment, shape: Shape) -> (Vec<f32>, Vec<f32>
 }
 
 /// Stacks samples (augmented by `augments`, one each) into device tensors.
-pub fn batch(set: &TrainSet, indices: &[usize], augments: &[Augment], device: &Device) -> BatchTensors {
+pub fn batch(
+    set: &TrainSet,
+    indices: &[usize],
+    augments: &[Augment],
+    device: &Device,
+) -> BatchTensors {
     let shape = set.shape;
     let (h, w) = (shape.height(), shape.width());
     let b = indices.len();

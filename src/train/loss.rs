@@ -79,7 +79,13 @@ impl LossTerms {
     pub fn csv_row(&self) -> String {
         format!(
             "{},{},{},{},{},{},{}",
-            self.total, self.appearance, self.smoothness, self.lr, self.occlusion, self.inner, self.outer
+            self.total,
+            self.appearance,
+            self.smoothness,
+            self.lr,
+            self.occlusion,
+            self.inner,
+            self.outer
         )
     }
 
@@ -128,7 +134,11 @@ pub fn warp_horizontal(image: Tensor<4>, disparity: Tensor<4>, sign: f32) -> Ten
     let x0 = x.clone().floor().detach();
     let frac = x - x0.clone();
     let i0 = x0.clone().int().repeat_dim(1, c);
-    let i1 = x0.add_scalar(1.0).clamp_max((w - 1) as f32).int().repeat_dim(1, c);
+    let i1 = x0
+        .add_scalar(1.0)
+        .clamp_max((w - 1) as f32)
+        .int()
+        .repeat_dim(1, c);
     let v0 = image.clone().gather(3, i0);
     let v1 = image.gather(3, i1);
     v0.clone() + (v1 - v0) * frac
@@ -146,11 +156,17 @@ pub fn ssim_dissimilarity(x: Tensor<4>, y: Tensor<4>) -> Tensor<4> {
     let sigma_x = pool3(x.clone() * x.clone()) - mu_x.clone() * mu_x.clone();
     let sigma_y = pool3(y.clone() * y.clone()) - mu_y.clone() * mu_y.clone();
     let sigma_xy = pool3(x * y) - mu_x.clone() * mu_y.clone();
-    let numerator = (mu_x.clone() * mu_y.clone()).mul_scalar(2.0).add_scalar(SSIM_C1)
+    let numerator = (mu_x.clone() * mu_y.clone())
+        .mul_scalar(2.0)
+        .add_scalar(SSIM_C1)
         * sigma_xy.mul_scalar(2.0).add_scalar(SSIM_C2);
     let denominator = (mu_x.clone() * mu_x + mu_y.clone() * mu_y).add_scalar(SSIM_C1)
         * (sigma_x + sigma_y).add_scalar(SSIM_C2);
-    (numerator / denominator).neg().add_scalar(1.0).div_scalar(2.0).clamp(0.0, 1.0)
+    (numerator / denominator)
+        .neg()
+        .add_scalar(1.0)
+        .div_scalar(2.0)
+        .clamp(0.0, 1.0)
 }
 
 /// Appearance term γ·(1 − SSIM)/2 + (1 − γ)·|I − Ĩ|, each averaged over its map.
@@ -214,7 +230,11 @@ fn halve(t: Tensor<4>) -> Tensor<4> {
 }
 
 /// The paper's loss for one batch: the weighted total to minimise and its terms.
-pub fn total_loss(out: &TrainOutputs, batch: &BatchTensors, weights: &LossWeights) -> (Tensor<1>, LossTerms) {
+pub fn total_loss(
+    out: &TrainOutputs,
+    batch: &BatchTensors,
+    weights: &LossWeights,
+) -> (Tensor<1>, LossTerms) {
     let mut images = (batch.left.clone(), batch.right.clone());
     let mut stereo: Option<Tensor<1>> = None;
     let mut terms = LossTerms::default();
@@ -232,7 +252,8 @@ pub fn total_loss(out: &TrainOutputs, batch: &BatchTensors, weights: &LossWeight
         let ap = appearance(left.clone(), rebuilt_left, weights.ssim_share)
             + appearance(right.clone(), rebuilt_right, weights.ssim_share);
         let ds = smoothness(dl.clone(), left) + smoothness(dr.clone(), right);
-        let lr = lr_consistency(dl.clone(), dr.clone(), -1.0) + lr_consistency(dr.clone(), dl.clone(), 1.0);
+        let lr = lr_consistency(dl.clone(), dr.clone(), -1.0)
+            + lr_consistency(dr.clone(), dl.clone(), 1.0);
         let occ = dl.mean() + dr.mean();
         terms.appearance += scalar(&ap);
         terms.smoothness += scalar(&ds);

@@ -82,7 +82,10 @@ impl TrainNet {
                     TensorData::new(p.weight.to_vec(), [s[0], s[1], s[2], s[3]]),
                     device,
                 );
-                let bias = Tensor::<1>::from_data(TensorData::new(p.bias.to_vec(), [p.bias.len()]), device);
+                let bias = Tensor::<1>::from_data(
+                    TensorData::new(p.bias.to_vec(), [p.bias.len()]),
+                    device,
+                );
                 Layer {
                     weight: param(weight, 2 * i as u64),
                     bias: param(bias, 2 * i as u64 + 1),
@@ -112,7 +115,8 @@ impl TrainNet {
                 ("bias", values(layer.bias.val())),
             ] {
                 let name = format!("{}.{suffix}", spec.prefix);
-                if let Some((index, &value)) = data.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+                if let Some((index, &value)) = data.iter().enumerate().find(|(_, v)| !v.is_finite())
+                {
                     return Err(WeightsError::NonFinite {
                         origin: "the trained model".into(),
                         name,
@@ -156,7 +160,13 @@ impl TrainNet {
     }
 
     /// One sparsity-invariant convolution (Uhrig et al.): returns (output, next mask).
-    fn sparse_conv(&self, variant: Variant, i: usize, x: Tensor<4>, mask: Tensor<4>) -> (Tensor<4>, Tensor<4>) {
+    fn sparse_conv(
+        &self,
+        variant: Variant,
+        i: usize,
+        x: Tensor<4>,
+        mask: Tensor<4>,
+    ) -> (Tensor<4>, Tensor<4>) {
         let layer = self.layer(variant, &format!("sparse.{i}"));
         let k = spec::SPARSE_KERNELS[i];
         let pad = k / 2;
@@ -233,7 +243,10 @@ impl TrainNet {
             }
             decoded[k - 1] = Some(u);
         }
-        decoded.into_iter().map(|e| e.expect("every level decoded")).collect()
+        decoded
+            .into_iter()
+            .map(|e| e.expect("every level decoded"))
+            .collect()
     }
 
     /// The deployed network's disparity `[B, 1, H, W]` (channel 0 only), as the engines compute it.
@@ -270,7 +283,9 @@ impl TrainNet {
                 let dd = upsample2(dd_half.clone());
                 let residual = self.skip(dd.clone());
                 let dd_left = dd.narrow(0, 0, b);
-                let per_side = |t: Tensor<4>| Tensor::cat(vec![t.clone().narrow(0, 0, b), t.narrow(0, b, b)], 1);
+                let per_side = |t: Tensor<4>| {
+                    Tensor::cat(vec![t.clone().narrow(0, 0, b), t.narrow(0, b, b)], 1)
+                };
                 (
                     Tensor::cat(vec![left, dd_left], 1),
                     Some(per_side(residual)),
@@ -322,8 +337,20 @@ fn interleave_neighbours(x: Tensor<4>, dim: usize) -> Tensor<4> {
         (x.clone(), x.clone())
     } else {
         (
-            Tensor::cat(vec![x.clone().narrow(dim, 0, 1), x.clone().narrow(dim, 0, len - 1)], dim),
-            Tensor::cat(vec![x.clone().narrow(dim, 1, len - 1), x.clone().narrow(dim, len - 1, 1)], dim),
+            Tensor::cat(
+                vec![
+                    x.clone().narrow(dim, 0, 1),
+                    x.clone().narrow(dim, 0, len - 1),
+                ],
+                dim,
+            ),
+            Tensor::cat(
+                vec![
+                    x.clone().narrow(dim, 1, len - 1),
+                    x.clone().narrow(dim, len - 1, 1),
+                ],
+                dim,
+            ),
         )
     };
     let even = x.clone().mul_scalar(0.75) + before.mul_scalar(0.25);

@@ -46,10 +46,12 @@ pub struct TrainConfig {
 impl TrainConfig {
     /// The variant named in the config.
     pub fn variant(&self) -> Result<Variant, TrainError> {
-        Variant::parse(&self.variant).ok_or_else(|| TrainError::Config(format!(
-            "unknown variant {:?}: expected pydnet or vopydnet",
-            self.variant
-        )))
+        Variant::parse(&self.variant).ok_or_else(|| {
+            TrainError::Config(format!(
+                "unknown variant {:?}: expected pydnet or vopydnet",
+                self.variant
+            ))
+        })
     }
 
     /// The training size named in the config.
@@ -174,7 +176,12 @@ fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, TrainErro
 
 impl Trainer {
     /// Starts a new run in `run_dir` (created; it must not hold a run already) from `init`.
-    pub fn new(config: TrainConfig, init: &Weights, baseline_m: f32, run_dir: &Path) -> Result<Trainer, TrainError> {
+    pub fn new(
+        config: TrainConfig,
+        init: &Weights,
+        baseline_m: f32,
+        run_dir: &Path,
+    ) -> Result<Trainer, TrainError> {
         let variant = config.variant()?;
         let shape = config.shape()?;
         if init.variant() != variant {
@@ -184,7 +191,9 @@ impl Trainer {
             )));
         }
         if config.epochs == 0 || config.batch == 0 {
-            return Err(TrainError::Config("--epochs and --batch must be at least 1".into()));
+            return Err(TrainError::Config(
+                "--epochs and --batch must be at least 1".into(),
+            ));
         }
         if run_dir.join("config.json").exists() {
             return Err(TrainError::Config(format!(
@@ -197,7 +206,11 @@ impl Trainer {
         let json = serde_json::to_string_pretty(&config).expect("the config serialises");
         write_atomic(&config_path, json.as_bytes())?;
         let csv = run_dir.join("losses.csv");
-        std::fs::write(&csv, format!("epoch,step,learning_rate,{}\n", LossTerms::CSV_HEADER)).map_err(io_error(&csv))?;
+        std::fs::write(
+            &csv,
+            format!("epoch,step,learning_rate,{}\n", LossTerms::CSV_HEADER),
+        )
+        .map_err(io_error(&csv))?;
         let device = training_device();
         Ok(Trainer {
             net: TrainNet::from_weights(init, &device),
@@ -224,16 +237,21 @@ impl Trainer {
         if weights.variant() != variant {
             return Err(TrainError::Checkpoint {
                 path: checkpoint.join("model.safetensors"),
-                reason: format!("holds {} weights but config.json says {variant}", weights.variant()),
+                reason: format!(
+                    "holds {} weights but config.json says {variant}",
+                    weights.variant()
+                ),
             });
         }
         let device = training_device();
         let net = TrainNet::from_weights(&weights, &device);
         let optimizer_path = checkpoint.join("optimizer.bpk");
-        let optimizer = adam().load(&optimizer_path).map_err(|e| TrainError::Checkpoint {
-            path: optimizer_path.clone(),
-            reason: format!("{e:?}"),
-        })?;
+        let optimizer = adam()
+            .load(&optimizer_path)
+            .map_err(|e| TrainError::Checkpoint {
+                path: optimizer_path.clone(),
+                reason: format!("{e:?}"),
+            })?;
         truncate_log(&run_dir.join("losses.csv"), state.steps_done)?;
         Ok(Trainer {
             baseline_m: weights.baseline_m(),
@@ -275,9 +293,18 @@ impl Trainer {
     }
 
     /// One optimisation step on the frames `indices` of `set` with `augments`.
-    pub fn step(&mut self, set: &TrainSet, indices: &[usize], augments: &[Augment], learning_rate: f64) -> LossTerms {
+    pub fn step(
+        &mut self,
+        set: &TrainSet,
+        indices: &[usize],
+        augments: &[Augment],
+        learning_rate: f64,
+    ) -> LossTerms {
         let tensors = batch(set, indices, augments, &self.device);
-        let sparse = self.variant.uses_points().then(|| tensors.sparse_half.clone());
+        let sparse = self
+            .variant
+            .uses_points()
+            .then(|| tensors.sparse_half.clone());
         let out = self.net.forward_train(tensors.left.clone(), sparse);
         let (loss, terms) = total_loss(&out, &tensors, &self.loss_weights);
         let grads = GradientsParams::from_grads(loss.backward(), &self.net);
@@ -286,7 +313,11 @@ impl Trainer {
     }
 
     /// Trains the next epoch, logging every step and checkpointing at its end.
-    pub fn run_epoch(&mut self, set: &TrainSet, on_step: &mut dyn FnMut(&StepReport)) -> Result<LossTerms, TrainError> {
+    pub fn run_epoch(
+        &mut self,
+        set: &TrainSet,
+        on_step: &mut dyn FnMut(&StepReport),
+    ) -> Result<LossTerms, TrainError> {
         if set.shape != self.shape {
             return Err(TrainError::Config(format!(
                 "the data was loaded at {} but the run trains at {}",
@@ -307,7 +338,8 @@ impl Trainer {
         for step in 0..steps {
             let indices = &order[step * batch_size..(step + 1) * batch_size];
             let mut rng = ChaCha8Rng::seed_from_u64(
-                self.config.seed.wrapping_add(1) ^ ((epoch * 1_000_003 + step) as u64).wrapping_mul(0xD6E8_FEB8_6659_FD93),
+                self.config.seed.wrapping_add(1)
+                    ^ ((epoch * 1_000_003 + step) as u64).wrapping_mul(0xD6E8_FEB8_6659_FD93),
             );
             let augments: Vec<Augment> = indices.iter().map(|_| Augment::draw(&mut rng)).collect();
             let terms = self.step(set, indices, &augments, lr);
@@ -317,7 +349,8 @@ impl Trainer {
                     terms.total
                 )));
             }
-            writeln!(csv, "{epoch},{step},{lr},{}", terms.csv_row()).map_err(io_error(&csv_path))?;
+            writeln!(csv, "{epoch},{step},{lr},{}", terms.csv_row())
+                .map_err(io_error(&csv_path))?;
             sum.accumulate(&terms);
             on_step(&StepReport {
                 epoch,
@@ -351,10 +384,12 @@ impl Trainer {
         write_atomic(&dir.join("model.safetensors"), &bytes)?;
         let optimizer_path = dir.join("optimizer.bpk");
         let tmp = dir.join("optimizer.tmp.bpk");
-        self.optimizer.save(&tmp).map_err(|e| TrainError::Checkpoint {
-            path: tmp.clone(),
-            reason: format!("{e:?}"),
-        })?;
+        self.optimizer
+            .save(&tmp)
+            .map_err(|e| TrainError::Checkpoint {
+                path: tmp.clone(),
+                reason: format!("{e:?}"),
+            })?;
         std::fs::rename(&tmp, &optimizer_path).map_err(io_error(&optimizer_path))?;
         let state = serde_json::to_string(&self.state).expect("the state serialises");
         write_atomic(&dir.join("state.json"), state.as_bytes())?;
@@ -375,7 +410,10 @@ pub fn read_log(path: &Path) -> Result<Vec<(usize, usize, LossTerms)>, TrainErro
     let text = std::fs::read_to_string(path).map_err(io_error(path))?;
     let bad = |line: usize| TrainError::Checkpoint {
         path: path.to_path_buf(),
-        reason: format!("line {line} is not epoch,step,learning_rate,{}", LossTerms::CSV_HEADER),
+        reason: format!(
+            "line {line} is not epoch,step,learning_rate,{}",
+            LossTerms::CSV_HEADER
+        ),
     };
     let mut rows = Vec::new();
     for (n, line) in text.lines().enumerate().skip(1) {

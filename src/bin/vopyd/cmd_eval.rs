@@ -84,7 +84,10 @@ pub fn run(args: Args) -> Result<()> {
     bar.finish_and_clear();
     println!("{TABLE_HEADER}");
     println!("{}", table_row(variant.name(), args.pp, &report));
-    eprintln!("{} images evaluated, {} without ground truth skipped", report.images, report.skipped);
+    eprintln!(
+        "{} images evaluated, {} without ground truth skipped",
+        report.images, report.skipped
+    );
     if let Some(path) = &args.json {
         let json = serde_json::json!({
             "weights": args.weights,

@@ -54,7 +54,8 @@ pub struct Args {
 fn load_data(data: &Path, shape: Shape, points: vopyd::dataset::PointsSource) -> Result<TrainSet> {
     let dataset = Dataset::open(data)?;
     let bar = ProgressBar::new(dataset.frame_count() as u64).with_style(
-        ProgressStyle::with_template("loading {bar:30} {pos}/{len} frames ({eta})").expect("valid template"),
+        ProgressStyle::with_template("loading {bar:30} {pos}/{len} frames ({eta})")
+            .expect("valid template"),
     );
     let set = TrainSet::load(&dataset, shape, points, &|| bar.inc(1))?;
     bar.finish_and_clear();
@@ -83,7 +84,10 @@ pub fn run(args: Args) -> Result<()> {
                 s.steps_done
             );
             if trainer.finished() {
-                eprintln!("{} has finished all its epochs; nothing to do", run_dir.display());
+                eprintln!(
+                    "{} has finished all its epochs; nothing to do",
+                    run_dir.display()
+                );
                 return write_outputs(&trainer, run_dir);
             }
             let config = trainer.config().clone();
@@ -91,8 +95,14 @@ pub fn run(args: Args) -> Result<()> {
             (trainer, set)
         }
         None => {
-            let out = args.out.clone().expect("clap requires --out without --resume");
-            let data = args.data.clone().expect("clap requires --data without --resume");
+            let out = args
+                .out
+                .clone()
+                .expect("clap requires --out without --resume");
+            let data = args
+                .data
+                .clone()
+                .expect("clap requires --data without --resume");
             let init = match &args.init {
                 Some(path) => Weights::load(path)?,
                 None => vopyd::train::initial_weights(args.variant, args.size),
@@ -121,7 +131,11 @@ pub fn run(args: Args) -> Result<()> {
             (Trainer::new(config, &init, baseline, &out)?, set)
         }
     };
-    let run_dir = args.resume.clone().or(args.out.clone()).expect("one of them is set");
+    let run_dir = args
+        .resume
+        .clone()
+        .or(args.out.clone())
+        .expect("one of them is set");
     let config = trainer.config().clone();
     let steps = trainer.steps_per_epoch(&set);
     let remaining = (config.epochs - trainer.state().epochs_done) * steps;
@@ -135,7 +149,8 @@ pub fn run(args: Args) -> Result<()> {
         run_dir.display()
     );
     let bar = ProgressBar::new(remaining as u64).with_style(
-        ProgressStyle::with_template("{bar:24} {pos}/{len} steps {elapsed} eta {eta}  {msg}").expect("valid template"),
+        ProgressStyle::with_template("{bar:24} {pos}/{len} steps {elapsed} eta {eta}  {msg}")
+            .expect("valid template"),
     );
     let started = Instant::now();
     while !trainer.finished() {
@@ -155,7 +170,12 @@ pub fn run(args: Args) -> Result<()> {
             );
             // Without a terminal (a log file, systemd) the bar is hidden: print a line per tenth of an epoch.
             if bar.is_hidden() && (r.step + 1) % (r.steps_per_epoch / 10).max(1) == 0 {
-                eprintln!("step {}/{} {message} ({:.0} s)", r.step + 1, r.steps_per_epoch, started.elapsed().as_secs_f64());
+                eprintln!(
+                    "step {}/{} {message} ({:.0} s)",
+                    r.step + 1,
+                    r.steps_per_epoch,
+                    started.elapsed().as_secs_f64()
+                );
             }
             bar.set_message(message);
             bar.inc(1);
