@@ -9,7 +9,7 @@
 use crate::dataset::{Dataset, DatasetError, PointsSource};
 use crate::engine::{Engine, EngineError};
 use crate::pipeline::{FrameOptions, FrameRunner};
-use crate::prep::{FrameView, Intrinsics, PixelFormat, PointsFrame};
+use crate::prep::{FrameView, PixelFormat, PointsFrame};
 use glam::Vec3;
 use std::path::PathBuf;
 
@@ -122,7 +122,7 @@ pub fn resize_bilinear(src: &[f32], sw: usize, sh: usize, dw: usize, dh: usize) 
 
 /// Depth in metres from a disparity that is a fraction of the width `width`: B·fx/(d·W).
 pub fn disparity_to_depth(disparity: f32, baseline_m: f32, fx: f32, width: usize) -> f32 {
-    baseline_m * fx / (disparity * width as f32)
+    crate::pipeline::depth_scale(baseline_m, fx, width) / disparity
 }
 
 /// Why an evaluation could not run.
@@ -174,17 +174,12 @@ pub fn evaluate(
     baseline_m: f32,
     progress: &mut dyn FnMut(),
 ) -> Result<EvalReport, EvalError> {
-    let (_, variant) = engine.model();
+    let (shape, variant) = engine.model();
     let mut runner = FrameRunner::new();
     let mut per_image = Vec::new();
     let mut skipped = 0;
     for seq in &dataset.sequences {
-        let k = Intrinsics {
-            fx: seq.calib.fx as f32,
-            fy: seq.calib.fy as f32,
-            cx: seq.calib.cx as f32,
-            cy: seq.calib.cy as f32,
-        };
+        let k = seq.calib.intrinsics();
         let rig_baseline = seq.calib.baseline as f32;
         for i in 0..seq.len() {
             progress();
@@ -216,7 +211,6 @@ pub fn evaluate(
                     path: seq.left_path(i).unwrap_or_default(),
                     source,
                 })?;
-            let (shape, _) = engine.model();
             let disparity = resize_bilinear(
                 &prediction.disparity,
                 shape.width(),

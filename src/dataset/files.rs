@@ -21,6 +21,18 @@ pub struct Calib {
     pub size: Option<(u32, u32)>,
 }
 
+impl Calib {
+    /// The left camera's intrinsics in the form the preprocessing takes.
+    pub fn intrinsics(&self) -> crate::prep::Intrinsics {
+        crate::prep::Intrinsics {
+            fx: self.fx as f32,
+            fy: self.fy as f32,
+            cx: self.cx as f32,
+            cy: self.cy as f32,
+        }
+    }
+}
+
 fn read_text(path: &Path) -> Result<String, DatasetError> {
     std::fs::read_to_string(path).map_err(io(path))
 }

@@ -3,10 +3,11 @@
 
 use super::loss::BatchTensors;
 use super::net::tensor4;
+use crate::cpu::ops::flip_horizontal as flipped;
 pub use crate::dataset::PointsSource;
 use crate::dataset::{Dataset, DatasetError, Sequence};
 use crate::model::Shape;
-use crate::prep::{self, FrameView, Intrinsics, PixelFormat, PointsFrame};
+use crate::prep::{self, FrameView, PixelFormat, PointsFrame};
 use burn::prelude::Device;
 use glam::Vec3;
 use rand_chacha::rand_core::{Rng, SeedableRng};
@@ -95,14 +96,8 @@ fn load_sample(
     };
     let (path, read) = seq.points(index, points)?;
     let pts = read.ok_or_else(|| TrainDataError::MissingPoints { path: path.clone() })?;
-    let calib = &seq.calib;
-    let k = Intrinsics {
-        fx: calib.fx as f32,
-        fy: calib.fy as f32,
-        cx: calib.cx as f32,
-        cy: calib.cy as f32,
-    };
-    let baseline = calib.baseline as f32;
+    let k = seq.calib.intrinsics();
+    let baseline = seq.calib.baseline as f32;
     let left_pts: Vec<Vec3> = pts.iter().map(|p| Vec3::from_array(*p)).collect();
     // The right camera sits `baseline` to the right of the left one, same rectified intrinsics.
     let right_pts: Vec<Vec3> = left_pts
@@ -237,12 +232,6 @@ impl Augment {
             }
         }
     }
-}
-
-fn flipped(data: &[f32], width: usize) -> Vec<f32> {
-    data.chunks(width)
-        .flat_map(|row| row.iter().rev().copied())
-        .collect()
 }
 
 /// Applies `aug` to a sample: returns (left, right, [SD_L, SD_R] half, [SD_L, SD_R] full).

@@ -7,7 +7,7 @@
 //! list: a model rebuilt from a checkpoint has the same ids, which is what
 //! lets a resumed Adam find its moments again.
 
-use crate::model::spec::{self, LayerKind, LEAKY_SLOPE};
+use crate::model::spec::{self, LayerKind, LayerSpec, LEAKY_SLOPE};
 use crate::model::{Variant, Weights, WeightsError};
 use burn::module::{Param, ParamId};
 use burn::prelude::*;
@@ -15,6 +15,7 @@ use burn::tensor::activation::{leaky_relu, relu, sigmoid};
 use burn::tensor::module::{avg_pool2d, conv2d, conv_transpose2d};
 use burn::tensor::ops::{AvgPoolOptions, ConvOptions, ConvTransposeOptions};
 use burn::tensor::TensorData;
+use std::sync::OnceLock;
 
 /// One convolution's parameters, in the file's layout.
 #[derive(Module, Debug)]
@@ -42,8 +43,19 @@ pub struct TrainOutputs {
     pub densified: Option<Tensor<4>>,
 }
 
+/// [`spec::layers`] of a variant, built once: every convolution of every
+/// forward pass looks its layer up here.
+fn layer_specs(variant: Variant) -> &'static [LayerSpec] {
+    static PYDNET: OnceLock<Vec<LayerSpec>> = OnceLock::new();
+    static VOPYDNET: OnceLock<Vec<LayerSpec>> = OnceLock::new();
+    match variant {
+        Variant::PydNet => PYDNET.get_or_init(|| spec::layers(variant)),
+        Variant::VopydNet => VOPYDNET.get_or_init(|| spec::layers(variant)),
+    }
+}
+
 fn layer_index(variant: Variant, prefix: &str) -> usize {
-    spec::layers(variant)
+    layer_specs(variant)
         .iter()
         .position(|l| l.prefix == prefix)
         .unwrap_or_else(|| panic!("{prefix} is not a layer of {variant}"))
@@ -72,7 +84,7 @@ pub fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
 impl TrainNet {
     /// Builds the network from validated weights (for `--init`, checkpoints, and tests).
     pub fn from_weights(weights: &Weights, device: &Device) -> TrainNet {
-        let layers = spec::layers(weights.variant())
+        let layers = layer_specs(weights.variant())
             .iter()
             .enumerate()
             .map(|(i, l)| {
@@ -97,7 +109,7 @@ impl TrainNet {
 
     /// The variant, from which layers exist.
     pub fn variant(&self) -> Variant {
-        if self.layers.len() == spec::layers(Variant::VopydNet).len() {
+        if self.layers.len() == layer_specs(Variant::VopydNet).len() {
             Variant::VopydNet
         } else {
             Variant::PydNet
@@ -109,7 +121,7 @@ impl TrainNet {
         let variant = self.variant();
         let mut weights = Weights::glorot(variant, 0);
         weights.set_baseline_m(baseline_m);
-        for (spec, layer) in spec::layers(variant).iter().zip(&self.layers) {
+        for (spec, layer) in layer_specs(variant).iter().zip(&self.layers) {
             for (suffix, data) in [
                 ("weight", values(layer.weight.val())),
                 ("bias", values(layer.bias.val())),
@@ -140,7 +152,7 @@ impl TrainNet {
 
     fn conv(&self, variant: Variant, prefix: &str, x: Tensor<4>) -> Tensor<4> {
         let index = layer_index(variant, prefix);
-        let spec = &spec::layers(variant)[index];
+        let spec = &layer_specs(variant)[index];
         let layer = &self.layers[index];
         match spec.kind {
             LayerKind::Conv { kernel, stride } => conv2d(
@@ -249,12 +261,20 @@ impl TrainNet {
             .collect()
     }
 
+    /// The VO branch on `[N, 1, H/2, W/2]` sparse maps: DD at H/2, DD at H,
+    /// and the skip module's residual DD' at H.
+    fn vo_branch(&self, sparse: Tensor<4>) -> (Tensor<4>, Tensor<4>, Tensor<4>) {
+        let dd_half = self.densify(sparse);
+        let dd = upsample2(dd_half.clone());
+        let residual = self.skip(dd.clone());
+        (dd_half, dd, residual)
+    }
+
     /// The deployed network's disparity `[B, 1, H, W]` (channel 0 only), as the engines compute it.
     pub fn forward(&self, image: Tensor<4>, sparse: Option<Tensor<4>>) -> Tensor<4> {
         let (input, residual) = match (self.variant(), sparse) {
             (Variant::VopydNet, Some(sd)) => {
-                let dd = upsample2(self.densify(sd));
-                let residual = self.skip(dd.clone());
+                let (_, dd, residual) = self.vo_branch(sd);
                 (Tensor::cat(vec![image, dd], 1), Some(residual))
             }
             (Variant::VopydNet, None) => panic!("VOPyD-Net needs a sparse input"),
@@ -279,9 +299,7 @@ impl TrainNet {
             (Variant::VopydNet, Some(sd)) => {
                 // Both sides as one batch of 2B through the shared modules.
                 let both = Tensor::cat(vec![sd.clone().narrow(1, 0, 1), sd.narrow(1, 1, 1)], 0);
-                let dd_half = self.densify(both);
-                let dd = upsample2(dd_half.clone());
-                let residual = self.skip(dd.clone());
+                let (dd_half, dd, residual) = self.vo_branch(both);
                 let dd_left = dd.narrow(0, 0, b);
                 let per_side = |t: Tensor<4>| {
                     Tensor::cat(vec![t.clone().narrow(0, 0, b), t.narrow(0, b, b)], 1)

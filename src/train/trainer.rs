@@ -6,7 +6,8 @@
 //! - `checkpoint/model.safetensors` (F32, the weights contract), `checkpoint/optimizer.bpk`
 //!   (Adam's moments) and `checkpoint/state.json` (epochs and steps done);
 //! - `losses.csv`: one row per step;
-//! - `model.safetensors`: the latest weights, F32 (written with the checkpoint).
+//! - `model.safetensors`: the latest weights, F32, with their training size
+//!   (written with the checkpoint).
 
 use super::data::{batch, Augment, PointsSource, TrainDataError, TrainSet};
 use super::loss::{total_loss, LossTerms, LossWeights};
@@ -368,8 +369,11 @@ impl Trainer {
     }
 
     /// The current weights in the contract's form.
+    /// They record the training size, so engines run them at it by default.
     pub fn weights(&self) -> Result<Weights, TrainError> {
-        Ok(self.net.to_weights(self.baseline_m)?)
+        let mut weights = self.net.to_weights(self.baseline_m)?;
+        weights.set_trained_size(Some(self.shape));
+        Ok(weights)
     }
 
     /// The burn model (for tests that compare it with the engines).

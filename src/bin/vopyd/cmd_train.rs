@@ -203,12 +203,10 @@ pub fn run(args: Args) -> Result<()> {
 }
 
 fn write_outputs(trainer: &Trainer, run_dir: &Path) -> Result<()> {
-    let mut weights = trainer.weights()?;
-    weights.set_trained_size(Some(trainer.shape()));
+    // The F32 model.safetensors is the last checkpoint's; only the F16 copy is new.
     let f32_path = run_dir.join("model.safetensors");
     let f16_path = run_dir.join("model.f16.safetensors");
-    weights.save(&f32_path, StorageDtype::F32)?;
-    weights.save(&f16_path, StorageDtype::F16)?;
+    trainer.weights()?.save(&f16_path, StorageDtype::F16)?;
     write_chart(run_dir)?;
     eprintln!(
         "wrote {} (F32), {} (F16, for shipping), {} and {}",
