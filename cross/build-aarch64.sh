@@ -5,12 +5,14 @@
 # cross toolchain is needed. Shaders (once present) are compiled on the host.
 #
 # Usage: cross/build-aarch64.sh [extra cargo args]
-# Output: target/aarch64-unknown-linux-gnu/release/vopyd
+# Output: target/aarch64-unknown-linux-gnu/release/vopyd and libvopyd_client.{so,a}
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source cross/env.sh
 
-cargo zigbuild --locked --release --target "$ZIG_TARGET" "$@"
+cargo zigbuild --locked --release --target "$ZIG_TARGET" -p vopyd -p vopyd-client "$@"
 bin="target/$RUST_TARGET/release/vopyd"
+lib="target/$RUST_TARGET/release/libvopyd_client.so"
 bash cross/check-glibc.sh "$bin"
-echo "built $bin"
+bash cross/check-glibc.sh "$lib"
+echo "built $bin and $lib"

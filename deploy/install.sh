@@ -7,6 +7,10 @@
 #   DESTDIR=/tmp/stage deploy/install.sh BINARY   # staging root: nothing is run
 #
 # BINARY defaults to the cross build, target/aarch64-unknown-linux-gnu/release/vopyd.
+# The C client library (libvopyd_client.so and .a, from cargo build -p
+# vopyd-client; cross/build-aarch64.sh builds both) is taken from CLIENT_LIB_DIR,
+# default BINARY's folder or its deps/; its headers and pkg-config file go
+# with it, so that C and C++ programs on the board build against it.
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
 repo=$(dirname "$here")
@@ -33,6 +37,27 @@ done
 shopt -u nullglob
 install -D -m 0644 "$repo/README.md" "$root$PREFIX/share/doc/vopyd/README.md"
 install -D -m 0644 "$here/README.md" "$root$PREFIX/share/doc/vopyd/deploy.md"
+
+# The C client: headers always (they describe the interface), the library
+# when the build made one.
+install -D -m 0644 "$repo/include/vopyd_ipc.h" "$root$PREFIX/include/vopyd/vopyd_ipc.h"
+install -D -m 0644 "$repo/include/vopyd_client.h" "$root$PREFIX/include/vopyd/vopyd_client.h"
+say "headers -> $PREFIX/include/vopyd"
+libdir=${CLIENT_LIB_DIR:-$(dirname "$bin")}
+[ -e "$libdir/libvopyd_client.so" ] || [ ! -e "$libdir/deps/libvopyd_client.so" ] || libdir=$libdir/deps
+if [ -e "$libdir/libvopyd_client.so" ]; then
+    install -D -m 0755 "$libdir/libvopyd_client.so" "$root$PREFIX/lib/libvopyd_client.so"
+    [ ! -e "$libdir/libvopyd_client.a" ] ||
+        install -D -m 0644 "$libdir/libvopyd_client.a" "$root$PREFIX/lib/libvopyd_client.a"
+    version=$(sed -n 's/^version = "\(.*\)"/\1/p' "$repo/crates/vopyd-client/Cargo.toml" | head -n1)
+    mkdir -p "$root$PREFIX/lib/pkgconfig"
+    sed -e "s|@PREFIX@|$PREFIX|" -e "s|@VERSION@|$version|" "$here/vopyd_client.pc.in" \
+        >"$root$PREFIX/lib/pkgconfig/vopyd_client.pc"
+    chmod 0644 "$root$PREFIX/lib/pkgconfig/vopyd_client.pc"
+    say "C client library -> $PREFIX/lib (pkg-config vopyd_client)"
+else
+    say "no libvopyd_client.so in $libdir (cargo build --release -p vopyd-client, or set CLIENT_LIB_DIR): C client library not installed"
+fi
 
 install -D -m 0644 "$here/vopyd.service" "$root/etc/systemd/system/vopyd.service"
 install -D -m 0644 "$here/vopyd.tmpfiles" "$root/etc/tmpfiles.d/vopyd.conf"
@@ -65,6 +90,8 @@ fi
 
 systemd-sysusers /etc/sysusers.d/vopyd.conf
 systemd-tmpfiles --create /etc/tmpfiles.d/vopyd.conf
+# The C client library in $PREFIX/lib.
+ldconfig 2>/dev/null || true
 systemctl daemon-reload
 systemctl enable vopyd.service
 say "enabled; start it with: systemctl start vopyd && systemctl status vopyd"

@@ -24,7 +24,9 @@ rm -f "$root$PREFIX/bin/vopyd" \
     "$root/etc/systemd/system/vopyd.service" \
     "$root/etc/tmpfiles.d/vopyd.conf" \
     "$root/etc/sysusers.d/vopyd.conf"
-rm -rf "$root$PREFIX/share/vopyd" "$root$PREFIX/share/doc/vopyd"
+rm -rf "$root$PREFIX/share/vopyd" "$root$PREFIX/share/doc/vopyd" "$root$PREFIX/include/vopyd"
+rm -f "$root$PREFIX/lib/libvopyd_client.so" "$root$PREFIX/lib/libvopyd_client.a" \
+    "$root$PREFIX/lib/pkgconfig/vopyd_client.pc"
 if [ "$purge" -eq 1 ]; then
     rm -rf "$root/etc/vopyd" "$root/var/lib/vopyd" "$root/var/cache/vopyd"
     # Only the iceoryx2 config this package shipped; an edited one may serve others.

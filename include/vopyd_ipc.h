@@ -10,7 +10,7 @@
  *   NAME/frames  event: notify after sending a frame.
  *   NAME/depth   event: the server notifies after publishing a reply.
  *
- * All fields are little-endian. The Rust definitions (src/ipc/header.rs) are
+ * All fields are little-endian. The Rust definitions (crates/vopyd-ipc/src/header.rs) are
  * checked against this file by tests/service.rs.
  */
 #ifndef VOPYD_IPC_H
@@ -84,7 +84,7 @@ typedef struct vopyd_depth_header {
     uint32_t kind;            /* VOPYD_KIND_* */
     float depth_scale;        /* depth = depth_scale / disparity, metres */
     uint32_t points_used;     /* VO points that landed in the sparse grid */
-    uint32_t points_rejected; /* non-finite, behind the camera, outside the frame */
+    uint32_t points_rejected; /* non-finite, behind, nearer than 1 mm, outside */
     uint64_t t_received_ns;   /* CLOCK_MONOTONIC: frame taken by the server */
     uint64_t t_started_ns;    /* CLOCK_MONOTONIC: inference started */
     uint64_t t_finished_ns;   /* CLOCK_MONOTONIC: map written, about to publish */

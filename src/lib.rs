@@ -11,7 +11,7 @@ pub mod dataset;
 pub mod engine;
 pub mod eval;
 pub mod gpu;
-pub mod ipc;
+pub use vopyd_ipc as ipc;
 pub mod model;
 pub mod notify;
 pub mod npy;

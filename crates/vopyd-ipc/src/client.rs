@@ -7,7 +7,7 @@ use super::services::{
     self, ClientIpc, DepthSubscriber, EventListener, EventNotifier, FramePublisher,
 };
 use super::status::Status;
-use crate::prep::{Intrinsics, PixelFormat};
+use crate::frame::{Intrinsics, PixelFormat};
 use glam::{Mat4, Vec3};
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
@@ -66,7 +66,8 @@ impl FrameSpec {
         FrameSpec {
             width,
             height,
-            stride: width * format.bytes_per_pixel() as u32,
+            // Saturates: a row that does not fit in u32 fails `loan_frame`'s stride check.
+            stride: width.saturating_mul(format.bytes_per_pixel() as u32),
             format,
             num_points,
             intrinsics,
@@ -175,18 +176,32 @@ impl Client {
     /// Loans shared memory for one frame as `spec` describes it, zero-filled,
     /// with the header written and `seq` set to this client's next number.
     pub fn loan_frame(&mut self, spec: &FrameSpec) -> Result<FrameLoan, ClientError> {
+        let loan = self.loan_frame_numbered(spec, self.next_seq)?;
+        self.next_seq = self.next_seq.wrapping_add(1);
+        Ok(loan)
+    }
+
+    /// [`Client::loan_frame`] with the `seq` chosen by the caller, through a
+    /// shared reference: for callers that number frames themselves, such as
+    /// the C library, whose clients send from several threads.
+    pub fn loan_frame_numbered(
+        &self,
+        spec: &FrameSpec,
+        seq: u64,
+    ) -> Result<FrameLoan, ClientError> {
         let mut header = spec.header();
-        if header.stride < spec.width * spec.format.bytes_per_pixel() as u32 {
+        if u64::from(header.stride) < u64::from(spec.width) * spec.format.bytes_per_pixel() as u64 {
             return Err(ClientError::BadFrame(format!(
                 "stride {} is below width × bytes per pixel = {}",
                 header.stride,
                 spec.width as usize * spec.format.bytes_per_pixel()
             )));
         }
-        let bytes = usize::try_from(header.payload_bytes())
-            .map_err(|_| ClientError::BadFrame("does not fit in memory".into()))?;
-        header.seq = self.next_seq;
-        self.next_seq += 1;
+        let bytes = header
+            .payload_bytes()
+            .and_then(|b| usize::try_from(b).ok())
+            .ok_or_else(|| ClientError::BadFrame("does not fit in memory".into()))?;
+        header.seq = seq;
         self.loan_raw(header, bytes)
     }
 
@@ -307,16 +322,26 @@ impl FrameLoan {
         let h = *self.sample.user_header();
         let row = h.width as usize
             * PixelFormat::from_code(h.pixel_format).map_or(1, |f| f.bytes_per_pixel());
-        let need = src_stride * (h.height as usize).saturating_sub(1) + row;
-        if src.len() < need || src_stride < row {
+        let need = src_stride
+            .checked_mul((h.height as usize).saturating_sub(1))
+            .and_then(|n| n.checked_add(row));
+        if need.is_none_or(|need| src.len() < need) || src_stride < row {
             return Err(ClientError::BadFrame(format!(
-                "source image holds {} bytes with stride {src_stride}, {} rows of {row} need {need}",
+                "source image holds {} bytes with stride {src_stride}, {} rows of {row} need {}",
                 src.len(),
-                h.height
+                h.height,
+                need.map_or("more than fits in memory".into(), |n| n.to_string())
             )));
         }
         let stride = h.stride as usize;
         let dst = self.image_mut();
+        if stride < row || (dst.len() as u64) < h.image_bytes() {
+            return Err(ClientError::BadFrame(format!(
+                "header declares {} rows of stride {stride}, the loan holds {} image bytes",
+                h.height,
+                dst.len()
+            )));
+        }
         for y in 0..h.height as usize {
             dst[y * stride..y * stride + row]
                 .copy_from_slice(&src[y * src_stride..y * src_stride + row]);
@@ -338,7 +363,16 @@ impl FrameLoan {
             return Ok(());
         }
         let start = h.points_offset() as usize;
-        let dst = &mut self.sample.payload_mut()[start..start + points.len() * POINT_BYTES];
+        let len = self.sample.payload().len();
+        let dst = start
+            .checked_add(points.len() * POINT_BYTES)
+            .and_then(|end| self.sample.payload_mut().get_mut(start..end))
+            .ok_or_else(|| {
+                ClientError::BadFrame(format!(
+                    "the loan holds {len} bytes, too few for {} points at offset {start}",
+                    points.len()
+                ))
+            })?;
         for (chunk, p) in dst.chunks_exact_mut(POINT_BYTES).zip(points) {
             chunk[0..4].copy_from_slice(&p.x.to_le_bytes());
             chunk[4..8].copy_from_slice(&p.y.to_le_bytes());

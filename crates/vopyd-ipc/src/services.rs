@@ -17,7 +17,7 @@ pub type Ipc = ipc::Service;
 
 /// The service type of the Rust client: the same inter-process resources
 /// (it talks to an [`Ipc`] server), with ports behind mutexes so that a
-/// [`crate::ipc::Client`] can move to, or be shared with, another thread.
+/// [`crate::Client`] can move to, or be shared with, another thread.
 pub type ClientIpc = ipc_threadsafe::Service;
 
 /// The frames publish-subscribe service.

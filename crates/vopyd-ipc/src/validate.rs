@@ -3,8 +3,13 @@
 
 use super::header::{FrameHeader, IPC_VERSION, POINTS_CAMERA, POINTS_WORLD, POINT_BYTES};
 use super::status::Status;
-use crate::prep::{FrameView, Intrinsics, PixelFormat, PointsFrame};
+use crate::frame::{FrameView, Intrinsics, PixelFormat, PointsFrame};
 use glam::{Mat4, Vec3};
+
+/// The largest `max_points` a server may be configured with (2²⁰): a VO
+/// front end tracks hundreds to a few thousand points, and the bound keeps
+/// every points block far below what any size arithmetic could wrap.
+pub const MAX_POINTS_LIMIT: u32 = 1 << 20;
 
 /// Limits the server enforces, from its configuration.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -59,10 +64,10 @@ pub fn validate<'a>(
     if header.num_points > limits.max_points {
         return Err(Status::TooManyPoints);
     }
-    let declared = header.payload_bytes();
-    if declared > limits.max_frame_bytes {
-        return Err(Status::FrameTooLarge);
-    }
+    let declared = header
+        .payload_bytes()
+        .filter(|&bytes| bytes <= limits.max_frame_bytes)
+        .ok_or(Status::FrameTooLarge)?;
     if (payload.len() as u64) < declared {
         return Err(Status::PayloadTooShort);
     }

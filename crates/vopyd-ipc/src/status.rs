@@ -8,7 +8,7 @@
 pub enum Status {
     /// The map in the payload is valid.
     Ok = 0,
-    /// `version` is not [`crate::ipc::IPC_VERSION`].
+    /// `version` is not [`crate::IPC_VERSION`].
     BadVersion = -1,
     /// `pixel_format` is not one of the codes 1..=5.
     BadPixelFormat = -2,

@@ -38,7 +38,7 @@ pub const KIND_DISPARITY: u32 = 1;
 pub struct FrameHeader {
     /// Layout version, [`IPC_VERSION`].
     pub version: u32,
-    /// Pixel format code (1 RGB8, 2 BGR8, 3 RGBA8, 4 BGRA8, 5 GRAY8), see [`crate::prep::PixelFormat`].
+    /// Pixel format code (1 RGB8, 2 BGR8, 3 RGBA8, 4 BGRA8, 5 GRAY8), see [`crate::frame::PixelFormat`].
     pub pixel_format: u32,
     /// Sequence number chosen by the client, echoed in the reply; consecutive per client so that drops can be counted.
     pub seq: u64,
@@ -76,7 +76,7 @@ impl Default for FrameHeader {
         }
         FrameHeader {
             version: IPC_VERSION,
-            pixel_format: crate::prep::PixelFormat::Rgb8 as u32,
+            pixel_format: crate::frame::PixelFormat::Rgb8 as u32,
             seq: 0,
             stamp_ns: 0,
             width: 0,
@@ -100,17 +100,22 @@ impl FrameHeader {
         u64::from(self.stride) * u64::from(self.height)
     }
 
-    /// Offset of the points block: [`FrameHeader::image_bytes`] rounded up to [`POINTS_ALIGN`].
+    /// Offset of the points block: [`FrameHeader::image_bytes`] rounded up to
+    /// [`POINTS_ALIGN`] (at most (2³²−1)² + 15, so it cannot overflow either).
     pub fn points_offset(&self) -> u64 {
         self.image_bytes().div_ceil(POINTS_ALIGN as u64) * POINTS_ALIGN as u64
     }
 
-    /// Payload bytes this header declares: the image, then the points when there are any.
-    pub fn payload_bytes(&self) -> u64 {
+    /// Payload bytes this header declares: the image, then the points when
+    /// there are any. `None` when that does not fit in u64 (every field is
+    /// the client's to choose: u32::MAX rows of u32::MAX bytes plus points
+    /// would wrap to a small size that passes a length check).
+    pub fn payload_bytes(&self) -> Option<u64> {
         if self.num_points == 0 {
-            self.image_bytes()
+            Some(self.image_bytes())
         } else {
-            self.points_offset() + u64::from(self.num_points) * POINT_BYTES as u64
+            self.points_offset()
+                .checked_add(u64::from(self.num_points) * POINT_BYTES as u64)
         }
     }
 }
@@ -122,7 +127,7 @@ impl FrameHeader {
 pub struct DepthHeader {
     /// Layout version, [`IPC_VERSION`].
     pub version: u32,
-    /// 0 when the frame was processed, otherwise a negative [`crate::ipc::Status`] code.
+    /// 0 when the frame was processed, otherwise a negative [`crate::Status`] code.
     pub status: i32,
     /// The frame's `seq`.
     pub seq: u64,
@@ -138,7 +143,7 @@ pub struct DepthHeader {
     pub depth_scale: f32,
     /// VO points that landed in the sparse grid.
     pub points_used: u32,
-    /// VO points dropped (non-finite, behind the camera, outside the frame).
+    /// VO points dropped (non-finite, behind the camera, nearer than 1 mm, outside the frame).
     pub points_rejected: u32,
     /// When the server took the frame, CLOCK_MONOTONIC ns.
     pub t_received_ns: u64,

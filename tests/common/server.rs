@@ -1,0 +1,205 @@
+//! A live `vopyd serve` for tests: seeded weights in a temporary folder, a
+//! server child process with its stats file and log, and the client calls
+//! the tests share. Included by tests/service.rs and tests/client.rs.
+#![allow(dead_code)]
+
+use crate::common::{self, stderr, vopyd};
+use std::path::PathBuf;
+use std::process::{Child, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+use vopyd::ipc::header::{monotonic_ns, DepthHeader};
+use vopyd::ipc::Client;
+use vopyd::service::StatsSnapshot;
+
+/// How long a reply may take; emulated runs (cross/test-aarch64.sh) scale it by `VOPYD_TEST_SLOWDOWN`.
+pub fn reply_timeout() -> Duration {
+    Duration::from_secs(30) * common::slowdown()
+}
+
+pub fn unique(tag: &str) -> String {
+    static N: AtomicUsize = AtomicUsize::new(0);
+    format!(
+        "vopyd-test-{}-{tag}-{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+/// A temporary folder with seeded weights, a frame and points.
+pub struct Fixture {
+    pub dir: tempfile::TempDir,
+}
+
+impl Fixture {
+    pub fn new() -> Fixture {
+        let f = Fixture {
+            dir: tempfile::tempdir().unwrap(),
+        };
+        let out = vopyd(&[
+            "init-weights",
+            "--seed",
+            "3",
+            "--out",
+            &f.s("w.safetensors"),
+        ]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        f
+    }
+    pub fn path(&self, name: &str) -> PathBuf {
+        self.dir.path().join(name)
+    }
+    pub fn s(&self, name: &str) -> String {
+        self.path(name).display().to_string()
+    }
+}
+
+/// A `vopyd serve` child process, killed when dropped.
+pub struct Server {
+    pub child: Child,
+    pub name: String,
+    pub stats: PathBuf,
+    pub log: PathBuf,
+}
+
+impl Server {
+    pub fn spawn(f: &Fixture, name: &str, extra: &[&str]) -> Server {
+        let stats = f.path(&format!("{name}.stats.json"));
+        let log = f.path(&format!("{name}.{}.log", monotonic_ns()));
+        let _ = std::fs::remove_file(&stats);
+        let mut args: Vec<String> = ["serve", "--name", name, "--weights", &f.s("w.safetensors")]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        let stats_arg = stats.display().to_string();
+        // Defaults unless the test sets them itself.
+        for (flag, value) in [
+            ("--size", "64x128"),
+            ("--backend", "cpu"),
+            ("--stats-interval", "0.2"),
+            ("--stats-file", stats_arg.as_str()),
+        ] {
+            if !extra.contains(&flag) {
+                args.extend([flag.to_string(), value.to_string()]);
+            }
+        }
+        args.extend(extra.iter().map(|s| s.to_string()));
+        Server::spawn_args(name, &args, stats, log)
+    }
+
+    pub fn spawn_args(name: &str, args: &[String], stats: PathBuf, log: PathBuf) -> Server {
+        let child = common::vopyd_command()
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&log).unwrap())
+            .spawn()
+            .unwrap();
+        let mut server = Server {
+            child,
+            name: name.to_string(),
+            stats,
+            log,
+        };
+        // The stats file appears once the services exist and the loop runs.
+        let deadline = Instant::now() + Duration::from_secs(120) * common::slowdown();
+        while !server.stats.exists() {
+            if let Some(status) = server.child.try_wait().unwrap() {
+                panic!(
+                    "server exited with {status} before serving:\n{}",
+                    server.log()
+                );
+            }
+            assert!(
+                Instant::now() < deadline,
+                "server did not start:\n{}",
+                server.log()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        server
+    }
+
+    pub fn log(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    pub fn stats(&self) -> StatsSnapshot {
+        // Renamed into place atomically, so every read sees a whole file.
+        StatsSnapshot::read(&self.stats).unwrap()
+    }
+
+    /// Waits until `pred` holds for the stats (they refresh every 0.2 s).
+    pub fn wait_stats(&self, what: &str, pred: impl Fn(&StatsSnapshot) -> bool) -> StatsSnapshot {
+        let deadline = Instant::now() + Duration::from_secs(30) * common::slowdown();
+        loop {
+            let s = self.stats();
+            if pred(&s) {
+                return s;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "stats never showed {what}: {s:?}\n{}",
+                self.log()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    pub fn alive(&mut self) -> bool {
+        self.child.try_wait().unwrap().is_none()
+    }
+
+    pub fn signal(&self, signal: i32) {
+        // SAFETY: kill(2) on our own child's pid.
+        assert_eq!(unsafe { libc::kill(self.child.id() as i32, signal) }, 0);
+    }
+
+    pub fn wait_exit(&mut self) -> ExitStatus {
+        let deadline = Instant::now() + Duration::from_secs(30) * common::slowdown();
+        loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                return status;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "server did not exit:\n{}",
+                self.log()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+pub fn connect(name: &str) -> Client {
+    // iceoryx2 warns that it runs without a config file: noise here.
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    Client::connect(name).unwrap_or_else(|e| panic!("cannot connect to {name}: {e}"))
+}
+
+pub fn reply(client: &Client, seq: u64) -> (DepthHeader, Vec<f32>) {
+    let depth = client
+        .receive_for(seq, reply_timeout())
+        .unwrap()
+        .unwrap_or_else(|| panic!("no reply to frame {seq}"));
+    (*depth.header(), depth.data().to_vec())
+}
+
+pub fn assert_same(what: &str, got: &[f32], want: &[f32]) {
+    assert_eq!(got.len(), want.len(), "{what}: sizes differ");
+    let diff = got
+        .iter()
+        .zip(want)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(
+        diff == 0.0,
+        "{what}: the service's map differs from `vopyd infer`'s by up to {diff}"
+    );
+}
