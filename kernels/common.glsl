@@ -6,9 +6,15 @@
 // in fp32 (`float`): fp16 accumulation over hundreds of taps loses ~1e-2 of
 // disparity, fp16 storage alone ~1e-4.
 //
-// Every kernel sees the same five bindings, so the engine needs one
-// descriptor set, written once; tensors are addressed by element offsets
-// that arrive as specialization constants.
+// Every kernel sees the same bindings, so the engine needs one descriptor
+// set, written once; tensors are addressed by element offsets that arrive as
+// specialization constants (one #[repr(C)] struct per kernel in
+// src/gpu/kernels.rs, checked against the constant_ids by build.rs).
+//
+// vopyd_generated.glsl comes from build.rs: the BINDING_* numbers (the
+// Rust side's `Binding`), the ACT_* codes (`Act`) and the model constants
+// of src/model/spec.rs (LEAKY_SLOPE, DISPARITY_SCALE).
+#include "vopyd_generated.glsl"
 
 // [[unroll]] keeps register tiles in registers.
 #extension GL_EXT_control_flow_attributes : require
@@ -37,25 +43,25 @@
 #endif
 
 // Activations (all tensors of the plan, aliased by liveness).
-layout(std430, set = 0, binding = 0) buffer ActBuf { sfp act[]; };
+layout(std430, set = 0, binding = BINDING_ACT) buffer ActBuf { sfp act[]; };
 // Weights and biases of every layer, packed.
-layout(std430, set = 0, binding = 1) readonly buffer WtsBuf { sfp wts[]; };
+layout(std430, set = 0, binding = BINDING_WTS) readonly buffer WtsBuf { sfp wts[]; };
 // Host-visible inputs and outputs as floats: header, sparse disparity, disparity and depth.
-layout(std430, set = 0, binding = 2) buffer IoBuf { float io[]; };
+layout(std430, set = 0, binding = BINDING_IO) buffer IoBuf { float io[]; };
 // The same host-visible buffer as 32-bit words: header integers and the packed u8 frame.
-layout(std430, set = 0, binding = 3) readonly buffer IoWords { uint iow[]; };
+layout(std430, set = 0, binding = BINDING_IO_WORDS) readonly buffer IoWords { uint iow[]; };
 // Full-resolution fp32 disparities (PyD-Net's D and the final d per batch item).
-layout(std430, set = 0, binding = 4) buffer AccBuf { float accf[]; };
+layout(std430, set = 0, binding = BINDING_ACCF) buffer AccBuf { float accf[]; };
 // The activation buffer again, as fp32: tensors of the sparse-input branch
 // (image and DD, sparse autoencoder, skip module) stay fp32 in fp16 plans,
 // because their values span a range (DD reaches ~30 where points cluster)
 // that fp16's 11-bit mantissa cannot carry to 1e-2 of disparity. Their
 // offsets are in fp32 elements.
-layout(std430, set = 0, binding = 5) buffer Act32Buf { float act32[]; };
+layout(std430, set = 0, binding = BINDING_ACT32) buffer Act32Buf { float act32[]; };
 
 // The fp32 branch's weights, always fp32 (its LSUV-scaled sparse layers cancel
 // large terms, and fp16 weights there cost ~1e-2 of disparity).
-layout(std430, set = 0, binding = 6) readonly buffer Wts32Buf { float wts32[]; };
+layout(std430, set = 0, binding = BINDING_WTS32) readonly buffer Wts32Buf { float wts32[]; };
 
 float load_w(bool wide, uint i) {
     return wide ? wts32[i] : float(wts[i]);
@@ -74,16 +80,12 @@ void store_act(bool wide, uint i, float v) {
     }
 }
 
-const uint ACT_LINEAR = 0u;
-const uint ACT_RELU = 1u;
-const uint ACT_LEAKY = 2u;
-
 float activate(float v, uint kind) {
     if (kind == ACT_RELU) {
         return max(v, 0.0);
     }
     if (kind == ACT_LEAKY) {
-        return v >= 0.0 ? v : 0.2 * v;
+        return v >= 0.0 ? v : LEAKY_SLOPE * v;
     }
     return v;
 }

@@ -5,7 +5,7 @@
 // Bilinear x2 upsampling of one channel, half-pixel centres and edge clamp
 // (PyTorch align_corners=False), written straight into its consumer: DD into
 // the fourth channel of the encoder input (MODE 0), or PyD-Net's disparity
-// 0.3 * sigmoid(e_1[0]) into the fp32 disparity buffer (MODE 1), with the
+// DISPARITY_SCALE * sigmoid(e_1[0]) into the fp32 disparity buffer (MODE 1), with the
 // sigmoid applied to the four taps before interpolation as the spec orders.
 
 layout(constant_id = 0) const uint H = 1;
@@ -22,7 +22,7 @@ layout(local_size_x = 64, local_size_y = 1, local_size_z = 1) in;
 
 float tap(uint i) {
     const float v = load_act(IN_F32, i);
-    return MODE == 1u ? 0.3 * (1.0 / (1.0 + exp(-v))) : v;
+    return MODE == 1u ? DISPARITY_SCALE * (1.0 / (1.0 + exp(-v))) : v;
 }
 
 void main() {

@@ -36,9 +36,9 @@ layout(constant_id = 8) const uint COP = 16;
 layout(constant_id = 9) const bool V_F32 = false;
 
 // vec4 views of the activation, fp32 activation and fp32 weight buffers.
-layout(std430, set = 0, binding = 0) readonly buffer ActV4 { SVEC4 act_v4[]; };
-layout(std430, set = 0, binding = 5) buffer Act32V4 { vec4 act32_v4[]; };
-layout(std430, set = 0, binding = 6) readonly buffer Wts32V4 { vec4 wts32_v4[]; };
+layout(std430, set = 0, binding = BINDING_ACT) readonly buffer ActV4 { SVEC4 act_v4[]; };
+layout(std430, set = 0, binding = BINDING_ACT32) buffer Act32V4 { vec4 act32_v4[]; };
+layout(std430, set = 0, binding = BINDING_WTS32) readonly buffer Wts32V4 { vec4 wts32_v4[]; };
 
 #define LX 64
 #define TB 8

@@ -34,9 +34,9 @@ layout(constant_id = 12) const bool IN_REDUCE = false;
 layout(constant_id = 13) const uint RED_W = 0;
 layout(constant_id = 14) const uint RED_B = 0;
 
-layout(std430, set = 0, binding = 0) readonly buffer ActInV4 { SVEC4 act_in4[]; };
-layout(std430, set = 0, binding = 0) writeonly buffer ActOutV4 { SVEC4 act_out4[]; };
-layout(std430, set = 0, binding = 5) writeonly buffer Act32OutV4 { vec4 act32_out4[]; };
+layout(std430, set = 0, binding = BINDING_ACT) readonly buffer ActInV4 { SVEC4 act_in4[]; };
+layout(std430, set = 0, binding = BINDING_ACT) writeonly buffer ActOutV4 { SVEC4 act_out4[]; };
+layout(std430, set = 0, binding = BINDING_ACT32) writeonly buffer Act32OutV4 { vec4 act32_out4[]; };
 
 layout(local_size_x = 64, local_size_y = 1, local_size_z = 1) in;
 

@@ -28,8 +28,8 @@ layout(constant_id = 12) const uint TP = 8;
 // The bias is in the fp32 weight buffer (the fp32 branch).
 layout(constant_id = 13) const bool W_F32 = false;
 
-layout(std430, set = 0, binding = 5) readonly buffer Act32V4 { vec4 act32_v4[]; };
-layout(std430, set = 0, binding = 0) writeonly buffer ActOutV4 { SVEC4 act_out4[]; };
+layout(std430, set = 0, binding = BINDING_ACT32) readonly buffer Act32V4 { vec4 act32_v4[]; };
+layout(std430, set = 0, binding = BINDING_ACT) writeonly buffer ActOutV4 { SVEC4 act_out4[]; };
 
 layout(local_size_x = 64, local_size_y = 1, local_size_z = 1) in;
 

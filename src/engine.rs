@@ -4,9 +4,9 @@
 //! The boundary sits at the raw frame rather than at a tensor so that a GPU
 //! backend can convert and resize the frame on the device.
 
+use crate::model::graph::TensorShape;
 use crate::model::{Shape, Variant};
 use crate::prep::FrameView;
-use std::mem::MaybeUninit;
 
 /// Converts disparity to metric depth: `depth = scale / disparity`, capped.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -67,6 +67,21 @@ pub fn check_map_len(got: usize, want: usize) -> Result<(), EngineError> {
     }
 }
 
+/// The error for a sparse disparity of `got` values where the network's
+/// sparse input is `want` (one channel; H/2 × W/2 for VOPyD-Net).
+pub fn check_sparse_len(got: usize, want: TensorShape) -> Result<(), EngineError> {
+    if got == want.len() {
+        Ok(())
+    } else {
+        Err(EngineError::InvalidInput(format!(
+            "sparse disparity has {got} values, the network needs {}x{} = {}",
+            want.height,
+            want.width,
+            want.len()
+        )))
+    }
+}
+
 /// What an engine runs on, for logs and benchmark reports.
 #[derive(Clone, Debug, PartialEq)]
 pub struct EngineInfo {
@@ -114,24 +129,23 @@ pub trait Engine {
     ) -> Result<(), EngineError>;
 
     /// Runs one frame and writes only the `map` it asks for into `dst` (H×W),
-    /// which may be uninitialised memory such as a loaned shared-memory
-    /// sample. Engines whose output sits in mapped device memory override it
-    /// to copy from there straight into `dst`; this default goes through
-    /// `scratch`.
+    /// for example a loaned shared-memory sample. `dst` is initialised memory
+    /// (the service lends it zero-filled), so an engine that leaves elements
+    /// unwritten publishes stale values, never undefined memory. Engines whose
+    /// output sits in mapped device memory override this to copy from there
+    /// straight into `dst`; this default goes through `scratch`.
     fn infer_map(
         &mut self,
         frame: &FrameView<'_>,
         request: &InferRequest<'_>,
         map: MapKind,
-        dst: &mut [MaybeUninit<f32>],
+        dst: &mut [f32],
         scratch: &mut Prediction,
     ) -> Result<(), EngineError> {
         self.infer(frame, request, scratch)?;
         let src = scratch.map(map);
         check_map_len(dst.len(), src.len())?;
-        for (d, &s) in dst.iter_mut().zip(src) {
-            d.write(s);
-        }
+        dst.copy_from_slice(src);
         Ok(())
     }
 }

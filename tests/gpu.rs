@@ -7,7 +7,9 @@
 
 use vopyd::cpu::{ops, CpuNet};
 use vopyd::engine::{DepthParams, InferRequest, Prediction};
-use vopyd::gpu::{CacheStatus, GpuEngine, GpuError, GpuOptions, Precision};
+use vopyd::gpu::{
+    live_objects, CacheStatus, GpuEngine, GpuError, GpuOptions, Precision, ValidationLog,
+};
 use vopyd::model::{calibrate::calibrate, spec, Shape, Variant, Weights};
 use vopyd::post;
 use vopyd::prep::{self, FrameView, PixelFormat, PointsFrame};
@@ -66,6 +68,7 @@ fn options(precision: Precision, alias: bool) -> GpuOptions {
         precision,
         device: None,
         validation: true,
+        validation_log: None,
         profile: false,
         cache_dir: None,
         frame_capacity: 1 << 20,
@@ -721,4 +724,51 @@ fn layer_timestamps_cover_every_dispatch() {
     assert!(names.contains(&"decoder.1.conv.0.gemm") && !names.contains(&"post"));
     assert!(gpu.memory().activations < gpu.memory().activations_unaliased);
     assert_clean(&gpu);
+}
+
+#[test]
+fn a_failure_after_device_creation_leaks_nothing() {
+    let _serial = serial();
+    let shape = Shape::new(64, 128).unwrap();
+    let weights = Weights::glorot(Variant::VopydNet, 1);
+    // Kept here, so it also holds what the layer reports while the device
+    // and the instance are destroyed (objects left alive, by its object tracker).
+    let log = ValidationLog::default();
+    let mut opts = options(Precision::Fp32, true);
+    opts.validation_log = Some(log.clone());
+    assert_eq!(live_objects(), 0, "no engine exists yet");
+    // The count sees an engine's objects, and all of them go with it.
+    let Some(gpu) = engine(&weights, shape, &opts) else {
+        return;
+    };
+    let held = live_objects();
+    assert!(held > 10, "an engine holds {held} objects");
+    drop(gpu);
+    assert_eq!(live_objects(), 0, "a dropped engine left objects alive");
+
+    // A frame reservation larger than any buffer the device can bind: the
+    // instance, the device and the first buffers exist when it fails.
+    opts.frame_capacity = 1 << 40;
+    match GpuEngine::new(&weights, shape, &opts) {
+        Err(GpuError::OutOfMemory {
+            context,
+            needed_mib,
+        }) => {
+            assert!(context.contains("inputs and outputs"), "{context}");
+            assert!(needed_mib > 1e6, "the plan's need is stated: {needed_mib}");
+        }
+        Err(e) => panic!("wrong error: {e}"),
+        Ok(_) => panic!("a 1 TiB frame reservation cannot be had"),
+    }
+    assert_eq!(
+        live_objects(),
+        0,
+        "the failed construction left objects alive"
+    );
+    let messages = log.messages();
+    assert!(
+        messages.is_empty(),
+        "validation messages:\n{}",
+        messages.join("\n")
+    );
 }

@@ -340,3 +340,32 @@ fn skip_tail_matches_unfused_layers() {
         assert!((out[p] as f64 - acc).abs() < 1e-4, "pixel {p}");
     }
 }
+
+#[test]
+fn nearest_upsampling_repeats_each_pixel_two_by_two() {
+    // Two channels of 2×3.
+    let x: Vec<f32> = (0..12).map(|v| v as f32).collect();
+    let y = ops::upsample2x_nearest(&x, 2, 2, 3);
+    assert_eq!(y.len(), 2 * 4 * 6);
+    for c in 0..2 {
+        for oy in 0..4 {
+            for ox in 0..6 {
+                assert_eq!(y[(c * 4 + oy) * 6 + ox], x[(c * 2 + oy / 2) * 3 + ox / 2]);
+            }
+        }
+    }
+}
+
+#[test]
+fn max_pool_pads_with_zeros_not_minus_infinity() {
+    // 4×4 of negative values but one: 3×3 stride 2 padding 1 gives 2×2, and
+    // every window reaches the zero padding, so only the positive value shows.
+    let mut x = vec![-1.0f32; 16];
+    x[2 * 4 + 2] = 5.0;
+    let y = ops::max_pool(&x, 1, 4, 4, 3, 2, 1);
+    // Window of output (i, j) covers rows 2i-1..2i+1 and columns 2j-1..2j+1.
+    assert_eq!(y, vec![0.0, 0.0, 0.0, 5.0]);
+    // Without padding, a 2×2 window over the interior keeps negatives.
+    let y = ops::max_pool(&x, 1, 4, 4, 2, 2, 0);
+    assert_eq!(y, vec![-1.0, -1.0, -1.0, 5.0]);
+}

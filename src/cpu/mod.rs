@@ -1,19 +1,23 @@
 //! The f32 CPU reference backend: the whole network on one or two images.
 //!
-//! Every other backend is checked against [`CpuNet::forward`]. It favours
-//! clarity of the data flow over cleverness, but it is not slow: the
-//! convolutions go through im2col and a multithreaded GEMM.
+//! Every other backend is checked against [`CpuNet::forward`]. It interprets
+//! the network's [`Graph`] node by node ([`plan`] says where each output
+//! lives and which nodes run fused), favouring clarity of the data flow over
+//! cleverness, but it is not slow: the convolutions go through im2col and a
+//! multithreaded GEMM.
 
 pub mod ops;
+pub mod plan;
 
-use crate::engine::{Engine, EngineError, EngineInfo, InferRequest, Prediction};
-use crate::model::spec::{
-    self, Variant, DECODER_CHANNELS, DISPARITY_SCALE, ENCODER_CHANNELS, UP_CHANNELS,
-};
+use crate::engine::{check_sparse_len, Engine, EngineError, EngineInfo, InferRequest, Prediction};
+use crate::model::graph::{Graph, Input, Interpolation, NodeId, Op};
+use crate::model::spec::Variant;
 use crate::model::{Shape, Weights};
 use crate::post;
 use crate::prep::{self, FrameView};
-use ops::{Activation, Conv};
+use ops::Conv;
+use plan::{Plan, Slot, Step};
+use std::collections::HashMap;
 
 /// Everything one forward pass produces, at network resolution.
 #[derive(Clone, Debug, PartialEq)]
@@ -34,12 +38,21 @@ pub struct ForwardOutputs {
 pub struct CpuNet {
     weights: Weights,
     shape: Shape,
+    graph: Graph,
+    plan: Plan,
 }
 
 impl CpuNet {
     /// Binds validated weights to a shape.
     pub fn new(weights: Weights, shape: Shape) -> CpuNet {
-        CpuNet { weights, shape }
+        let graph = Graph::new(weights.variant(), shape);
+        let plan = Plan::new(&graph, &kept_outputs(&graph));
+        CpuNet {
+            weights,
+            shape,
+            graph,
+            plan,
+        }
     }
 
     /// The weights.
@@ -52,8 +65,25 @@ impl CpuNet {
         self.shape
     }
 
-    fn conv(&self, prefix: &str, stride: usize) -> Conv<'_> {
-        let p = self.weights.layer(prefix);
+    /// The graph this engine interprets.
+    pub fn graph(&self) -> &Graph {
+        &self.graph
+    }
+
+    /// How it runs the graph.
+    pub fn plan(&self) -> &Plan {
+        &self.plan
+    }
+
+    /// The convolution of a [`Op::Conv`] or [`Op::SparseConv`] node.
+    fn conv(&self, id: NodeId) -> Conv<'_> {
+        let node = self.graph.node(id);
+        let param = node.op.param().expect("a convolution has parameters");
+        let p = self.weights.param(self.graph.param(param));
+        let (stride, pad) = match node.op {
+            Op::Conv { stride, pad, .. } => (stride, pad),
+            _ => (1, p.shape[2] / 2),
+        };
         Conv {
             weight: p.weight,
             bias: Some(p.bias),
@@ -61,7 +91,7 @@ impl CpuNet {
             out_channels: p.shape[0],
             kernel: p.shape[2],
             stride,
-            pad: p.shape[2] / 2,
+            pad,
         }
     }
 
@@ -77,209 +107,326 @@ impl CpuNet {
     /// reports only `skip.out`. A trace may rescale the output in place: for
     /// these positively homogeneous layers that equals scaling the layer's
     /// weight and bias, which is how [`crate::model::calibrate`] works in one pass.
+    ///
+    /// # Panics
+    /// If `image` or `sparse` has the wrong length ([`CpuEngine`] checks
+    /// both before it calls this).
     pub fn forward_traced(
         &self,
         image: &[f32],
         sparse: Option<&[f32]>,
         trace: &mut dyn FnMut(&str, &mut [f32]),
     ) -> ForwardOutputs {
-        let (h, w) = (self.shape.height(), self.shape.width());
-        assert_eq!(image.len(), 3 * h * w, "image must be 3×{h}×{w}");
-        let variant = self.weights.variant();
-
-        let (input, densified) = match variant {
-            Variant::PydNet => (image.to_vec(), None),
-            Variant::VopydNet => {
-                let (hh, wh) = (h / 2, w / 2);
-                let zeros;
-                let sd = match sparse {
-                    Some(sd) => {
-                        assert_eq!(sd.len(), hh * wh, "sparse disparity must be {hh}×{wh}");
-                        sd
-                    }
-                    None => {
-                        zeros = vec![0.0; hh * wh];
-                        &zeros
-                    }
-                };
-                let dd = ops::upsample2x(&self.sparse_autoencoder_traced(sd, trace), 1, hh, wh);
-                let mut input = Vec::with_capacity(4 * h * w);
-                input.extend_from_slice(image);
-                input.extend_from_slice(&dd);
-                (input, Some(dd))
-            }
-        };
-
-        // Encoder level k writes f_k into the front channels of the decoder's
-        // input u_k, so the concatenation with up_(k+1) costs no copy.
-        let mut level_inputs: Vec<Vec<f32>> = Vec::with_capacity(6);
-        for k in 1..=6 {
-            let (hk, wk) = self.shape.level(k);
-            let c = ENCODER_CHANNELS[k - 1];
-            let (hp, wp) = self.shape.level(k - 1);
-            let previous: &[f32] = if k == 1 {
-                &input
-            } else {
-                &level_inputs[k - 2][..ENCODER_CHANNELS[k - 2] * hp * wp]
+        let g = &self.graph;
+        let mut seeds = Vec::new();
+        if let Some(id) = g.input(Input::Image) {
+            let want = g.node(id).shape;
+            assert_eq!(image.len(), want.len(), "image must be {want}");
+            seeds.push((id, image.to_vec()));
+        }
+        if let Some(id) = g.input(Input::Sparse) {
+            let want = g.node(id).shape;
+            let sd = match sparse {
+                Some(sd) => {
+                    assert_eq!(sd.len(), want.len(), "sparse disparity must be {want}");
+                    sd.to_vec()
+                }
+                None => vec![0.0; want.len()],
             };
-            let mut a = vec![0.0; c * hk * wk];
-            let name = format!("encoder.{k}.a");
-            ops::conv2d(
-                previous,
-                hp,
-                wp,
-                &self.conv(&name, 2),
-                Activation::LeakyRelu,
-                &mut a,
-            );
-            trace(&name, &mut a);
-            let mut u = vec![0.0; spec::decoder_input_channels(k) * hk * wk];
-            ops::conv2d(
-                &a,
-                hk,
-                wk,
-                &self.conv(&format!("encoder.{k}.b"), 1),
-                Activation::LeakyRelu,
-                &mut u[..c * hk * wk],
-            );
-            trace(&format!("encoder.{k}.b"), &mut u[..c * hk * wk]);
-            level_inputs.push(u);
+            seeds.push((id, sd));
         }
-
-        let mut estimators = vec![Vec::new(); 6];
-        for k in (1..=6).rev() {
-            let (hk, wk) = self.shape.level(k);
-            let mut x = std::mem::take(&mut level_inputs[k - 1]);
-            for (i, &cout) in DECODER_CHANNELS.iter().enumerate() {
-                let act = if i + 1 == DECODER_CHANNELS.len() {
-                    Activation::Linear
-                } else {
-                    Activation::LeakyRelu
-                };
-                let mut y = vec![0.0; cout * hk * wk];
-                let name = format!("decoder.{k}.conv.{i}");
-                ops::conv2d(&x, hk, wk, &self.conv(&name, 1), act, &mut y);
-                trace(&name, &mut y);
-                x = y;
-            }
-            if k >= 2 {
-                let up = self.weights.layer(&format!("decoder.{k}.up"));
-                let below = &mut level_inputs[k - 2];
-                let offset = ENCODER_CHANNELS[k - 2] * 4 * hk * wk;
-                ops::conv_transpose2x2(
-                    &x,
-                    hk,
-                    wk,
-                    up.weight,
-                    up.bias,
-                    UP_CHANNELS,
-                    UP_CHANNELS,
-                    Activation::LeakyRelu,
-                    &mut below[offset..],
-                );
-                trace(&format!("decoder.{k}.up"), &mut below[offset..]);
-            }
-            estimators[k - 1] = x;
-        }
-
-        let (h1, w1) = self.shape.level(1);
-        let d_half: Vec<f32> = estimators[0][..h1 * w1]
-            .iter()
-            .map(|&v| DISPARITY_SCALE * ops::sigmoid(v))
-            .collect();
-        let pydnet_disparity = ops::upsample2x(&d_half, 1, h1, w1);
-
-        let (disparity, skip_correction) = match &densified {
-            Some(dd) => {
-                let correction = self.skip_module_traced(dd, trace);
-                let d = pydnet_disparity
-                    .iter()
-                    .zip(&correction)
-                    .map(|(a, b)| a + b)
-                    .collect();
-                (d, Some(correction))
-            }
-            None => (pydnet_disparity.clone(), None),
-        };
+        let outputs = g.outputs();
+        let arena = self.run(seeds, &kept_outputs(g), trace);
+        let value = |id: NodeId| arena.read(self.plan.slot(id)).to_vec();
         ForwardOutputs {
-            disparity,
-            pydnet_disparity,
-            densified,
-            skip_correction,
-            estimators,
+            disparity: value(outputs.disparity),
+            pydnet_disparity: value(outputs.base_disparity),
+            densified: outputs.densified.map(value),
+            skip_correction: outputs.skip_correction.map(value),
+            estimators: outputs.estimators.iter().map(|&e| value(e)).collect(),
         }
     }
 
-    /// The sparsity-invariant autoencoder at H/2 × W/2: returns DD_half.
+    /// The sparsity-invariant autoencoder alone on a sparse disparity map:
+    /// DD_half. Empty for a variant without VO input.
     pub fn sparse_autoencoder(&self, sparse: &[f32]) -> Vec<f32> {
-        self.sparse_autoencoder_traced(sparse, &mut |_, _| {})
-    }
-
-    fn sparse_autoencoder_traced(
-        &self,
-        sparse: &[f32],
-        trace: &mut dyn FnMut(&str, &mut [f32]),
-    ) -> Vec<f32> {
-        let (h, w) = self.shape.level(1);
-        let mut x = sparse.to_vec();
-        let mut mask: Vec<f32> = sparse
-            .iter()
-            .map(|&v| if v > 0.0 { 1.0 } else { 0.0 })
-            .collect();
-        let mut cin = 1;
-        for (i, (&kernel, &cout)) in spec::SPARSE_KERNELS
-            .iter()
-            .zip(&spec::SPARSE_CHANNELS)
-            .enumerate()
-        {
-            let name = format!("sparse.{i}");
-            let p = self.weights.layer(&name);
-            let act = if i < 4 {
-                Activation::Relu
-            } else {
-                Activation::Linear
-            };
-            let (mut y, next) =
-                ops::sparse_conv(&x, &mask, h, w, p.weight, p.bias, cin, cout, kernel, act);
-            trace(&name, &mut y);
-            x = y;
-            mask = next;
-            cin = cout;
+        let g = &self.graph;
+        match (g.input(Input::Sparse), g.outputs().densified_half) {
+            (Some(input), Some(half)) => self.part(vec![(input, sparse.to_vec())], half),
+            _ => Vec::new(),
         }
-        x
     }
 
-    /// The residual skip module on DD at H × W: returns DD'.
+    /// The skip module alone on a densified map DD: the correction DD'.
+    /// Empty for a variant without VO input.
     pub fn skip_module(&self, dd: &[f32]) -> Vec<f32> {
-        self.skip_module_traced(dd, &mut |_, _| {})
+        let o = self.graph.outputs();
+        match (o.densified, o.skip_correction) {
+            (Some(dd_node), Some(correction)) => {
+                self.part(vec![(dd_node, dd.to_vec())], correction)
+            }
+            _ => Vec::new(),
+        }
     }
 
-    fn skip_module_traced(&self, dd: &[f32], trace: &mut dyn FnMut(&str, &mut [f32])) -> Vec<f32> {
-        let (h, w) = (self.shape.height(), self.shape.width());
-        let reduce = self.weights.layer("skip.reduce");
-        let mut reduced = vec![0.0f32; reduce.bias.len() * h * w];
-        for (c, plane) in reduced.chunks_exact_mut(h * w).enumerate() {
-            let (wr, br) = (reduce.weight[c], reduce.bias[c]);
-            for (r, &x) in plane.iter_mut().zip(dd) {
-                *r = (wr * x + br).max(0.0);
+    /// The value of node `want` computed from the `seeds` alone.
+    fn part(&self, seeds: Vec<(NodeId, Vec<f32>)>, want: NodeId) -> Vec<f32> {
+        for (id, data) in &seeds {
+            let shape = self.graph.node(*id).shape;
+            assert_eq!(
+                data.len(),
+                shape.len(),
+                "{} must be {shape}",
+                self.graph.node(*id).name
+            );
+        }
+        let arena = self.run(seeds, &[want], &mut |_, _| {});
+        arena.read(self.plan.slot(want)).to_vec()
+    }
+
+    /// Runs the steps that `wanted` needs, with the `seeds` nodes given
+    /// (their ancestors are not computed); returns the buffers, the wanted
+    /// nodes' still held.
+    fn run(
+        &self,
+        seeds: Vec<(NodeId, Vec<f32>)>,
+        wanted: &[NodeId],
+        trace: &mut dyn FnMut(&str, &mut [f32]),
+    ) -> Arena<'_> {
+        let g = &self.graph;
+        let mut needed = vec![false; g.nodes().len()];
+        let mut seeded = vec![false; g.nodes().len()];
+        for &id in wanted {
+            needed[id.index()] = true;
+        }
+        for (id, _) in &seeds {
+            seeded[id.index()] = true;
+        }
+        for (id, node) in g.iter().rev() {
+            if needed[id.index()] && !seeded[id.index()] {
+                for &input in &node.inputs {
+                    needed[input.index()] = true;
+                }
             }
         }
-        let conv = self.conv("skip.conv", 1);
-        let mut mixed = vec![0.0; conv.out_channels * h * w];
-        trace("skip.reduce", &mut reduced);
-        ops::conv2d(&reduced, h, w, &conv, Activation::Relu, &mut mixed);
-        trace("skip.conv", &mut mixed);
-        let shortcut = self.weights.layer("skip.shortcut");
-        let project = self.weights.layer("skip.out");
-        let mut out = ops::skip_tail(
-            &mixed,
-            dd,
-            &self.conv("skip.expand", 1),
-            (shortcut.weight, shortcut.bias),
-            (project.weight, project.bias),
-        );
-        trace("skip.out", &mut out);
-        out
+        let held: Vec<usize> = wanted.iter().map(|&id| self.plan.slot(id).buffer).collect();
+        let mut arena = Arena::new(&self.plan);
+        for (id, data) in seeds {
+            arena.put(self.plan.slot(id), data);
+        }
+        // Next masks of sparse convolutions, by (mask node, kernel): the
+        // count a sparse convolution divides by is the one its MaskDilate needs.
+        let mut masks: HashMap<(NodeId, usize), Vec<f32>> = HashMap::new();
+        for (s, step) in self.plan.steps.iter().enumerate() {
+            let nodes = step.nodes();
+            let runs = nodes
+                .iter()
+                .any(|id| needed[id.index()] && !seeded[id.index()]);
+            if runs {
+                self.run_step(*step, &mut arena, &mut masks, trace);
+            }
+            arena.release_after(s, &held);
+        }
+        arena
+    }
+
+    fn run_step(
+        &self,
+        step: Step,
+        arena: &mut Arena,
+        masks: &mut HashMap<(NodeId, usize), Vec<f32>>,
+        trace: &mut dyn FnMut(&str, &mut [f32]),
+    ) {
+        let g = &self.graph;
+        match step {
+            Step::Node(id) => self.run_node(id, arena, masks, trace),
+            Step::InPlace(_) => {}
+            Step::Concat(id) => {
+                for (input, offset) in plan::concat_offsets(g, id) {
+                    let from = self.plan.slot(input);
+                    let slot = self.plan.slot(id);
+                    let to = Slot {
+                        offset: slot.offset + offset,
+                        len: from.len,
+                        ..slot
+                    };
+                    if from != to {
+                        let data = arena.read(from).to_vec();
+                        arena.put(to, data);
+                    }
+                }
+            }
+            Step::ResidualTail {
+                expand,
+                shortcut,
+                out,
+                ..
+            } => {
+                let sc = self.conv(shortcut);
+                let project = self.conv(out);
+                let mixed = arena.read(self.plan.slot(g.node(expand).inputs[0]));
+                let dd = arena.read(self.plan.slot(g.node(shortcut).inputs[0]));
+                let y = ops::skip_tail(
+                    mixed,
+                    dd,
+                    &self.conv(expand),
+                    (sc.weight, sc.bias.expect("convolutions have a bias")),
+                    (
+                        project.weight,
+                        project.bias.expect("convolutions have a bias"),
+                    ),
+                );
+                let slot = self.plan.slot(out);
+                arena.put(slot, y);
+                self.trace(out, arena.slice_mut(slot), trace);
+            }
+        }
+    }
+
+    /// Hands a parameterised node's output to the trace under its layer name.
+    fn trace(&self, id: NodeId, output: &mut [f32], trace: &mut dyn FnMut(&str, &mut [f32])) {
+        if let Some(param) = self.graph.node(id).op.param() {
+            trace(&self.graph.param(param).prefix, output);
+        }
+    }
+
+    fn run_node(
+        &self,
+        id: NodeId,
+        arena: &mut Arena,
+        masks: &mut HashMap<(NodeId, usize), Vec<f32>>,
+        trace: &mut dyn FnMut(&str, &mut [f32]),
+    ) {
+        let node = self.graph.node(id);
+        let slot = self.plan.slot(id);
+        let input = |i: usize| self.plan.slot(node.inputs[i]);
+        let shape_of = |i: usize| self.graph.node(node.inputs[i]).shape;
+        let act = node.op.activation();
+        match node.op {
+            Op::Input(_) => unreachable!("inputs are seeded, never computed"),
+            Op::SparseMask => {
+                let mask = arena
+                    .read(input(0))
+                    .iter()
+                    .map(|&v| if v > 0.0 { 1.0 } else { 0.0 })
+                    .collect();
+                arena.put(slot, mask);
+            }
+            Op::SparseConv { kernel, .. } => {
+                let conv = self.conv(id);
+                let x = input(0);
+                let (h, w) = (shape_of(0).height, shape_of(0).width);
+                let (y, next) = ops::sparse_conv(
+                    arena.read(x),
+                    arena.read(input(1)),
+                    h,
+                    w,
+                    conv.weight,
+                    conv.bias.expect("convolutions have a bias"),
+                    conv.in_channels,
+                    conv.out_channels,
+                    kernel,
+                    act,
+                );
+                masks.insert((node.inputs[1], kernel), next);
+                arena.put(slot, y);
+                self.trace(id, arena.slice_mut(slot), trace);
+            }
+            Op::MaskDilate { kernel } => {
+                let next = masks.remove(&(node.inputs[0], kernel)).unwrap_or_else(|| {
+                    let s = shape_of(0);
+                    ops::box_sum(arena.read(input(0)), s.height, s.width, kernel)
+                        .into_iter()
+                        .map(|c| c.min(1.0))
+                        .collect()
+                });
+                arena.put(slot, next);
+            }
+            Op::Conv {
+                kernel: 1,
+                stride: 1,
+                pad: 0,
+                ..
+            } if shape_of(0).channels == 1 => {
+                // A 1×1 convolution of one channel is a scale and shift per
+                // output channel; no GEMM worth the name.
+                let conv = self.conv(id);
+                let x = arena.read(input(0));
+                let bias = conv.bias.expect("convolutions have a bias");
+                let mut y = vec![0.0f32; slot.len];
+                for (c, plane) in y.chunks_exact_mut(x.len()).enumerate() {
+                    let (wc, bc) = (conv.weight[c], bias[c]);
+                    for (r, &v) in plane.iter_mut().zip(x) {
+                        *r = act.apply(wc * v + bc);
+                    }
+                }
+                arena.put(slot, y);
+                self.trace(id, arena.slice_mut(slot), trace);
+            }
+            Op::Conv { .. } => {
+                let conv = self.conv(id);
+                let s = shape_of(0);
+                arena.compute(slot, &[input(0)], |ins, out| {
+                    ops::conv2d(ins[0], s.height, s.width, &conv, act, out)
+                });
+                self.trace(id, arena.slice_mut(slot), trace);
+            }
+            Op::ConvTranspose2x2 { param, .. } => {
+                let p = self.weights.param(self.graph.param(param));
+                let s = shape_of(0);
+                arena.compute(slot, &[input(0)], |ins, out| {
+                    ops::conv_transpose2x2(
+                        ins[0], s.height, s.width, p.weight, p.bias, p.shape[0], p.shape[1], act,
+                        out,
+                    )
+                });
+                self.trace(id, arena.slice_mut(slot), trace);
+            }
+            Op::Upsample2x(mode) => {
+                let s = shape_of(0);
+                let x = arena.read(input(0));
+                let y = match mode {
+                    Interpolation::Bilinear => ops::upsample2x(x, s.channels, s.height, s.width),
+                    Interpolation::Nearest => {
+                        ops::upsample2x_nearest(x, s.channels, s.height, s.width)
+                    }
+                };
+                arena.put(slot, y);
+            }
+            Op::MaxPool {
+                kernel,
+                stride,
+                pad,
+            } => {
+                let s = shape_of(0);
+                let y = ops::max_pool(
+                    arena.read(input(0)),
+                    s.channels,
+                    s.height,
+                    s.width,
+                    kernel,
+                    stride,
+                    pad,
+                );
+                arena.put(slot, y);
+            }
+            Op::Concat => unreachable!("concatenations are Concat or InPlace steps"),
+            Op::Add { .. } => {
+                let (a, b) = (arena.read(input(0)), arena.read(input(1)));
+                let y = a.iter().zip(b).map(|(x, y)| act.apply(x + y)).collect();
+                arena.put(slot, y);
+            }
+            Op::Activate(_) => {
+                let y = arena.read(input(0)).iter().map(|&v| act.apply(v)).collect();
+                arena.put(slot, y);
+            }
+            Op::SliceChannels { start, len } => {
+                let from = input(0);
+                let plane = shape_of(0).plane();
+                let y = arena.read(from)[start * plane..(start + len) * plane].to_vec();
+                arena.put(slot, y);
+            }
+        }
     }
 
     /// Disparity with optional flip post-processing: runs `[x, flip(x)]` and blends.
@@ -295,6 +442,82 @@ impl CpuNet {
             .forward(&flipped_image, flipped_sparse.as_deref())
             .disparity;
         post::flip_average(&d0, &d1, w)
+    }
+}
+
+/// The nodes [`ForwardOutputs`] reads after the pass.
+fn kept_outputs(graph: &Graph) -> Vec<NodeId> {
+    let o = graph.outputs();
+    let mut keep = vec![o.disparity, o.base_disparity];
+    keep.extend(o.densified);
+    keep.extend(o.skip_correction);
+    keep.extend(&o.estimators);
+    keep
+}
+
+/// The buffers of one pass, allocated when first written and dropped after their last reader.
+struct Arena<'p> {
+    plan: &'p Plan,
+    buffers: Vec<Vec<f32>>,
+}
+
+impl<'p> Arena<'p> {
+    fn new(plan: &'p Plan) -> Arena<'p> {
+        Arena {
+            plan,
+            buffers: vec![Vec::new(); plan.buffers.len()],
+        }
+    }
+
+    fn read(&self, slot: Slot) -> &[f32] {
+        &self.buffers[slot.buffer][slot.offset..slot.offset + slot.len]
+    }
+
+    fn allocate(&mut self, buffer: usize) {
+        if self.buffers[buffer].is_empty() {
+            self.buffers[buffer] = vec![0.0; self.plan.buffers[buffer]];
+        }
+    }
+
+    fn slice_mut(&mut self, slot: Slot) -> &mut [f32] {
+        self.allocate(slot.buffer);
+        &mut self.buffers[slot.buffer][slot.offset..slot.offset + slot.len]
+    }
+
+    /// Stores a node's output: moved when it fills its buffer, else copied in.
+    fn put(&mut self, slot: Slot, data: Vec<f32>) {
+        debug_assert_eq!(data.len(), slot.len);
+        if slot.offset == 0 && slot.len == self.plan.buffers[slot.buffer] {
+            self.buffers[slot.buffer] = data;
+        } else {
+            self.slice_mut(slot).copy_from_slice(&data);
+        }
+    }
+
+    /// Runs `f` on the input slices and the output slot, writing in place
+    /// unless an input shares the output's buffer.
+    fn compute(&mut self, slot: Slot, inputs: &[Slot], f: impl FnOnce(&[&[f32]], &mut [f32])) {
+        self.allocate(slot.buffer);
+        if inputs.iter().any(|i| i.buffer == slot.buffer) {
+            let mut out = vec![0.0; slot.len];
+            let ins: Vec<&[f32]> = inputs.iter().map(|&i| self.read(i)).collect();
+            f(&ins, &mut out);
+            self.put(slot, out);
+            return;
+        }
+        let mut out = std::mem::take(&mut self.buffers[slot.buffer]);
+        let ins: Vec<&[f32]> = inputs.iter().map(|&i| self.read(i)).collect();
+        f(&ins, &mut out[slot.offset..slot.offset + slot.len]);
+        self.buffers[slot.buffer] = out;
+    }
+
+    /// Drops the buffers nothing reads after step `step`, but those `held`.
+    fn release_after(&mut self, step: usize, held: &[usize]) {
+        for (b, (buffer, &last)) in self.buffers.iter_mut().zip(&self.plan.last_use).enumerate() {
+            if last == step && !held.contains(&b) {
+                *buffer = Vec::new();
+            }
+        }
     }
 }
 
@@ -341,13 +564,13 @@ impl Engine for CpuEngine {
         request: &InferRequest<'_>,
         out: &mut Prediction,
     ) -> Result<(), EngineError> {
+        let graph = &self.net.graph;
+        let sparse_input = graph.input(Input::Sparse).map(|id| graph.node(id).shape);
+        if let Some(want) = sparse_input {
+            check_sparse_len(request.sparse.len(), want)?;
+        }
         let image = prep::frame_to_tensor(frame, self.net.shape);
-        let sparse = self
-            .net
-            .weights
-            .variant()
-            .uses_points()
-            .then_some(request.sparse);
+        let sparse = sparse_input.map(|_| request.sparse);
         let disparity = self.net.disparity(&image, sparse, request.post_process);
         post::fill_prediction(disparity, &request.depth, out);
         Ok(())

@@ -5,38 +5,11 @@
 //! bands run in parallel on rayon's pool. Everything else is elementwise or
 //! separable and cheap next to the convolutions.
 
-use crate::model::spec::LEAKY_SLOPE;
 use gemm::Parallelism;
 use rayon::prelude::*;
 
-/// Nonlinearity applied in a convolution's epilogue.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Activation {
-    /// Identity.
-    Linear,
-    /// max(x, 0).
-    Relu,
-    /// Leaky ReLU with PyD-Net's slope 0.2.
-    LeakyRelu,
-}
-
-impl Activation {
-    /// Applies the activation to one value.
-    #[inline]
-    pub fn apply(self, v: f32) -> f32 {
-        match self {
-            Activation::Linear => v,
-            Activation::Relu => v.max(0.0),
-            Activation::LeakyRelu => {
-                if v >= 0.0 {
-                    v
-                } else {
-                    LEAKY_SLOPE * v
-                }
-            }
-        }
-    }
-}
+/// Nonlinearity applied in an op's epilogue: the graph's own.
+pub use crate::model::graph::Activation;
 
 /// A square convolution's parameters, weight in `[out, in, k, k]` layout.
 #[derive(Clone, Copy, Debug)]
@@ -413,11 +386,60 @@ pub fn upsample2x(input: &[f32], channels: usize, h: usize, w: usize) -> Vec<f32
     out
 }
 
-/// Logistic sigmoid.
-#[inline]
-pub fn sigmoid(v: f32) -> f32 {
-    1.0 / (1.0 + (-v).exp())
+/// Nearest ×2 upsampling of `channels` planes of `h × w`: each pixel repeated 2×2.
+pub fn upsample2x_nearest(input: &[f32], channels: usize, h: usize, w: usize) -> Vec<f32> {
+    let (ho, wo) = (2 * h, 2 * w);
+    let mut out = vec![0.0f32; channels * ho * wo];
+    out.par_chunks_mut(wo).enumerate().for_each(|(row, dst)| {
+        let (c, y) = (row / ho, (row % ho) / 2);
+        let src = &input[(c * h + y) * w..][..w];
+        for (pair, &v) in dst.chunks_exact_mut(2).zip(src) {
+            pair.fill(v);
+        }
+    });
+    out
 }
+
+/// k×k max pooling with stride `stride` over each plane zero-padded by
+/// `pad` (zeros, not −∞: padding takes part in the maximum, as Monodepth's).
+pub fn max_pool(
+    input: &[f32],
+    channels: usize,
+    h: usize,
+    w: usize,
+    kernel: usize,
+    stride: usize,
+    pad: usize,
+) -> Vec<f32> {
+    let ho = (h + 2 * pad - kernel) / stride + 1;
+    let wo = (w + 2 * pad - kernel) / stride + 1;
+    let mut out = vec![0.0f32; channels * ho * wo];
+    out.par_chunks_mut(wo).enumerate().for_each(|(row, dst)| {
+        let (c, oy) = (row / ho, row % ho);
+        let plane = &input[c * h * w..(c + 1) * h * w];
+        for (ox, d) in dst.iter_mut().enumerate() {
+            let mut best = f32::NEG_INFINITY;
+            for ky in 0..kernel {
+                for kx in 0..kernel {
+                    let iy = (oy * stride + ky) as isize - pad as isize;
+                    let ix = (ox * stride + kx) as isize - pad as isize;
+                    let inside = (0..h as isize).contains(&iy) && (0..w as isize).contains(&ix);
+                    let v = if inside {
+                        plane[iy as usize * w + ix as usize]
+                    } else {
+                        0.0
+                    };
+                    best = best.max(v);
+                }
+            }
+            *d = best;
+        }
+    });
+    out
+}
+
+/// Logistic sigmoid.
+pub use crate::model::graph::sigmoid;
 
 /// Mirrors each row of `channels` planes of `h × w` (horizontal flip).
 pub fn flip_horizontal(data: &[f32], w: usize) -> Vec<f32> {

@@ -9,6 +9,8 @@ use ash::vk;
 use std::ffi::{c_void, CStr, CString};
 use std::sync::{Arc, Mutex};
 
+use super::owned;
+
 const VALIDATION_LAYER: &CStr = c"VK_LAYER_KHRONOS_validation";
 const FLOAT16_INT8_EXT: &CStr = c"VK_KHR_shader_float16_int8";
 
@@ -40,8 +42,19 @@ impl DeviceSummary {
     }
 }
 
-/// Validation messages collected by the debug messenger.
-pub(crate) type Messages = Arc<Mutex<Vec<String>>>;
+/// Where the validation layer's warnings and errors go. A clone shares the
+/// list, so a caller that keeps one sees what the layer said even after the
+/// engine is gone, including what it reports while the device and the
+/// instance are destroyed (undestroyed objects).
+#[derive(Clone, Debug, Default)]
+pub struct ValidationLog(Arc<Mutex<Vec<String>>>);
+
+impl ValidationLog {
+    /// The messages so far.
+    pub fn messages(&self) -> Vec<String> {
+        self.0.lock().map(|m| m.clone()).unwrap_or_default()
+    }
+}
 
 /// The loader, instance and optional validation messenger.
 pub(crate) struct Instance {
@@ -49,8 +62,9 @@ pub(crate) struct Instance {
     _entry: ash::Entry,
     pub instance: ash::Instance,
     debug: Option<(ash::ext::debug_utils::Instance, vk::DebugUtilsMessengerEXT)>,
-    // Boxed so that its address, handed to the callback, stays fixed.
-    messages: Box<Messages>,
+    // Its list's address is the callback's user data; the Arc keeps it
+    // alive until the instance (and with it the messenger) is destroyed.
+    log: ValidationLog,
 }
 
 unsafe extern "system" fn on_message(
@@ -59,8 +73,8 @@ unsafe extern "system" fn on_message(
     data: *const vk::DebugUtilsMessengerCallbackDataEXT<'_>,
     user: *mut c_void,
 ) -> vk::Bool32 {
-    // SAFETY: the loader passes valid callback data, and `user` is the boxed
-    // Messages that outlives the messenger.
+    // SAFETY: the loader passes valid callback data, and `user` is the
+    // ValidationLog's list, which outlives the messenger and the instance.
     let text = unsafe {
         let data = &*data;
         if data.p_message.is_null() {
@@ -71,10 +85,10 @@ unsafe extern "system" fn on_message(
                 .into_owned()
         }
     };
-    let messages = unsafe { &*(user as *const Messages) };
+    let list = unsafe { &*(user as *const Mutex<Vec<String>>) };
     let line = format!("{severity:?}: {text}");
     eprintln!("vulkan validation: {line}");
-    if let Ok(mut list) = messages.lock() {
+    if let Ok(mut list) = list.lock() {
         list.push(line);
     }
     vk::FALSE
@@ -83,8 +97,10 @@ unsafe extern "system" fn on_message(
 impl Instance {
     /// Opens the loader and creates a Vulkan 1.1 instance, with the Khronos
     /// validation layer and a messenger that records every warning and error
-    /// when `validation` is set.
-    pub fn new(validation: bool) -> Result<Instance, GpuError> {
+    /// into `log` when `validation` is set. The messenger is also chained
+    /// into instance creation, so what the layer says while the instance is
+    /// created and destroyed (objects left alive) is recorded too.
+    pub fn new(validation: bool, log: ValidationLog) -> Result<Instance, GpuError> {
         // SAFETY: loading libvulkan runs its initialisers; that is what it is for.
         let entry = unsafe { ash::Entry::load() }.map_err(|e| GpuError::NoLoader(e.to_string()))?;
         let app_name = CString::new("vopyd").expect("no NUL");
@@ -108,48 +124,52 @@ impl Instance {
             layers.push(VALIDATION_LAYER.as_ptr());
             extensions.push(ash::ext::debug_utils::NAME.as_ptr());
         }
-        let info = vk::InstanceCreateInfo::default()
+        let mut messenger_info = vk::DebugUtilsMessengerCreateInfoEXT::default()
+            .message_severity(
+                vk::DebugUtilsMessageSeverityFlagsEXT::WARNING
+                    | vk::DebugUtilsMessageSeverityFlagsEXT::ERROR,
+            )
+            .message_type(
+                vk::DebugUtilsMessageTypeFlagsEXT::GENERAL
+                    | vk::DebugUtilsMessageTypeFlagsEXT::VALIDATION
+                    | vk::DebugUtilsMessageTypeFlagsEXT::PERFORMANCE,
+            )
+            .pfn_user_callback(Some(on_message))
+            .user_data(Arc::as_ptr(&log.0) as *mut c_void);
+        let mut info = vk::InstanceCreateInfo::default()
             .application_info(&app)
             .enabled_layer_names(&layers)
             .enabled_extension_names(&extensions);
+        if validation {
+            info = info.push_next(&mut messenger_info);
+        }
         // SAFETY: the create info and the strings it points to live across the call.
         let instance = unsafe { entry.create_instance(&info, None) }.map_err(|r| match r {
             vk::Result::ERROR_INCOMPATIBLE_DRIVER => GpuError::NoDevice,
             r => GpuError::vk("creating the Vulkan instance", r),
         })?;
-        let messages: Box<Messages> = Box::default();
-        let debug = if validation {
-            let utils = ash::ext::debug_utils::Instance::new(&entry, &instance);
-            let info = vk::DebugUtilsMessengerCreateInfoEXT::default()
-                .message_severity(
-                    vk::DebugUtilsMessageSeverityFlagsEXT::WARNING
-                        | vk::DebugUtilsMessageSeverityFlagsEXT::ERROR,
-                )
-                .message_type(
-                    vk::DebugUtilsMessageTypeFlagsEXT::GENERAL
-                        | vk::DebugUtilsMessageTypeFlagsEXT::VALIDATION
-                        | vk::DebugUtilsMessageTypeFlagsEXT::PERFORMANCE,
-                )
-                .pfn_user_callback(Some(on_message))
-                .user_data(&*messages as *const Messages as *mut c_void);
-            // SAFETY: `messages` is boxed and dropped after the messenger (see Drop).
-            let messenger = unsafe { utils.create_debug_utils_messenger(&info, None) }
-                .ctx("creating the validation messenger")?;
-            Some((utils, messenger))
-        } else {
-            None
-        };
-        Ok(Instance {
+        owned::created();
+        let mut this = Instance {
             _entry: entry,
             instance,
-            debug,
-            messages,
-        })
+            debug: None,
+            log,
+        };
+        if validation {
+            let utils = ash::ext::debug_utils::Instance::new(&this._entry, &this.instance);
+            // SAFETY: the log's list outlives the messenger (see Drop); on
+            // error `this` drops and destroys the instance.
+            let messenger = unsafe { utils.create_debug_utils_messenger(&messenger_info, None) }
+                .ctx("creating the validation messenger")?;
+            owned::created();
+            this.debug = Some((utils, messenger));
+        }
+        Ok(this)
     }
 
     /// Validation messages so far.
     pub fn messages(&self) -> Vec<String> {
-        self.messages.lock().map(|m| m.clone()).unwrap_or_default()
+        self.log.messages()
     }
 
     /// Every physical device with what the engine needs to know.
@@ -238,20 +258,22 @@ impl Instance {
 
 impl Drop for Instance {
     fn drop(&mut self) {
-        // SAFETY: every device of this instance is destroyed before (Device is
-        // dropped first by its owner), and nothing else uses these handles.
+        // SAFETY: every device of this instance holds it (an Arc) and is
+        // destroyed before, and nothing else uses these handles.
         unsafe {
             if let Some((utils, messenger)) = self.debug.take() {
                 utils.destroy_debug_utils_messenger(messenger, None);
+                owned::destroyed();
             }
             self.instance.destroy_instance(None);
         }
+        owned::destroyed();
     }
 }
 
 /// Lists the devices of a fresh instance, for `vopyd devices`.
 pub fn list_devices() -> Result<Vec<DeviceSummary>, GpuError> {
-    let instance = Instance::new(false)?;
+    let instance = Instance::new(false, ValidationLog::default())?;
     Ok(instance.devices()?.into_iter().map(|(_, s)| s).collect())
 }
 
@@ -296,20 +318,23 @@ pub(crate) fn choose(
 }
 
 /// The logical device with one compute queue, and what was enabled on it.
+/// Destroyed on drop, after every [`Owned`](super::owned::Owned) child
+/// (each holds it), and before its instance (which it holds).
 pub(crate) struct Device {
-    pub device: ash::Device,
+    pub raw: ash::Device,
     pub queue: vk::Queue,
     pub queue_family: u32,
     pub props: vk::PhysicalDeviceProperties,
     pub memory: vk::PhysicalDeviceMemoryProperties,
     pub timestamps: bool,
     pub device_uuid: [u8; 16],
+    pub instance: Arc<Instance>,
 }
 
 impl Device {
     /// Creates the device, enabling 16-bit storage and fp16 arithmetic when asked.
     pub fn new(
-        instance: &Instance,
+        instance: Arc<Instance>,
         physical: vk::PhysicalDevice,
         storage16: bool,
         float16: bool,
@@ -364,15 +389,29 @@ impl Device {
         // SAFETY: the create info and everything it points to live across the call.
         let device = unsafe { inst.create_device(physical, &info, None) }
             .ctx("creating the Vulkan device")?;
+        owned::created();
         let queue = unsafe { device.get_device_queue(family as u32, 0) };
         Ok(Device {
-            device,
+            raw: device,
             queue,
             queue_family: family as u32,
             props,
             memory,
             timestamps,
             device_uuid,
+            instance,
         })
+    }
+}
+
+impl Drop for Device {
+    fn drop(&mut self) {
+        // SAFETY: every child holds the device, so all are destroyed; waiting
+        // first covers work still queued after a failed frame.
+        unsafe {
+            let _ = self.raw.device_wait_idle();
+            self.raw.destroy_device(None);
+        }
+        owned::destroyed();
     }
 }

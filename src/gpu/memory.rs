@@ -6,22 +6,31 @@
 //! (host-visible and mapped for the engine's lifetime, device-local too where
 //! the memory is unified, as on Jetson).
 
+use super::device::Device;
 use super::error::{GpuError, VkContext};
+use super::owned::Owned;
 use ash::vk;
+use std::sync::Arc;
 
-/// A buffer with its own memory and, if host-visible, its persistent mapping.
+/// A buffer with its own memory and, if host-visible, its persistent
+/// mapping; both are released on drop.
 pub(crate) struct Buffer {
-    pub buffer: vk::Buffer,
-    pub memory: vk::DeviceMemory,
+    // Declared before the memory, so the buffer is destroyed first.
+    buffer: Owned<vk::Buffer>,
+    // Freeing the memory also ends the mapping.
+    _memory: Owned<vk::DeviceMemory>,
     pub size: u64,
     pub mapped: *mut u8,
 }
 
 impl Buffer {
     /// Allocates `size` bytes; `host` asks for coherent, mapped memory.
+    /// A size that no memory heap of the device, or no storage-buffer
+    /// binding, can hold is an [`GpuError::OutOfMemory`] before anything is
+    /// asked of the driver (the validation layer counts such a request as an
+    /// error of ours).
     pub fn new(
-        device: &ash::Device,
-        props: &vk::PhysicalDeviceMemoryProperties,
+        device: &Arc<Device>,
         size: u64,
         usage: vk::BufferUsageFlags,
         host: bool,
@@ -30,14 +39,27 @@ impl Buffer {
         // Kernels read the frame as 32-bit words: a size that is not a whole
         // number of words would make the last one an out-of-bounds read.
         let size = size.max(16).next_multiple_of(16);
+        let limit = device.props.limits.max_storage_buffer_range as u64;
+        if usage.contains(vk::BufferUsageFlags::STORAGE_BUFFER) && size > limit {
+            return Err(GpuError::OutOfMemory {
+                context: format!(
+                    "allocating {what}: {:.1} MiB is more than the largest storage buffer the device binds ({:.1} MiB)",
+                    size as f64 / 1048576.0,
+                    limit as f64 / 1048576.0
+                ),
+                needed_mib: size as f64 / 1048576.0,
+            });
+        }
+        let d = &device.raw;
         let info = vk::BufferCreateInfo::default()
             .size(size)
             .usage(usage)
             .sharing_mode(vk::SharingMode::EXCLUSIVE);
-        // SAFETY: valid create info on a live device; the buffer is destroyed in `destroy`.
-        let buffer =
-            unsafe { device.create_buffer(&info, None) }.map_err(|r| oom(r, what, size))?;
-        let req = unsafe { device.get_buffer_memory_requirements(buffer) };
+        // SAFETY: valid create info on a live device.
+        let buffer = unsafe { Owned::new(device, d.create_buffer(&info, None), what) }
+            .map_err(|e| oom(e, what, size))?;
+        let req = unsafe { d.get_buffer_memory_requirements(buffer.get()) };
+        let props = &device.memory;
         let wanted = if host {
             vk::MemoryPropertyFlags::HOST_VISIBLE | vk::MemoryPropertyFlags::HOST_COHERENT
         } else {
@@ -45,8 +67,12 @@ impl Buffer {
         };
         // Host buffers prefer memory that is device-local too (unified memory, resizable BAR).
         let preferred = wanted | vk::MemoryPropertyFlags::DEVICE_LOCAL;
-        let type_index = find_type(props, req.memory_type_bits, preferred)
-            .or_else(|| find_type(props, req.memory_type_bits, wanted))
+        let fits = |i: u32| {
+            let heap = props.memory_types[i as usize].heap_index as usize;
+            props.memory_heaps[heap].size >= req.size
+        };
+        let type_index = find_type(props, req.memory_type_bits, preferred, fits)
+            .or_else(|| find_type(props, req.memory_type_bits, wanted, fits))
             .or_else(|| {
                 (!host)
                     .then(|| {
@@ -54,63 +80,53 @@ impl Buffer {
                             props,
                             req.memory_type_bits,
                             vk::MemoryPropertyFlags::empty(),
+                            fits,
                         )
                     })
                     .flatten()
             });
         let Some(type_index) = type_index else {
-            unsafe { device.destroy_buffer(buffer, None) };
             return Err(GpuError::OutOfMemory {
-                context: format!("finding a memory type for {what}"),
+                context: format!("finding a memory heap large enough for {what}"),
                 needed_mib: size as f64 / 1048576.0,
             });
         };
         let alloc = vk::MemoryAllocateInfo::default()
             .allocation_size(req.size)
             .memory_type_index(type_index);
-        let memory = match unsafe { device.allocate_memory(&alloc, None) } {
-            Ok(m) => m,
-            Err(r) => {
-                unsafe { device.destroy_buffer(buffer, None) };
-                return Err(oom(r, what, size));
-            }
-        };
-        unsafe { device.bind_buffer_memory(buffer, memory, 0) }.ctx("binding buffer memory")?;
+        // SAFETY: valid allocate info on a live device.
+        let memory = unsafe { Owned::new(device, d.allocate_memory(&alloc, None), what) }
+            .map_err(|e| oom(e, what, size))?;
+        unsafe { d.bind_buffer_memory(buffer.get(), memory.get(), 0) }
+            .ctx("binding buffer memory")?;
         let mapped = if host {
-            unsafe { device.map_memory(memory, 0, vk::WHOLE_SIZE, vk::MemoryMapFlags::empty()) }
+            unsafe { d.map_memory(memory.get(), 0, vk::WHOLE_SIZE, vk::MemoryMapFlags::empty()) }
                 .ctx("mapping host memory")? as *mut u8
         } else {
             std::ptr::null_mut()
         };
         Ok(Buffer {
             buffer,
-            memory,
+            _memory: memory,
             size,
             mapped,
         })
     }
 
-    /// Frees the buffer and its memory.
-    ///
-    /// # Safety
-    /// The device must be idle with respect to this buffer.
-    pub unsafe fn destroy(&self, device: &ash::Device) {
-        unsafe {
-            device.destroy_buffer(self.buffer, None);
-            device.free_memory(self.memory, None);
-        }
+    /// The buffer handle.
+    pub fn raw(&self) -> vk::Buffer {
+        self.buffer.get()
     }
 }
 
-fn oom(r: vk::Result, what: &str, size: u64) -> GpuError {
-    match r {
-        vk::Result::ERROR_OUT_OF_DEVICE_MEMORY | vk::Result::ERROR_OUT_OF_HOST_MEMORY => {
-            GpuError::OutOfMemory {
-                context: format!("allocating {what}"),
-                needed_mib: size as f64 / 1048576.0,
-            }
-        }
-        r => GpuError::vk(format!("allocating {what}"), r),
+/// Names what was being allocated and how much, for an out-of-memory error.
+fn oom(e: GpuError, what: &str, size: u64) -> GpuError {
+    match e {
+        GpuError::OutOfMemory { .. } => GpuError::OutOfMemory {
+            context: format!("allocating {what}"),
+            needed_mib: size as f64 / 1048576.0,
+        },
+        e => e,
     }
 }
 
@@ -118,12 +134,14 @@ fn find_type(
     props: &vk::PhysicalDeviceMemoryProperties,
     bits: u32,
     flags: vk::MemoryPropertyFlags,
+    fits: impl Fn(u32) -> bool,
 ) -> Option<u32> {
     (0..props.memory_type_count).find(|&i| {
         bits & (1 << i) != 0
             && props.memory_types[i as usize]
                 .property_flags
                 .contains(flags)
+            && fits(i)
     })
 }
 

@@ -6,15 +6,15 @@
 //! another device or driver, or a damaged one, is ignored with a log line
 //! (drivers are not required to survive garbage cache data).
 
+use super::device::Device;
 use super::error::{GpuError, VkContext};
+use super::kernels::Kernel;
+use super::owned::Owned;
 use super::plan::Dispatch;
 use ash::vk;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-
-mod embedded {
-    include!(concat!(env!("OUT_DIR"), "/kernels.rs"));
-}
+use std::sync::Arc;
 
 /// Which SPIR-V variant of the kernels runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -28,16 +28,8 @@ pub enum KernelVariant {
 }
 
 /// The SPIR-V of `kernel` in `variant`.
-pub fn spirv(kernel: &str, variant: KernelVariant) -> Option<&'static [u8]> {
-    embedded::KERNELS
-        .iter()
-        .find(|(name, _)| *name == kernel)
-        .map(|(_, v)| v[variant as usize])
-}
-
-/// Names of the embedded kernels.
-pub fn kernel_names() -> impl Iterator<Item = &'static str> {
-    embedded::KERNELS.iter().map(|(name, _)| *name)
+pub fn spirv(kernel: Kernel, variant: KernelVariant) -> &'static [u8] {
+    kernel.spirv_variants()[variant as usize]
 }
 
 /// Whether the pipeline cache file was used.
@@ -157,34 +149,29 @@ pub fn default_cache_dir() -> Option<PathBuf> {
     std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache").join("vopyd"))
 }
 
-/// Shader modules and one pipeline per dispatch.
+/// One pipeline per dispatch and the pipeline cache they were created through.
 pub(crate) struct Pipelines {
-    pub modules: Vec<vk::ShaderModule>,
-    pub pipelines: Vec<vk::Pipeline>,
-    pub cache: vk::PipelineCache,
+    pipelines: Vec<Owned<vk::Pipeline>>,
+    cache: Owned<vk::PipelineCache>,
 }
 
 impl Pipelines {
     /// Creates a pipeline for every dispatch, through a cache seeded with `initial`.
     pub fn new(
-        device: &ash::Device,
+        device: &Arc<Device>,
         layout: vk::PipelineLayout,
         dispatches: &[Dispatch],
         variant: KernelVariant,
         initial: &[u8],
     ) -> Result<Pipelines, GpuError> {
+        let d = &device.raw;
         let info = vk::PipelineCacheCreateInfo::default().initial_data(initial);
-        // SAFETY: valid create info; an empty or key-checked payload.
-        let cache = unsafe { device.create_pipeline_cache(&info, None) }
-            .or_else(|_| unsafe {
-                device.create_pipeline_cache(&vk::PipelineCacheCreateInfo::default(), None)
-            })
-            .ctx("creating the pipeline cache")?;
-        let mut out = Pipelines {
-            modules: Vec::new(),
-            pipelines: Vec::new(),
-            cache,
-        };
+        // SAFETY (all create calls): valid create infos on a live device; an
+        // empty or key-checked cache payload.
+        let made = unsafe { d.create_pipeline_cache(&info, None) }.or_else(|_| unsafe {
+            d.create_pipeline_cache(&vk::PipelineCacheCreateInfo::default(), None)
+        });
+        let cache = unsafe { Owned::new(device, made, "creating the pipeline cache") }?;
         // fp32-math dispatches of an fp16-arithmetic plan use the fp16-storage
         // variant of the same kernel, which multiplies in fp32.
         let variant_of = |d: &Dispatch| {
@@ -194,26 +181,32 @@ impl Pipelines {
                 variant
             }
         };
-        let mut by_kernel: HashMap<(&str, KernelVariant), vk::ShaderModule> = HashMap::new();
-        for d in dispatches {
-            let key = (d.kernel, variant_of(d));
-            if by_kernel.contains_key(&key) {
+        // Modules are needed only while pipelines are created.
+        let mut modules: HashMap<(Kernel, KernelVariant), Owned<vk::ShaderModule>> = HashMap::new();
+        for dispatch in dispatches {
+            let key = (dispatch.kernel(), variant_of(dispatch));
+            if modules.contains_key(&key) {
                 continue;
             }
-            let bytes = spirv(d.kernel, key.1)
-                .unwrap_or_else(|| panic!("kernel {} is not embedded", d.kernel));
+            let bytes = spirv(key.0, key.1);
             let words = ash::util::read_spv(&mut std::io::Cursor::new(bytes))
                 .expect("build.rs embeds whole SPIR-V words");
             let info = vk::ShaderModuleCreateInfo::default().code(&words);
-            let module = unsafe { device.create_shader_module(&info, None) }
-                .ctx("creating a shader module")?;
-            out.modules.push(module);
-            by_kernel.insert(key, module);
+            let module = unsafe {
+                Owned::new(
+                    device,
+                    d.create_shader_module(&info, None),
+                    "creating a shader module",
+                )
+            }?;
+            modules.insert(key, module);
         }
+        // A kernel's struct is its constants in constant_id order, 4 bytes each
+        // (checked by build.rs), so entry i is at byte 4i.
         let entries: Vec<Vec<vk::SpecializationMapEntry>> = dispatches
             .iter()
             .map(|d| {
-                (0..d.spec.len() as u32)
+                (0..d.spec.bytes().len() as u32 / 4)
                     .map(|i| vk::SpecializationMapEntry {
                         constant_id: i,
                         offset: 4 * i,
@@ -222,14 +215,14 @@ impl Pipelines {
                     .collect()
             })
             .collect();
-        let data: Vec<Vec<u8>> = dispatches
-            .iter()
-            .map(|d| d.spec.iter().flat_map(|v| v.to_le_bytes()).collect())
-            .collect();
         let specs: Vec<vk::SpecializationInfo> = entries
             .iter()
-            .zip(&data)
-            .map(|(e, d)| vk::SpecializationInfo::default().map_entries(e).data(d))
+            .zip(dispatches)
+            .map(|(e, d)| {
+                vk::SpecializationInfo::default()
+                    .map_entries(e)
+                    .data(d.spec.bytes())
+            })
             .collect();
         let infos: Vec<vk::ComputePipelineCreateInfo> = dispatches
             .iter()
@@ -237,7 +230,7 @@ impl Pipelines {
             .map(|(d, spec)| {
                 let stage = vk::PipelineShaderStageCreateInfo::default()
                     .stage(vk::ShaderStageFlags::COMPUTE)
-                    .module(by_kernel[&(d.kernel, variant_of(d))])
+                    .module(modules[&(d.kernel(), variant_of(d))].get())
                     .name(c"main")
                     .specialization_info(spec);
                 vk::ComputePipelineCreateInfo::default()
@@ -246,42 +239,29 @@ impl Pipelines {
             })
             .collect();
         // SAFETY: every create info points at data alive across the call.
-        let pipelines = unsafe { device.create_compute_pipelines(cache, &infos, None) }.map_err(
-            |(created, r)| {
-                for p in created {
-                    unsafe { device.destroy_pipeline(p, None) };
-                }
-                GpuError::vk("creating compute pipelines", r)
-            },
-        );
-        match pipelines {
-            Ok(p) => out.pipelines = p,
-            Err(e) => {
-                unsafe { out.destroy(device) };
-                return Err(e);
-            }
-        }
-        Ok(out)
+        let (created, result) =
+            match unsafe { d.create_compute_pipelines(cache.get(), &infos, None) } {
+                Ok(p) => (p, Ok(())),
+                Err((p, r)) => (p, Err(r)),
+            };
+        // Own whatever was created, so that a failure destroys it too
+        // (failed entries are null handles).
+        let pipelines = created
+            .into_iter()
+            .filter(|&p| p != vk::Pipeline::null())
+            .map(|p| unsafe { Owned::new(device, Ok(p), "creating compute pipelines") })
+            .collect::<Result<Vec<_>, _>>()?;
+        result.ctx("creating compute pipelines")?;
+        Ok(Pipelines { pipelines, cache })
+    }
+
+    /// The pipeline of dispatch `i`.
+    pub fn get(&self, i: usize) -> vk::Pipeline {
+        self.pipelines[i].get()
     }
 
     /// The cache's current contents, to save.
     pub fn cache_data(&self, device: &ash::Device) -> Vec<u8> {
-        unsafe { device.get_pipeline_cache_data(self.cache) }.unwrap_or_default()
-    }
-
-    /// Destroys everything.
-    ///
-    /// # Safety
-    /// No pipeline may be in use.
-    pub unsafe fn destroy(&self, device: &ash::Device) {
-        unsafe {
-            for &p in &self.pipelines {
-                device.destroy_pipeline(p, None);
-            }
-            for &m in &self.modules {
-                device.destroy_shader_module(m, None);
-            }
-            device.destroy_pipeline_cache(self.cache, None);
-        }
+        unsafe { device.get_pipeline_cache_data(self.cache.get()) }.unwrap_or_default()
     }
 }

@@ -3,6 +3,11 @@
 //! the model spec. Pure data, no Vulkan: the engine turns it into pipelines
 //! and one recorded command buffer per batch size.
 
+use super::kernels::{
+    Act, Conv2dSpec, ConvTranspose2x2Spec, FrameToTensorSpec, Kernel, KernelSpec, PostprocessSpec,
+    SkipTailSpec, SparseConvSpec, SparseInputSpec, SpecConstants, Upsample2xSpec, WinoGemmSpec,
+    WinoInSpec, WinoOutSpec,
+};
 use super::memory::{self, Lifetime};
 use crate::model::spec::{
     self, Variant, DECODER_CHANNELS, ENCODER_CHANNELS, SPARSE_CHANNELS, SPARSE_KERNELS,
@@ -54,10 +59,8 @@ pub enum Batch {
 pub struct Dispatch {
     /// Layer or step name, for timings.
     pub name: String,
-    /// Kernel file stem in kernels/.
-    pub kernel: &'static str,
-    /// Specialization constants, ids 0.. in order.
-    pub spec: Vec<u32>,
+    /// The kernel and its specialization constants.
+    pub spec: KernelSpec,
     /// Workgroups for one batch item.
     pub groups: [u32; 3],
     /// How the batch enters the workgroup count.
@@ -69,6 +72,11 @@ pub struct Dispatch {
 }
 
 impl Dispatch {
+    /// The kernel it runs.
+    pub fn kernel(&self) -> Kernel {
+        self.spec.kernel()
+    }
+
     /// Workgroup counts for `batch` items.
     pub fn groups_for(&self, batch: u32) -> [u32; 3] {
         let mut g = self.groups;
@@ -124,18 +132,37 @@ pub struct Plan {
 /// Input words of the accf buffer: D at 0, d at 2·H·W (each for two items).
 const D_ITEMS: usize = 2;
 
-/// A specialization value before placement: a constant or a tensor offset.
-#[derive(Clone, Copy, Debug)]
-enum Spec {
-    Val(u32),
-    /// Offset of tensor `.0` plus `.1` elements.
-    Act(usize, usize),
+/// Where the placed tensors are, for the specialization constants.
+struct Placed<'a> {
+    defs: &'a [Def],
+    offsets: &'a [usize],
+    storage_bytes: usize,
 }
 
+impl Placed<'_> {
+    /// Offset of tensor `t` plus `extra` elements, in the elements of the
+    /// view the kernel reads it through (fp32 for wide tensors).
+    fn at(&self, t: usize, extra: usize) -> u32 {
+        let offset = if self.defs[t].wide {
+            self.offsets[t] * self.storage_bytes / 4
+        } else {
+            self.offsets[t]
+        };
+        (offset + extra) as u32
+    }
+}
+
+/// The specialization constants of a dispatch, once tensors are placed.
+type MakeSpec = Box<dyn Fn(&Placed) -> KernelSpec>;
+
 struct Pending {
-    dispatch: Dispatch,
-    spec: Vec<Spec>,
+    name: String,
+    groups: [u32; 3],
+    batch: Batch,
+    only_pp: Option<bool>,
+    fp32_math: bool,
     tensors: Vec<usize>,
+    spec: MakeSpec,
 }
 
 struct Def {
@@ -185,17 +212,9 @@ impl Builder<'_> {
         t
     }
 
-    fn flag(&self, t: usize) -> Spec {
-        Spec::Val(self.defs[t].wide as u32)
-    }
-
-    /// Marks the last dispatch as computing in fp32.
-    fn fp32_math(&mut self) {
-        self.pending
-            .last_mut()
-            .expect("a dispatch")
-            .dispatch
-            .fp32_math = true;
+    /// Whether tensor `t` is fp32 (the kernels' `_F32` flags).
+    fn flag(&self, t: usize) -> u32 {
+        self.defs[t].wide as u32
     }
 
     /// Packs `{prefix}.weight` and `.bias` (in the fp32 buffer if `wide`); returns their offsets.
@@ -213,32 +232,31 @@ impl Builder<'_> {
         (w, b)
     }
 
-    fn bstride(&self, t: usize) -> Spec {
-        Spec::Val(self.defs[t].item() as u32)
+    /// Elements of one batch item of tensor `t`.
+    fn bstride(&self, t: usize) -> u32 {
+        self.defs[t].item() as u32
     }
 
-    fn push(
+    /// Adds a dispatch touching `tensors`; `spec` gives its constants once
+    /// the tensors are placed (see [`Placed::at`]). Returns it, to mark it.
+    fn push<S: SpecConstants>(
         &mut self,
         name: impl Into<String>,
-        kernel: &'static str,
-        spec: Vec<Spec>,
         groups: [u32; 3],
         batch: Batch,
-        tensors: Vec<usize>,
-    ) {
+        tensors: &[usize],
+        spec: impl Fn(&Placed) -> S + 'static,
+    ) -> &mut Pending {
         self.pending.push(Pending {
-            dispatch: Dispatch {
-                name: name.into(),
-                kernel,
-                spec: Vec::new(),
-                groups,
-                batch,
-                only_pp: None,
-                fp32_math: false,
-            },
-            spec,
-            tensors,
+            name: name.into(),
+            groups,
+            batch,
+            only_pp: None,
+            fp32_math: false,
+            tensors: tensors.to_vec(),
+            spec: Box::new(move |p| spec(p).into()),
         });
+        self.pending.last_mut().expect("just pushed")
     }
 
     /// Conv of channels `[0, cin)` of `input` into channels from `out_ch` of `output`.
@@ -251,7 +269,7 @@ impl Builder<'_> {
         output: usize,
         out_ch: usize,
         stride: usize,
-        act: u32,
+        act: Act,
     ) {
         let layer = self.weights.layer(prefix);
         let (cout, cin, k) = (layer.shape[0], layer.shape[1], layer.shape[2]);
@@ -275,45 +293,38 @@ impl Builder<'_> {
             .rev()
             .find(|c| cin % c == 0)
             .unwrap_or(1);
-        let spec = vec![
-            Spec::Val(cin as u32),
-            Spec::Val(cout as u32),
-            Spec::Val(hin as u32),
-            Spec::Val(win as u32),
-            Spec::Val(hout as u32),
-            Spec::Val(wout as u32),
-            Spec::Val(k as u32),
-            Spec::Val(stride as u32),
-            Spec::Act(input, in_ch * hin * win),
-            self.bstride(input),
-            Spec::Act(output, out_ch * hout * wout),
-            self.bstride(output),
-            Spec::Val(w_off),
-            Spec::Val(b_off),
-            Spec::Val(act),
-            Spec::Val(chunk as u32),
-            self.flag(input),
-            self.flag(output),
-            Spec::Val(wide as u32),
-            Spec::Val(lx as u32),
-            Spec::Val(ly as u32),
-        ];
+        let (in_bstride, out_bstride) = (self.bstride(input), self.bstride(output));
+        let (in_f32, out_f32) = (self.flag(input), self.flag(output));
         let groups = [
             wout.div_ceil(8 * lx) as u32,
             hout.div_ceil(ly) as u32,
             cout.div_ceil(8) as u32,
         ];
-        self.push(
-            prefix,
-            "conv2d",
-            spec,
-            groups,
-            Batch::Axis(2),
-            vec![input, output],
-        );
-        if wide {
-            self.fp32_math();
-        }
+        let spec = move |p: &Placed| Conv2dSpec {
+            cin: cin as u32,
+            cout: cout as u32,
+            hin: hin as u32,
+            win: win as u32,
+            hout: hout as u32,
+            wout: wout as u32,
+            k: k as u32,
+            stride: stride as u32,
+            in_off: p.at(input, in_ch * hin * win),
+            in_bstride,
+            out_off: p.at(output, out_ch * hout * wout),
+            out_bstride,
+            w_off,
+            b_off,
+            act: act as u32,
+            ci_chunk: chunk as u32,
+            in_f32,
+            out_f32,
+            w_f32: wide as u32,
+            lx: lx as u32,
+            ly: ly as u32,
+        };
+        self.push(prefix, groups, Batch::Axis(2), &[input, output], spec)
+            .fp32_math = wide;
     }
 }
 
@@ -332,7 +343,7 @@ impl Builder<'_> {
         in_ch: usize,
         output: usize,
         out_ch: usize,
-        act: u32,
+        act: Act,
         reduce: Option<(u32, u32)>,
     ) {
         let layer = self.weights.layer(prefix);
@@ -371,88 +382,83 @@ impl Builder<'_> {
         // values with weights up to 64 that cancel, and fp16 rounding of M
         // there costs ~4e-3 of the layer's range (V in fp16 costs 10x less).
         let m = self.wide(format!("{prefix}.wino.m"), 36 * cout, 1, tp);
-        let spec = vec![
-            Spec::Val(cin as u32),
-            Spec::Val(hin as u32),
-            Spec::Val(win as u32),
-            Spec::Val(th as u32),
-            Spec::Val(tw as u32),
-            Spec::Act(input, in_ch * hin * win),
-            self.bstride(input),
-            Spec::Act(v, 0),
-            self.bstride(v),
-            self.flag(input),
-            Spec::Val(tp as u32),
-            self.flag(v),
-            Spec::Val(red),
-            Spec::Val(red_w),
-            Spec::Val(red_b),
-        ];
+        let (in_bstride, v_bstride) = (self.bstride(input), self.bstride(v));
+        let (m_bstride, out_bstride) = (self.bstride(m), self.bstride(output));
+        let (in_f32, v_f32, out_f32) = (self.flag(input), self.flag(v), self.flag(output));
+        let (th, tw, tp) = (th as u32, tw as u32, tp as u32);
+        let spec = move |p: &Placed| WinoInSpec {
+            cin: cin as u32,
+            hin: hin as u32,
+            win: win as u32,
+            th,
+            tw,
+            in_off: p.at(input, in_ch * hin * win),
+            in_bstride,
+            v_off: p.at(v, 0),
+            v_bstride,
+            in_f32,
+            tp,
+            v_f32,
+            in_reduce: red,
+            red_w,
+            red_b,
+        };
         let groups = [tiles.div_ceil(4 * 64) as u32, cin as u32, 1];
         self.push(
             format!("{prefix}.in"),
-            "wino_in",
-            spec,
             groups,
             Batch::Axis(2),
-            vec![input, v],
-        );
-        if wide {
-            self.fp32_math();
-        }
-        let spec = vec![
-            Spec::Val(cin as u32),
-            Spec::Val(cout as u32),
-            Spec::Val(tp as u32),
-            Spec::Act(v, 0),
-            self.bstride(v),
-            Spec::Act(m, 0),
-            self.bstride(m),
-            Spec::Val(u_off),
-            Spec::Val(cop as u32),
-            self.flag(v),
-        ];
-        let invocations = tp / WINO_TB * (cop / WINO_CB);
+            &[input, v],
+            spec,
+        )
+        .fp32_math = wide;
+        let spec = move |p: &Placed| WinoGemmSpec {
+            cin: cin as u32,
+            cout: cout as u32,
+            tp,
+            v_off: p.at(v, 0),
+            v_bstride,
+            m_off: p.at(m, 0),
+            m_bstride,
+            u_off,
+            cop: cop as u32,
+            v_f32,
+        };
+        let invocations = tp as usize / WINO_TB * (cop / WINO_CB);
         let groups = [invocations.div_ceil(64) as u32, 1, 36];
         self.push(
             format!("{prefix}.gemm"),
-            "wino_gemm",
-            spec,
             groups,
             Batch::Axis(2),
-            vec![v, m],
-        );
-        if wide {
-            self.fp32_math();
-        }
-        let spec = vec![
-            Spec::Val(cout as u32),
-            Spec::Val(hout as u32),
-            Spec::Val(wout as u32),
-            Spec::Val(th as u32),
-            Spec::Val(tw as u32),
-            Spec::Act(m, 0),
-            self.bstride(m),
-            Spec::Act(output, out_ch * hout * wout),
-            self.bstride(output),
-            Spec::Val(b_off),
-            Spec::Val(act),
-            self.flag(output),
-            Spec::Val(tp as u32),
-            Spec::Val(wide as u32),
-        ];
+            &[v, m],
+            spec,
+        )
+        .fp32_math = wide;
+        let spec = move |p: &Placed| WinoOutSpec {
+            cout: cout as u32,
+            hout: hout as u32,
+            wout: wout as u32,
+            th,
+            tw,
+            m_off: p.at(m, 0),
+            m_bstride,
+            out_off: p.at(output, out_ch * hout * wout),
+            out_bstride,
+            b_off,
+            act: act as u32,
+            out_f32,
+            tp,
+            w_f32: wide as u32,
+        };
         let groups = [tiles.div_ceil(4 * 64) as u32, cout as u32, 1];
         self.push(
             format!("{prefix}.out"),
-            "wino_out",
-            spec,
             groups,
             Batch::Axis(2),
-            vec![m, output],
-        );
-        if wide {
-            self.fp32_math();
-        }
+            &[m, output],
+            spec,
+        )
+        .fp32_math = wide;
     }
 }
 
@@ -492,12 +498,234 @@ pub fn winograd_weights(weight: &[f32], cout: usize, cin: usize, cop: usize) -> 
     u
 }
 
-const ACT_LINEAR: u32 = 0;
-const ACT_RELU: u32 = 1;
-const ACT_LEAKY: u32 = 2;
-
 fn per_pixel(n: usize) -> [u32; 3] {
     [n.div_ceil(64) as u32, 1, 1]
+}
+
+/// The per-frame steps that are not layers of the network: moving the
+/// inputs in and the outputs out.
+impl Builder<'_> {
+    /// The u8 frame to the 3-channel image (and its mirror as batch item 1).
+    fn frame_to_tensor(&mut self, io: IoLayout, image: usize) {
+        let def = &self.defs[image];
+        let (h, w) = (def.h, def.w);
+        let (out_bstride, out_f32) = (self.bstride(image), self.flag(image));
+        let spec = move |p: &Placed| FrameToTensorSpec {
+            h: h as u32,
+            w: w as u32,
+            hdr: 0,
+            frame: io.frame as u32,
+            out_off: p.at(image, 0),
+            out_bstride,
+            out_f32,
+        };
+        self.push(
+            "frame_to_tensor",
+            per_pixel(h * w),
+            Batch::Axis(1),
+            &[image],
+            spec,
+        )
+        .fp32_math = true;
+    }
+
+    /// The uploaded sparse disparity to the autoencoder's input `x` and mask `m`.
+    fn sparse_input(&mut self, io: IoLayout, x: usize, m: usize) {
+        let (h, w) = (self.defs[x].h, self.defs[x].w);
+        let (bstride, out_f32) = (self.bstride(x), self.flag(x));
+        let spec = move |p: &Placed| SparseInputSpec {
+            h: h as u32,
+            w: w as u32,
+            sd_off: io.sparse as u32,
+            x_off: p.at(x, 0),
+            m_off: p.at(m, 0),
+            bstride,
+            out_f32,
+        };
+        self.push(
+            "sparse_input",
+            per_pixel(h * w),
+            Batch::Axis(1),
+            &[x, m],
+            spec,
+        )
+        .fp32_math = true;
+    }
+
+    /// One sparsity-invariant convolution of `x` under mask `m` into `y`,
+    /// writing the next mask into `next` if there is one.
+    #[allow(clippy::too_many_arguments)]
+    fn sparse_conv(
+        &mut self,
+        prefix: &str,
+        x: usize,
+        m: usize,
+        y: usize,
+        next: Option<usize>,
+        k: usize,
+        act: Act,
+    ) {
+        let (cin, cout) = (self.defs[x].channels, self.defs[y].channels);
+        let (h, w) = (self.defs[y].h, self.defs[y].w);
+        let (w_off, b_off) = self.params(prefix, true);
+        let (x_bstride, m_bstride, y_bstride) = (self.bstride(x), self.bstride(m), self.bstride(y));
+        let wide = self.flag(y);
+        let spec = move |p: &Placed| SparseConvSpec {
+            cin: cin as u32,
+            cout: cout as u32,
+            h: h as u32,
+            w: w as u32,
+            k: k as u32,
+            x_off: p.at(x, 0),
+            x_bstride,
+            m_off: p.at(m, 0),
+            m_bstride,
+            y_off: p.at(y, 0),
+            y_bstride,
+            mn_off: next.map_or(NONE, |t| p.at(t, 0)),
+            w_off,
+            b_off,
+            act: act as u32,
+            wide,
+        };
+        let mut touched = vec![x, m, y];
+        touched.extend(next);
+        self.push(prefix, per_pixel(h * w), Batch::Axis(1), &touched, spec)
+            .fp32_math = true;
+    }
+
+    /// Bilinear ×2 of one channel of `input` into channel `out_ch` of `output`.
+    fn upsample(&mut self, name: &str, input: usize, output: usize, out_ch: usize) {
+        let (h, w) = (self.defs[input].h, self.defs[input].w);
+        let (in_bstride, out_bstride) = (self.bstride(input), self.bstride(output));
+        let (in_f32, out_f32) = (self.flag(input), self.flag(output));
+        let wide = self.defs[input].wide && self.defs[output].wide;
+        let spec = move |p: &Placed| Upsample2xSpec {
+            h: h as u32,
+            w: w as u32,
+            in_off: p.at(input, 0),
+            in_bstride,
+            out_off: p.at(output, out_ch * 4 * h * w),
+            out_bstride,
+            mode: 0,
+            in_f32,
+            out_f32,
+        };
+        self.push(
+            name,
+            per_pixel(4 * h * w),
+            Batch::Axis(1),
+            &[input, output],
+            spec,
+        )
+        .fp32_math = wide;
+    }
+
+    /// PyD-Net's disparity: the scaled sigmoid of channel 0 of `input`,
+    /// bilinear ×2, into the fp32 disparity buffer at `d_off`.
+    fn disparity_head(&mut self, input: usize, d_off: u32) {
+        let (h, w) = (self.defs[input].h, self.defs[input].w);
+        let (in_bstride, in_f32) = (self.bstride(input), self.flag(input));
+        let spec = move |p: &Placed| Upsample2xSpec {
+            h: h as u32,
+            w: w as u32,
+            in_off: p.at(input, 0),
+            in_bstride,
+            out_off: d_off,
+            out_bstride: (4 * h * w) as u32,
+            mode: 1,
+            in_f32,
+            out_f32: 0,
+        };
+        self.push(
+            "disparity",
+            per_pixel(4 * h * w),
+            Batch::Axis(1),
+            &[input],
+            spec,
+        );
+    }
+
+    /// The 2×2 transposed convolution of `input` into channels from `out_ch` of `output`.
+    fn conv_transpose(&mut self, prefix: &str, input: usize, output: usize, out_ch: usize) {
+        let (h, w) = (self.defs[input].h, self.defs[input].w);
+        let (w_off, b_off) = self.params(prefix, false);
+        let (in_bstride, out_bstride) = (self.bstride(input), self.bstride(output));
+        let spec = move |p: &Placed| ConvTranspose2x2Spec {
+            h: h as u32,
+            w: w as u32,
+            in_off: p.at(input, 0),
+            in_bstride,
+            out_off: p.at(output, out_ch * 4 * h * w),
+            out_bstride,
+            w_off,
+            b_off,
+        };
+        self.push(
+            prefix,
+            per_pixel(h * w),
+            Batch::Axis(1),
+            &[input, output],
+            spec,
+        );
+    }
+
+    /// The skip module after skip.conv (`mixed`), with DD in channel 3 of
+    /// `image`: d = D + out(relu(expand(mixed) + shortcut(DD))), into the
+    /// fp32 disparity buffer.
+    fn skip_tail(&mut self, mixed: usize, image: usize, d_off: u32, final_off: u32) {
+        let (h, w) = (self.defs[mixed].h, self.defs[mixed].w);
+        let (we, be) = self.params("skip.expand", true);
+        let (ws, bs) = self.params("skip.shortcut", true);
+        let (wo, bo) = self.params("skip.out", true);
+        let (mix_bstride, dd_bstride) = (self.bstride(mixed), self.bstride(image));
+        let (mix_f32, dd_f32) = (self.flag(mixed), self.flag(image));
+        let spec = move |p: &Placed| SkipTailSpec {
+            h: h as u32,
+            w: w as u32,
+            mix_off: p.at(mixed, 0),
+            mix_bstride,
+            dd_off: p.at(image, 3 * h * w),
+            dd_bstride,
+            d_off,
+            out_off: final_off,
+            we,
+            be,
+            ws,
+            bs,
+            wo,
+            bo,
+            mix_f32,
+            dd_f32,
+            w_f32: 1,
+        };
+        self.push(
+            "skip.tail",
+            per_pixel(h * w),
+            Batch::Axis(1),
+            &[mixed, image],
+            spec,
+        )
+        .fp32_math = true;
+    }
+
+    /// Post-processing (flip blend if `pp`) and depth into the io buffer,
+    /// recorded only into the command buffer with (or without) PP.
+    fn postprocess(&mut self, io: IoLayout, shape: Shape, input: u32, pp: bool) {
+        let (h, w) = (shape.height(), shape.width());
+        let spec = move |_: &Placed| PostprocessSpec {
+            h: h as u32,
+            w: w as u32,
+            d_off: input,
+            pp: pp as u32,
+            hdr: 0,
+            disp_out: io.disparity as u32,
+            depth_out: io.depth as u32,
+        };
+        let name = if pp { "post.pp" } else { "post" };
+        self.push(name, per_pixel(h * w), Batch::Once, &[], spec)
+            .only_pp = Some(pp);
+    }
 }
 
 /// Builds the plan for `weights` at `shape` with activations of
@@ -526,123 +754,37 @@ pub fn build(weights: &Weights, shape: Shape, alias: bool, storage_bytes: usize)
 
     let c0 = variant.input_channels();
     let image = b.wide("image", c0, h, w);
-    let spec = vec![
-        Spec::Val(h as u32),
-        Spec::Val(w as u32),
-        Spec::Val(0),
-        Spec::Val(io.frame as u32),
-        Spec::Act(image, 0),
-        b.bstride(image),
-        b.flag(image),
-    ];
-    b.push(
-        "frame_to_tensor",
-        "frame_to_tensor",
-        spec,
-        per_pixel(hw),
-        Batch::Axis(1),
-        vec![image],
-    );
-    b.fp32_math();
+    b.frame_to_tensor(io, image);
 
     if variant == Variant::VopydNet {
-        let plane = (h2 * w2) as u32;
         let mut x = b.wide("sparse.input", 1, h2, w2);
         let mut m = b.wide("sparse.mask.0", 1, h2, w2);
-        let spec = vec![
-            Spec::Val(h2 as u32),
-            Spec::Val(w2 as u32),
-            Spec::Val(io.sparse as u32),
-            Spec::Act(x, 0),
-            Spec::Act(m, 0),
-            Spec::Val(plane),
-            b.flag(x),
-        ];
-        b.push(
-            "sparse_input",
-            "sparse_input",
-            spec,
-            per_pixel(h2 * w2),
-            Batch::Axis(1),
-            vec![x, m],
-        );
-        b.fp32_math();
-        let mut cin = 1;
+        b.sparse_input(io, x, m);
         for (i, (&k, &cout)) in SPARSE_KERNELS.iter().zip(&SPARSE_CHANNELS).enumerate() {
             let prefix = format!("sparse.{i}");
             let y = b.wide(prefix.clone(), cout, h2, w2);
             let next = (i < 4).then(|| b.wide(format!("sparse.mask.{}", i + 1), 1, h2, w2));
-            let (w_off, b_off) = b.params(&prefix, true);
-            let spec = vec![
-                Spec::Val(cin as u32),
-                Spec::Val(cout as u32),
-                Spec::Val(h2 as u32),
-                Spec::Val(w2 as u32),
-                Spec::Val(k as u32),
-                Spec::Act(x, 0),
-                b.bstride(x),
-                Spec::Act(m, 0),
-                Spec::Val(plane),
-                Spec::Act(y, 0),
-                b.bstride(y),
-                next.map_or(Spec::Val(NONE), |t| Spec::Act(t, 0)),
-                Spec::Val(w_off),
-                Spec::Val(b_off),
-                Spec::Val(if i < 4 { ACT_RELU } else { ACT_LINEAR }),
-                b.flag(y),
-            ];
-            let mut touched = vec![x, m, y];
-            touched.extend(next);
-            b.push(
-                prefix,
-                "sparse_conv",
-                spec,
-                per_pixel(h2 * w2),
-                Batch::Axis(1),
-                touched,
-            );
-            b.fp32_math();
+            let act = if i < 4 { Act::Relu } else { Act::Linear };
+            b.sparse_conv(&prefix, x, m, y, next, k, act);
             x = y;
             if let Some(t) = next {
                 m = t;
             }
-            cin = cout;
         }
-        let spec = vec![
-            Spec::Val(h2 as u32),
-            Spec::Val(w2 as u32),
-            Spec::Act(x, 0),
-            b.bstride(x),
-            Spec::Act(image, 3 * hw),
-            b.bstride(image),
-            Spec::Val(0),
-            b.flag(x),
-            b.flag(image),
-        ];
-        b.push(
-            "upsample.dd",
-            "upsample2x",
-            spec,
-            per_pixel(hw),
-            Batch::Axis(1),
-            vec![x, image],
-        );
-        b.fp32_math();
+        b.upsample("upsample.dd", x, image, 3);
     }
 
     // Encoder level k writes f_k into the front channels of u_k, the decoder's input.
     let mut u = Vec::new();
-    let (mut prev, mut prev_ch) = (image, c0);
+    let mut prev = image;
     for k in 1..=6 {
         let (hk, wk) = shape.level(k);
         let c = ENCODER_CHANNELS[k - 1];
         let a = b.tensor(format!("encoder.{k}.a"), c, hk, wk);
         let uk = b.tensor(format!("u.{k}"), spec::decoder_input_channels(k), hk, wk);
-        b.conv(&format!("encoder.{k}.a"), prev, 0, a, 0, 2, ACT_LEAKY);
-        b.conv(&format!("encoder.{k}.b"), a, 0, uk, 0, 1, ACT_LEAKY);
-        let _ = prev_ch;
+        b.conv(&format!("encoder.{k}.a"), prev, 0, a, 0, 2, Act::Leaky);
+        b.conv(&format!("encoder.{k}.b"), a, 0, uk, 0, 1, Act::Leaky);
         prev = uk;
-        prev_ch = c;
         u.push(uk);
     }
 
@@ -654,59 +796,25 @@ pub fn build(weights: &Weights, shape: Shape, alias: bool, storage_bytes: usize)
             let prefix = format!("decoder.{k}.conv.{i}");
             let y = b.tensor(prefix.clone(), cout, hk, wk);
             let act = if i + 1 == DECODER_CHANNELS.len() {
-                ACT_LINEAR
+                Act::Linear
             } else {
-                ACT_LEAKY
+                Act::Leaky
             };
             b.conv(&prefix, x, 0, y, 0, 1, act);
             x = y;
         }
         if k >= 2 {
-            let prefix = format!("decoder.{k}.up");
-            let below = u[k - 2];
-            let (w_off, b_off) = b.params(&prefix, false);
-            let (hb, wb) = shape.level(k - 1);
-            let spec = vec![
-                Spec::Val(hk as u32),
-                Spec::Val(wk as u32),
-                Spec::Act(x, 0),
-                b.bstride(x),
-                Spec::Act(below, ENCODER_CHANNELS[k - 2] * hb * wb),
-                b.bstride(below),
-                Spec::Val(w_off),
-                Spec::Val(b_off),
-            ];
-            b.push(
-                prefix,
-                "conv_transpose2x2",
-                spec,
-                per_pixel(hk * wk),
-                Batch::Axis(1),
-                vec![x, below],
+            b.conv_transpose(
+                &format!("decoder.{k}.up"),
+                x,
+                u[k - 2],
+                ENCODER_CHANNELS[k - 2],
             );
         } else {
             e1 = x;
         }
     }
-    let spec = vec![
-        Spec::Val(h2 as u32),
-        Spec::Val(w2 as u32),
-        Spec::Act(e1, 0),
-        b.bstride(e1),
-        Spec::Val(d_off),
-        Spec::Val(hw as u32),
-        Spec::Val(1),
-        b.flag(e1),
-        Spec::Val(0),
-    ];
-    b.push(
-        "disparity",
-        "upsample2x",
-        spec,
-        per_pixel(hw),
-        Batch::Axis(1),
-        vec![e1],
-    );
+    b.disparity_head(e1, d_off);
 
     let mut post_input = d_off;
     if variant == Variant::VopydNet {
@@ -714,129 +822,82 @@ pub fn build(weights: &Weights, shape: Shape, alias: bool, storage_bytes: usize)
         // input load, so its 16-channel full-resolution output never exists.
         let mixed = b.wide("skip.conv", 16, h, w);
         let (rw, rb) = b.params("skip.reduce", true);
-        b.winograd("skip.conv", image, 3, mixed, 0, ACT_RELU, Some((rw, rb)));
-        let (we, be) = b.params("skip.expand", true);
-        let (ws, bs) = b.params("skip.shortcut", true);
-        let (wo, bo) = b.params("skip.out", true);
-        let spec = vec![
-            Spec::Val(h as u32),
-            Spec::Val(w as u32),
-            Spec::Act(mixed, 0),
-            b.bstride(mixed),
-            Spec::Act(image, 3 * hw),
-            b.bstride(image),
-            Spec::Val(d_off),
-            Spec::Val(final_off),
-            Spec::Val(we),
-            Spec::Val(be),
-            Spec::Val(ws),
-            Spec::Val(bs),
-            Spec::Val(wo),
-            Spec::Val(bo),
-            b.flag(mixed),
-            b.flag(image),
-            Spec::Val(1),
-        ];
-        b.push(
-            "skip.tail",
-            "skip_tail",
-            spec,
-            per_pixel(hw),
-            Batch::Axis(1),
-            vec![mixed, image],
-        );
-        b.fp32_math();
+        b.winograd("skip.conv", image, 3, mixed, 0, Act::Relu, Some((rw, rb)));
+        b.skip_tail(mixed, image, d_off, final_off);
         post_input = final_off;
     }
     for pp in [false, true] {
-        let spec = vec![
-            Spec::Val(h as u32),
-            Spec::Val(w as u32),
-            Spec::Val(post_input),
-            Spec::Val(pp as u32),
-            Spec::Val(0),
-            Spec::Val(io.disparity as u32),
-            Spec::Val(io.depth as u32),
-        ];
-        b.push(
-            if pp { "post.pp" } else { "post" },
-            "postprocess",
-            spec,
-            per_pixel(hw),
-            Batch::Once,
-            vec![],
-        );
-        b.pending.last_mut().expect("just pushed").dispatch.only_pp = Some(pp);
+        b.postprocess(io, shape, post_input, pp);
     }
+    b.finish(io, alias, storage_bytes, 2 * D_ITEMS * hw)
+}
 
-    // Liveness: a tensor lives from the first to the last dispatch touching it.
-    let mut life: Vec<Option<(usize, usize)>> = vec![None; b.defs.len()];
-    for (i, p) in b.pending.iter().enumerate() {
-        for &t in &p.tensors {
-            let l = life[t].get_or_insert((i, i));
-            l.1 = i;
-        }
-    }
-    let lifetimes: Vec<Lifetime> = b
-        .defs
-        .iter()
-        .zip(&life)
-        .map(|(d, l)| {
-            let (first, last) = l.expect("every tensor is used");
-            Lifetime {
-                size: 2 * d.item() * if d.wide { 4 / storage_bytes } else { 1 },
-                first,
-                last,
+impl Builder<'_> {
+    /// Places the tensors by liveness and resolves every dispatch's constants.
+    fn finish(self, io: IoLayout, alias: bool, storage_bytes: usize, accf_elements: usize) -> Plan {
+        // Liveness: a tensor lives from the first to the last dispatch touching it.
+        let mut life: Vec<Option<(usize, usize)>> = vec![None; self.defs.len()];
+        for (i, p) in self.pending.iter().enumerate() {
+            for &t in &p.tensors {
+                let l = life[t].get_or_insert((i, i));
+                l.1 = i;
             }
-        })
-        .collect();
-    let (offsets, act_elements) = memory::place(&lifetimes, alias);
-    let (_, unaliased_elements) = memory::place(&lifetimes, false);
-    let dispatches = b
-        .pending
-        .into_iter()
-        .map(|p| {
-            let mut d = p.dispatch;
-            d.spec = p
-                .spec
-                .iter()
-                .map(|s| match *s {
-                    Spec::Val(v) => v,
-                    Spec::Act(t, extra) if b.defs[t].wide => {
-                        (offsets[t] * storage_bytes / 4 + extra) as u32
-                    }
-                    Spec::Act(t, extra) => (offsets[t] + extra) as u32,
-                })
-                .collect();
-            d
-        })
-        .collect();
-    let tensors = b
-        .defs
-        .iter()
-        .zip(&offsets)
-        .map(|(d, &offset)| TensorInfo {
-            name: d.name.clone(),
-            offset: if d.wide {
-                offset * storage_bytes / 4
-            } else {
-                offset
-            },
-            channels: d.channels,
-            height: d.h,
-            width: d.w,
-            wide: d.wide,
-        })
-        .collect();
-    Plan {
-        dispatches,
-        act_elements,
-        unaliased_elements,
-        weights: b.packed,
-        weights32: b.packed32,
-        io,
-        accf_elements: 2 * D_ITEMS * hw,
-        tensors,
+        }
+        let lifetimes: Vec<Lifetime> = self
+            .defs
+            .iter()
+            .zip(&life)
+            .map(|(d, l)| {
+                let (first, last) = l.expect("every tensor is used");
+                Lifetime {
+                    size: 2 * d.item() * if d.wide { 4 / storage_bytes } else { 1 },
+                    first,
+                    last,
+                }
+            })
+            .collect();
+        let (offsets, act_elements) = memory::place(&lifetimes, alias);
+        let (_, unaliased_elements) = memory::place(&lifetimes, false);
+        let placed = Placed {
+            defs: &self.defs,
+            offsets: &offsets,
+            storage_bytes,
+        };
+        let dispatches = self
+            .pending
+            .iter()
+            .map(|p| Dispatch {
+                name: p.name.clone(),
+                spec: (p.spec)(&placed),
+                groups: p.groups,
+                batch: p.batch,
+                only_pp: p.only_pp,
+                fp32_math: p.fp32_math,
+            })
+            .collect();
+        let tensors = self
+            .defs
+            .iter()
+            .enumerate()
+            .map(|(i, d)| TensorInfo {
+                name: d.name.clone(),
+                offset: placed.at(i, 0) as usize,
+                channels: d.channels,
+                height: d.h,
+                width: d.w,
+                wide: d.wide,
+            })
+            .collect();
+        Plan {
+            dispatches,
+            act_elements,
+            unaliased_elements,
+            weights: self.packed,
+            weights32: self.packed32,
+            io,
+            accf_elements,
+            tensors,
+        }
     }
 }
 
@@ -852,16 +913,18 @@ mod tests {
             // Winograd layers hold 36 transformed values per 9 weights,
             // output channels padded to the GEMM's block, and start on a
             // vec4 (up to 3 zeros before each).
-            let wino: Vec<_> = plan
+            let wino: Vec<WinoGemmSpec> = plan
                 .dispatches
                 .iter()
-                .filter(|d| d.kernel == "wino_gemm")
+                .filter_map(|d| match d.spec {
+                    KernelSpec::WinoGemm(s) => Some(s),
+                    _ => None,
+                })
                 .collect();
             let extra: usize = wino
                 .iter()
-                .map(|d| {
-                    let (cin, cout, cop) =
-                        (d.spec[0] as usize, d.spec[1] as usize, d.spec[8] as usize);
+                .map(|s| {
+                    let (cin, cout, cop) = (s.cin as usize, s.cout as usize, s.cop as usize);
                     36 * cin * cop - 9 * cin * cout
                 })
                 .sum();

@@ -1,7 +1,8 @@
-//! The normative architecture of PyD-Net and VOPyD-Net: tensor names, shapes
-//! and the fixed input shape. Every backend and the weights loader read the
-//! architecture from here, so there is exactly one description of it.
+//! The normative constants of PyD-Net and VOPyD-Net, the fixed input shape,
+//! and the weights contract (tensor names and shapes) as read off the
+//! network's [`Graph`], which is the one description of the topology.
 
+use super::graph::Graph;
 use std::fmt;
 
 /// Output channels of the six encoder levels, k = 1..6.
@@ -82,12 +83,27 @@ impl std::str::FromStr for Variant {
     }
 }
 
+/// The largest height or width a [`Shape`] may have: far above any camera
+/// the network is meant for, and small enough that every buffer size and
+/// every `u32` dispatch size derived from it fits.
+pub const MAX_SIDE: usize = 4096;
+
 /// A shape that the network cannot run at.
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum ShapeError {
     /// Height or width not a positive multiple of 64.
     #[error("network shape {height}x{width} is invalid: height and width must be positive multiples of {SHAPE_MULTIPLE} (e.g. 256x512 or 128x256)")]
     NotMultiple {
+        /// Requested height.
+        height: usize,
+        /// Requested width.
+        width: usize,
+    },
+    /// Height or width above [`MAX_SIDE`].
+    #[error(
+        "network shape {height}x{width} is too large: height and width must be at most {MAX_SIDE}"
+    )]
+    TooLarge {
         /// Requested height.
         height: usize,
         /// Requested width.
@@ -106,11 +122,14 @@ pub struct Shape {
 }
 
 impl Shape {
-    /// Validates that both dimensions are positive multiples of 64.
+    /// Validates that both dimensions are positive multiples of 64, at most [`MAX_SIDE`].
     pub fn new(height: usize, width: usize) -> Result<Shape, ShapeError> {
         if height == 0 || width == 0 || height % SHAPE_MULTIPLE != 0 || width % SHAPE_MULTIPLE != 0
         {
             return Err(ShapeError::NotMultiple { height, width });
+        }
+        if height > MAX_SIDE || width > MAX_SIDE {
+            return Err(ShapeError::TooLarge { height, width });
         }
         Ok(Shape { height, width })
     }
@@ -210,15 +229,33 @@ pub struct LayerSpec {
     pub output_factor: usize,
 }
 
+impl LayerKind {
+    /// Shape of the weight tensor of a layer from `cin` to `cout` channels.
+    pub fn weight_shape(self, cin: usize, cout: usize) -> Vec<usize> {
+        match self {
+            LayerKind::Conv { kernel, .. } | LayerKind::SparseConv { kernel } => {
+                vec![cout, cin, kernel, kernel]
+            }
+            LayerKind::ConvTranspose2x2 => vec![cin, cout, 2, 2],
+        }
+    }
+
+    /// Multiply-accumulates per output pixel: the weights, and for a sparse
+    /// convolution also the k×k count of its mask.
+    pub fn macs_per_pixel(self, cin: usize, cout: usize) -> u64 {
+        (match self {
+            LayerKind::Conv { kernel, .. } => cout * cin * kernel * kernel,
+            LayerKind::SparseConv { kernel } => (cout * cin + 1) * kernel * kernel,
+            // Each output pixel receives exactly one input pixel's contribution per input channel.
+            LayerKind::ConvTranspose2x2 => cout * cin,
+        }) as u64
+    }
+}
+
 impl LayerSpec {
     /// Shape of the weight tensor.
     pub fn weight_shape(&self) -> Vec<usize> {
-        match self.kind {
-            LayerKind::Conv { kernel, .. } | LayerKind::SparseConv { kernel } => {
-                vec![self.out_channels, self.in_channels, kernel, kernel]
-            }
-            LayerKind::ConvTranspose2x2 => vec![self.in_channels, self.out_channels, 2, 2],
-        }
+        self.kind.weight_shape(self.in_channels, self.out_channels)
     }
 
     /// Number of parameters, bias included.
@@ -229,31 +266,10 @@ impl LayerSpec {
     /// Multiply-accumulates for one image at `shape`.
     pub fn macs(&self, shape: Shape) -> u64 {
         let out_pixels = (shape.pixels() / (self.output_factor * self.output_factor)) as u64;
-        let per_output = match self.kind {
-            LayerKind::Conv { kernel, .. } | LayerKind::SparseConv { kernel } => {
-                self.in_channels * kernel * kernel
-            }
-            // Each output pixel receives exactly one input pixel's contribution per input channel.
-            LayerKind::ConvTranspose2x2 => self.in_channels,
-        } as u64;
-        out_pixels * self.out_channels as u64 * per_output
-    }
-}
-
-fn conv(
-    prefix: String,
-    kernel: usize,
-    stride: usize,
-    cin: usize,
-    cout: usize,
-    factor: usize,
-) -> LayerSpec {
-    LayerSpec {
-        prefix,
-        kind: LayerKind::Conv { kernel, stride },
-        in_channels: cin,
-        out_channels: cout,
-        output_factor: factor,
+        out_pixels
+            * self
+                .kind
+                .macs_per_pixel(self.in_channels, self.out_channels)
     }
 }
 
@@ -263,70 +279,39 @@ pub fn decoder_input_channels(k: usize) -> usize {
     ENCODER_CHANNELS[k - 1] + if k == 6 { 0 } else { UP_CHANNELS }
 }
 
-/// Every layer of the variant, in execution order.
+/// Every layer of the variant, in execution order: the parameters of
+/// [`Graph`], which is where the topology is written down. The layer list
+/// does not depend on the shape; the graph is built at the default one.
 pub fn layers(variant: Variant) -> Vec<LayerSpec> {
-    let mut out = Vec::new();
-    if variant.uses_points() {
-        let mut cin = 1;
-        for (i, (&kernel, &cout)) in SPARSE_KERNELS.iter().zip(&SPARSE_CHANNELS).enumerate() {
-            out.push(LayerSpec {
-                prefix: format!("sparse.{i}"),
-                kind: LayerKind::SparseConv { kernel },
-                in_channels: cin,
-                out_channels: cout,
-                output_factor: 2,
-            });
-            cin = cout;
-        }
-    }
-    let mut cin = variant.input_channels();
-    for k in 1..=6 {
-        let c = ENCODER_CHANNELS[k - 1];
-        let f = 1 << k;
-        out.push(conv(format!("encoder.{k}.a"), 3, 2, cin, c, f));
-        out.push(conv(format!("encoder.{k}.b"), 3, 1, c, c, f));
-        cin = c;
-    }
-    for k in (1..=6).rev() {
-        let f = 1 << k;
-        let mut cin = decoder_input_channels(k);
-        for (i, &cout) in DECODER_CHANNELS.iter().enumerate() {
-            out.push(conv(format!("decoder.{k}.conv.{i}"), 3, 1, cin, cout, f));
-            cin = cout;
-        }
-        if k >= 2 {
-            out.push(LayerSpec {
-                prefix: format!("decoder.{k}.up"),
-                kind: LayerKind::ConvTranspose2x2,
-                in_channels: UP_CHANNELS,
-                out_channels: UP_CHANNELS,
-                output_factor: f / 2,
-            });
-        }
-    }
-    if variant.uses_points() {
-        out.push(conv("skip.reduce".into(), 1, 1, 1, 16, 1));
-        out.push(conv("skip.conv".into(), 3, 1, 16, 16, 1));
-        out.push(conv("skip.expand".into(), 1, 1, 16, 64, 1));
-        out.push(conv("skip.shortcut".into(), 1, 1, 1, 64, 1));
-        out.push(conv("skip.out".into(), 1, 1, 64, 1, 1));
-    }
-    out
+    let shape = Shape::default();
+    let graph = Graph::new(variant, shape);
+    graph
+        .params()
+        .iter()
+        .map(|p| LayerSpec {
+            prefix: p.prefix.clone(),
+            kind: p.kind,
+            in_channels: p.in_channels,
+            out_channels: p.out_channels,
+            output_factor: shape.height() / graph.node(p.node).shape.height,
+        })
+        .collect()
 }
 
 /// Every tensor a weights file of this variant holds, weights before biases.
 pub fn tensor_specs(variant: Variant) -> Vec<TensorSpec> {
-    layers(variant)
-        .into_iter()
-        .flat_map(|layer| {
+    Graph::new(variant, Shape::default())
+        .params()
+        .iter()
+        .flat_map(|p| {
             [
                 TensorSpec {
-                    name: format!("{}.weight", layer.prefix),
-                    shape: layer.weight_shape(),
+                    name: p.weight.clone(),
+                    shape: p.weight_shape(),
                 },
                 TensorSpec {
-                    name: format!("{}.bias", layer.prefix),
-                    shape: vec![layer.out_channels],
+                    name: p.bias.clone(),
+                    shape: vec![p.out_channels],
                 },
             ]
         })
@@ -335,13 +320,14 @@ pub fn tensor_specs(variant: Variant) -> Vec<TensorSpec> {
 
 /// Total parameters of the variant.
 pub fn parameter_count(variant: Variant) -> usize {
-    layers(variant).iter().map(LayerSpec::parameters).sum()
+    Graph::new(variant, Shape::default()).parameter_count()
 }
 
-/// Multiply-accumulates of one forward pass of one image at `shape`
-/// (the elementwise work of normalisation, activations and upsampling is not counted).
+/// Multiply-accumulates of one forward pass of one image at `shape`: the
+/// convolutions, with the sparse convolutions' mask counts (the elementwise
+/// work of normalisation, activations and upsampling is not counted).
 pub fn macs(variant: Variant, shape: Shape) -> u64 {
-    layers(variant).iter().map(|l| l.macs(shape)).sum()
+    Graph::new(variant, shape).macs()
 }
 
 #[cfg(test)]

@@ -4,6 +4,7 @@
 //! Loading validates everything at the boundary (names, shapes, dtypes,
 //! finiteness), so the engines can index tensors without checks.
 
+use super::graph::Param;
 use super::spec::{self, Shape, Variant, DEFAULT_BASELINE_M};
 use crate::tensor::Tensor;
 use rand_chacha::rand_core::{Rng, SeedableRng};
@@ -391,6 +392,21 @@ impl Weights {
     pub fn layer(&self, prefix: &str) -> LayerParams<'_> {
         let weight = &self.tensors[&format!("{prefix}.weight")];
         let bias = &self.tensors[&format!("{prefix}.bias")];
+        LayerParams {
+            weight: &weight.data,
+            shape: &weight.shape,
+            bias: &bias.data,
+        }
+    }
+
+    /// Weight and bias of one layer of the network's [`Graph`](super::graph::Graph).
+    ///
+    /// # Panics
+    /// If the layer is not one of this variant's: a validated file holds
+    /// every layer of its variant's graph, so asking for another is a bug.
+    pub fn param(&self, param: &Param) -> LayerParams<'_> {
+        let weight = &self.tensors[&param.weight];
+        let bias = &self.tensors[&param.bias];
         LayerParams {
             weight: &weight.data,
             shape: &weight.shape,

@@ -1,6 +1,7 @@
-//! Builds the network of docs/model.md as an ONNX graph of standard operators.
+//! Writes the network's [`Graph`] (docs/model.md) node by node as an ONNX
+//! graph of standard operators.
 //!
-//! Every layer maps to plain operators that onnxruntime, TensorRT and Netron
+//! Every node maps to plain operators that onnxruntime, TensorRT and Netron
 //! know: a sparsity-invariant convolution becomes mask multiply, `Conv`
 //! without bias, a box-count `Conv` of the mask with ones, `Max(count, 1)`,
 //! `Div`, bias `Add` and `Min(count, 1)` for the next mask; the bilinear ×2
@@ -11,12 +12,11 @@
 use super::proto::{
     AttributeProto, AttributeType, NodeProto, TensorProto, DATA_TYPE_FLOAT, DATA_TYPE_INT64,
 };
-use crate::model::spec::{
-    DISPARITY_SCALE, ENCODER_CHANNELS, LEAKY_SLOPE, SPARSE_CHANNELS, SPARSE_KERNELS,
-};
-use crate::model::{Shape, Variant, Weights};
+use crate::model::graph::{Activation, Graph, Input, Interpolation, NodeId, Op, Param, ELU_ALPHA};
+use crate::model::spec::{DISPARITY_SCALE, LEAKY_SLOPE};
+use crate::model::{Shape, Weights};
 use crate::post;
-use std::collections::HashSet;
+use std::collections::{HashMap, HashSet};
 
 /// Nodes and initializers under construction, with the names given out so far.
 #[derive(Default)]
@@ -135,39 +135,58 @@ impl Builder {
         self.shared(name, |b| b.f32s(name, &[], &[value]))
     }
 
-    /// Square convolution, stride `stride`, zero padding k/2, with the layer's weights.
-    /// `bias: false` leaves the bias to the caller (the sparse convolution adds it after the division).
-    fn conv(&mut self, w: &Weights, prefix: &str, x: &str, stride: usize, bias: bool) -> String {
-        let p = w.layer(prefix);
-        let k = p.shape[2];
-        let weight = self.f32s(&format!("{prefix}.weight"), p.shape, p.weight);
-        let mut inputs = vec![x, weight.as_str()];
-        let b;
-        if bias {
-            b = self.f32s(&format!("{prefix}.bias"), &[p.bias.len()], p.bias);
-            inputs.push(&b);
+    /// The initializers of a layer's weight (as stored) and bias (shaped `bias_dims`).
+    fn layer_params(
+        &mut self,
+        w: &Weights,
+        param: &Param,
+        bias_dims: &[usize],
+    ) -> (String, String) {
+        let p = w.param(param);
+        let weight = self.f32s(&param.weight, p.shape, p.weight);
+        let bias = self.f32s(&param.bias, bias_dims, p.bias);
+        (weight, bias)
+    }
+
+    /// `act` on `x`; `output` names the result (Linear passes `x` through).
+    fn activation(&mut self, act: Activation, x: &str, output: &str) -> String {
+        match act {
+            Activation::Linear => x.to_string(),
+            Activation::Relu => self.node("Relu", output, &[x], vec![]),
+            Activation::LeakyRelu => {
+                let attrs = vec![attribute("alpha", Attr::Float(LEAKY_SLOPE))];
+                self.node("LeakyRelu", output, &[x], attrs)
+            }
+            Activation::Elu => {
+                let attrs = vec![attribute("alpha", Attr::Float(ELU_ALPHA))];
+                self.node("Elu", output, &[x], attrs)
+            }
+            Activation::ScaledSigmoid => {
+                let sig = self.node("Sigmoid", &format!("{output}/sigmoid"), &[x], vec![]);
+                let scale = self.scalar("const/disparity_scale", DISPARITY_SCALE);
+                self.node("Mul", output, &[&sig, &scale], vec![])
+            }
         }
-        self.node("Conv", prefix, &inputs, conv_attrs(k, stride))
     }
 
-    fn lrelu(&mut self, x: &str) -> String {
-        let attrs = vec![attribute("alpha", Attr::Float(LEAKY_SLOPE))];
-        self.node("LeakyRelu", &format!("{x}/lrelu"), &[x], attrs)
-    }
-
-    fn relu(&mut self, x: &str) -> String {
-        self.node("Relu", &format!("{x}/relu"), &[x], vec![])
-    }
-
-    /// Bilinear ×2 with half-pixel centres: ONNX clamps the source coordinate
-    /// into the input, which is the spec's max(·, 0) and last-row clamp.
-    fn upsample2x(&mut self, x: &str, output: &str) -> String {
+    /// ×2 upsampling. Bilinear with half-pixel centres: ONNX clamps the
+    /// source coordinate into the input, which is the spec's max(·, 0) and
+    /// last-row clamp. Nearest: asymmetric coordinates with floor, so output
+    /// o reads input ⌊o/2⌋.
+    fn upsample2x(&mut self, mode: Interpolation, x: &str, output: &str) -> String {
         let name = "upsample2x/scales";
         let scales = self.shared(name, |b| b.f32s(name, &[4], &[1.0, 1.0, 2.0, 2.0]));
-        let attrs = vec![
-            attribute("mode", Attr::Str("linear")),
-            attribute("coordinate_transformation_mode", Attr::Str("half_pixel")),
-        ];
+        let attrs = match mode {
+            Interpolation::Bilinear => vec![
+                attribute("mode", Attr::Str("linear")),
+                attribute("coordinate_transformation_mode", Attr::Str("half_pixel")),
+            ],
+            Interpolation::Nearest => vec![
+                attribute("mode", Attr::Str("nearest")),
+                attribute("coordinate_transformation_mode", Attr::Str("asymmetric")),
+                attribute("nearest_mode", Attr::Str("floor")),
+            ],
+        };
         self.node("Resize", output, &[x, "", &scales], attrs)
     }
 
@@ -185,8 +204,8 @@ impl Builder {
     }
 }
 
-fn conv_attrs(k: usize, stride: usize) -> Vec<AttributeProto> {
-    let (k, s, p) = (k as i64, stride as i64, (k / 2) as i64);
+fn conv_attrs(k: usize, stride: usize, pad: usize) -> Vec<AttributeProto> {
+    let (k, s, p) = (k as i64, stride as i64, pad as i64);
     vec![
         attribute("kernel_shape", Attr::Ints(vec![k, k])),
         attribute("strides", Attr::Ints(vec![s, s])),
@@ -194,155 +213,271 @@ fn conv_attrs(k: usize, stride: usize) -> Vec<AttributeProto> {
     ]
 }
 
-/// The five sparsity-invariant convolutions at H/2 × W/2; returns DD_half.
-fn sparse_autoencoder(b: &mut Builder, w: &Weights, sparse: &str) -> String {
-    let zero = b.scalar("const/zero", 0.0);
-    let one = b.scalar("const/one", 1.0);
-    let positive = b.node("Greater", "sparse.mask0/greater", &[sparse, &zero], vec![]);
-    let cast = vec![attribute("to", Attr::Int(DATA_TYPE_FLOAT as i64))];
-    let mut mask = b.node("Cast", "sparse.mask0", &[&positive], cast);
-    let mut x = sparse.to_string();
-    for (i, (&k, &cout)) in SPARSE_KERNELS.iter().zip(&SPARSE_CHANNELS).enumerate() {
-        let prefix = format!("sparse.{i}");
-        let masked = b.node("Mul", &format!("{prefix}/masked"), &[&x, &mask], vec![]);
-        let num = b.conv(w, &prefix, &masked, 1, false);
-        let name = format!("const/ones_{k}x{k}");
-        let ones = b.shared(&name, |b| b.f32s(&name, &[1, 1, k, k], &vec![1.0; k * k]));
-        let count = b.node(
-            "Conv",
-            &format!("{prefix}/count"),
-            &[&mask, &ones],
-            conv_attrs(k, 1),
-        );
-        let clamped = b.node(
-            "Max",
-            &format!("{prefix}/count_max1"),
-            &[&count, &one],
-            vec![],
-        );
-        let mean = b.node(
-            "Div",
-            &format!("{prefix}/normalised"),
-            &[&num, &clamped],
-            vec![],
-        );
-        // [1, C, 1, 1] so that the per-channel bias broadcasts over NCHW.
-        let bias = b.f32s(
-            &format!("{prefix}.bias"),
-            &[1, cout, 1, 1],
-            w.layer(&prefix).bias,
-        );
-        let y = b.node("Add", &format!("{prefix}/biased"), &[&mean, &bias], vec![]);
-        if i + 1 == SPARSE_KERNELS.len() {
-            // The last layer is linear and its mask is not needed.
-            return y;
-        }
-        x = b.relu(&y);
-        mask = b.node(
-            "Min",
-            &format!("{prefix}/next_mask"),
-            &[&count, &one],
-            vec![],
-        );
+/// Writes the graph's nodes as ONNX nodes, remembering each node's value name.
+struct Emitter<'a> {
+    b: &'a mut Builder,
+    w: &'a Weights,
+    graph: &'a Graph,
+    /// The ONNX value of every node emitted so far, by node index.
+    values: Vec<String>,
+    /// The box counts of sparse masks, by (mask node, kernel): a sparse
+    /// convolution and the next mask share one.
+    counts: HashMap<(NodeId, usize), String>,
+    /// How many ONNX nodes each graph node became, by node index.
+    emitted: Vec<usize>,
+}
+
+impl Emitter<'_> {
+    fn value(&self, id: NodeId) -> &str {
+        &self.values[id.index()]
     }
-    unreachable!("the loop returns at the last layer")
+
+    /// The box count of mask `mask` over a k×k window, made once per pair.
+    fn count(&mut self, mask: NodeId, kernel: usize, name: &str) -> String {
+        if let Some(c) = self.counts.get(&(mask, kernel)) {
+            return c.clone();
+        }
+        let k = kernel;
+        let ones_name = format!("const/ones_{k}x{k}");
+        let ones = self.b.shared(&ones_name, |b| {
+            b.f32s(&ones_name, &[1, 1, k, k], &vec![1.0; k * k])
+        });
+        let m = self.values[mask.index()].clone();
+        let count = self
+            .b
+            .node("Conv", name, &[&m, &ones], conv_attrs(k, 1, k / 2));
+        self.counts.insert((mask, kernel), count.clone());
+        count
+    }
+
+    /// Emits node `id`, its last ONNX value named `output`.
+    fn emit(&mut self, id: NodeId, output: &str) -> String {
+        let node = self.graph.node(id);
+        let name = node.name.as_str();
+        let ins: Vec<String> = node
+            .inputs
+            .iter()
+            .map(|&i| self.value(i).to_string())
+            .collect();
+        let act = node.op.activation();
+        // The op's own value is `output` when no activation follows it; else
+        // it keeps the node's name and the activation's value is `output`
+        // (or, for an inner node, the name with the activation's suffix).
+        let core = if act == Activation::Linear {
+            output
+        } else {
+            name
+        }
+        .to_string();
+        let act_out = if output == name {
+            format!("{name}/{}", act_suffix(act))
+        } else {
+            output.to_string()
+        };
+        let before = self.b.nodes.len();
+        let b = &mut *self.b;
+        let x = ins.first().map(String::as_str).unwrap_or("");
+        let value = match node.op {
+            Op::Input(_) => unreachable!("inputs are named by the caller"),
+            Op::SparseMask => {
+                let zero = b.scalar("const/zero", 0.0);
+                let positive = b.node("Greater", &format!("{name}/greater"), &[x, &zero], vec![]);
+                let cast = vec![attribute("to", Attr::Int(DATA_TYPE_FLOAT as i64))];
+                b.node("Cast", output, &[&positive], cast)
+            }
+            Op::SparseConv { param, kernel, .. } => {
+                let param = self.graph.param(param);
+                let cout = param.out_channels;
+                // [1, C, 1, 1] so that the per-channel bias, added after the division, broadcasts.
+                let (weight, bias) = self.b.layer_params(self.w, param, &[1, cout, 1, 1]);
+                let b = &mut *self.b;
+                let masked = b.node("Mul", &format!("{name}/masked"), &[x, &ins[1]], vec![]);
+                let num = b.node(
+                    "Conv",
+                    name,
+                    &[&masked, &weight],
+                    conv_attrs(kernel, 1, kernel / 2),
+                );
+                let count = self.count(node.inputs[1], kernel, &format!("{name}/count"));
+                let b = &mut *self.b;
+                let one = b.scalar("const/one", 1.0);
+                let clamped = b.node(
+                    "Max",
+                    &format!("{name}/count_max1"),
+                    &[&count, &one],
+                    vec![],
+                );
+                let mean = b.node(
+                    "Div",
+                    &format!("{name}/normalised"),
+                    &[&num, &clamped],
+                    vec![],
+                );
+                // The numerator's Conv carries the layer's name, so the sum may not.
+                let biased = if act == Activation::Linear && output != name {
+                    output.to_string()
+                } else {
+                    format!("{name}/biased")
+                };
+                let y = b.node("Add", &biased, &[&mean, &bias], vec![]);
+                b.activation(act, &y, &act_out)
+            }
+            Op::MaskDilate { kernel } => {
+                let count = self.count(node.inputs[0], kernel, &format!("{name}/count"));
+                let b = &mut *self.b;
+                let one = b.scalar("const/one", 1.0);
+                b.node("Min", output, &[&count, &one], vec![])
+            }
+            Op::Conv {
+                param,
+                kernel,
+                stride,
+                pad,
+                ..
+            } => {
+                let param = self.graph.param(param);
+                let (weight, bias) = self.b.layer_params(self.w, param, &[param.out_channels]);
+                let b = &mut *self.b;
+                let y = b.node(
+                    "Conv",
+                    &core,
+                    &[x, &weight, &bias],
+                    conv_attrs(kernel, stride, pad),
+                );
+                b.activation(act, &y, &act_out)
+            }
+            Op::ConvTranspose2x2 { param, .. } => {
+                let param = self.graph.param(param);
+                let (weight, bias) = self.b.layer_params(self.w, param, &[param.out_channels]);
+                let b = &mut *self.b;
+                let attrs = vec![
+                    attribute("kernel_shape", Attr::Ints(vec![2, 2])),
+                    attribute("strides", Attr::Ints(vec![2, 2])),
+                ];
+                let y = b.node("ConvTranspose", &core, &[x, &weight, &bias], attrs);
+                b.activation(act, &y, &act_out)
+            }
+            Op::Upsample2x(mode) => b.upsample2x(mode, x, output),
+            Op::MaxPool {
+                kernel,
+                stride,
+                pad,
+            } => {
+                // Zero padding first: MaxPool's own padding would be −∞.
+                let p = pad as i64;
+                let pads_name = format!("const/pads_{pad}");
+                let pads = b.shared(&pads_name, |b| {
+                    b.i64s(&pads_name, &[8], &[0, 0, p, p, 0, 0, p, p])
+                });
+                let padded = b.node("Pad", &format!("{name}/padded"), &[x, &pads], vec![]);
+                let (k, s) = (kernel as i64, stride as i64);
+                let attrs = vec![
+                    attribute("kernel_shape", Attr::Ints(vec![k, k])),
+                    attribute("strides", Attr::Ints(vec![s, s])),
+                ];
+                b.node("MaxPool", output, &[&padded], attrs)
+            }
+            Op::Concat => {
+                let refs: Vec<&str> = ins.iter().map(String::as_str).collect();
+                b.node(
+                    "Concat",
+                    output,
+                    &refs,
+                    vec![attribute("axis", Attr::Int(1))],
+                )
+            }
+            Op::Add { .. } => {
+                let y = b.node("Add", &core, &[x, &ins[1]], vec![]);
+                b.activation(act, &y, &act_out)
+            }
+            Op::Activate(_) => b.activation(act, x, output),
+            Op::SliceChannels { start, len } => {
+                let (from, to) = (start as i64, (start + len) as i64);
+                let consts = format!("const/channels_{from}_{to}");
+                let starts = b.shared(&format!("{consts}/starts"), |b| {
+                    b.i64s(&format!("{consts}/starts"), &[1], &[from])
+                });
+                let ends = b.shared(&format!("{consts}/ends"), |b| {
+                    b.i64s(&format!("{consts}/ends"), &[1], &[to])
+                });
+                let axes = b.shared("const/axis_1", |b| b.i64s("const/axis_1", &[1], &[1]));
+                b.node("Slice", output, &[x, &starts, &ends, &axes], vec![])
+            }
+        };
+        self.emitted[id.index()] = self.b.nodes.len() - before;
+        value
+    }
+}
+
+/// The suffix of an activation's value after its node's name.
+fn act_suffix(act: Activation) -> &'static str {
+    match act {
+        Activation::Linear => "linear",
+        Activation::Relu => "relu",
+        Activation::LeakyRelu => "lrelu",
+        Activation::Elu => "elu",
+        Activation::ScaledSigmoid => "disparity",
+    }
+}
+
+/// The ONNX nodes each graph node of `w`'s variant at `shape` becomes (the
+/// inputs none): what tests check covers the graph.
+pub fn lowering(w: &Weights, shape: Shape) -> Vec<(NodeId, usize)> {
+    let graph = Graph::new(w.variant(), shape);
+    let mut b = Builder::default();
+    let image = b.input("image");
+    let sparse = graph.input(Input::Sparse).map(|_| b.input("sparse"));
+    let emitter = emit_network(&mut b, w, &graph, &image, sparse.as_deref(), "disparity");
+    graph
+        .iter()
+        .map(|(id, _)| (id, emitter[id.index()]))
+        .collect()
 }
 
 /// The whole network on `image` (and `sparse` for VOPyD-Net), its disparity written to `output`.
 pub(super) fn network(
     b: &mut Builder,
     w: &Weights,
+    shape: Shape,
     image: &str,
     sparse: Option<&str>,
     output: &str,
 ) -> String {
-    let dd = match (w.variant(), sparse) {
-        (Variant::VopydNet, Some(sd)) => {
-            let half = sparse_autoencoder(b, w, sd);
-            Some(b.upsample2x(&half, "dd"))
-        }
-        (Variant::VopydNet, None) => unreachable!("VOPyD-Net's graph always has a sparse input"),
-        (Variant::PydNet, _) => None,
+    let graph = Graph::new(w.variant(), shape);
+    emit_network(b, w, &graph, image, sparse, output);
+    output.to_string()
+}
+
+/// Emits every node of `graph`; returns how many ONNX nodes each became.
+fn emit_network(
+    b: &mut Builder,
+    w: &Weights,
+    graph: &Graph,
+    image: &str,
+    sparse: Option<&str>,
+    output: &str,
+) -> Vec<usize> {
+    let n = graph.nodes().len();
+    let mut e = Emitter {
+        b,
+        w,
+        graph,
+        values: Vec::with_capacity(n),
+        counts: HashMap::new(),
+        emitted: vec![0; n],
     };
-    let mut x = match &dd {
-        Some(dd) => b.node(
-            "Concat",
-            "encoder.input",
-            &[image, dd],
-            vec![attribute("axis", Attr::Int(1))],
-        ),
-        None => image.to_string(),
-    };
-    let mut features = Vec::with_capacity(ENCODER_CHANNELS.len());
-    for k in 1..=ENCODER_CHANNELS.len() {
-        let a = b.conv(w, &format!("encoder.{k}.a"), &x, 2, true);
-        let a = b.lrelu(&a);
-        let f = b.conv(w, &format!("encoder.{k}.b"), &a, 1, true);
-        x = b.lrelu(&f);
-        features.push(x.clone());
-    }
-    let mut up: Option<String> = None;
-    let mut e1 = String::new();
-    for k in (1..=ENCODER_CHANNELS.len()).rev() {
-        let mut u = match &up {
-            None => features[k - 1].clone(),
-            Some(up) => {
-                let axis = vec![attribute("axis", Attr::Int(1))];
-                b.node(
-                    "Concat",
-                    &format!("decoder.{k}.input"),
-                    &[&features[k - 1], up],
-                    axis,
-                )
-            }
+    for (id, node) in graph.iter() {
+        let value = match node.op {
+            Op::Input(Input::Image) => image.to_string(),
+            Op::Input(Input::Sparse) => sparse
+                .expect("a graph with a sparse input is exported with one")
+                .to_string(),
+            _ if id == graph.outputs().disparity => e.emit(id, output),
+            _ => e.emit(id, &node.name),
         };
-        for i in 0..4 {
-            u = b.conv(w, &format!("decoder.{k}.conv.{i}"), &u, 1, true);
-            if i < 3 {
-                u = b.lrelu(&u);
-            }
-        }
-        if k >= 2 {
-            let prefix = format!("decoder.{k}.up");
-            let p = w.layer(&prefix);
-            let weight = b.f32s(&format!("{prefix}.weight"), p.shape, p.weight);
-            let bias = b.f32s(&format!("{prefix}.bias"), &[p.bias.len()], p.bias);
-            let attrs = vec![
-                attribute("kernel_shape", Attr::Ints(vec![2, 2])),
-                attribute("strides", Attr::Ints(vec![2, 2])),
-            ];
-            let t = b.node("ConvTranspose", &prefix, &[&u, &weight, &bias], attrs);
-            up = Some(b.lrelu(&t));
-        } else {
-            e1 = u;
-        }
+        e.values.push(value);
     }
-    let start = b.i64s("pydnet.disparity/starts", &[1], &[0]);
-    let end = b.i64s("pydnet.disparity/ends", &[1], &[1]);
-    let axis = b.i64s("pydnet.disparity/axes", &[1], &[1]);
-    let channel0 = b.node(
-        "Slice",
-        "pydnet.disparity/channel0",
-        &[&e1, &start, &end, &axis],
-        vec![],
-    );
-    let sig = b.node("Sigmoid", "pydnet.disparity/sigmoid", &[&channel0], vec![]);
-    let scale = b.scalar("pydnet.disparity/scale", DISPARITY_SCALE);
-    let half = b.node("Mul", "pydnet.disparity_half", &[&sig, &scale], vec![]);
-    let Some(dd) = dd else {
-        return b.upsample2x(&half, output);
-    };
-    let d = b.upsample2x(&half, "pydnet.disparity");
-    let r = b.conv(w, "skip.reduce", &dd, 1, true);
-    let r = b.relu(&r);
-    let c = b.conv(w, "skip.conv", &r, 1, true);
-    let c = b.relu(&c);
-    let e = b.conv(w, "skip.expand", &c, 1, true);
-    let s = b.conv(w, "skip.shortcut", &dd, 1, true);
-    let sum = b.node("Add", "skip.sum", &[&e, &s], vec![]);
-    let sum = b.relu(&sum);
-    let correction = b.conv(w, "skip.out", &sum, 1, true);
-    b.node("Add", output, &[&d, &correction], vec![])
+    e.emitted
 }
 
 /// Per-column weights of the direct and the mirrored pass in the flip
@@ -383,7 +518,14 @@ pub(super) fn post_processed(
         let mirrored = b.flip(sd, width / 2, "pp/sparse_mirrored");
         b.node("Concat", "pp/sparse_batch", &[sd, &mirrored], batch_axis())
     });
-    let both = network(b, w, &images, sparse_batch.as_deref(), "pp/disparity_batch");
+    let both = network(
+        b,
+        w,
+        shape,
+        &images,
+        sparse_batch.as_deref(),
+        "pp/disparity_batch",
+    );
     // [2N, 1, H, W] → [2, N, 1, H, W]: the direct passes first, then the mirrored ones.
     let split = b.i64s("pp/split_shape", &[5], &[2, -1, 1, h as i64, width as i64]);
     let pairs = b.node("Reshape", "pp/pairs", &[&both, &split], vec![]);

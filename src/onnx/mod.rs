@@ -9,7 +9,7 @@
 mod graph;
 pub mod proto;
 
-pub use graph::flip_blend_weights;
+pub use graph::{flip_blend_weights, lowering};
 
 use crate::model::{Shape, Variant, Weights};
 use prost::Message;
@@ -144,7 +144,14 @@ pub fn export(
             OUTPUT_DISPARITY,
         );
     } else {
-        graph::network(&mut b, weights, &image, sparse.as_deref(), OUTPUT_DISPARITY);
+        graph::network(
+            &mut b,
+            weights,
+            shape,
+            &image,
+            sparse.as_deref(),
+            OUTPUT_DISPARITY,
+        );
     }
     let output = tensor_value(
         OUTPUT_DISPARITY,

@@ -17,6 +17,9 @@ pub struct Args {
     /// List every tensor with its shape.
     #[arg(long)]
     pub tensors: bool,
+    /// Print the network's graph at the size, one node a line.
+    #[arg(long)]
+    pub graph: bool,
     /// Also build the GPU plan and report its device memory and load times.
     #[arg(long)]
     pub gpu: bool,
@@ -89,6 +92,12 @@ pub fn run(args: Args) -> Result<()> {
             warm.as_secs_f64() * 1e3,
             engine.load_report().pipelines.as_secs_f64() * 1e3,
             engine.load_report().cache
+        );
+    }
+    if args.graph {
+        print!(
+            "{}",
+            vopyd::model::graph::Graph::new(variant, args.size).to_text()
         );
     }
     if args.tensors {
