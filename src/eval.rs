@@ -6,7 +6,7 @@
 //! [1e-3, 80] m, and compared on the pixels whose ground truth lies in the same
 //! range. The reported metrics are the means over images.
 
-use crate::dataset::{Dataset, DatasetError, PointsSource};
+use crate::dataset::{Dataset, DatasetError, DepthMap, PointsSource, Sequence};
 use crate::engine::{Engine, EngineError};
 use crate::pipeline::{FrameOptions, FrameRunner};
 use crate::prep::{FrameView, PixelFormat, PointsFrame};
@@ -164,66 +164,23 @@ pub struct EvalReport {
     pub skipped: usize,
 }
 
-/// Evaluates `engine` on every frame of `dataset` that has ground truth.
-/// `points` picks the VO points for VOPyD-Net; `progress` is called per frame.
-pub fn evaluate(
-    engine: &mut dyn Engine,
+/// Runs `depth_of` on every frame of `dataset` that has ground truth and
+/// averages the metrics of its depth maps (at the ground truth's size).
+fn evaluate_frames(
     dataset: &Dataset,
-    points: PointsSource,
-    post_process: bool,
-    baseline_m: f32,
     progress: &mut dyn FnMut(),
+    depth_of: &mut dyn FnMut(&Sequence, usize, &DepthMap) -> Result<Vec<f32>, EvalError>,
 ) -> Result<EvalReport, EvalError> {
-    let (shape, variant) = engine.model();
-    let mut runner = FrameRunner::new();
     let mut per_image = Vec::new();
     let mut skipped = 0;
     for seq in &dataset.sequences {
-        let k = seq.calib.intrinsics();
-        let rig_baseline = seq.calib.baseline as f32;
         for i in 0..seq.len() {
             progress();
             let Some(gt) = seq.gt_depth(i)? else {
                 skipped += 1;
                 continue;
             };
-            let image = seq.left(i)?;
-            let (w, h) = (image.width() as usize, image.height() as usize);
-            let frame = FrameView::new(image.as_raw(), w, h, 3 * w, PixelFormat::Rgb8)
-                .expect("decoded RGB rows fill the buffer");
-            let pts: Vec<Vec3> = if variant.uses_points() {
-                let (path, read) = seq.points(i, points)?;
-                read.ok_or(EvalError::MissingPoints { path })?
-                    .into_iter()
-                    .map(Vec3::from_array)
-                    .collect()
-            } else {
-                Vec::new()
-            };
-            let options = FrameOptions {
-                baseline_m,
-                max_depth_m: MAX_DEPTH_M,
-                post_process,
-            };
-            let prediction = runner
-                .run(engine, &frame, &pts, PointsFrame::Camera, &k, &options)
-                .map_err(|source| EvalError::Engine {
-                    path: seq.left_path(i).unwrap_or_default(),
-                    source,
-                })?;
-            let disparity = resize_bilinear(
-                &prediction.disparity,
-                shape.width(),
-                shape.height(),
-                gt.width,
-                gt.height,
-            );
-            // Ground truth may be stored at another size than the image; fx scales with it.
-            let fx = k.fx * gt.width as f32 / w as f32;
-            let depth: Vec<f32> = disparity
-                .iter()
-                .map(|&d| disparity_to_depth(d, rig_baseline, fx, gt.width))
-                .collect();
+            let depth = depth_of(seq, i, &gt)?;
             if let Some(m) = Metrics::of_image(&depth, &gt.data) {
                 per_image.push(m);
             } else {
@@ -240,6 +197,184 @@ pub fn evaluate(
         metrics: Metrics::mean(&per_image),
         images: per_image.len(),
         skipped,
+    })
+}
+
+fn frame_points(seq: &Sequence, i: usize, points: PointsSource) -> Result<Vec<Vec3>, EvalError> {
+    let (path, read) = seq.points(i, points)?;
+    Ok(read
+        .ok_or(EvalError::MissingPoints { path })?
+        .into_iter()
+        .map(Vec3::from_array)
+        .collect())
+}
+
+/// Evaluates `engine` on every frame of `dataset` that has ground truth.
+/// `points` picks the VO points for VOPyD-Net; `progress` is called per frame.
+///
+/// Depth is B·fx/(d·W) with `baseline_m`, the baseline the points were
+/// rasterised with: the network's disparities are in the units of its input
+/// points, so this is how the service turns them into depth too. On a rig
+/// with the model's baseline (KITTI's and the default synthetic one) it is
+/// the rig's baseline.
+pub fn evaluate(
+    engine: &mut dyn Engine,
+    dataset: &Dataset,
+    points: PointsSource,
+    post_process: bool,
+    baseline_m: f32,
+    progress: &mut dyn FnMut(),
+) -> Result<EvalReport, EvalError> {
+    let (shape, variant) = engine.model();
+    let mut runner = FrameRunner::new();
+    evaluate_frames(dataset, progress, &mut |seq, i, gt| {
+        let k = seq.calib.intrinsics();
+        let image = seq.left(i)?;
+        let (w, h) = (image.width() as usize, image.height() as usize);
+        let frame = FrameView::new(image.as_raw(), w, h, 3 * w, PixelFormat::Rgb8)
+            .expect("decoded RGB rows fill the buffer");
+        let pts = if variant.uses_points() {
+            frame_points(seq, i, points)?
+        } else {
+            Vec::new()
+        };
+        let options = FrameOptions {
+            baseline_m,
+            max_depth_m: MAX_DEPTH_M,
+            post_process,
+        };
+        let prediction = runner
+            .run(engine, &frame, &pts, PointsFrame::Camera, &k, &options)
+            .map_err(|source| EvalError::Engine {
+                path: seq.left_path(i).unwrap_or_default(),
+                source,
+            })?;
+        let disparity = resize_bilinear(
+            &prediction.disparity,
+            shape.width(),
+            shape.height(),
+            gt.width,
+            gt.height,
+        );
+        // Ground truth may be stored at another size than the image; fx scales with it.
+        let fx = k.fx * gt.width as f32 / w as f32;
+        Ok(disparity
+            .iter()
+            .map(|&d| disparity_to_depth(d, baseline_m, fx, gt.width))
+            .collect())
+    })
+}
+
+/// How `vopyd eval --points-only` fills a dense map from the VO points alone.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PointsOnly {
+    /// Every pixel takes the depth of the nearest point (in the image).
+    Nearest,
+    /// Inside the points' convex hull, inverse depth interpolated linearly
+    /// over their Delaunay triangulation (exact for planes); nearest outside.
+    Linear,
+}
+
+/// A dense `width × height` depth map from points at pixel positions
+/// `(u, v)` with depth `z` (metres): what the points alone say, with no network.
+pub fn densify_points(
+    points: &[(f32, f32, f32)],
+    width: usize,
+    height: usize,
+    mode: PointsOnly,
+) -> Vec<f32> {
+    let mut depth = vec![f32::NAN; width * height];
+    if points.is_empty() {
+        return depth;
+    }
+    if mode == PointsOnly::Linear {
+        let sites: Vec<delaunator::Point> = points
+            .iter()
+            .map(|&(u, v, _)| delaunator::Point {
+                x: u as f64,
+                y: v as f64,
+            })
+            .collect();
+        let triangulation = delaunator::triangulate(&sites);
+        for t in triangulation.triangles.chunks_exact(3) {
+            let [a, b, c] = [points[t[0]], points[t[1]], points[t[2]]];
+            let det = (b.1 - c.1) * (a.0 - c.0) + (c.0 - b.0) * (a.1 - c.1);
+            if det.abs() < 1e-9 {
+                continue;
+            }
+            let span = |lo: f32, hi: f32, n: usize| {
+                let lo = (lo.ceil().max(0.0) as usize).min(n);
+                let hi = (hi.floor() + 1.0).clamp(0.0, n as f32) as usize;
+                lo..hi.max(lo)
+            };
+            for y in span(a.1.min(b.1).min(c.1), a.1.max(b.1).max(c.1), height) {
+                for x in span(a.0.min(b.0).min(c.0), a.0.max(b.0).max(c.0), width) {
+                    let (px, py) = (x as f32, y as f32);
+                    let wa = ((b.1 - c.1) * (px - c.0) + (c.0 - b.0) * (py - c.1)) / det;
+                    let wb = ((c.1 - a.1) * (px - c.0) + (a.0 - c.0) * (py - c.1)) / det;
+                    let wc = 1.0 - wa - wb;
+                    const EDGE: f32 = -1e-4;
+                    if wa >= EDGE && wb >= EDGE && wc >= EDGE {
+                        let inverse = wa / a.2 + wb / b.2 + wc / c.2;
+                        depth[y * width + x] = 1.0 / inverse;
+                    }
+                }
+            }
+        }
+    }
+    for y in 0..height {
+        for x in 0..width {
+            let i = y * width + x;
+            if depth[i].is_nan() {
+                let (px, py) = (x as f32, y as f32);
+                let nearest = points
+                    .iter()
+                    .min_by(|p, q| {
+                        let dp = (p.0 - px).powi(2) + (p.1 - py).powi(2);
+                        let dq = (q.0 - px).powi(2) + (q.1 - py).powi(2);
+                        dp.total_cmp(&dq)
+                    })
+                    .expect("points is not empty");
+                depth[i] = nearest.2;
+            }
+        }
+    }
+    depth
+}
+
+/// The metrics of the VO points alone, densified by `mode` at the ground
+/// truth's size: the floor a network fed those points must beat.
+pub fn evaluate_points_only(
+    dataset: &Dataset,
+    points: PointsSource,
+    mode: PointsOnly,
+    progress: &mut dyn FnMut(),
+) -> Result<EvalReport, EvalError> {
+    evaluate_frames(dataset, progress, &mut |seq, i, gt| {
+        let k = seq.calib.intrinsics();
+        let image = seq.left(i)?;
+        let (sx, sy) = (
+            gt.width as f32 / image.width() as f32,
+            gt.height as f32 / image.height() as f32,
+        );
+        let projected: Vec<(f32, f32, f32)> = frame_points(seq, i, points)?
+            .into_iter()
+            .filter(|p| p.z > 1e-3 && p.is_finite())
+            .map(|p| {
+                let u = (k.fx * p.x / p.z + k.cx) * sx;
+                let v = (k.fy * p.y / p.z + k.cy) * sy;
+                (u, v, p.z)
+            })
+            .filter(|&(u, v, _)| {
+                u >= -0.5 && v >= -0.5 && u < gt.width as f32 - 0.5 && v < gt.height as f32 - 0.5
+            })
+            .collect();
+        if projected.is_empty() {
+            let (path, _) = seq.points(i, points)?;
+            return Err(EvalError::MissingPoints { path });
+        }
+        Ok(densify_points(&projected, gt.width, gt.height, mode))
     })
 }
 
@@ -313,5 +448,40 @@ mod tests {
         // 0.54 m baseline, fx 720 px, d = 0.1 of a 1242-px width = 124.2 px → 3.13 m.
         let z = disparity_to_depth(0.1, 0.54, 720.0, 1242);
         assert!((z - 0.54 * 720.0 / 124.2).abs() < 1e-5);
+    }
+
+    #[test]
+    fn linear_points_only_is_exact_on_a_plane_and_nearest_outside_the_hull() {
+        // A plane seen by the camera has inverse depth affine in the image:
+        // 1/z = 0.1 + 0.01·u + 0.02·v. Four corners of a square, plus its centre.
+        let inv = |u: f32, v: f32| 0.1 + 0.01 * u + 0.02 * v;
+        let pts: Vec<(f32, f32, f32)> =
+            [(1.0, 1.0), (7.0, 1.0), (1.0, 5.0), (7.0, 5.0), (4.0, 3.0)]
+                .iter()
+                .map(|&(u, v)| (u, v, 1.0 / inv(u, v)))
+                .collect();
+        let (w, h) = (10, 8);
+        let d = densify_points(&pts, w, h, PointsOnly::Linear);
+        for y in 1..=5 {
+            for x in 1..=7 {
+                let want = 1.0 / inv(x as f32, y as f32);
+                let got = d[y * w + x];
+                assert!(
+                    (got - want).abs() < 1e-4 * want,
+                    "({x},{y}): {got} vs {want}"
+                );
+            }
+        }
+        // Outside the hull: the nearest point's depth. (9, 7) is nearest (7, 5).
+        assert_eq!(d[7 * w + 9], pts[3].2);
+        assert_eq!(d[0], pts[0].2);
+        // Nearest everywhere: (3, 3) is nearest the centre (4, 3).
+        let n = densify_points(&pts, w, h, PointsOnly::Nearest);
+        assert_eq!(n[3 * w + 3], pts[4].2);
+        assert_eq!(n[w + 1], pts[0].2);
+        // Two points: no triangle, so nearest everywhere.
+        let two = densify_points(&pts[..2], w, h, PointsOnly::Linear);
+        assert_eq!(two[3 * w + 2], pts[0].2);
+        assert_eq!(two[3 * w + 6], pts[1].2);
     }
 }

@@ -5,7 +5,6 @@
 use crate::engine::{DepthParams, Engine, EngineError, InferRequest, MapKind, Prediction};
 use crate::prep::{self, FrameView, Intrinsics, PointsFrame, RasterStats};
 use glam::Vec3;
-use std::mem::MaybeUninit;
 
 /// Per-frame settings that do not change between frames.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -72,7 +71,7 @@ impl FrameRunner {
         k: &Intrinsics,
         options: &FrameOptions,
         map: MapKind,
-        dst: &mut [MaybeUninit<f32>],
+        dst: &mut [f32],
     ) -> Result<(), EngineError> {
         let depth = self.prepare(engine, frame, points, points_frame, k, options)?;
         let request = InferRequest {

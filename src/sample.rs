@@ -17,17 +17,34 @@ pub const POINTS_TXT: &str =
 /// The sample's calibration file, KITTI `calib_cam_to_cam.txt` form.
 pub const CALIB_TXT: &str = include_str!("../examples/data/sample/seq_0000/calib_cam_to_cam.txt");
 
-/// The shipped VOPyD-Net model (F16), trained self-supervised at 128×256 on
-/// synthetic driving sequences (docs/training.md); `vopyd demo`'s default.
+/// The shipped VOPyD-Net model (F16), trained self-supervised on synthetic
+/// driving sequences (docs/training.md); the default of `demo`, `serve` and `bench`.
 pub const VOPYDNET_MODEL: &[u8] = include_bytes!("../models/vopydnet.safetensors");
 
 /// Where [`VOPYDNET_MODEL`] comes from, for messages.
 pub const VOPYDNET_MODEL_ORIGIN: &str = "models/vopydnet.safetensors (embedded)";
 
+/// The shipped PyD-Net model (F16), trained with the same data and budget;
+/// what `serve` and `bench` run for `pydnet` without a weights file.
+pub const PYDNET_MODEL: &[u8] = include_bytes!("../models/pydnet.safetensors");
+
+/// Where [`PYDNET_MODEL`] comes from, for messages.
+pub const PYDNET_MODEL_ORIGIN: &str = "models/pydnet.safetensors (embedded)";
+
 /// The shipped VOPyD-Net model, decoded.
 pub fn trained_vopydnet() -> Weights {
-    Weights::from_bytes(VOPYDNET_MODEL, VOPYDNET_MODEL_ORIGIN)
-        .expect("the shipped model is a valid weights file")
+    trained(Variant::VopydNet).0
+}
+
+/// The shipped model of `variant`, decoded, and where it comes from.
+pub fn trained(variant: Variant) -> (Weights, &'static str) {
+    let (bytes, origin) = match variant {
+        Variant::VopydNet => (VOPYDNET_MODEL, VOPYDNET_MODEL_ORIGIN),
+        Variant::PydNet => (PYDNET_MODEL, PYDNET_MODEL_ORIGIN),
+    };
+    let weights =
+        Weights::from_bytes(bytes, origin).expect("the shipped models are valid weights files");
+    (weights, origin)
 }
 
 /// Where the sample comes from, for messages.

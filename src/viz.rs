@@ -1,5 +1,5 @@
 //! The picture a person looks at: the frame with its VO points drawn on it,
-//! above the colour-mapped depth.
+//! above the colour-mapped depth, with a colour bar in metres.
 
 use crate::prep::{FrameView, Intrinsics, PointsFrame};
 use glam::{Vec3, Vec4};
@@ -17,8 +17,15 @@ pub fn depth_colour(depth_m: f32, max_depth_m: f32, min_depth_m: f32) -> Rgb<u8>
 /// Nearest depth shown at full colour in the pictures.
 pub const MIN_SHOWN_DEPTH_M: f32 = 2.0;
 
-/// Builds the picture: the frame resized to the network width, the VO points as
-/// small dots coloured by depth, and below it the depth map (`h × w`, metres).
+/// Depths labelled on the colour bar, metres.
+const BAR_TICKS_M: [f32; 8] = [2.0, 3.0, 5.0, 10.0, 15.0, 20.0, 40.0, 80.0];
+
+/// Width of the colour bar with its labels, pixels.
+const BAR_WIDTH: u32 = 90;
+
+/// Builds the picture at the frame's own size: the frame with its VO points as
+/// dots coloured by depth, below it the depth map (`h × w`, metres) resized to
+/// the frame, and on the right a colour bar in metres for both.
 #[allow(clippy::too_many_arguments)]
 pub fn depth_picture(
     frame: &FrameView<'_>,
@@ -30,16 +37,11 @@ pub fn depth_picture(
     w: usize,
     max_depth_m: f32,
 ) -> RgbImage {
-    let scale_x = w as f32 / frame.width() as f32;
-    let top_h = ((frame.height() as f32 * scale_x).round() as usize).max(1);
-    let mut img = RgbImage::new(w as u32, (top_h + h) as u32);
-    // Frame: nearest-neighbour is enough for a preview.
-    for y in 0..top_h {
-        let sy = ((y as f32 + 0.5) / scale_x) as usize;
-        for x in 0..w {
-            let sx = ((x as f32 + 0.5) / scale_x) as usize;
-            let p = frame.rgb(sx.min(frame.width() - 1), sy.min(frame.height() - 1));
-            img.put_pixel(x as u32, y as u32, Rgb(p));
+    let (fw, fh) = (frame.width(), frame.height());
+    let mut img = RgbImage::from_pixel(fw as u32 + BAR_WIDTH, 2 * fh as u32, Rgb([255; 3]));
+    for y in 0..fh {
+        for x in 0..fw {
+            img.put_pixel(x as u32, y as u32, Rgb(frame.rgb(x, y)));
         }
     }
     for p in points {
@@ -50,23 +52,43 @@ pub fn depth_picture(
         if !c.is_finite() || c.z <= 0.0 {
             continue;
         }
-        let u = (k.fx * c.x / c.z + k.cx + 0.5) * scale_x;
-        let v = (k.fy * c.y / c.z + k.cy + 0.5) * scale_x;
+        let u = (k.fx * c.x / c.z + k.cx).round() as i32;
+        let v = (k.fy * c.y / c.z + k.cy).round() as i32;
         let colour = depth_colour(c.z, max_depth_m, MIN_SHOWN_DEPTH_M);
-        for dy in -1i32..=1 {
-            for dx in -1i32..=1 {
-                let (x, y) = (u as i32 + dx, v as i32 + dy);
-                if x >= 0 && y >= 0 && (x as usize) < w && (y as usize) < top_h {
-                    img.put_pixel(x as u32, y as u32, colour);
+        // A dot with a dark rim, so that it shows on any background.
+        for dy in -3i32..=3 {
+            for dx in -3i32..=3 {
+                let (x, y) = (u + dx, v + dy);
+                if x >= 0 && y >= 0 && (x as usize) < fw && (y as usize) < fh {
+                    let rim = dx.abs() == 3 || dy.abs() == 3;
+                    let c = if rim { Rgb([20, 20, 20]) } else { colour };
+                    img.put_pixel(x as u32, y as u32, c);
                 }
             }
         }
     }
-    for y in 0..h {
-        for x in 0..w {
-            let colour = depth_colour(depth[y * w + x], max_depth_m, MIN_SHOWN_DEPTH_M);
-            img.put_pixel(x as u32, (top_h + y) as u32, colour);
+    // Resized in inverse depth, which is what the network predicts, so edges stay sharp.
+    let inverse: Vec<f32> = depth.iter().map(|&z| 1.0 / z.max(1e-3)).collect();
+    let inverse = crate::eval::resize_bilinear(&inverse, w, h, fw, fh);
+    for y in 0..fh {
+        for x in 0..fw {
+            let colour = depth_colour(1.0 / inverse[y * fw + x], max_depth_m, MIN_SHOWN_DEPTH_M);
+            img.put_pixel(x as u32, (fh + y) as u32, colour);
         }
+    }
+    let (lo, hi) = (1.0 / max_depth_m, 1.0 / MIN_SHOWN_DEPTH_M);
+    let ticks: Vec<(f64, String)> = BAR_TICKS_M
+        .iter()
+        .filter(|&&z| z <= max_depth_m)
+        .map(|&z| (((1.0 / z - lo) / (hi - lo)) as f64, format!("{z} m")))
+        .collect();
+    let bar = crate::chart::colour_bar("depth colour bar", BAR_WIDTH, 2 * fh as u32, &ticks, |t| {
+        let depth = 1.0 / (lo + t as f32 * (hi - lo));
+        depth_colour(depth, max_depth_m, MIN_SHOWN_DEPTH_M).0
+    });
+    // A bar that cannot be drawn (a frame under 32 rows) leaves the margin white.
+    if let Ok(bar) = bar {
+        image::imageops::replace(&mut img, &bar, fw as i64, 0);
     }
     img
 }

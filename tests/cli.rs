@@ -141,9 +141,21 @@ fn infer_writes_the_library_result_as_npy_and_a_picture() {
         assert!((z - want).abs() <= 1e-4 * want, "{d} → {z}, want {want}");
     }
 
-    // The picture: the frame at network width (320×100 → 256×80) above the 128×256 depth.
-    let picture = image::open(f.path("p.png")).unwrap();
-    assert_eq!((picture.width(), picture.height()), (256, 80 + 128));
+    // The picture, at the frame's 320×100: the frame above the depth resized
+    // to it, and the 90-pixel colour bar beside them.
+    let picture = image::open(f.path("p.png")).unwrap().to_rgb8();
+    assert_eq!((picture.width(), picture.height()), (320 + 90, 2 * 100));
+    // The top half is the frame itself, pixel for pixel, but under the dots
+    // of the points (7×7 each at most).
+    let frame = image::open(f.path("frame.png")).unwrap().to_rgb8();
+    let same = (0..100)
+        .flat_map(|y| (0..320).map(move |x| (x, y)))
+        .filter(|&(x, y)| picture.get_pixel(x, y) == frame.get_pixel(x, y))
+        .count();
+    assert!(
+        same >= 320 * 100 / 2,
+        "{same} of the frame's pixels shown as they are"
+    );
 }
 
 #[test]
@@ -403,10 +415,11 @@ fn demo_runs_with_no_arguments_on_the_shipped_model() {
         log.contains("models/vopydnet.safetensors") && log.contains("trained"),
         "{log}"
     );
-    // The shipped model runs at the size it was trained at.
+    // The picture is at the frame's size (1242x375): the frame above the
+    // depth, and a colour bar beside them.
     let picture = image::open(f.path("vopyd-demo.png")).unwrap();
-    assert_eq!(picture.width(), 256);
-    assert!(picture.height() > 128);
+    assert!(picture.width() > 1242, "{}", picture.width());
+    assert_eq!(picture.height(), 2 * 375);
 }
 
 #[test]
@@ -448,23 +461,29 @@ fn constant_disparity_weights(path: &Path, b: f32) -> f32 {
     0.3 / (1.0 + (-b).exp())
 }
 
-#[test]
-fn eval_matches_metrics_computed_here_from_the_ground_truth() {
-    let f = Fixture::new();
-    let data = f.s("data");
+/// Renders one small synthetic sequence of `frames` frames into `data`, for the eval tests.
+fn synth_small(data: &str, frames: u32) {
+    let frames = frames.to_string();
     ok(vopyd(&[
         "synth",
         "--out",
-        &data,
+        data,
         "--sequences",
         "1",
         "--frames",
-        "2",
+        &frames,
         "--size",
         "256x80",
         "--samples",
         "1",
     ]));
+}
+
+#[test]
+fn eval_matches_metrics_computed_here_from_the_ground_truth() {
+    let f = Fixture::new();
+    let data = f.s("data");
+    synth_small(&data, 2);
     let d = constant_disparity_weights(&f.path("const.safetensors"), -2.0);
     let out = ok(vopyd(&[
         "eval",
@@ -525,19 +544,7 @@ fn eval_matches_metrics_computed_here_from_the_ground_truth() {
 fn eval_without_ground_truth_says_where_it_looked() {
     let f = Fixture::new();
     let data = f.s("data");
-    ok(vopyd(&[
-        "synth",
-        "--out",
-        &data,
-        "--sequences",
-        "1",
-        "--frames",
-        "1",
-        "--size",
-        "256x80",
-        "--samples",
-        "1",
-    ]));
+    synth_small(&data, 1);
     std::fs::remove_dir_all(f.path("data/seq_0000/proj_depth")).unwrap();
     constant_disparity_weights(&f.path("w.safetensors"), 0.0);
     let out = vopyd(&[
@@ -554,5 +561,72 @@ fn eval_without_ground_truth_says_where_it_looked() {
     assert!(
         log.contains("no frame has a ground-truth depth map") && log.contains("proj_depth"),
         "{log}"
+    );
+}
+
+#[test]
+fn eval_points_only_scores_the_densified_points_against_metrics_computed_here() {
+    let f = Fixture::new();
+    let data = f.s("data");
+    synth_small(&data, 1);
+    let mut rows = Vec::new();
+    for mode in ["nearest", "linear"] {
+        let json = f.s(&format!("{mode}.json"));
+        let out = ok(vopyd(&[
+            "eval",
+            "--data",
+            &data,
+            "--points-only",
+            mode,
+            "--points",
+            "vo_stereo",
+            "--json",
+            &json,
+        ]));
+        let table = String::from_utf8_lossy(&out.stdout).to_string();
+        assert!(
+            table.contains(&format!("vo_stereo points alone ({mode})")),
+            "{table}"
+        );
+        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+        assert_eq!(
+            (v["images"].as_u64(), v["points_only"].as_str()),
+            (Some(1), Some(mode))
+        );
+        rows.push(v["metrics"]["abs_rel"].as_f64().unwrap());
+    }
+    // The same numbers, computed here: project the points, densify, compare.
+    let seq = f.path("data").join("seq_0000");
+    let calib = vopyd::dataset::read_calib(&seq.join("calib_cam_to_cam.txt")).unwrap();
+    let gt =
+        vopyd::dataset::read_depth_png(&seq.join("proj_depth/groundtruth/image_02/0000000000.png"))
+            .unwrap();
+    let pts = vopyd::dataset::read_points(&seq.join("vo_stereo/0000000000.txt")).unwrap();
+    let k = calib.intrinsics();
+    let projected: Vec<(f32, f32, f32)> = pts
+        .iter()
+        .map(|&[x, y, z]| (k.fx * x / z + k.cx, k.fy * y / z + k.cy, z))
+        .collect();
+    for (mode, row) in [
+        vopyd::eval::PointsOnly::Nearest,
+        vopyd::eval::PointsOnly::Linear,
+    ]
+    .into_iter()
+    .zip(&rows)
+    {
+        let dense = vopyd::eval::densify_points(&projected, gt.width, gt.height, mode);
+        let m = vopyd::eval::Metrics::of_image(&dense, &gt.data).unwrap();
+        assert!(
+            (m.abs_rel - row).abs() < 1e-6,
+            "{mode:?}: {} vs {row}",
+            m.abs_rel
+        );
+    }
+    // Stereo points on a street: interpolation beats copying the nearest point.
+    assert!(
+        rows[1] < rows[0],
+        "linear {} vs nearest {}",
+        rows[1],
+        rows[0]
     );
 }

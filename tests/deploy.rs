@@ -186,6 +186,12 @@ fn install_is_idempotent_keeps_an_edited_config_and_uninstall_removes_it() {
         ("etc/vopyd/vopyd.toml", 0o644),
         ("etc/iceoryx2/iceoryx2.toml", 0o644),
         ("usr/local/share/doc/vopyd/README.md", 0o644),
+        // The C client: the library cargo built beside this test (a dev-dependency).
+        ("usr/local/include/vopyd/vopyd_client.h", 0o644),
+        ("usr/local/include/vopyd/vopyd_ipc.h", 0o644),
+        ("usr/local/lib/libvopyd_client.so", 0o755),
+        ("usr/local/lib/libvopyd_client.a", 0o644),
+        ("usr/local/lib/pkgconfig/vopyd_client.pc", 0o644),
     ] {
         use std::os::unix::fs::PermissionsExt;
         let meta =
@@ -195,6 +201,13 @@ fn install_is_idempotent_keeps_an_edited_config_and_uninstall_removes_it() {
     assert_eq!(
         std::fs::read(root.join("usr/local/bin/vopyd")).unwrap(),
         std::fs::read(bin).unwrap()
+    );
+    let pc = std::fs::read_to_string(root.join("usr/local/lib/pkgconfig/vopyd_client.pc")).unwrap();
+    assert!(
+        pc.contains("prefix=/usr/local\n")
+            && pc.contains("Cflags: -I${includedir}/vopyd")
+            && pc.contains("Version: 0.1.0"),
+        "{pc}"
     );
     let wants = root.join("etc/systemd/system/multi-user.target.wants/vopyd.service");
     assert!(std::fs::symlink_metadata(&wants).is_ok(), "not enabled");
@@ -218,6 +231,9 @@ fn install_is_idempotent_keeps_an_edited_config_and_uninstall_removes_it() {
         "usr/local/bin/vopyd",
         "etc/systemd/system/vopyd.service",
         "etc/tmpfiles.d/vopyd.conf",
+        "usr/local/lib/libvopyd_client.so",
+        "usr/local/lib/pkgconfig/vopyd_client.pc",
+        "usr/local/include/vopyd",
     ] {
         assert!(!root.join(gone).exists(), "{gone} left behind");
     }
@@ -251,6 +267,15 @@ fn the_installed_config_is_the_servers_defaults() {
         vopyd::service::Config::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let mut expected = vopyd::service::Config::default();
     expected.model.baseline_m = Some(0.54);
+    // The one deliberate difference: the file names the model install.sh
+    // installs, which is the same model the binary serves without the key.
+    expected.model.weights = Some("/usr/local/share/vopyd/models/vopydnet.safetensors".into());
+    let installed = repo().join("models/vopydnet.safetensors");
+    assert_eq!(
+        std::fs::read(&installed).unwrap(),
+        vopyd::sample::VOPYDNET_MODEL,
+        "the embedded default is the file install.sh installs"
+    );
     expected.service.stats_file = Some("/run/vopyd/vopyd.stats.json".into());
     assert_eq!(
         config, expected,

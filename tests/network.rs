@@ -355,7 +355,6 @@ fn calibration_gives_unit_std_layers_and_a_varying_output() {
 
 #[test]
 fn infer_map_writes_the_chosen_map_and_checks_its_length() {
-    use std::mem::MaybeUninit;
     use vopyd::cpu::CpuEngine;
     use vopyd::engine::{DepthParams, Engine, EngineError, InferRequest, MapKind, Prediction};
     use vopyd::prep::{FrameView, PixelFormat};
@@ -378,14 +377,14 @@ fn infer_map_writes_the_chosen_map_and_checks_its_length() {
     let mut full = Prediction::default();
     engine.infer(&frame, &request, &mut full).unwrap();
     for kind in [MapKind::Depth, MapKind::Disparity] {
-        let mut dst = vec![MaybeUninit::new(f32::NAN); shape.pixels()];
+        // NaN everywhere first: an element left unwritten would show.
+        let mut got = vec![f32::NAN; shape.pixels()];
         engine
-            .infer_map(&frame, &request, kind, &mut dst, &mut Prediction::default())
+            .infer_map(&frame, &request, kind, &mut got, &mut Prediction::default())
             .unwrap();
-        let got: Vec<f32> = dst.iter().map(|v| unsafe { v.assume_init() }).collect();
         assert_eq!(got, full.map(kind));
     }
-    let mut short = vec![MaybeUninit::new(0.0f32); 10];
+    let mut short = vec![0.0f32; 10];
     let err = engine.infer_map(
         &frame,
         &request,

@@ -104,12 +104,47 @@ fn every_kind_of_invalid_point_is_dropped_and_counted() {
             used: 1,
             non_finite: 3,
             behind: 2,
+            too_near: 0,
             outside: 4,
             cells: 1
         }
     );
     assert_eq!(stats.rejected(), 9);
     assert_eq!(grid.iter().filter(|&&v| v > 0.0).count(), 1);
+}
+
+#[test]
+fn points_nearer_than_a_millimetre_are_rejected_as_too_near() {
+    let good = point_at(300.0, 100.0, 10.0);
+    // Finite and in front of the camera, but B·f/z would be inf or ~1e38.
+    let tiny = [1e-40f32, 1e-30, 1e-10, 9.99e-4];
+    let mut points: Vec<Vec3> = tiny.iter().map(|&z| Vec3::new(0.0, 0.0, z)).collect();
+    points.push(good);
+    // Exactly 1 mm is allowed, and lands where a pinhole puts it.
+    let at_limit = point_at(600.0, 200.0, 1e-3);
+    points.push(at_limit);
+    let (grid, stats) = raster(&points, PointsFrame::Camera);
+    assert_eq!(stats.too_near, 4, "{stats:?}");
+    assert_eq!(stats.used, 2, "{stats:?}");
+    assert_eq!(stats.rejected(), 4);
+    assert!(
+        grid.iter().all(|v| v.is_finite()),
+        "a non-finite value in SD"
+    );
+    let max = grid.iter().cloned().fold(0.0f32, f32::max);
+    assert!(
+        (max - disparity_at_depth(1e-3)).abs() <= 1e-6 * max,
+        "{max} vs {}",
+        disparity_at_depth(1e-3)
+    );
+    // The same through a pose: a world point 0.1 mm in front of the camera.
+    let t_cw = Mat4::from_translation(Vec3::new(0.0, 0.0, 1.0));
+    let (grid, stats) = raster(
+        &[Vec3::new(0.0, 0.0, -1.0 + 1e-4)],
+        PointsFrame::World(t_cw),
+    );
+    assert_eq!(stats.too_near, 1, "{stats:?}");
+    assert!(grid.iter().all(|&v| v == 0.0));
 }
 
 #[test]

@@ -5,11 +5,12 @@
 //! a server a developer may have running.
 
 mod common;
+#[path = "common/server.rs"]
+mod server;
 
 use std::io::Read;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::path::Path;
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 use vopyd::ipc::header::{monotonic_ns, DepthHeader, FrameHeader, POINTS_WORLD};
 use vopyd::ipc::{Client, FrameSpec, Status};
@@ -25,49 +26,9 @@ const K: Intrinsics = Intrinsics {
     cy: 60.0,
 };
 const K_TEXT: &str = "180,180,100,60";
-/// How long a reply may take; emulated runs (cross/test-aarch64.sh) scale it by `VOPYD_TEST_SLOWDOWN`.
-fn reply_timeout() -> Duration {
-    Duration::from_secs(30) * common::slowdown()
-}
-
-fn unique(tag: &str) -> String {
-    static N: AtomicUsize = AtomicUsize::new(0);
-    format!(
-        "vopyd-test-{}-{tag}-{}",
-        std::process::id(),
-        N.fetch_add(1, Ordering::Relaxed)
-    )
-}
 
 use common::{stderr, vopyd};
-
-/// A temporary folder with seeded weights, a frame and points.
-struct Fixture {
-    dir: tempfile::TempDir,
-}
-
-impl Fixture {
-    fn new() -> Fixture {
-        let f = Fixture {
-            dir: tempfile::tempdir().unwrap(),
-        };
-        let out = vopyd(&[
-            "init-weights",
-            "--seed",
-            "3",
-            "--out",
-            &f.s("w.safetensors"),
-        ]);
-        assert!(out.status.success(), "{}", stderr(&out));
-        f
-    }
-    fn path(&self, name: &str) -> PathBuf {
-        self.dir.path().join(name)
-    }
-    fn s(&self, name: &str) -> String {
-        self.path(name).display().to_string()
-    }
-}
+use server::{assert_same, connect, reply, reply_timeout, unique, Fixture, Server};
 
 /// A deterministic RGB frame (packed rows) with structure at several scales.
 fn frame_rgb(variant: u32) -> Vec<u8> {
@@ -164,135 +125,6 @@ fn infer(
     map
 }
 
-/// A `vopyd serve` child process, killed when dropped.
-struct Server {
-    child: Child,
-    name: String,
-    stats: PathBuf,
-    log: PathBuf,
-}
-
-impl Server {
-    fn spawn(f: &Fixture, name: &str, extra: &[&str]) -> Server {
-        let stats = f.path(&format!("{name}.stats.json"));
-        let log = f.path(&format!("{name}.{}.log", monotonic_ns()));
-        let _ = std::fs::remove_file(&stats);
-        let mut args: Vec<String> = ["serve", "--name", name, "--weights", &f.s("w.safetensors")]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
-        let stats_arg = stats.display().to_string();
-        // Defaults unless the test sets them itself.
-        for (flag, value) in [
-            ("--size", "64x128"),
-            ("--backend", "cpu"),
-            ("--stats-interval", "0.2"),
-            ("--stats-file", stats_arg.as_str()),
-        ] {
-            if !extra.contains(&flag) {
-                args.extend([flag.to_string(), value.to_string()]);
-            }
-        }
-        args.extend(extra.iter().map(|s| s.to_string()));
-        Server::spawn_args(name, &args, stats, log)
-    }
-
-    fn spawn_args(name: &str, args: &[String], stats: PathBuf, log: PathBuf) -> Server {
-        let child = common::vopyd_command()
-            .args(args)
-            .stdout(Stdio::null())
-            .stderr(std::fs::File::create(&log).unwrap())
-            .spawn()
-            .unwrap();
-        let mut server = Server {
-            child,
-            name: name.to_string(),
-            stats,
-            log,
-        };
-        // The stats file appears once the services exist and the loop runs.
-        let deadline = Instant::now() + Duration::from_secs(120) * common::slowdown();
-        while !server.stats.exists() {
-            if let Some(status) = server.child.try_wait().unwrap() {
-                panic!(
-                    "server exited with {status} before serving:\n{}",
-                    server.log()
-                );
-            }
-            assert!(
-                Instant::now() < deadline,
-                "server did not start:\n{}",
-                server.log()
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        server
-    }
-
-    fn log(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
-    }
-
-    fn stats(&self) -> StatsSnapshot {
-        // Renamed into place atomically, so every read sees a whole file.
-        StatsSnapshot::read(&self.stats).unwrap()
-    }
-
-    /// Waits until `pred` holds for the stats (they refresh every 0.2 s).
-    fn wait_stats(&self, what: &str, pred: impl Fn(&StatsSnapshot) -> bool) -> StatsSnapshot {
-        let deadline = Instant::now() + Duration::from_secs(30) * common::slowdown();
-        loop {
-            let s = self.stats();
-            if pred(&s) {
-                return s;
-            }
-            assert!(
-                Instant::now() < deadline,
-                "stats never showed {what}: {s:?}\n{}",
-                self.log()
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
-    }
-
-    fn alive(&mut self) -> bool {
-        self.child.try_wait().unwrap().is_none()
-    }
-
-    fn signal(&self, signal: i32) {
-        // SAFETY: kill(2) on our own child's pid.
-        assert_eq!(unsafe { libc::kill(self.child.id() as i32, signal) }, 0);
-    }
-
-    fn wait_exit(&mut self) -> ExitStatus {
-        let deadline = Instant::now() + Duration::from_secs(30) * common::slowdown();
-        loop {
-            if let Some(status) = self.child.try_wait().unwrap() {
-                return status;
-            }
-            assert!(
-                Instant::now() < deadline,
-                "server did not exit:\n{}",
-                self.log()
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-fn connect(name: &str) -> Client {
-    // iceoryx2 warns that it runs without a config file: noise here.
-    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
-    Client::connect(name).unwrap_or_else(|e| panic!("cannot connect to {name}: {e}"))
-}
-
 /// Sends a frame of `rgb` (packed RGB) as `format` with `stride` padding; returns its seq.
 fn send_frame(
     client: &mut Client,
@@ -328,27 +160,6 @@ fn send_frame(
     }
     frame.write_points(pts).unwrap();
     client.send(frame).unwrap()
-}
-
-fn reply(client: &Client, seq: u64) -> (DepthHeader, Vec<f32>) {
-    let depth = client
-        .receive_for(seq, reply_timeout())
-        .unwrap()
-        .unwrap_or_else(|| panic!("no reply to frame {seq}"));
-    (*depth.header(), depth.data().to_vec())
-}
-
-fn assert_same(what: &str, got: &[f32], want: &[f32]) {
-    assert_eq!(got.len(), want.len(), "{what}: sizes differ");
-    let diff = got
-        .iter()
-        .zip(want)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0f32, f32::max);
-    assert!(
-        diff == 0.0,
-        "{what}: the service's map differs from `vopyd infer`'s by up to {diff}"
-    );
 }
 
 #[test]
@@ -490,6 +301,10 @@ fn config_errors_name_the_key() {
         ("[engine]\nbackend = \"tpu\"\n", "backend"),
         ("[model]\nheight = 100\n", "model.height"),
         ("[service]\nqueue = 0\n", "service.queue"),
+        // Above the 2^20 bound that keeps payload sizes far from wrapping.
+        ("[service]\nmax_points = 1048577\n", "service.max_points"),
+        // A multiple of 64, but above the 4096 a side that sizes fit in.
+        ("[model]\nheight = 8192\n", "model.height"),
         ("[service]\noutput = \"normals\"\n", "output"),
         ("[modle]\nheight = 64\n", "modle"),
         ("[model]\nmax_depth_m = \"far\"\n", "max_depth_m"),
@@ -514,6 +329,22 @@ fn config_errors_name_the_key() {
     );
 }
 
+/// `vopyd serve` with `config`, the service `name` and fast stats into `stats`, then `extra`.
+fn serve_args(config: &str, name: &str, stats: &Path, extra: &[&str]) -> Vec<String> {
+    let mut args = vec![
+        "serve",
+        "--config",
+        config,
+        "--name",
+        name,
+        "--stats-interval",
+        "0.2",
+    ];
+    args.extend(["--stats-file", stats.to_str().unwrap()]);
+    args.extend_from_slice(extra);
+    args.iter().map(|s| s.to_string()).collect()
+}
+
 #[test]
 fn rust_client_maps_equal_infer() {
     let f = Fixture::new();
@@ -531,20 +362,7 @@ fn rust_client_maps_equal_infer() {
     )
     .unwrap();
     let stats = f.path("equal.stats.json");
-    let args: Vec<String> = [
-        "serve",
-        "--config",
-        config.to_str().unwrap(),
-        "--name",
-        &name,
-        "--stats-interval",
-        "0.2",
-        "--stats-file",
-        stats.to_str().unwrap(),
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
+    let args = serve_args(config.to_str().unwrap(), &name, &stats, &[]);
     let server = Server::spawn_args(&name, &args, stats, f.path("equal.log"));
     let mut client = connect(&name);
 
@@ -652,7 +470,7 @@ fn every_malformed_field_gets_its_own_status() {
     );
     let mut client = connect(&name);
     let good = FrameSpec::packed(W, H, PixelFormat::Rgb8, 10, K).header();
-    let full = good.payload_bytes() as usize;
+    let full = good.payload_bytes().unwrap() as usize;
     type Case = (&'static str, Status, fn(&mut FrameHeader), usize);
     let cases: Vec<Case> = vec![
         ("version 2", Status::BadVersion, |h| h.version = 2, full),
@@ -945,6 +763,36 @@ fn killed_server_restarts_and_clients_carry_on() {
 }
 
 #[test]
+fn a_seq_wrapping_past_u64_max_is_served_and_counts_no_drops() {
+    let f = Fixture::new();
+    let name = unique("wrap");
+    let mut server = Server::spawn(&f, &name, &[]);
+    let client = connect(&name);
+    let rgb = frame_rgb(0);
+    let pts = points(20);
+    let spec = FrameSpec::packed(W, H, PixelFormat::Rgb8, pts.len() as u32, K);
+    // One publisher, so the server compares each seq with the one before.
+    for seq in [u64::MAX - 1, u64::MAX, 0, 1] {
+        let mut header = spec.header();
+        header.seq = seq;
+        let bytes = header.payload_bytes().unwrap() as usize;
+        let mut frame = client.loan_raw(header, bytes).unwrap();
+        frame.write_image(&rgb, W as usize * 3).unwrap();
+        frame.write_points(&pts).unwrap();
+        let sent = client.send(frame).unwrap();
+        let (h, _) = reply(&client, sent);
+        assert_eq!(h.status, 0, "frame {seq}: {h:?}");
+        assert!(
+            server.alive(),
+            "the server died after seq {seq}:\n{}",
+            server.log()
+        );
+    }
+    let s = server.wait_stats("four frames", |s| s.frames_ok == 4);
+    assert_eq!(s.frames_dropped, 0, "{s:?}");
+}
+
+#[test]
 fn overload_keeps_the_newest_frame_and_counts_drops() {
     let f = Fixture::new();
     let name = unique("burst");
@@ -1065,11 +913,14 @@ fn the_documented_config_parses() {
         d.model.baseline_m = Some(0.54);
         d
     });
+    // The example names the shipped model by its path, which is what the
+    // default serves from the binary.
     let example = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/serve.toml");
-    assert_eq!(
-        vopyd::service::Config::load(&example).unwrap(),
-        vopyd::service::Config::default()
-    );
+    assert_eq!(vopyd::service::Config::load(&example).unwrap(), {
+        let mut d = vopyd::service::Config::default();
+        d.model.weights = Some("models/vopydnet.safetensors".into());
+        d
+    });
 }
 
 #[test]
@@ -1323,4 +1174,75 @@ fn bench_service_without_a_server_says_to_start_one() {
     let out = vopyd(&["bench", "--service", "--name", &name, "--frames", "1"]);
     assert!(!out.status.success());
     assert!(stderr(&out).contains("vopyd serve"), "{}", stderr(&out));
+}
+
+#[test]
+fn the_shipped_config_serves_the_shipped_model() {
+    // examples/serve.toml as it ships (its weights path is relative to the
+    // repository root, where the tests run), on the CPU so that the map
+    // equals the CPU `vopyd infer` bit for bit.
+    let f = Fixture::new();
+    let name = unique("shipped");
+    let stats = f.path("shipped.stats.json");
+    let args = serve_args("examples/serve.toml", &name, &stats, &["--backend", "cpu"]);
+    let server = Server::spawn_args(&name, &args, stats, f.path("shipped.log"));
+    let mut client = connect(&name);
+    let decoded = image::load_from_memory(vopyd::sample::FRAME_PNG)
+        .unwrap()
+        .to_rgb8();
+    let (w, h) = decoded.dimensions();
+    let pts = vopyd::prep::parse_points(vopyd::sample::POINTS_TXT, "sample").unwrap();
+    let k = vopyd::sample::INTRINSICS;
+    let spec = FrameSpec::packed(w, h, PixelFormat::Rgb8, pts.len() as u32, k);
+    let mut frame = client.loan_frame(&spec).unwrap();
+    frame.write_image(decoded.as_raw(), w as usize * 3).unwrap();
+    frame.write_points(&pts).unwrap();
+    let seq = client.send(frame).unwrap();
+    let (header, map) = reply(&client, seq);
+    assert_eq!(
+        Status::from_code(header.status),
+        Some(Status::Ok),
+        "{header:?}"
+    );
+    let log = server.log();
+    assert!(
+        log.contains("serving vopydnet from models/vopydnet.safetensors"),
+        "the log names the model: {log}"
+    );
+
+    let npy = f.path("shipped.npy");
+    let image = f.path("sample.png");
+    std::fs::write(&image, vopyd::sample::FRAME_PNG).unwrap();
+    let points = f.path("sample.txt");
+    std::fs::write(&points, vopyd::sample::POINTS_TXT).unwrap();
+    let intrinsics = format!("{},{},{},{}", k.fx, k.fy, k.cx, k.cy);
+    let out = vopyd(&[
+        "infer",
+        "--weights",
+        "models/vopydnet.safetensors",
+        "--image",
+        image.to_str().unwrap(),
+        "--points",
+        points.to_str().unwrap(),
+        "--intrinsics",
+        &intrinsics,
+        "--backend",
+        "cpu",
+        "--out-depth",
+        npy.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "infer failed: {}", stderr(&out));
+    let (shape, want) = vopyd::npy::read_f32(&npy).unwrap();
+    let shape: Vec<usize> = shape.iter().map(|&n| n as usize).collect();
+    let trained = vopyd::sample::trained_vopydnet().trained_size().unwrap();
+    assert_eq!(
+        shape,
+        vec![trained.height(), trained.width()],
+        "infer runs the trained size"
+    );
+    assert_eq!(
+        (header.height as usize, header.width as usize),
+        (shape[0], shape[1])
+    );
+    assert_same("the shipped config's depth", &map, &want);
 }

@@ -414,6 +414,34 @@ fn same_seed_gives_byte_identical_output_and_another_seed_does_not() {
     assert_ne!(img(&fa), img(&fd));
 }
 
+#[test]
+fn resume_keeps_finished_sequences_and_renders_the_rest() {
+    let mut c = small_config(96, 32);
+    c.sequences = 2;
+    c.frames = 2;
+    let (whole, part) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    generate(&c, whole.path(), &mut || ()).unwrap();
+    // An interrupted run: sequence 0 done, sequence 1 stopped after its first frame.
+    let mut one = c.clone();
+    one.sequences = 1;
+    generate(&one, part.path(), &mut || ()).unwrap();
+    let marker = part.path().join("seq_0000/image_02/data/0000000000.png");
+    std::fs::write(&marker, b"kept, not rendered again").unwrap();
+    c.resume = true;
+    let mut frames = 0;
+    generate(&c, part.path(), &mut || frames += 1).unwrap();
+    assert_eq!(frames, 4, "progress counts kept frames too");
+    assert_eq!(std::fs::read(&marker).unwrap(), b"kept, not rendered again");
+    let (fw, fp) = (files(whole.path()), files(part.path()));
+    assert_eq!(fw.len(), fp.len());
+    for ((nw, bw), (np, bp)) in fw.iter().zip(&fp) {
+        assert_eq!(nw, np);
+        if !np.ends_with("seq_0000/image_02/data/0000000000.png") {
+            assert!(bw == bp, "{np} differs from an uninterrupted run");
+        }
+    }
+}
+
 /// FNV-1a, to fingerprint rendered buffers.
 fn fnv(h: &mut u64, bytes: &[u8]) {
     for &b in bytes {
@@ -609,16 +637,14 @@ fn cli_flags_reach_the_files() {
     assert!(String::from_utf8_lossy(&bad.stderr).contains("WIDTHxHEIGHT"));
 }
 
-#[test]
-fn warping_the_right_view_by_the_ground_truth_reproduces_the_left_view() {
-    // End to end over a whole street frame: sample the right image at
-    // u − f·B/z for every left pixel with depth. Shading does not depend on
-    // the viewpoint, so apart from occlusions the two must agree; without
-    // the disparity shift they must not.
-    let mut c = small_config(320, 96);
-    c.samples = 4;
-    let k = c.intrinsics();
-    let fr = SequenceRenderer::new(&c, 0).render(1);
+/// Compares the left view with the right one sampled at u − fx·B/z for every
+/// left pixel with depth, with the sequence's own rig: returns (pixels
+/// compared, median and mean |left − warped right|, mean and median
+/// |left − right| unshifted), in grey levels.
+fn stereo_warp_errors(c: &SynthConfig, seq: u64, frame: u64) -> (usize, f64, f64, f64, f64) {
+    let r = SequenceRenderer::new(c, seq);
+    let k = r.rig.intrinsics;
+    let fr = r.render(frame);
     let (w, h) = (k.width, k.height);
     let gray = |v: &View, x: usize, y: usize| {
         let p = &v.rgb[(y * w + x) * 3..];
@@ -629,7 +655,8 @@ fn warping_the_right_view_by_the_ground_truth_reproduces_the_left_view() {
         let t = u - x0 as f64;
         gray(v, x0, y) * (1.0 - t) + gray(v, x0 + 1, y) * t
     };
-    let fb = k.fx * c.baseline;
+    // Metric depth and metric baseline: whatever the world scale, their ratio is the disparity.
+    let fb = k.fx * r.rig.baseline;
     let (mut warped, mut unwarped) = (vec![], vec![]);
     for y in 0..h {
         for x in 0..w {
@@ -646,15 +673,25 @@ fn warping_the_right_view_by_the_ground_truth_reproduces_the_left_view() {
             unwarped.push((l - gray(&fr.right, x, y)).abs());
         }
     }
-    let med = |v: &mut Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
     let n = warped.len();
-    let mean_w = warped.iter().sum::<f64>() / n as f64;
-    let mean_u = unwarped.iter().sum::<f64>() / n as f64;
-    let (mw, mu) = (med(&mut warped), med(&mut unwarped));
-    assert!(n > w * h / 4, "{n} pixels compared");
+    let mean_w = warped.iter().sum::<f64>() / n.max(1) as f64;
+    let mean_u = unwarped.iter().sum::<f64>() / n.max(1) as f64;
+    warped.sort_by(f64::total_cmp);
+    unwarped.sort_by(f64::total_cmp);
+    let median = |v: &[f64]| v.get(n / 2).copied().unwrap_or(f64::NAN);
+    (n, median(&warped), mean_w, mean_u, median(&unwarped))
+}
+
+#[test]
+fn warping_the_right_view_by_the_ground_truth_reproduces_the_left_view() {
+    // End to end over a whole street frame: sample the right image at
+    // u − f·B/z for every left pixel with depth. Shading does not depend on
+    // the viewpoint, so apart from occlusions the two must agree; without
+    // the disparity shift they must not.
+    let mut c = small_config(320, 96);
+    c.samples = 4;
+    let (n, mw, mean_w, mean_u, mu) = stereo_warp_errors(&c, 0, 1);
+    assert!(n > 320 * 96 / 4, "{n} pixels compared");
     assert!(mw < 3.0, "median |left − warped right| = {mw} grey levels");
     assert!(
         mean_w < 0.5 * mean_u,
@@ -664,6 +701,77 @@ fn warping_the_right_view_by_the_ground_truth_reproduces_the_left_view() {
         mu > 2.0 * mw,
         "the views should differ without the shift: {mu} vs {mw}"
     );
+}
+
+#[test]
+fn varied_rigs_keep_stereo_geometry_and_cover_near_fields_and_scales() {
+    use vopyd::synth::{SceneKind, SequenceRig};
+    let mut c = small_config(256, 80);
+    c.variety = true;
+    c.samples = 2;
+    let rigs: Vec<SequenceRig> = (0..60).map(|s| SequenceRig::draw(&c, s)).collect();
+    let near: Vec<u64> = (0..60)
+        .filter(|&s| matches!(rigs[s as usize].scene, SceneKind::Near(_)))
+        .collect();
+    let scaled: Vec<u64> = (0..60)
+        .filter(|&s| rigs[s as usize].world_scale != 1.0)
+        .collect();
+    // One in five near-field and two in five scaled streets: 12 and 24 of 60
+    // expected; the bounds are far outside what a fair draw misses by.
+    assert!((5..=22).contains(&near.len()), "{} near-field", near.len());
+    assert!((12..=36).contains(&scaled.len()), "{} scaled", scaled.len());
+    let kitti = SequenceRig::kitti(&c);
+    let fx: Vec<f64> = rigs
+        .iter()
+        .map(|r| r.intrinsics.fx / kitti.intrinsics.fx)
+        .collect();
+    assert!(fx.iter().all(|f| (0.75..=1.35).contains(f)));
+    assert!(fx.iter().any(|&f| f < 0.85) && fx.iter().any(|&f| f > 1.2));
+    // Without variety every sequence is KITTI's rig on a street.
+    c.variety = false;
+    assert!((0..10).all(|s| SequenceRig::draw(&c, s) == kitti));
+    c.variety = true;
+
+    // The stereo pair agrees with the metric depth and baseline in a scaled
+    // street and in a near-field scene, as in the KITTI rig.
+    for &seq in [scaled[0], near[0]].iter() {
+        let (n, mw, mean_w, mean_u, _) = stereo_warp_errors(&c, seq, 1);
+        assert!(n > 256 * 80 / 5, "seq {seq}: {n} pixels compared");
+        assert!(mw < 4.0, "seq {seq}: median warp error {mw}");
+        assert!(mean_w < 0.6 * mean_u, "seq {seq}: {mean_w} vs {mean_u}");
+    }
+    // Near-field scenes are near: most ground truth within 10 m.
+    let r = SequenceRenderer::new(&c, near[0]);
+    let mut depth: Vec<f32> = r
+        .render(0)
+        .left
+        .depth
+        .into_iter()
+        .filter(|&z| z > 0.0)
+        .collect();
+    depth.sort_by(f32::total_cmp);
+    let median = depth[depth.len() / 2];
+    assert!(median < 10.0, "near-field median depth {median} m");
+    // A scaled street's depths and points are the street's, times the scale.
+    let s = scaled[0];
+    let rig = rigs[s as usize];
+    let fr = SequenceRenderer::new(&c, s).render(0);
+    // In pixels of disparity, with the metric baseline: the simulated error
+    // has σ = 0.5 px, so 3 px is six σ; a point left in world units would be
+    // be off by the world scale instead.
+    let fb = rig.intrinsics.fx * rig.baseline;
+    assert!(!fr.stereo.is_empty());
+    for p in &fr.stereo {
+        let (u, v) = rig.intrinsics.project(p.p);
+        let gt = fr.left.depth[v.round() as usize * 256 + u.round() as usize] as f64;
+        let error_px = (fb / p.p.z - fb / gt).abs();
+        assert!(
+            error_px < 3.0,
+            "world scale {}: point at {} m, ground truth {gt} m ({error_px} px)",
+            rig.world_scale,
+            p.p.z
+        );
+    }
 }
 
 #[test]

@@ -242,6 +242,8 @@ fn config(variant: Variant, data: &Path, epochs: usize) -> TrainConfig {
         seed: 7,
         data: data.to_path_buf(),
         init: None,
+        reinit_vo: false,
+        checkpoint_every: 0,
     }
 }
 
@@ -549,4 +551,135 @@ fn the_photometric_gradient_reaches_the_disparity() {
             g[x]
         );
     }
+}
+
+/// DD and the final disparity at the pixels where SD has a point: the mean
+/// relative error |x − SD| / SD over those pixels.
+fn relative_error_at_points(map: &[f32], sparse: &[f32]) -> f32 {
+    let (sum, n) = map
+        .iter()
+        .zip(sparse)
+        .filter(|(_, &s)| s > 0.0)
+        .fold((0.0f32, 0usize), |(sum, n), (&m, &s)| {
+            (sum + (m - s).abs() / s, n + 1)
+        });
+    assert!(n > 0, "no point in the frame");
+    sum / n as f32
+}
+
+#[test]
+fn the_vo_branch_starts_as_an_average_of_the_points_and_its_residual_grows() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data_dir = tmp.path().join("data");
+    let dataset = tiny_dataset(&data_dir);
+    let shape = Shape::new(64, 128).unwrap();
+    let set = TrainSet::load(&dataset, shape, PointsSource::Stereo, &|| {}).unwrap();
+    let init = vopyd::train::initial_weights(Variant::VopydNet, shape);
+    // The exported start, run by the CPU engine: DD follows the points and
+    // stays a disparity everywhere, where round 2's start gave DD in ±10.
+    let cpu = CpuNet::new(init.clone(), shape);
+    // Isolated points (17 cells apart, beyond the autoencoder's reach of 8):
+    // DD is each point's own disparity, up to the ±10% weight noise that
+    // averages out over the taps.
+    let (gh, gw) = shape.level(1);
+    let mut isolated = vec![0.0f32; gh * gw];
+    for (n, i) in [
+        (4usize, 4usize),
+        (4, 21),
+        (4, 38),
+        (21, 12),
+        (21, 30),
+        (21, 50),
+    ]
+    .iter()
+    .enumerate()
+    {
+        isolated[i.0 * gw + i.1] = 0.01 + 0.02 * n as f32;
+    }
+    let err = relative_error_at_points(&cpu.sparse_autoencoder(&isolated), &isolated);
+    assert!(err < 0.05, "DD at isolated points is {err:.3} off SD");
+    // A rendered frame's points: DD is a local average of them, so it stays a
+    // disparity everywhere and near SD at the points.
+    let sd = &set.samples[0].sparse_half[0];
+    let dd = cpu.sparse_autoencoder(sd);
+    let err = relative_error_at_points(&dd, sd);
+    assert!(err < 0.3, "DD at the points is {err:.3} off SD");
+    let (lo, hi) = dd
+        .iter()
+        .fold((f32::MAX, f32::MIN), |(l, h), &v| (l.min(v), h.max(v)));
+    assert!(lo >= 0.0 && hi <= 0.3, "DD spans [{lo}, {hi}]");
+    // The skip module starts at zero...
+    let dd_full = vopyd::cpu::ops::upsample2x(&dd, 1, shape.height() / 2, shape.width() / 2);
+    let residual0 = cpu.skip_module(&dd_full);
+    assert!(
+        residual0.iter().all(|&v| v == 0.0),
+        "the residual starts at 0"
+    );
+    // ...and grows in a short run, because its inputs are O(1) at the training scale.
+    let mut trainer = Trainer::new(
+        config(Variant::VopydNet, &data_dir, 1),
+        &init,
+        0.54,
+        &tmp.path().join("run"),
+    )
+    .unwrap();
+    for step in 0..8 {
+        let pair = [step % 6, (step + 3) % 6];
+        trainer.step(&set, &pair, &[Augment::NONE; 2], 1e-3);
+    }
+    let trained = CpuNet::new(trainer.weights().unwrap(), shape);
+    let dd = trained.sparse_autoencoder(sd);
+    let dd_full = vopyd::cpu::ops::upsample2x(&dd, 1, shape.height() / 2, shape.width() / 2);
+    let residual = trained.skip_module(&dd_full);
+    let std = {
+        let m = residual.iter().sum::<f32>() / residual.len() as f32;
+        (residual.iter().map(|v| (v - m).powi(2)).sum::<f32>() / residual.len() as f32).sqrt()
+    };
+    // 1e-4 of the width is a tenth of a pixel at 1242 px: small, but 8 steps in.
+    assert!(std > 1e-4, "the residual did not grow: std {std}");
+}
+
+#[test]
+fn a_checkpoint_inside_an_epoch_resumes_at_the_next_step() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data_dir = tmp.path().join("data");
+    let dataset = tiny_dataset(&data_dir);
+    let shape = Shape::new(64, 128).unwrap();
+    let set = TrainSet::load(&dataset, shape, PointsSource::Stereo, &|| {}).unwrap();
+    let init = vopyd::sample::seeded_weights(Variant::PydNet, shape);
+    let mut cfg = config(Variant::PydNet, &data_dir, 1);
+    cfg.checkpoint_every = 1;
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    let mut run_a = Trainer::new(cfg, &init, 0.54, &a).unwrap();
+    assert_eq!(run_a.steps_per_epoch(&set), 3);
+    // Copy the run folder as it is after step 1 of 3, as a stopped run leaves it.
+    let mut losses = Vec::new();
+    run_a
+        .run_epoch(&set, &mut |r| {
+            losses.push(r.terms.total);
+            if r.step == 0 {
+                copy_dir(&a, &b);
+            }
+        })
+        .unwrap();
+    let mut run_b = Trainer::resume(&b).unwrap();
+    assert_eq!(run_b.state().steps_done, 1);
+    assert_eq!(run_b.state().epochs_done, 0);
+    let mut resumed = Vec::new();
+    run_b
+        .run_epoch(&set, &mut |r| resumed.push((r.step, r.terms.total)))
+        .unwrap();
+    assert_eq!(resumed.iter().map(|r| r.0).collect::<Vec<_>>(), vec![1, 2]);
+    for (i, (_, loss)) in resumed.iter().enumerate() {
+        let rel = (loss - losses[i + 1]).abs() / losses[i + 1].abs();
+        assert!(
+            rel < 1e-5,
+            "step {}: {loss} resumed vs {}",
+            i + 1,
+            losses[i + 1]
+        );
+    }
+    assert!(run_b.finished());
+    let rows = vopyd::train::trainer::read_log(&b.join("losses.csv")).unwrap();
+    assert_eq!(rows.len(), 3, "every step logged once");
 }

@@ -269,3 +269,24 @@ fn glorot_stream_is_pinned() {
     ];
     assert_eq!(first, &pinned[..], "seeded weights changed: {first:?}");
 }
+
+#[test]
+fn an_oversized_training_size_is_named_with_the_file() {
+    let tensors = valid_tensors(Variant::PydNet);
+    // A multiple of 64, but far above the 4096 a side that any buffer size fits.
+    let meta = HashMap::from([("size".to_string(), "8192x64".to_string())]);
+    let err = load(&safetensors_bytes(&tensors, Some(meta))).unwrap_err();
+    assert!(
+        matches!(&err, WeightsError::BadMetadata { key, value, .. } if key == "size" && value == "8192x64"),
+        "{err:?}"
+    );
+    let text = err.to_string();
+    assert!(
+        text.contains("test.safetensors") && text.contains("4096"),
+        "{text}"
+    );
+    // The largest allowed side still loads.
+    let meta = HashMap::from([("size".to_string(), "4096x64".to_string())]);
+    let w = load(&safetensors_bytes(&tensors, Some(meta))).unwrap();
+    assert_eq!(w.trained_size(), Some(spec::Shape::new(4096, 64).unwrap()));
+}

@@ -1,66 +1,9 @@
 //! VO points: reading them, and rasterising them into the sparse disparity
 //! SD at half network resolution.
 
-use glam::{Mat4, Vec3, Vec4};
+use glam::{Vec3, Vec4};
 
-/// Pinhole intrinsics of the camera that took the frame, in its own pixels.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Intrinsics {
-    /// Focal length along x, pixels.
-    pub fx: f32,
-    /// Focal length along y, pixels.
-    pub fy: f32,
-    /// Principal point x, pixels (pixel centres at integers).
-    pub cx: f32,
-    /// Principal point y, pixels.
-    pub cy: f32,
-}
-
-impl Intrinsics {
-    /// Parses `FX,FY,CX,CY`, requiring positive finite focal lengths.
-    pub fn parse(text: &str) -> Result<Intrinsics, String> {
-        let values: Vec<f32> = text
-            .split(',')
-            .map(|v| v.trim().parse::<f32>())
-            .collect::<Result<_, _>>()
-            .map_err(|_| format!("cannot read intrinsics {text:?}: write FX,FY,CX,CY in pixels, e.g. 721.5,721.5,609.6,172.9"))?;
-        let [fx, fy, cx, cy] = values[..] else {
-            return Err(format!(
-                "intrinsics {text:?} need exactly four numbers FX,FY,CX,CY, found {}",
-                values.len()
-            ));
-        };
-        let k = Intrinsics { fx, fy, cx, cy };
-        k.validate()?;
-        Ok(k)
-    }
-
-    /// Checks for positive finite focal lengths and a finite principal point.
-    pub fn validate(&self) -> Result<(), String> {
-        if !(self.fx.is_finite() && self.fx > 0.0 && self.fy.is_finite() && self.fy > 0.0) {
-            return Err(format!(
-                "focal lengths must be positive and finite, got fx={} fy={}",
-                self.fx, self.fy
-            ));
-        }
-        if !(self.cx.is_finite() && self.cy.is_finite()) {
-            return Err(format!(
-                "principal point must be finite, got cx={} cy={}",
-                self.cx, self.cy
-            ));
-        }
-        Ok(())
-    }
-}
-
-/// The frame the points are expressed in.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum PointsFrame {
-    /// Camera frame: x right, y down, z forward, metres.
-    Camera,
-    /// World frame, with the 4×4 world-to-camera transform.
-    World(Mat4),
-}
+pub use vopyd_ipc::frame::{Intrinsics, PointsFrame};
 
 /// A points file line that is not `x y z`.
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
@@ -109,15 +52,22 @@ pub fn parse_points(text: &str, origin: &str) -> Result<Vec<Vec3>, PointsError> 
     Ok(points)
 }
 
+/// The nearest depth a VO point may have, metres (1 mm). Nearer, `B·f/z`
+/// overflows f32 or dwarfs every other disparity of the frame.
+pub const MIN_DEPTH_M: f32 = 1e-3;
+
 /// What happened to the points of one frame.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct RasterStats {
     /// Points that landed in the grid (several may share a cell).
     pub used: u32,
-    /// Points with a NaN or infinite coordinate.
+    /// Points with a NaN or infinite coordinate, or whose disparity overflows.
     pub non_finite: u32,
     /// Points at or behind the camera (z ≤ 0).
     pub behind: u32,
+    /// Points in front of the camera but nearer than [`MIN_DEPTH_M`]: their
+    /// disparity would be huge or infinite and spread through the map.
+    pub too_near: u32,
     /// Points that project outside the grid.
     pub outside: u32,
     /// Cells that hold a value.
@@ -127,7 +77,7 @@ pub struct RasterStats {
 impl RasterStats {
     /// All dropped points.
     pub fn rejected(&self) -> u32 {
-        self.non_finite + self.behind + self.outside
+        self.non_finite + self.behind + self.too_near + self.outside
     }
 }
 
@@ -170,6 +120,10 @@ pub fn rasterize(
             stats.behind += 1;
             continue;
         }
+        if c.z < MIN_DEPTH_M {
+            stats.too_near += 1;
+            continue;
+        }
         let u = k.fx * c.x / c.z + k.cx;
         let v = k.fy * c.y / c.z + k.cy;
         let j = ((u + 0.5) * sx).floor();
@@ -178,9 +132,14 @@ pub fn rasterize(
             stats.outside += 1;
             continue;
         }
+        let d = scale / c.z;
+        // Finite inputs can still overflow here (an fx near f32::MAX).
+        if !d.is_finite() {
+            stats.non_finite += 1;
+            continue;
+        }
         stats.used += 1;
         let cell = &mut grid[i as usize * grid_w + j as usize];
-        let d = scale / c.z;
         if *cell == 0.0 {
             stats.cells += 1;
         }

@@ -1,7 +1,7 @@
 //! `vopyd serve --config FILE`: the TOML configuration, read strictly so that
 //! a typo is an error naming the key rather than a silently ignored setting.
 
-use crate::model::{Shape, Variant};
+use crate::model::{Shape, Variant, Weights};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
@@ -50,16 +50,20 @@ pub struct Config {
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ModelConfig {
-    /// Weights file (safetensors); absent: seeded stand-in weights of `variant` (untrained).
+    /// Weights file (safetensors); absent: the shipped trained model of `variant`,
+    /// embedded in the binary.
     pub weights: Option<PathBuf>,
-    /// Variant of the seeded weights when `weights` is absent: `vopydnet` or `pydnet`.
+    /// Variant served when `weights` is absent: `vopydnet` or `pydnet`.
     pub variant: String,
+    /// Serve seeded, untrained stand-in weights of `variant` instead of the
+    /// shipped model (right speed, meaningless depth: for load tests only).
+    pub seeded: bool,
     /// Stereo baseline in metres; absent: the weights' own `baseline_m`.
     pub baseline_m: Option<f32>,
-    /// Network input height, a multiple of 64.
-    pub height: usize,
-    /// Network input width, a multiple of 64.
-    pub width: usize,
+    /// Network input height, a multiple of 64; absent: the size the weights were trained at.
+    pub height: Option<usize>,
+    /// Network input width, a multiple of 64; absent: the size the weights were trained at.
+    pub width: Option<usize>,
     /// Depth cap in metres.
     pub max_depth_m: f32,
 }
@@ -69,9 +73,10 @@ impl Default for ModelConfig {
         ModelConfig {
             weights: None,
             variant: "vopydnet".into(),
+            seeded: false,
             baseline_m: None,
-            height: 256,
-            width: 512,
+            height: None,
+            width: None,
             max_depth_m: 80.0,
         }
     }
@@ -138,7 +143,7 @@ pub struct ServiceConfig {
     pub output: Output,
     /// Largest frame payload accepted, bytes.
     pub max_frame_bytes: u64,
-    /// Most VO points per frame.
+    /// Most VO points per frame, at most [`crate::ipc::MAX_POINTS_LIMIT`].
     pub max_points: u32,
     /// Frames the server keeps while busy; older ones are overwritten (and counted as dropped).
     pub queue: usize,
@@ -185,13 +190,31 @@ impl Config {
     /// Checks ranges that the types alone do not (also after command-line overrides).
     pub fn validate(&self) -> Result<(), ConfigError> {
         let value = |key, message: String| Err(ConfigError::Value { key, message });
-        if Shape::new(self.model.height, self.model.width).is_err() {
+        for (key, side, check) in [
+            (
+                "model.height",
+                self.model.height,
+                (|v| Shape::new(v, 64)) as fn(usize) -> _,
+            ),
+            ("model.width", self.model.width, |v| Shape::new(64, v)),
+        ] {
+            if let Some(Err(e)) = side.map(check) {
+                return value(key, e.to_string());
+            }
+        }
+        match (self.model.height, self.model.width) {
+            (Some(_), None) | (None, Some(_)) => {
+                return value(
+                    "model.height/model.width",
+                    "set both or neither (neither: the size the weights were trained at)".into(),
+                );
+            }
+            _ => {}
+        }
+        if self.model.seeded && self.model.weights.is_some() {
             return value(
-                "model.height/model.width",
-                format!(
-                    "{}x{} is not a network size: both must be positive multiples of 64, e.g. 256x512",
-                    self.model.height, self.model.width
-                ),
+                "model.seeded",
+                "seeded = true replaces the weights: remove model.weights or model.seeded".into(),
             );
         }
         if self.variant().is_none() {
@@ -243,6 +266,16 @@ impl Config {
                 ),
             );
         }
+        if self.service.max_points > crate::ipc::MAX_POINTS_LIMIT {
+            return value(
+                "service.max_points",
+                format!(
+                    "{} must be at most {}",
+                    self.service.max_points,
+                    crate::ipc::MAX_POINTS_LIMIT
+                ),
+            );
+        }
         if !(1..=64).contains(&self.service.queue) {
             return value(
                 "service.queue",
@@ -259,12 +292,16 @@ impl Config {
         Ok(())
     }
 
-    /// The network size.
-    pub fn shape(&self) -> Shape {
-        Shape::new(self.model.height, self.model.width).expect("validated")
+    /// The network size: the configured one, else the size `weights` were
+    /// trained at, else 256×512.
+    pub fn shape(&self, weights: &Weights) -> Shape {
+        match (self.model.height, self.model.width) {
+            (Some(h), Some(w)) => Shape::new(h, w).expect("validated"),
+            _ => weights.trained_size().unwrap_or_default(),
+        }
     }
 
-    /// The variant of seeded weights.
+    /// The variant served without a weights file.
     pub fn variant(&self) -> Option<Variant> {
         Variant::parse(&self.model.variant)
     }

@@ -30,6 +30,16 @@ type FrameSample = Sample<Ipc, [u8], FrameHeader>;
 /// `seq` scheme, not as dropped frames.
 const MAX_COUNTED_GAP: u64 = 1 << 20;
 
+/// Frames a client numbered between `last` and `seq` that never arrived.
+/// `seq` is the client's to choose, so every value is possible: a repeat, a
+/// step back, a wrap past `u64::MAX` or a huge jump counts nothing.
+fn missed_between(last: u64, seq: u64) -> u64 {
+    match seq.checked_sub(last).and_then(|d| d.checked_sub(1)) {
+        Some(gap) if gap < MAX_COUNTED_GAP => gap,
+        _ => 0,
+    }
+}
+
 /// Everything the loop needs besides the engine.
 #[derive(Clone, Debug)]
 pub struct ServerSettings {
@@ -297,9 +307,7 @@ impl<'e> Server<'e> {
             self.last_seq.clear();
         }
         if let Some(last) = self.last_seq.insert(sample.origin(), seq) {
-            if seq > last + 1 && seq - last - 1 < MAX_COUNTED_GAP {
-                self.stats.dropped(seq - last - 1);
-            }
+            self.stats.dropped(missed_between(last, seq));
         }
     }
 
@@ -329,7 +337,10 @@ impl<'e> Server<'e> {
             frame.intrinsics.fx,
             frame.view.width(),
         );
-        let mut out = match ports.depth.loan_slice_uninit(self.map_len()) {
+        // Zero-filled by iceoryx2 (a memset, microseconds beside the network):
+        // the engine writes into initialised memory, so no engine can publish
+        // undefined bytes, whatever it leaves unwritten.
+        let mut out = match ports.depth.loan_slice(self.map_len()) {
             Ok(out) => out,
             Err(e) => {
                 eprintln!(
@@ -361,8 +372,6 @@ impl<'e> Server<'e> {
             );
             return self.reject(ports, reply, Status::EngineFailed);
         }
-        // SAFETY: run_map succeeded, so every element of the payload was written.
-        let mut out = unsafe { out.assume_init() };
         (reply.height, reply.width) = self.map_shape;
         reply.points_used = self.runner.points.used;
         reply.points_rejected = self.runner.points.rejected();
@@ -427,5 +436,22 @@ impl<'e> Server<'e> {
                 self.settings.stats_file.display()
             );
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::missed_between;
+
+    #[test]
+    fn sequence_gaps_cannot_overflow() {
+        assert_eq!(missed_between(5, 6), 0);
+        assert_eq!(missed_between(5, 9), 3);
+        assert_eq!(missed_between(9, 5), 0);
+        assert_eq!(missed_between(5, 5), 0);
+        assert_eq!(missed_between(u64::MAX, 0), 0);
+        assert_eq!(missed_between(u64::MAX, u64::MAX), 0);
+        assert_eq!(missed_between(0, u64::MAX), 0);
+        assert_eq!(missed_between(u64::MAX - 3, u64::MAX), 2);
     }
 }

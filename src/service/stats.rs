@@ -39,7 +39,7 @@ pub struct StatsSnapshot {
     pub rejected_by_status: BTreeMap<String, u64>,
     /// VO points that landed in the sparse grid.
     pub points_used: u64,
-    /// VO points dropped (non-finite, behind, outside).
+    /// VO points dropped (non-finite, behind, too near, outside).
     pub points_rejected: u64,
     /// Maps published per second over the last interval.
     pub fps: f64,

@@ -13,6 +13,7 @@
 
 pub mod figure;
 pub mod math;
+pub mod near;
 pub mod render;
 pub mod rig;
 pub mod rng;
@@ -69,10 +70,17 @@ pub struct SynthConfig {
     pub seed: u64,
     /// Anti-aliasing samples per pixel.
     pub samples: u32,
-    /// Stereo baseline in metres.
+    /// Stereo baseline in metres (of every sequence unless `variety` is on).
     pub baseline: f64,
     /// VO point simulation.
     pub vo: VoParams,
+    /// Draw each sequence's rig and world ([`SequenceRig::draw`]) instead of
+    /// KITTI's rig on a street for all.
+    pub variety: bool,
+    /// Keep sequences that an earlier run with this configuration finished
+    /// (their last frame's files exist) instead of rendering them again.
+    #[serde(skip)]
+    pub resume: bool,
 }
 
 impl SynthConfig {
@@ -88,6 +96,8 @@ impl SynthConfig {
             samples: 4,
             baseline: BASELINE,
             vo: VoParams::for_size(width, height),
+            variety: false,
+            resume: false,
         }
     }
 
@@ -113,6 +123,110 @@ impl SynthConfig {
             return Err(SynthError::Config("baseline must be positive".into()));
         }
         Ok(())
+    }
+}
+
+/// What a sequence shows.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub enum SceneKind {
+    /// A procedural street ([`street`]).
+    Street,
+    /// A corridor, a yard or a loading bay ([`near`]).
+    Near(near::NearKind),
+}
+
+/// The camera rig and world of one sequence.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SequenceRig {
+    /// Rectified intrinsics of both cameras.
+    pub intrinsics: Intrinsics,
+    /// Stereo baseline in metres.
+    pub baseline: f64,
+    /// Metres per unit of the generated world: a street generated at
+    /// KITTI's proportions and scaled by 0.3 is a street model 0.5 m tall at
+    /// the camera, which looks like a street but is three times nearer. This
+    /// is how the image comes to say one scale and the points another.
+    pub world_scale: f64,
+    /// What the sequence shows.
+    pub scene: SceneKind,
+    /// Camera height above the floor in world units (streets: KITTI's 1.65 m).
+    pub camera_height: f64,
+}
+
+/// KITTI's disparity of a point 1 m away, as a fraction of the width:
+/// baseline × fx / width.
+const KITTI_DISPARITY_AT_1M: f64 = BASELINE * rig::KITTI_FX / 1242.0;
+
+impl SequenceRig {
+    /// KITTI's rig on a street, at `config`'s size and baseline.
+    pub fn kitti(config: &SynthConfig) -> Self {
+        Self {
+            intrinsics: config.intrinsics(),
+            baseline: config.baseline,
+            world_scale: 1.0,
+            scene: SceneKind::Street,
+            camera_height: rig::CAMERA_HEIGHT,
+        }
+    }
+
+    /// The rig of sequence `seq`: KITTI's without `variety`; with it, drawn.
+    ///
+    /// - One sequence in five is near-field (corridor, yard or loading bay)
+    ///   at a robot's camera height of 0.4–1.6 m, with disparities of
+    ///   0.04–0.3 of the width at 1 m.
+    /// - The others are streets. Half keep KITTI's rig; the rest draw a world
+    ///   scale of 0.3–3 and a disparity scale of 0.22–4.5× KITTI's, so that
+    ///   the same-looking street comes at many metric scales and the points
+    ///   are the only way to tell which.
+    /// - Every varied sequence draws its focal length from 0.75–1.35× KITTI's
+    ///   (field of view 50–90°); the baseline follows from the disparity
+    ///   scale. Disparities stay under about 0.3 of the width at the nearest
+    ///   ground a street shows (about 4 m), the most the network can output.
+    pub fn draw(config: &SynthConfig, seq: u64) -> Self {
+        let kitti = Self::kitti(config);
+        if !config.variety {
+            return kitti;
+        }
+        let mut r = rng::Rng::new(&[config.seed, seq, rng::tag::RIG]);
+        let log_uniform =
+            |r: &mut rng::Rng, lo: f64, hi: f64| libm::exp(r.range(libm::log(lo), libm::log(hi)));
+        let fx_scale = log_uniform(&mut r, 0.75, 1.35);
+        let mut intrinsics = kitti.intrinsics;
+        intrinsics.fx *= fx_scale;
+        intrinsics.fy *= fx_scale;
+        let fx_fraction = intrinsics.fx / intrinsics.width as f64;
+        if r.chance(0.2) {
+            let kind = match r.below(3) {
+                0 => near::NearKind::Corridor,
+                1 => near::NearKind::Yard,
+                _ => near::NearKind::LoadingBay,
+            };
+            let disparity_at_1m = log_uniform(&mut r, 0.04, 0.3);
+            return Self {
+                intrinsics,
+                baseline: disparity_at_1m / fx_fraction,
+                world_scale: 1.0,
+                scene: SceneKind::Near(kind),
+                camera_height: r.range(0.4, 1.6),
+            };
+        }
+        if r.chance(0.5) {
+            return Self {
+                intrinsics,
+                ..kitti
+            };
+        }
+        let world_scale = log_uniform(&mut r, 0.3, 3.0);
+        // Disparity of a street point 1 world-unit away, capped so that the
+        // ground 4 units ahead stays under 0.3 of the width.
+        let per_unit = (KITTI_DISPARITY_AT_1M * log_uniform(&mut r, 0.22, 4.5)).min(1.2);
+        Self {
+            intrinsics,
+            baseline: per_unit * world_scale / fx_fraction,
+            world_scale,
+            scene: SceneKind::Street,
+            camera_height: rig::CAMERA_HEIGHT,
+        }
     }
 }
 
@@ -149,22 +263,42 @@ pub struct SequenceRenderer {
     pub street: Street,
     /// The vehicle's path.
     pub path: Trajectory,
+    /// The rig and world scale.
+    pub rig: SequenceRig,
     origin_inv: Pose,
 }
+
+/// A robot in a corridor or a yard moves at walking pace, not a car's.
+const NEAR_SPEED_SCALE: f64 = 0.3;
 
 impl SequenceRenderer {
     /// Lays out sequence `seq` of `config`.
     pub fn new(config: &SynthConfig, seq: u64) -> Self {
-        let probe = Trajectory::generate(config.seed, seq, 0.0);
-        let length = config.frames as f64 * probe.speed + 250.0;
-        let street = Street::generate(config.seed, seq, length);
-        let path = Trajectory::generate(config.seed, seq, street.lane_x);
+        let rig = SequenceRig::draw(config, seq);
+        let mut probe = Trajectory::generate(config.seed, seq, 0.0);
+        let (street, path) = match rig.scene {
+            SceneKind::Street => {
+                let length = config.frames as f64 * probe.speed + 250.0;
+                let street = Street::generate(config.seed, seq, length);
+                let path = Trajectory::generate(config.seed, seq, street.lane_x);
+                (street, path)
+            }
+            SceneKind::Near(kind) => {
+                probe.speed *= NEAR_SPEED_SCALE;
+                let travel = config.frames as f64 * probe.speed;
+                let street = near::generate(config.seed, seq, kind, travel, rig.camera_height);
+                let mut path = Trajectory::generate(config.seed, seq, street.lane_x);
+                path.speed = probe.speed;
+                (street, path)
+            }
+        };
         let origin_inv = path.pose(0).inverse();
         Self {
             config: config.clone(),
             seq,
             street,
             path,
+            rig,
             origin_inv,
         }
     }
@@ -176,14 +310,22 @@ impl SequenceRenderer {
         if frame == 0 {
             Pose::IDENTITY
         } else {
-            self.origin_inv.then_after(&self.path.pose(frame))
+            let mut pose = self.origin_inv.then_after(&self.path.pose(frame));
+            if self.rig.world_scale != 1.0 {
+                pose.t = pose.t * self.rig.world_scale;
+            }
+            pose
         }
     }
 
     /// Renders frame `frame`: both views, depth and VO points.
     pub fn render(&self, frame: u64) -> Frame {
         let c = &self.config;
-        let k = c.intrinsics();
+        let k = self.rig.intrinsics;
+        // The world is built and rendered in its own units; metres are
+        // units × world_scale, so the baseline in units is shorter or longer.
+        let scale = self.rig.world_scale;
+        let baseline_units = self.rig.baseline / scale;
         let scene = self.street.scene_at(frame);
         let pose = self.path.pose(frame);
         let spec = |pose: Pose, view: u64, depth: bool| ViewSpec {
@@ -198,25 +340,36 @@ impl SequenceRenderer {
         let shadow = shadow::ShadowMap::build(
             &scene,
             V3::new(-50.0, -40.0, pose.t.z - 10.0),
-            V3::new(50.0, rig::CAMERA_HEIGHT + 0.5, pose.t.z + 130.0),
+            V3::new(
+                50.0,
+                self.rig.camera_height.max(rig::CAMERA_HEIGHT) + 0.5,
+                pose.t.z + 130.0,
+            ),
         );
         let (left, right) = rayon::join(
             || render::render_lit(&scene, &spec(pose, 2, true), Some(&shadow)),
             || {
-                let right = rig::right_of(&pose, c.baseline);
+                let right = rig::right_of(&pose, baseline_units);
                 render::render_lit(&scene, &spec(right, 3, false), Some(&shadow))
             },
         );
-        let (stereo, mono) = vo::simulate(
+        let (mut stereo, mut mono) = vo::simulate(
             &left.rgb,
             &left.depth,
             &k,
-            c.baseline,
+            baseline_units,
             &c.vo,
             c.seed,
             self.seq,
             frame,
         );
+        let mut left = left;
+        if scale != 1.0 {
+            left.depth.iter_mut().for_each(|z| *z *= scale as f32);
+            for p in stereo.iter_mut().chain(mono.iter_mut()) {
+                p.p = p.p * scale;
+            }
+        }
         Frame {
             left,
             right,
@@ -305,13 +458,18 @@ pub fn generate(
     let json =
         serde_json::to_string_pretty(config).map_err(|e| SynthError::Config(e.to_string()))?;
     writer::write_file(&out.join("synth_config.json"), json.as_bytes())?;
-    let k = config.intrinsics();
     for seq in 0..config.sequences {
         let dir = out.join(sequence_name(seq));
+        // Frames are written in order and a frame's monocular points last.
+        let last = format!("{:010}.txt", config.frames - 1);
+        if config.resume && dir.join("vo_mono").join(last).is_file() {
+            (0..config.frames).for_each(|_| on_frame());
+            continue;
+        }
         let r = SequenceRenderer::new(config, seq);
         writer::write_file(
             &dir.join("calib_cam_to_cam.txt"),
-            writer::calib_text(&k, config.baseline).as_bytes(),
+            writer::calib_text(&r.rig.intrinsics, r.rig.baseline).as_bytes(),
         )?;
         writer::write_file(
             &dir.join("poses.txt"),

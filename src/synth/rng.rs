@@ -39,6 +39,8 @@ pub mod tag {
     pub const MONO_SCALE: u64 = 6;
     /// Texture lattice values.
     pub const TEXTURE: u64 = 7;
+    /// Rig and world of a sequence (`--variety`).
+    pub const RIG: u64 = 8;
 }
 
 /// A SplitMix64 stream.

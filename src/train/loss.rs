@@ -5,6 +5,7 @@
 //! disparity d moves a pixel by d·w pixels at width w.
 
 use super::net::TrainOutputs;
+use super::vo_scale::VO_SCALE;
 use burn::prelude::*;
 use burn::tensor::module::avg_pool2d;
 use burn::tensor::ops::AvgPoolOptions;
@@ -213,6 +214,17 @@ pub fn masked_l1(prediction: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
     ((prediction - target).abs() * mask).sum() / count
 }
 
+/// How far DD leaves the disparity range [0, 0.3] (the estimator's head's
+/// range), averaged over every pixel: DD must stay a plausible disparity also
+/// where no point is near, or the estimator learns to ignore its channel.
+pub fn out_of_range(dd: Tensor<4>) -> Tensor<1> {
+    let below = dd.clone().neg().clamp_min(0.0);
+    let above = dd
+        .sub_scalar(crate::model::spec::DISPARITY_SCALE)
+        .clamp_min(0.0);
+    (below + above).mean()
+}
+
 /// One training batch on the device: both views, and the points rasterised in both cameras.
 pub struct BatchTensors {
     /// Left images `[B, 3, H, W]` in [0, 1].
@@ -271,10 +283,18 @@ pub fn total_loss(
     let mut total = stereo.expect("four scales").mul_scalar(weights.stereo);
     if let Some(dd) = &out.densified {
         let side = |t: &Tensor<4>, i: usize| t.clone().narrow(1, i, 1);
-        let inner = masked_l1(side(dd, 0), side(&batch.sparse_half, 0))
-            + masked_l1(side(dd, 1), side(&batch.sparse_half, 1));
-        let outer = masked_l1(side(&out.full, 0), side(&batch.sparse_full, 0))
-            + masked_l1(side(&out.full, 1), side(&batch.sparse_full, 1));
+        // At the VO branch's working scale, where SD is O(1): in raw
+        // disparities the inner term is ~0.005 and too weak to fit DD to SD.
+        let inner = (masked_l1(side(dd, 0), side(&batch.sparse_half, 0))
+            + masked_l1(side(dd, 1), side(&batch.sparse_half, 1))
+            + out_of_range(dd.clone()))
+        .mul_scalar(VO_SCALE);
+        // The same scale for the final disparity at the points: in raw units
+        // α_out·L_out is ~0.005 against stereo terms of ~1, so nothing made
+        // the network follow its points where the image suggests otherwise.
+        let outer = (masked_l1(side(&out.full, 0), side(&batch.sparse_full, 0))
+            + masked_l1(side(&out.full, 1), side(&batch.sparse_full, 1)))
+        .mul_scalar(VO_SCALE);
         terms.inner = scalar(&inner);
         terms.outer = scalar(&outer);
         total = total + inner.mul_scalar(weights.inner) + outer.mul_scalar(weights.outer);

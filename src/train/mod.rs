@@ -11,6 +11,7 @@ pub mod data;
 pub mod loss;
 pub mod net;
 pub mod trainer;
+pub mod vo_scale;
 
 pub use data::{PointsSource, TrainDataError, TrainSet};
 pub use loss::{LossTerms, LossWeights};
@@ -26,8 +27,10 @@ pub const INITIAL_DISPARITY: f32 = 0.02;
 /// The default starting point of a run: the seeded weights calibrated to unit
 /// activations (LSUV, Mishkin & Matas 2016), with the output heads scaled down
 /// (×0.1) and their disparity channels biased to [`INITIAL_DISPARITY`], and the
-/// skip module's last layer zeroed, so the VO residual starts at 0 and grows as
-/// it helps (zero-init residual branch, Goyal et al. 2017).
+/// VO branch started afresh for the training scale
+/// ([`vo_scale::reinit_vo_branch`]): the autoencoder as a local average of the
+/// points, and the skip module's last layer zeroed, so the VO residual starts
+/// at 0 and grows as it helps (zero-init residual branch, Goyal et al. 2017).
 ///
 /// The bias matters for short runs: 0.3·sigmoid(0) = 0.15 of the width is
 /// far too near for most of a street, and Adam moves a bias by about the
@@ -50,10 +53,6 @@ pub fn initial_weights(variant: Variant, shape: Shape) -> Weights {
             t.data[1] = logit;
         }
     }
-    for suffix in ["weight", "bias"] {
-        if let Some(t) = weights.tensor_mut(&format!("skip.out.{suffix}")) {
-            t.data.iter_mut().for_each(|v| *v = 0.0);
-        }
-    }
+    vo_scale::reinit_vo_branch(&mut weights, crate::sample::SEED);
     weights
 }

@@ -1,20 +1,33 @@
-//! VOPyD-Net and PyD-Net as a burn module, following `docs/model.md` layer
-//! for layer, with the extra outputs that training needs.
+//! VOPyD-Net and PyD-Net as a burn module: the network's [`Graph`]
+//! interpreted on burn tensors, with the extra outputs that training needs.
 //!
-//! The module holds one weight and bias per layer of [`spec::layers`], in that
-//! order, so that exporting to and importing from the safetensors contract is a
-//! walk over the same list. Parameter ids are the layer's position in that
-//! list: a model rebuilt from a checkpoint has the same ids, which is what
-//! lets a resumed Adam find its moments again.
+//! The module holds one weight and bias per parameter of the graph, in the
+//! graph's order (which is the weights contract's), so that exporting to and
+//! importing from the safetensors contract is a walk over the same list.
+//! Parameter ids are the layer's position in that list: a model rebuilt from
+//! a checkpoint has the same ids, which is what lets a resumed Adam find its
+//! moments again.
+//!
+//! Two rules are training's own. The VO branch runs at [`VO_SCALE`] times
+//! its disparities ([`vo_scale`]): the sparse input is scaled on entry and
+//! the skip correction is scaled back where it leaves. And in the symmetric
+//! pass the VO branch sees both cameras' points as one batch of 2B, so a
+//! concatenation takes from each input the first rows of the smallest batch
+//! among them: the estimator reads the left camera's DD.
 
-use crate::model::spec::{self, LayerKind, LayerSpec, LEAKY_SLOPE};
-use crate::model::{Variant, Weights, WeightsError};
-use burn::module::{Param, ParamId};
+use super::vo_scale::{self, VO_SCALE};
+use crate::model::graph::{Activation, Graph, Input, Interpolation, NodeId, Op, ParamId};
+use crate::model::spec::{self, LEAKY_SLOPE};
+use crate::model::{Shape, Variant, Weights, WeightsError};
+use burn::module::{Param, ParamId as BurnParamId};
 use burn::prelude::*;
 use burn::tensor::activation::{leaky_relu, relu, sigmoid};
-use burn::tensor::module::{avg_pool2d, conv2d, conv_transpose2d};
-use burn::tensor::ops::{AvgPoolOptions, ConvOptions, ConvTransposeOptions};
+use burn::tensor::module::{avg_pool2d, conv2d, conv_transpose2d, max_pool2d};
+use burn::tensor::ops::{
+    AvgPoolOptions, ConvOptions, ConvTransposeOptions, MaxPoolOptions, PadMode,
+};
 use burn::tensor::TensorData;
+use std::collections::HashMap;
 use std::sync::OnceLock;
 
 /// One convolution's parameters, in the file's layout.
@@ -26,10 +39,10 @@ pub struct Layer {
     pub bias: Param<Tensor<1>>,
 }
 
-/// The whole network: every layer of [`spec::layers`] in order.
+/// The whole network: every parameter of the variant's [`Graph`] in order.
 #[derive(Module, Debug)]
 pub struct TrainNet {
-    /// Parameters in [`spec::layers`] order.
+    /// Parameters in [`Graph::params`] order.
     pub layers: Vec<Layer>,
 }
 
@@ -43,28 +56,23 @@ pub struct TrainOutputs {
     pub densified: Option<Tensor<4>>,
 }
 
-/// [`spec::layers`] of a variant, built once: every convolution of every
-/// forward pass looks its layer up here.
-fn layer_specs(variant: Variant) -> &'static [LayerSpec] {
-    static PYDNET: OnceLock<Vec<LayerSpec>> = OnceLock::new();
-    static VOPYDNET: OnceLock<Vec<LayerSpec>> = OnceLock::new();
-    match variant {
-        Variant::PydNet => PYDNET.get_or_init(|| spec::layers(variant)),
-        Variant::VopydNet => VOPYDNET.get_or_init(|| spec::layers(variant)),
-    }
-}
-
-fn layer_index(variant: Variant, prefix: &str) -> usize {
-    layer_specs(variant)
-        .iter()
-        .position(|l| l.prefix == prefix)
-        .unwrap_or_else(|| panic!("{prefix} is not a layer of {variant}"))
+/// The graph of a variant, built once. Burn tensors carry their own sizes,
+/// so the topology is all the module needs and any input size works; the
+/// graph is built at the default shape.
+fn graph(variant: Variant) -> &'static Graph {
+    static PYDNET: OnceLock<Graph> = OnceLock::new();
+    static VOPYDNET: OnceLock<Graph> = OnceLock::new();
+    let cell = match variant {
+        Variant::PydNet => &PYDNET,
+        Variant::VopydNet => &VOPYDNET,
+    };
+    cell.get_or_init(|| Graph::new(variant, Shape::default()))
 }
 
 /// A trainable parameter with a fixed id (gradients are only tracked on an autodiff device).
 fn param<const D: usize>(value: Tensor<D>, id: u64) -> Param<Tensor<D>> {
     let mut p = Param::from_tensor(value);
-    p.id = ParamId::from(id);
+    p.id = BurnParamId::from(id);
     p
 }
 
@@ -83,21 +91,25 @@ pub fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
 
 impl TrainNet {
     /// Builds the network from validated weights (for `--init`, checkpoints, and tests).
+    ///
+    /// The VO branch's parameters are unfolded to the training scale
+    /// ([`vo_scale`]); [`TrainNet::to_weights`] folds them back.
     pub fn from_weights(weights: &Weights, device: &Device) -> TrainNet {
-        let layers = layer_specs(weights.variant())
+        let variant = weights.variant();
+        let layers = graph(variant)
+            .params()
             .iter()
             .enumerate()
             .map(|(i, l)| {
-                let p = weights.layer(&l.prefix);
+                let p = weights.param(l);
                 let s = p.shape;
-                let weight = Tensor::<4>::from_data(
-                    TensorData::new(p.weight.to_vec(), [s[0], s[1], s[2], s[3]]),
-                    device,
-                );
-                let bias = Tensor::<1>::from_data(
-                    TensorData::new(p.bias.to_vec(), [p.bias.len()]),
-                    device,
-                );
+                let mut w = p.weight.to_vec();
+                vo_scale::unfold(variant, &l.weight, s, &mut w);
+                let mut b = p.bias.to_vec();
+                vo_scale::unfold(variant, &l.bias, &[b.len()], &mut b);
+                let weight =
+                    Tensor::<4>::from_data(TensorData::new(w, [s[0], s[1], s[2], s[3]]), device);
+                let bias = Tensor::<1>::from_data(TensorData::new(b, [p.bias.len()]), device);
                 Layer {
                     weight: param(weight, 2 * i as u64),
                     bias: param(bias, 2 * i as u64 + 1),
@@ -109,7 +121,7 @@ impl TrainNet {
 
     /// The variant, from which layers exist.
     pub fn variant(&self) -> Variant {
-        if self.layers.len() == layer_specs(Variant::VopydNet).len() {
+        if self.layers.len() == graph(Variant::VopydNet).params().len() {
             Variant::VopydNet
         } else {
             Variant::PydNet
@@ -121,23 +133,26 @@ impl TrainNet {
         let variant = self.variant();
         let mut weights = Weights::glorot(variant, 0);
         weights.set_baseline_m(baseline_m);
-        for (spec, layer) in layer_specs(variant).iter().zip(&self.layers) {
-            for (suffix, data) in [
-                ("weight", values(layer.weight.val())),
-                ("bias", values(layer.bias.val())),
+        for (spec, layer) in graph(variant).params().iter().zip(&self.layers) {
+            let weight = layer.weight.val();
+            let bias = layer.bias.val();
+            for (name, shape, data) in [
+                (&spec.weight, weight.dims().to_vec(), values(weight)),
+                (&spec.bias, bias.dims().to_vec(), values(bias)),
             ] {
-                let name = format!("{}.{suffix}", spec.prefix);
+                let mut data = data;
+                vo_scale::fold(variant, name, &shape, &mut data);
                 if let Some((index, &value)) = data.iter().enumerate().find(|(_, v)| !v.is_finite())
                 {
                     return Err(WeightsError::NonFinite {
                         origin: "the trained model".into(),
-                        name,
+                        name: name.clone(),
                         index,
                         value,
                     });
                 }
                 let slot = weights
-                    .tensor_mut(&name)
+                    .tensor_mut(name)
                     .expect("spec names exist in weights of the same variant");
                 debug_assert_eq!(slot.data.len(), data.len());
                 slot.data = data;
@@ -146,146 +161,150 @@ impl TrainNet {
         Ok(weights)
     }
 
-    fn layer(&self, variant: Variant, prefix: &str) -> &Layer {
-        &self.layers[layer_index(variant, prefix)]
-    }
-
-    fn conv(&self, variant: Variant, prefix: &str, x: Tensor<4>) -> Tensor<4> {
-        let index = layer_index(variant, prefix);
-        let spec = &layer_specs(variant)[index];
-        let layer = &self.layers[index];
-        match spec.kind {
-            LayerKind::Conv { kernel, stride } => conv2d(
-                x,
-                layer.weight.val(),
-                Some(layer.bias.val()),
-                ConvOptions::new([stride, stride], [kernel / 2, kernel / 2], [1, 1], 1),
-            ),
-            LayerKind::ConvTranspose2x2 => conv_transpose2d(
-                x,
-                layer.weight.val(),
-                Some(layer.bias.val()),
-                ConvTransposeOptions::new([2, 2], [0, 0], [0, 0], [1, 1], 1),
-            ),
-            LayerKind::SparseConv { .. } => unreachable!("sparse layers go through sparse_conv"),
+    /// Evaluates the nodes of the graph that `wanted` depend on, in order;
+    /// `sparse` is the sparse input in disparities (VO variants).
+    fn eval(
+        &self,
+        image: Tensor<4>,
+        sparse: Option<Tensor<4>>,
+        wanted: &[NodeId],
+    ) -> Vec<Option<Tensor<4>>> {
+        let g = graph(self.variant());
+        let mut needed = vec![false; g.nodes().len()];
+        for &id in wanted {
+            needed[id.index()] = true;
         }
+        for (id, node) in g.iter().rev() {
+            if needed[id.index()] {
+                for &input in &node.inputs {
+                    needed[input.index()] = true;
+                }
+            }
+        }
+        let mut values: Vec<Option<Tensor<4>>> = vec![None; g.nodes().len()];
+        // Next masks of sparse convolutions, by (mask node, kernel).
+        let mut masks: HashMap<(NodeId, usize), Tensor<4>> = HashMap::new();
+        let mut sparse = sparse;
+        let mut image = Some(image);
+        for (id, node) in g.iter() {
+            if !needed[id.index()] {
+                continue;
+            }
+            let input = |i: usize| {
+                values[node.inputs[i].index()]
+                    .clone()
+                    .expect("inputs come earlier")
+            };
+            let act = node.op.activation();
+            let y = match node.op {
+                Op::Input(Input::Image) => image.take().expect("one image input"),
+                Op::Input(Input::Sparse) => sparse
+                    .take()
+                    .expect("a VO variant needs a sparse input")
+                    .mul_scalar(VO_SCALE),
+                Op::SparseMask => input(0).greater_elem(0.0).float(),
+                Op::SparseConv { param, kernel, .. } => {
+                    let (y, next) = self.sparse_conv(param, kernel, act, input(0), input(1));
+                    masks.insert((node.inputs[1], kernel), next);
+                    y
+                }
+                Op::MaskDilate { kernel } => masks
+                    .remove(&(node.inputs[0], kernel))
+                    .unwrap_or_else(|| box_count(input(0), kernel).clamp_max(1.0)),
+                Op::Conv {
+                    param, stride, pad, ..
+                } => {
+                    let layer = &self.layers[param.index()];
+                    activate(
+                        act,
+                        conv2d(
+                            input(0),
+                            layer.weight.val(),
+                            Some(layer.bias.val()),
+                            ConvOptions::new([stride, stride], [pad, pad], [1, 1], 1),
+                        ),
+                    )
+                }
+                Op::ConvTranspose2x2 { param, .. } => {
+                    let layer = &self.layers[param.index()];
+                    activate(
+                        act,
+                        conv_transpose2d(
+                            input(0),
+                            layer.weight.val(),
+                            Some(layer.bias.val()),
+                            ConvTransposeOptions::new([2, 2], [0, 0], [0, 0], [1, 1], 1),
+                        ),
+                    )
+                }
+                Op::Upsample2x(Interpolation::Bilinear) => upsample2(input(0)),
+                Op::Upsample2x(Interpolation::Nearest) => {
+                    let x = input(0);
+                    let x = interleave(x.clone(), x, 3);
+                    interleave(x.clone(), x, 2)
+                }
+                Op::MaxPool {
+                    kernel,
+                    stride,
+                    pad,
+                } => {
+                    // Zero padding takes part in the maximum (Monodepth's), so pad first.
+                    let x = input(0).pad((pad, pad, pad, pad), PadMode::Constant(0.0));
+                    let options =
+                        MaxPoolOptions::new([kernel, kernel]).with_stride([stride, stride]);
+                    max_pool2d(x, options)
+                }
+                Op::Concat => {
+                    let parts: Vec<Tensor<4>> = (0..node.inputs.len()).map(input).collect();
+                    let batch = parts.iter().map(|t| t.dims()[0]).min().expect("inputs");
+                    let parts = parts.into_iter().map(|t| t.narrow(0, 0, batch)).collect();
+                    Tensor::cat(parts, 1)
+                }
+                Op::Add { .. } => activate(act, input(0) + input(1)),
+                Op::Activate(_) => activate(act, input(0)),
+                Op::SliceChannels { start, len } => input(0).narrow(1, start, len),
+            };
+            // The VO branch's correction leaves the training scale here.
+            let leaves_scale = Some(id) == g.outputs().skip_correction;
+            values[id.index()] = Some(if leaves_scale {
+                y.div_scalar(VO_SCALE)
+            } else {
+                y
+            });
+        }
+        values
     }
 
     /// One sparsity-invariant convolution (Uhrig et al.): returns (output, next mask).
     fn sparse_conv(
         &self,
-        variant: Variant,
-        i: usize,
+        param: ParamId,
+        kernel: usize,
+        act: Activation,
         x: Tensor<4>,
         mask: Tensor<4>,
     ) -> (Tensor<4>, Tensor<4>) {
-        let layer = self.layer(variant, &format!("sparse.{i}"));
-        let k = spec::SPARSE_KERNELS[i];
-        let pad = k / 2;
+        let layer = &self.layers[param.index()];
+        let pad = kernel / 2;
         let num = conv2d(
             x * mask.clone(),
             layer.weight.val(),
             None,
             ConvOptions::new([1, 1], [pad, pad], [1, 1], 1),
         );
-        let count = avg_pool2d(
-            mask,
-            AvgPoolOptions::new([k, k])
-                .with_stride([1, 1])
-                .with_padding([pad, pad])
-                .with_count_include_pad(true),
-        )
-        .mul_scalar((k * k) as f32);
+        let count = box_count(mask, kernel);
         let c = layer.bias.val().dims()[0];
         let y = num / count.clone().clamp_min(1.0) + layer.bias.val().reshape([1, c, 1, 1]);
-        let y = if i < 4 { relu(y) } else { y };
-        (y, count.clamp_max(1.0))
-    }
-
-    /// The sparse autoencoder on `[N, 1, H/2, W/2]` sparse disparities.
-    pub fn densify(&self, sparse: Tensor<4>) -> Tensor<4> {
-        let variant = Variant::VopydNet;
-        let mut mask = sparse.clone().greater_elem(0.0).float();
-        let mut x = sparse;
-        for i in 0..5 {
-            let (y, m) = self.sparse_conv(variant, i, x, mask);
-            x = y;
-            mask = m;
-        }
-        x
-    }
-
-    /// The skip module on `[N, 1, H, W]` densified maps: the residual DD'.
-    pub fn skip(&self, dd: Tensor<4>) -> Tensor<4> {
-        let v = Variant::VopydNet;
-        let h = relu(self.conv(v, "skip.reduce", dd.clone()));
-        let h = relu(self.conv(v, "skip.conv", h));
-        let h = self.conv(v, "skip.expand", h);
-        let s = self.conv(v, "skip.shortcut", dd);
-        self.conv(v, "skip.out", relu(h + s))
-    }
-
-    /// PyD-Net on `[B, C, H, W]` input: the decoder outputs e_1..e_6 (index k − 1).
-    pub fn estimator(&self, input: Tensor<4>) -> Vec<Tensor<4>> {
-        let v = self.variant();
-        let lrelu = |t: Tensor<4>| leaky_relu(t, LEAKY_SLOPE as f64);
-        let mut features = Vec::with_capacity(6);
-        let mut x = input;
-        for k in 1..=6 {
-            x = lrelu(self.conv(v, &format!("encoder.{k}.a"), x));
-            x = lrelu(self.conv(v, &format!("encoder.{k}.b"), x));
-            features.push(x.clone());
-        }
-        let mut decoded = vec![None; 6];
-        let mut up: Option<Tensor<4>> = None;
-        for k in (1..=6).rev() {
-            let f = features[k - 1].clone();
-            let mut u = match up.take() {
-                Some(up) => Tensor::cat(vec![f, up], 1),
-                None => f,
-            };
-            for i in 0..4 {
-                u = self.conv(v, &format!("decoder.{k}.conv.{i}"), u);
-                if i < 3 {
-                    u = lrelu(u);
-                }
-            }
-            if k >= 2 {
-                up = Some(lrelu(self.conv(v, &format!("decoder.{k}.up"), u.clone())));
-            }
-            decoded[k - 1] = Some(u);
-        }
-        decoded
-            .into_iter()
-            .map(|e| e.expect("every level decoded"))
-            .collect()
-    }
-
-    /// The VO branch on `[N, 1, H/2, W/2]` sparse maps: DD at H/2, DD at H,
-    /// and the skip module's residual DD' at H.
-    fn vo_branch(&self, sparse: Tensor<4>) -> (Tensor<4>, Tensor<4>, Tensor<4>) {
-        let dd_half = self.densify(sparse);
-        let dd = upsample2(dd_half.clone());
-        let residual = self.skip(dd.clone());
-        (dd_half, dd, residual)
+        (activate(act, y), count.clamp_max(1.0))
     }
 
     /// The deployed network's disparity `[B, 1, H, W]` (channel 0 only), as the engines compute it.
     pub fn forward(&self, image: Tensor<4>, sparse: Option<Tensor<4>>) -> Tensor<4> {
-        let (input, residual) = match (self.variant(), sparse) {
-            (Variant::VopydNet, Some(sd)) => {
-                let (_, dd, residual) = self.vo_branch(sd);
-                (Tensor::cat(vec![image, dd], 1), Some(residual))
-            }
-            (Variant::VopydNet, None) => panic!("VOPyD-Net needs a sparse input"),
-            (Variant::PydNet, _) => (image, None),
-        };
-        let e1 = self.estimator(input).swap_remove(0);
-        let d = upsample2(disparity_of(e1.narrow(1, 0, 1)));
-        match residual {
-            Some(r) => d + r,
-            None => d,
-        }
+        let g = graph(self.variant());
+        let d = g.outputs().disparity;
+        self.eval(image, sparse, &[d])
+            .swap_remove(d.index())
+            .expect("the output is evaluated")
     }
 
     /// The symmetric training pass (Andraghetti et al. eq. 1–8): the estimator
@@ -295,33 +314,36 @@ impl TrainNet {
     /// `sparse` is `[B, 2, H/2, W/2]` (SD_L, SD_R); ignored for PyD-Net.
     pub fn forward_train(&self, left: Tensor<4>, sparse: Option<Tensor<4>>) -> TrainOutputs {
         let [b, _, h, w] = left.dims();
-        let (input, residual, densified) = match (self.variant(), sparse) {
-            (Variant::VopydNet, Some(sd)) => {
-                // Both sides as one batch of 2B through the shared modules.
-                let both = Tensor::cat(vec![sd.clone().narrow(1, 0, 1), sd.narrow(1, 1, 1)], 0);
-                let (dd_half, dd, residual) = self.vo_branch(both);
-                let dd_left = dd.narrow(0, 0, b);
-                let per_side = |t: Tensor<4>| {
-                    Tensor::cat(vec![t.clone().narrow(0, 0, b), t.narrow(0, b, b)], 1)
-                };
-                (
-                    Tensor::cat(vec![left, dd_left], 1),
-                    Some(per_side(residual)),
-                    Some(per_side(dd_half)),
-                )
-            }
-            (Variant::VopydNet, None) => panic!("VOPyD-Net needs a sparse input"),
-            (Variant::PydNet, _) => (left, None, None),
+        let g = graph(self.variant());
+        let outputs = g.outputs();
+        let levels_of = &outputs.estimators[..3];
+        let mut wanted = levels_of.to_vec();
+        wanted.extend(outputs.skip_correction);
+        wanted.extend(outputs.densified_half);
+        // Both sides as one batch of 2B through the shared modules.
+        let both = match (self.variant().uses_points(), sparse) {
+            (true, Some(sd)) => Some(Tensor::cat(
+                vec![sd.clone().narrow(1, 0, 1), sd.narrow(1, 1, 1)],
+                0,
+            )),
+            (true, None) => panic!("VOPyD-Net needs a sparse input"),
+            (false, _) => None,
         };
-        let decoded = self.estimator(input);
-        let levels: Vec<Tensor<4>> = decoded[..3]
+        let mut values = self.eval(left, both, &wanted);
+        let mut take = |id: NodeId| values[id.index()].take().expect("evaluated");
+        let per_side =
+            |t: Tensor<4>| Tensor::cat(vec![t.clone().narrow(0, 0, b), t.narrow(0, b, b)], 1);
+        let levels: Vec<Tensor<4>> = levels_of
             .iter()
-            .map(|e| disparity_of(e.clone().narrow(1, 0, 2)))
+            .map(|&e| disparity_of(take(e).narrow(1, 0, 2)))
             .collect();
         let mut full = upsample2(levels[0].clone());
-        if let Some(r) = residual {
-            full = full + r;
+        if let Some(r) = outputs.skip_correction {
+            full = full + per_side(take(r));
         }
+        let densified = outputs
+            .densified_half
+            .map(|dd| per_side(take(dd).div_scalar(VO_SCALE)));
         debug_assert_eq!(full.dims(), [b, 2, h, w]);
         TrainOutputs {
             full,
@@ -329,6 +351,34 @@ impl TrainNet {
             densified,
         }
     }
+}
+
+/// `act` on a burn tensor, as [`Activation::apply`] defines it.
+fn activate(act: Activation, x: Tensor<4>) -> Tensor<4> {
+    match act {
+        Activation::Linear => x,
+        Activation::Relu => relu(x),
+        Activation::LeakyRelu => leaky_relu(x, LEAKY_SLOPE as f64),
+        // x for x > 0, e^x − 1 below: the two clamps meet at 0 with value 0.
+        Activation::Elu => {
+            x.clone().clamp_min(0.0)
+                + (x.clamp_max(0.0).exp() - 1.0).mul_scalar(crate::model::graph::ELU_ALPHA)
+        }
+        Activation::ScaledSigmoid => disparity_of(x),
+    }
+}
+
+/// Sum of a mask over the k×k window around each pixel (zero outside).
+fn box_count(mask: Tensor<4>, kernel: usize) -> Tensor<4> {
+    let pad = kernel / 2;
+    avg_pool2d(
+        mask,
+        AvgPoolOptions::new([kernel, kernel])
+            .with_stride([1, 1])
+            .with_padding([pad, pad])
+            .with_count_include_pad(true),
+    )
+    .mul_scalar((kernel * kernel) as f32)
 }
 
 /// The estimator's disparity head: 0.3·sigmoid, a fraction of the image width.
@@ -373,6 +423,12 @@ fn interleave_neighbours(x: Tensor<4>, dim: usize) -> Tensor<4> {
     };
     let even = x.clone().mul_scalar(0.75) + before.mul_scalar(0.25);
     let odd = x.mul_scalar(0.75) + after.mul_scalar(0.25);
+    interleave(even, odd, dim)
+}
+
+/// `even` and `odd` interleaved along `dim`: element 2i from `even`, 2i + 1 from `odd`.
+fn interleave(even: Tensor<4>, odd: Tensor<4>, dim: usize) -> Tensor<4> {
+    let len = even.dims()[dim];
     let stacked: Tensor<5> = Tensor::stack(vec![even, odd], dim + 1);
     let dims = stacked.dims();
     let mut out = [0usize; 4];

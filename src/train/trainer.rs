@@ -42,6 +42,13 @@ pub struct TrainConfig {
     pub data: PathBuf,
     /// The initial weights file, if any (else LSUV-calibrated seeded weights).
     pub init: Option<PathBuf>,
+    /// Also checkpoint every this many steps inside an epoch (0: only at its end),
+    /// so that a long epoch stopped midway loses at most this many steps.
+    #[serde(default)]
+    pub checkpoint_every: usize,
+    /// Whether the VO branch of `init` was started afresh (`--reinit-vo`).
+    #[serde(default)]
+    pub reinit_vo: bool,
 }
 
 impl TrainConfig {
@@ -68,6 +75,9 @@ pub struct TrainState {
     pub epochs_done: usize,
     /// Steps finished over all epochs.
     pub steps_done: usize,
+    /// Steps finished of the epoch in progress (checkpoints inside an epoch).
+    #[serde(default)]
+    pub steps_into_epoch: usize,
 }
 
 /// Why training stopped.
@@ -132,6 +142,28 @@ pub struct StepReport {
     pub learning_rate: f64,
     /// The batch's loss terms.
     pub terms: LossTerms,
+}
+
+/// Seconds one training step spent in each phase.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct StepTimes {
+    /// Augmenting and stacking the batch, and copying it to the device.
+    pub data: f64,
+    /// The network's forward pass.
+    pub forward: f64,
+    /// The loss terms (their forward pass; reading them out syncs).
+    pub loss: f64,
+    /// Backpropagation.
+    pub backward: f64,
+    /// Adam's update.
+    pub optimizer: f64,
+}
+
+impl StepTimes {
+    /// The whole step.
+    pub fn total(&self) -> f64 {
+        self.data + self.forward + self.loss + self.backward + self.optimizer
+    }
 }
 
 /// A training run in progress.
@@ -301,19 +333,54 @@ impl Trainer {
         augments: &[Augment],
         learning_rate: f64,
     ) -> LossTerms {
+        self.step_timed(set, indices, augments, learning_rate).0
+    }
+
+    /// [`Trainer::step`], with where its time went (for `cargo bench --bench train_step`).
+    ///
+    /// burn's CPU backend runs eagerly, so each phase's time is its own.
+    pub fn step_timed(
+        &mut self,
+        set: &TrainSet,
+        indices: &[usize],
+        augments: &[Augment],
+        learning_rate: f64,
+    ) -> (LossTerms, StepTimes) {
+        let mut clock = std::time::Instant::now();
+        let mut lap = || {
+            let now = std::time::Instant::now();
+            let seconds = (now - clock).as_secs_f64();
+            clock = now;
+            seconds
+        };
         let tensors = batch(set, indices, augments, &self.device);
+        let data = lap();
         let sparse = self
             .variant
             .uses_points()
             .then(|| tensors.sparse_half.clone());
         let out = self.net.forward_train(tensors.left.clone(), sparse);
+        let forward = lap();
         let (loss, terms) = total_loss(&out, &tensors, &self.loss_weights);
+        let loss_time = lap();
         let grads = GradientsParams::from_grads(loss.backward(), &self.net);
+        let backward = lap();
         self.net = self.optimizer.step(learning_rate, self.net.clone(), grads);
-        terms
+        let optimizer = lap();
+        (
+            terms,
+            StepTimes {
+                data,
+                forward,
+                loss: loss_time,
+                backward,
+                optimizer,
+            },
+        )
     }
 
-    /// Trains the next epoch, logging every step and checkpointing at its end.
+    /// Trains the rest of the current epoch, logging every step and
+    /// checkpointing at its end and every `checkpoint_every` steps inside it.
     pub fn run_epoch(
         &mut self,
         set: &TrainSet,
@@ -336,7 +403,8 @@ impl Trainer {
             .open(&csv_path)
             .map_err(io_error(&csv_path))?;
         let mut sum = LossTerms::default();
-        for step in 0..steps {
+        let first = self.state.steps_into_epoch.min(steps);
+        for step in first..steps {
             let indices = &order[step * batch_size..(step + 1) * batch_size];
             let mut rng = ChaCha8Rng::seed_from_u64(
                 self.config.seed.wrapping_add(1)
@@ -353,6 +421,13 @@ impl Trainer {
             writeln!(csv, "{epoch},{step},{lr},{}", terms.csv_row())
                 .map_err(io_error(&csv_path))?;
             sum.accumulate(&terms);
+            self.state.steps_done += 1;
+            self.state.steps_into_epoch = step + 1;
+            let every = self.config.checkpoint_every;
+            if every > 0 && (step + 1) % every == 0 && step + 1 < steps {
+                csv.flush().map_err(io_error(&csv_path))?;
+                self.checkpoint()?;
+            }
             on_step(&StepReport {
                 epoch,
                 step,
@@ -363,9 +438,9 @@ impl Trainer {
         }
         csv.flush().map_err(io_error(&csv_path))?;
         self.state.epochs_done += 1;
-        self.state.steps_done += steps;
+        self.state.steps_into_epoch = 0;
         self.checkpoint()?;
-        Ok(sum.scaled(steps as f32))
+        Ok(sum.scaled((steps - first).max(1) as f32))
     }
 
     /// The current weights in the contract's form.

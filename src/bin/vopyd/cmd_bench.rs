@@ -56,10 +56,14 @@ pub enum PowerArg {
 /// Flags of `vopyd bench`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Weights file (default: seeded, calibrated weights of each variant: same speed as trained ones).
+    /// Weights file (default: the shipped trained model of each variant).
     /// A file fixes the variant to its own.
     #[arg(long)]
     pub weights: Option<PathBuf>,
+    /// Time seeded, calibrated stand-in weights instead of the shipped models (the same
+    /// speed; for shapes or variants without a trained model).
+    #[arg(long, conflicts_with = "weights")]
+    pub seeded: bool,
     /// Variants to run.
     #[arg(long, value_enum, default_value = "all")]
     pub variant: VariantArg,
@@ -211,7 +215,8 @@ pub fn run(args: Args) -> Result<()> {
     for config in &engines {
         let weights = match &file_weights {
             Some(w) => w.clone(),
-            None => sample::seeded_weights(config.variant, args.size),
+            None if args.seeded => sample::seeded_weights(config.variant, args.size),
+            None => sample::trained(config.variant).0,
         };
         let baseline_m = weights.baseline_m();
         let mut built = matrix::Built::new(config, args.size, args.device, weights, profile)

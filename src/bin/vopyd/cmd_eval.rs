@@ -14,8 +14,13 @@ pub struct Args {
     #[arg(long)]
     pub data: PathBuf,
     /// Weights file to evaluate.
-    #[arg(long)]
-    pub weights: PathBuf,
+    #[arg(long, required_unless_present = "points_only")]
+    pub weights: Option<PathBuf>,
+    /// Evaluate the VO points alone, densified with no network: `linear` interpolates
+    /// inverse depth over their triangulation (nearest outside it), `nearest` copies the
+    /// nearest point. The row a network fed those points must beat.
+    #[arg(long, value_enum, conflicts_with_all = ["weights", "pp"])]
+    pub points_only: Option<eval::PointsOnly>,
     /// KITTI's separate depth tree (data_depth_annotated), if ground truth lives there.
     #[arg(long)]
     pub depth_root: Option<PathBuf>,
@@ -52,9 +57,84 @@ pub fn table_row(method: &str, pp: bool, r: &EvalReport) -> String {
     )
 }
 
+fn progress_bar(frames: usize) -> ProgressBar {
+    ProgressBar::new(frames as u64).with_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} frames  {elapsed} (eta {eta})")
+            .expect("valid template"),
+    )
+}
+
+/// Writes `report` as JSON with the settings every evaluation has and the
+/// fields of `method` (what was evaluated).
+fn write_json(
+    path: &std::path::Path,
+    args: &Args,
+    report: &EvalReport,
+    method: serde_json::Value,
+) -> Result<()> {
+    let mut json = serde_json::json!({
+        "points": args.points.as_str(),
+        "data": args.data,
+        "min_depth_m": MIN_DEPTH_M,
+        "max_depth_m": MAX_DEPTH_M,
+        "images": report.images,
+        "skipped": report.skipped,
+        "metrics": report.metrics,
+    });
+    if let (Some(all), serde_json::Value::Object(fields)) = (json.as_object_mut(), method) {
+        all.extend(fields);
+    }
+    std::fs::write(path, serde_json::to_string_pretty(&json)? + "\n")
+        .with_context(|| format!("cannot write {}", path.display()))
+}
+
+fn run_points_only(args: &Args, mode: eval::PointsOnly) -> Result<()> {
+    let mut dataset = Dataset::open(&args.data)?;
+    if let Some(root) = &args.depth_root {
+        dataset = dataset.with_depth_root(root);
+    }
+    let frames = dataset.frame_count();
+    eprintln!(
+        "evaluating the {} points alone ({mode:?} densification) on {frames} frames of {}, depth capped to [{MIN_DEPTH_M}, {MAX_DEPTH_M}] m",
+        args.points.as_str(),
+        args.data.display()
+    );
+    let bar = progress_bar(frames);
+    let report =
+        eval::evaluate_points_only(&dataset, args.points.into(), mode, &mut || bar.inc(1))?;
+    bar.finish_and_clear();
+    let method = format!(
+        "{} points alone ({})",
+        args.points.as_str(),
+        format!("{mode:?}").to_lowercase()
+    );
+    println!("{TABLE_HEADER}");
+    println!("{}", table_row(&method, false, &report));
+    eprintln!(
+        "{} images evaluated, {} without ground truth skipped",
+        report.images, report.skipped
+    );
+    if let Some(path) = &args.json {
+        write_json(
+            path,
+            args,
+            &report,
+            serde_json::json!({ "points_only": mode }),
+        )?;
+    }
+    Ok(())
+}
+
 /// Runs `vopyd eval`.
 pub fn run(args: Args) -> Result<()> {
-    let weights = common::load_weights(&args.weights)?;
+    if let Some(mode) = args.points_only {
+        return run_points_only(&args, mode);
+    }
+    let weights_path = args
+        .weights
+        .as_ref()
+        .expect("clap requires --weights without --points-only");
+    let weights = common::load_weights(weights_path)?;
     let variant = weights.variant();
     let baseline = weights.baseline_m();
     let shape = args.engine.shape(&weights);
@@ -66,13 +146,10 @@ pub fn run(args: Args) -> Result<()> {
     let mut engine = common::build_engine(&args.engine, weights)?;
     eprintln!(
         "evaluating {variant} ({}) at {shape} on {frames} frames of {}, depth capped to [{MIN_DEPTH_M}, {MAX_DEPTH_M}] m",
-        args.weights.display(),
+        weights_path.display(),
         args.data.display()
     );
-    let bar = ProgressBar::new(frames as u64).with_style(
-        ProgressStyle::with_template("{bar:30} {pos}/{len} frames  {elapsed} (eta {eta})")
-            .expect("valid template"),
-    );
+    let bar = progress_bar(frames);
     let report = eval::evaluate(
         engine.as_mut(),
         &dataset,
@@ -89,21 +166,13 @@ pub fn run(args: Args) -> Result<()> {
         report.images, report.skipped
     );
     if let Some(path) = &args.json {
-        let json = serde_json::json!({
-            "weights": args.weights,
+        let method = serde_json::json!({
+            "weights": weights_path,
             "variant": variant.name(),
             "size": shape.to_string(),
             "pp": args.pp,
-            "points": args.points.as_str(),
-            "data": args.data,
-            "min_depth_m": MIN_DEPTH_M,
-            "max_depth_m": MAX_DEPTH_M,
-            "images": report.images,
-            "skipped": report.skipped,
-            "metrics": report.metrics,
         });
-        std::fs::write(path, serde_json::to_string_pretty(&json)? + "\n")
-            .with_context(|| format!("cannot write {}", path.display()))?;
+        write_json(path, &args, &report, method)?;
     }
     Ok(())
 }

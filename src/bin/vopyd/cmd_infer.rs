@@ -128,12 +128,13 @@ pub fn run_and_write(
     );
     if info.variant.uses_points() {
         eprintln!(
-            "points: {} used in {} cells, {} rejected ({} non-finite, {} behind the camera, {} outside the frame)",
+            "points: {} used in {} cells, {} rejected ({} non-finite, {} behind the camera, {} too near, {} outside the frame)",
             stats.used,
             stats.cells,
             stats.rejected(),
             stats.non_finite,
             stats.behind,
+            stats.too_near,
             stats.outside
         );
     }

@@ -19,12 +19,15 @@ pub struct Args {
     /// service.name: prefix of the service names NAME/frames and NAME/depth.
     #[arg(long)]
     pub name: Option<String>,
-    /// model.weights: safetensors file (default: seeded, untrained stand-in weights).
+    /// model.weights: safetensors file (default: the shipped trained model of model.variant).
     #[arg(long)]
     pub weights: Option<PathBuf>,
-    /// model.variant of the seeded weights: vopydnet or pydnet.
+    /// model.variant served without a weights file: vopydnet or pydnet.
     #[arg(long)]
     pub variant: Option<String>,
+    /// model.seeded = true: seeded, untrained weights (right speed, meaningless depth).
+    #[arg(long, conflicts_with = "weights")]
+    pub seeded: bool,
     /// model.height and model.width as HEIGHTxWIDTH.
     #[arg(long, value_parser = common::parse_shape)]
     pub size: Option<vopyd::model::Shape>,
@@ -94,8 +97,11 @@ impl Args {
         if let Some(v) = &self.variant {
             c.model.variant = v.clone();
         }
+        if self.seeded {
+            c.model.seeded = true;
+        }
         if let Some(v) = self.size {
-            (c.model.height, c.model.width) = (v.height(), v.width());
+            (c.model.height, c.model.width) = (Some(v.height()), Some(v.width()));
         }
         if let Some(v) = self.baseline {
             c.model.baseline_m = Some(v);
@@ -170,17 +176,32 @@ fn backend(c: &Config) -> Result<Backend> {
 pub fn run(args: Args) -> Result<()> {
     quiet_iceoryx2();
     let c = args.config()?;
-    let shape = c.shape();
-    let weights = match &c.model.weights {
-        Some(path) => common::load_weights(path)?,
-        None => {
-            let variant = c.variant().expect("validated");
+    let variant = c.variant().expect("validated");
+    let (weights, origin) = match &c.model.weights {
+        Some(path) => (common::load_weights(path)?, path.display().to_string()),
+        None if c.model.seeded => {
+            let (trained, _) = vopyd::sample::trained(variant);
+            let shape = c.shape(&trained);
             eprintln!(
-                "vopyd serve: no model.weights configured: using seeded, untrained {variant} weights (right speed, meaningless depth)"
+                "vopyd serve: model.seeded = true: serving seeded, untrained {variant} weights (right speed, meaningless depth)"
             );
-            vopyd::sample::seeded_weights(variant, shape)
+            let seeded = vopyd::sample::seeded_weights(variant, shape);
+            (seeded, "seeded weights".to_string())
+        }
+        None => {
+            let (trained, origin) = vopyd::sample::trained(variant);
+            (trained, origin.to_string())
         }
     };
+    let shape = c.shape(&weights);
+    eprintln!(
+        "vopyd serve: serving {} from {origin} at {shape}{}",
+        weights.variant(),
+        match weights.trained_size() {
+            Some(size) => format!(" (trained at {size})"),
+            None => String::new(),
+        }
+    );
     let options = FrameOptions {
         baseline_m: c.model.baseline_m.unwrap_or(weights.baseline_m()),
         max_depth_m: c.model.max_depth_m,

@@ -41,6 +41,14 @@ pub struct Args {
     /// Largest monocular scale error, as a fraction (0.04 = 4%).
     #[arg(long)]
     mono_scale_drift: Option<f64>,
+    /// Draw each sequence's rig and world: focal length, baseline, world scale, and
+    /// near-field scenes (corridor, yard, loading bay) besides streets (docs/synth.md).
+    /// Without it every sequence is KITTI's rig on a street.
+    #[arg(long)]
+    variety: bool,
+    /// Keep the sequences an earlier run of the same command finished and render the rest.
+    #[arg(long)]
+    resume: bool,
 }
 
 fn parse_size(s: &str) -> anyhow::Result<(usize, usize)> {
@@ -66,6 +74,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     cfg.frames = args.frames;
     cfg.seed = args.seed;
     cfg.samples = args.samples;
+    cfg.variety = args.variety;
+    cfg.resume = args.resume;
     if let Some(v) = args.stereo_points {
         cfg.vo.stereo_points = v;
     }

@@ -43,9 +43,18 @@ pub struct Args {
     /// default: seeded weights calibrated to unit activations (LSUV).
     #[arg(long)]
     pub init: Option<PathBuf>,
+    /// With --init: start VOPyD-Net's VO branch (autoencoder, skip module, DD input
+    /// channel) afresh and keep only the estimator, e.g. for weights whose VO branch
+    /// was trained before the VO input scale existed (docs/training.md).
+    #[arg(long, requires = "init")]
+    pub reinit_vo: bool,
     /// Adam's learning rate, halved at 3/5 and at 4/5 of the epochs.
     #[arg(long, default_value_t = 1e-4)]
     pub lr: f64,
+    /// Also checkpoint every N steps inside an epoch (0: only at epoch ends), for
+    /// long epochs on a machine that may stop.
+    #[arg(long, default_value_t = 0)]
+    pub checkpoint_every: usize,
     /// Seeds the epoch orders and the augmentation.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -104,7 +113,13 @@ pub fn run(args: Args) -> Result<()> {
                 .clone()
                 .expect("clap requires --data without --resume");
             let init = match &args.init {
-                Some(path) => Weights::load(path)?,
+                Some(path) => {
+                    let mut weights = Weights::load(path)?;
+                    if args.reinit_vo {
+                        vopyd::train::vo_scale::reinit_vo_branch(&mut weights, args.seed);
+                    }
+                    weights
+                }
                 None => vopyd::train::initial_weights(args.variant, args.size),
             };
             let config = TrainConfig {
@@ -117,6 +132,8 @@ pub fn run(args: Args) -> Result<()> {
                 seed: args.seed,
                 data: data.clone(),
                 init: args.init.clone(),
+                reinit_vo: args.reinit_vo,
+                checkpoint_every: args.checkpoint_every,
             };
             let set = load_data(&data, args.size, config.points)?;
             if set.samples.len() < config.batch {
@@ -138,7 +155,8 @@ pub fn run(args: Args) -> Result<()> {
         .expect("one of them is set");
     let config = trainer.config().clone();
     let steps = trainer.steps_per_epoch(&set);
-    let remaining = (config.epochs - trainer.state().epochs_done) * steps;
+    let remaining = (config.epochs - trainer.state().epochs_done) * steps
+        - trainer.state().steps_into_epoch.min(steps);
     eprintln!(
         "training {} at {} for {} epochs of {steps} steps (batch {}, lr {:e}); checkpoint every epoch in {}",
         config.variant,

@@ -1,0 +1,74 @@
+#!/usr/bin/env bash
+# The round-3 training schedule (docs/training.md), idempotent: run it again
+# after any stop and it resumes where it was, at every stage. It renders the
+# data (keeping finished sequences), trains both networks side by side at low
+# priority with checkpoints every 50 steps, and evaluates each stage on both
+# held-out sets. Nothing here replaces models/: that is done by hand, and only
+# when the held-out metrics improve.
+#
+#   bash models/train-round3.sh            # DATA=/work/data RUNS=/work/runs by default
+#   tail -f $RUNS/*.log                     # progress
+set -euo pipefail
+cd "$(dirname "$0")/.."
+DATA=${DATA:-/work/data}
+RUNS=${RUNS:-/work/runs}
+mkdir -p "$DATA" "$RUNS"
+# A copy of the binary, so that rebuilding the work tree does not touch a running job.
+bin="$RUNS/vopyd"
+if [ ! -x "$bin" ]; then
+    cargo build --locked --features train
+    cp target/debug/vopyd "$bin"
+fi
+
+# Data: 3,000 varied training frames; the round-2 held-out set as it was; a
+# varied held-out set at KITTI's size. Different seeds keep them apart.
+nice -n 10 "$bin" synth --out "$DATA/train" --sequences 100 --frames 30 --seed 1 \
+    --size 828x250 --samples 1 --variety --resume
+nice -n 10 "$bin" synth --out "$DATA/test" --sequences 5 --frames 20 --seed 1000 \
+    --size 621x188 --samples 2 --resume
+nice -n 10 "$bin" synth --out "$DATA/test2" --sequences 8 --frames 4 --seed 2000 \
+    --size 1242x375 --samples 2 --variety --resume
+
+# train RUN VARIANT [flags...]: start RUN, or resume it if it exists; a finished run returns at once.
+train() {
+    local run=$1
+    shift
+    if [ -f "$RUNS/$run/config.json" ]; then
+        RAYON_NUM_THREADS=1 nice -n 19 "$bin" train --resume "$RUNS/$run"
+    else
+        RAYON_NUM_THREADS=1 nice -n 19 "$bin" train --out "$RUNS/$run" --checkpoint-every 50 "$@"
+    fi
+}
+
+evaluate() {
+    local run=$1 variant=$2
+    for set in test test2; do
+        [ -f "$RUNS/$run/eval-$set.json" ] ||
+            nice -n 19 "$bin" eval --data "$DATA/$set" --weights "$RUNS/$run/model.safetensors" \
+                --points vo_mono --json "$RUNS/$run/eval-$set.json"
+    done
+}
+
+# Stage 1: 128x256, stereo VO points, 6 epochs = 18,000 images per network,
+# from the round-2 models (VOPyD-Net's VO branch restarted at the new scale).
+train vopydnet-s1 --data "$DATA/train" --variant vopydnet --size 128x256 --epochs 6 --batch 4 \
+    --lr 2e-4 --points vo_stereo --init models/vopydnet.safetensors --reinit-vo \
+    > "$RUNS/vopydnet-s1.log" 2>&1 &
+train pydnet-s1 --data "$DATA/train" --variant pydnet --size 128x256 --epochs 6 --batch 4 \
+    --lr 2e-4 --points vo_stereo --init models/pydnet.safetensors \
+    > "$RUNS/pydnet-s1.log" 2>&1 &
+wait
+evaluate vopydnet-s1 vopydnet
+evaluate pydnet-s1 pydnet
+
+# Stage 2: 256x512, the paper's and the service's shape, fine-tuned on monocular VO ("+ft").
+train vopydnet-s2 --data "$DATA/train" --variant vopydnet --size 256x512 --epochs 1 --batch 4 \
+    --lr 1e-4 --points vo_mono --init "$RUNS/vopydnet-s1/model.safetensors" \
+    > "$RUNS/vopydnet-s2.log" 2>&1 &
+train pydnet-s2 --data "$DATA/train" --variant pydnet --size 256x512 --epochs 1 --batch 4 \
+    --lr 1e-4 --points vo_mono --init "$RUNS/pydnet-s1/model.safetensors" \
+    > "$RUNS/pydnet-s2.log" 2>&1 &
+wait
+evaluate vopydnet-s2 vopydnet
+evaluate pydnet-s2 pydnet
+echo "round 3 done: compare $RUNS/*/eval-*.json with docs/training.md before shipping"
