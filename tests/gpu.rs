@@ -291,7 +291,8 @@ fn per_op(precision: Precision, tol: f64) {
     };
 
     // Frame conversion, direct and mirrored.
-    let image = read("image");
+    // The image and DD live in the input concatenation of the estimator.
+    let image = read("encoder.input");
     let cpu_image = prep::frame_to_tensor(&sample.frame(), shape);
     for i in 0..2 {
         let g = &item(&image, i)[..3 * hw];
@@ -304,7 +305,7 @@ fn per_op(precision: Precision, tol: f64) {
     }
 
     // Sparse input, then each fused sparse convolution on its GPU input.
-    let sd = read("sparse.input");
+    let sd = read("sparse");
     check("sparse input", &item(&sd, 0), &sample.sparse);
     check(
         "sparse input flipped",
@@ -318,7 +319,7 @@ fn per_op(precision: Precision, tol: f64) {
         .enumerate()
     {
         let x = read(if i == 0 {
-            "sparse.input"
+            "sparse"
         } else {
             ["sparse.0", "sparse.1", "sparse.2", "sparse.3"][i - 1]
         });
@@ -399,7 +400,16 @@ fn per_op(precision: Precision, tol: f64) {
         }
     };
     use ops::Activation::{LeakyRelu, Linear, Relu};
-    let mut prev = "image".to_string();
+    // Level k's features live in the decoder's input concatenation, except
+    // at the deepest level, which has none.
+    let u = |k: usize| {
+        if k == 6 {
+            "encoder.6.b".to_string()
+        } else {
+            format!("decoder.{k}.input")
+        }
+    };
+    let mut prev = "encoder.input".to_string();
     for k in 1..=6 {
         conv_check(
             &format!("encoder.{k}.a"),
@@ -414,15 +424,15 @@ fn per_op(precision: Precision, tol: f64) {
             &format!("encoder.{k}.b"),
             &format!("encoder.{k}.a"),
             0,
-            &format!("u.{k}"),
+            &u(k),
             0,
             1,
             LeakyRelu,
         );
-        prev = format!("u.{k}");
+        prev = u(k);
     }
     for k in (1..=6).rev() {
-        let mut input = format!("u.{k}");
+        let mut input = u(k);
         for i in 0..4 {
             let out_name = format!("decoder.{k}.conv.{i}");
             conv_check(
@@ -439,7 +449,7 @@ fn per_op(precision: Precision, tol: f64) {
         if k >= 2 {
             let up = weights.layer(&format!("decoder.{k}.up"));
             let e = read(&input);
-            let below = read(&format!("u.{}", k - 1));
+            let below = read(&u(k - 1));
             let (hk, wk) = shape.level(k);
             let c = spec::ENCODER_CHANNELS[k - 2];
             for b in 0..2 {

@@ -75,6 +75,33 @@ fn onnx_export_covers_the_graph() {
     }
 }
 
-// The GPU plan's cover test goes here: the GPU planner lowers the same graph
-// and lists, for every dispatch, the graph nodes it computes; check them with
-// `Graph::check_cover` as above.
+#[test]
+fn gpu_plan_covers_the_graph() {
+    for variant in VARIANTS {
+        let weights = Weights::glorot(variant, 1);
+        let g = Graph::new(variant, shape());
+        for storage_bytes in [2, 4] {
+            let plan = vopyd::gpu::plan::build(&weights, shape(), true, storage_bytes).unwrap();
+            let covered = plan.steps.iter().flat_map(|s| s.nodes.iter().copied());
+            assert_eq!(g.check_cover(covered), Ok(()), "{variant}");
+            // The steps' dispatches are in order, disjoint, and all but
+            // post-processing (not a graph node) belong to a step.
+            let mut next = 0;
+            for step in &plan.steps {
+                assert_eq!(step.dispatches.start, next, "{variant}");
+                next = step.dispatches.end;
+            }
+            let rest: Vec<&str> = plan.dispatches[next..]
+                .iter()
+                .map(|d| d.name.as_str())
+                .collect();
+            assert_eq!(rest, ["post", "post.pp"], "{variant}");
+            // Only concatenations are free: every other step dispatches.
+            for step in &plan.steps {
+                let free = step.dispatches.is_empty();
+                let concat = step.nodes.iter().all(|&n| g.node(n).op == Op::Concat);
+                assert_eq!(free, concat, "{variant}: {:?}", step.nodes);
+            }
+        }
+    }
+}

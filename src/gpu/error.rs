@@ -45,6 +45,9 @@ pub enum GpuError {
     /// The device was lost (driver reset, hang, unplugged).
     #[error("the Vulkan device was lost while {0} (driver crash or GPU reset); restart the program, and update the driver if it repeats")]
     DeviceLost(String),
+    /// The network has an operation or a layout the GPU kernels do not cover.
+    #[error("the GPU engine cannot run this network: {0}; use --backend cpu")]
+    Unsupported(String),
     /// The frame does not fit the plan.
     #[error("invalid input: {0}")]
     InvalidInput(String),

@@ -49,29 +49,8 @@ use recorder::Recorder;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-/// Requested arithmetic precision.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
-pub enum Precision {
-    /// fp32 storage and arithmetic everywhere.
-    Fp32,
-    /// fp16 storage (needs storageBuffer16BitAccess), fp16 products where
-    /// shaderFloat16 exists; sums always fp32.
-    Fp16,
-    /// fp16 where the device has both features, else fp32.
-    #[default]
-    Auto,
-}
-
-impl Precision {
-    /// `fp32`, `fp16` or `auto`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Precision::Fp32 => "fp32",
-            Precision::Fp16 => "fp16",
-            Precision::Auto => "auto",
-        }
-    }
-}
+/// Requested arithmetic precision (one type for every engine).
+pub use crate::engine::Precision;
 
 /// How to build a [`GpuEngine`].
 #[derive(Clone, Debug)]
@@ -189,7 +168,7 @@ impl GpuEngine {
         let start = Instant::now();
         let ctx = Context::new(options)?;
         let device = &ctx.device;
-        let plan = plan::build(weights, shape, options.alias, ctx.elem_bytes() as usize);
+        let plan = plan::build(weights, shape, options.alias, ctx.elem_bytes() as usize)?;
         let arena = Arena::new(device, &plan, ctx.elem_bytes(), options.frame_capacity)?;
         let descriptors = Descriptors::new(device)?;
 
@@ -404,7 +383,7 @@ impl Engine for GpuEngine {
         request: &InferRequest<'_>,
         out: &mut Prediction,
     ) -> Result<(), EngineError> {
-        self.run(frame, request, out).map_err(engine_error)
+        Ok(self.run(frame, request, out)?)
     }
 
     /// The one copy out: from mapped device memory straight into `dst`.
@@ -417,16 +396,9 @@ impl Engine for GpuEngine {
         _scratch: &mut Prediction,
     ) -> Result<(), EngineError> {
         crate::engine::check_map_len(dst.len(), self.shape.pixels())?;
-        self.run_frame(frame, request).map_err(engine_error)?;
+        self.run_frame(frame, request)?;
         // SAFETY: dst holds H×W values (checked) and the frame completed.
         unsafe { self.read_map(map, dst.as_mut_ptr()) };
         Ok(())
-    }
-}
-
-fn engine_error(e: GpuError) -> EngineError {
-    match e {
-        GpuError::InvalidInput(m) => EngineError::InvalidInput(m),
-        e => EngineError::Device(e.to_string()),
     }
 }

@@ -3,16 +3,16 @@
 //! the model spec. Pure data, no Vulkan: the engine turns it into pipelines
 //! and one recorded command buffer per batch size.
 
+use super::error::GpuError;
 use super::kernels::{
     Act, Conv2dSpec, ConvTranspose2x2Spec, FrameToTensorSpec, Kernel, KernelSpec, PostprocessSpec,
     SkipTailSpec, SparseConvSpec, SparseInputSpec, SpecConstants, Upsample2xSpec, WinoGemmSpec,
     WinoInSpec, WinoOutSpec,
 };
 use super::memory::{self, Lifetime};
-use crate::model::spec::{
-    self, Variant, DECODER_CHANNELS, ENCODER_CHANNELS, SPARSE_CHANNELS, SPARSE_KERNELS,
-};
+use crate::model::graph::{Activation, Graph, Input, Interpolation, NodeId, Op};
 use crate::model::{Shape, Weights};
+use std::ops::Range;
 
 /// Words of the per-frame header at the start of the io buffer.
 pub const HEADER_WORDS: usize = 16;
@@ -108,11 +108,24 @@ pub struct TensorInfo {
     pub wide: bool,
 }
 
+/// The dispatches that compute some graph nodes.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Step {
+    /// The graph nodes computed (a fused group, or one node).
+    pub nodes: Vec<NodeId>,
+    /// Their dispatches in [`Plan::dispatches`]; empty for a concatenation
+    /// whose inputs were written in place.
+    pub dispatches: Range<usize>,
+}
+
 /// The resolved plan.
 #[derive(Clone, Debug)]
 pub struct Plan {
     /// Dispatches in execution order.
     pub dispatches: Vec<Dispatch>,
+    /// How the graph's nodes map to the dispatches, in execution order
+    /// (post-processing, which is not a graph node, is in none).
+    pub steps: Vec<Step>,
     /// Activation arena size in elements (both batch items).
     pub act_elements: usize,
     /// The arena size had no two tensors shared memory.
@@ -506,16 +519,18 @@ fn per_pixel(n: usize) -> [u32; 3] {
 /// inputs in and the outputs out.
 impl Builder<'_> {
     /// The u8 frame to the 3-channel image (and its mirror as batch item 1).
-    fn frame_to_tensor(&mut self, io: IoLayout, image: usize) {
+    fn frame_to_tensor(&mut self, io: IoLayout, view: View) {
+        let image = view.tensor;
         let def = &self.defs[image];
         let (h, w) = (def.h, def.w);
+        let channel = view.channel;
         let (out_bstride, out_f32) = (self.bstride(image), self.flag(image));
         let spec = move |p: &Placed| FrameToTensorSpec {
             h: h as u32,
             w: w as u32,
             hdr: 0,
             frame: io.frame as u32,
-            out_off: p.at(image, 0),
+            out_off: p.at(image, channel * h * w),
             out_bstride,
             out_f32,
         };
@@ -594,42 +609,54 @@ impl Builder<'_> {
             .fp32_math = true;
     }
 
-    /// Bilinear ×2 of one channel of `input` into channel `out_ch` of `output`.
-    fn upsample(&mut self, name: &str, input: usize, output: usize, out_ch: usize) {
-        let (h, w) = (self.defs[input].h, self.defs[input].w);
-        let (in_bstride, out_bstride) = (self.bstride(input), self.bstride(output));
-        let (in_f32, out_f32) = (self.flag(input), self.flag(output));
-        let wide = self.defs[input].wide && self.defs[output].wide;
-        let spec = move |p: &Placed| Upsample2xSpec {
-            h: h as u32,
-            w: w as u32,
-            in_off: p.at(input, 0),
-            in_bstride,
-            out_off: p.at(output, out_ch * 4 * h * w),
-            out_bstride,
-            mode: 0,
-            in_f32,
-            out_f32,
-        };
-        self.push(
-            name,
-            per_pixel(4 * h * w),
-            Batch::Axis(1),
-            &[input, output],
-            spec,
-        )
-        .fp32_math = wide;
+    /// Bilinear ×2 of `channels` channels of `input` into `output`, a
+    /// dispatch per channel (the kernel moves one plane).
+    fn upsample(&mut self, name: &str, input: View, output: View, channels: usize) {
+        let (src, dst) = (input.tensor, output.tensor);
+        let (h, w) = (self.defs[src].h, self.defs[src].w);
+        let (in_bstride, out_bstride) = (self.bstride(src), self.bstride(dst));
+        let (in_f32, out_f32) = (self.flag(src), self.flag(dst));
+        let wide = self.defs[src].wide && self.defs[dst].wide;
+        for c in 0..channels {
+            let (cin, cout) = (input.channel + c, output.channel + c);
+            let spec = move |p: &Placed| Upsample2xSpec {
+                h: h as u32,
+                w: w as u32,
+                in_off: p.at(src, cin * h * w),
+                in_bstride,
+                out_off: p.at(dst, cout * 4 * h * w),
+                out_bstride,
+                mode: 0,
+                in_f32,
+                out_f32,
+            };
+            let name = if channels == 1 {
+                name.to_string()
+            } else {
+                format!("{name}/{c}")
+            };
+            self.push(
+                name,
+                per_pixel(4 * h * w),
+                Batch::Axis(1),
+                &[src, dst],
+                spec,
+            )
+            .fp32_math = wide;
+        }
     }
 
     /// PyD-Net's disparity: the scaled sigmoid of channel 0 of `input`,
     /// bilinear ×2, into the fp32 disparity buffer at `d_off`.
-    fn disparity_head(&mut self, input: usize, d_off: u32) {
+    fn disparity_head(&mut self, view: View, channel: usize, d_off: u32) {
+        let input = view.tensor;
         let (h, w) = (self.defs[input].h, self.defs[input].w);
+        let channel = view.channel + channel;
         let (in_bstride, in_f32) = (self.bstride(input), self.flag(input));
         let spec = move |p: &Placed| Upsample2xSpec {
             h: h as u32,
             w: w as u32,
-            in_off: p.at(input, 0),
+            in_off: p.at(input, channel * h * w),
             in_bstride,
             out_off: d_off,
             out_bstride: (4 * h * w) as u32,
@@ -647,7 +674,8 @@ impl Builder<'_> {
     }
 
     /// The 2×2 transposed convolution of `input` into channels from `out_ch` of `output`.
-    fn conv_transpose(&mut self, prefix: &str, input: usize, output: usize, out_ch: usize) {
+    fn conv_transpose(&mut self, prefix: &str, input: usize, out: View) {
+        let (output, out_ch) = (out.tensor, out.channel);
         let (h, w) = (self.defs[input].h, self.defs[input].w);
         let (w_off, b_off) = self.params(prefix, false);
         let (in_bstride, out_bstride) = (self.bstride(input), self.bstride(output));
@@ -670,22 +698,39 @@ impl Builder<'_> {
         );
     }
 
-    /// The skip module after skip.conv (`mixed`), with DD in channel 3 of
-    /// `image`: d = D + out(relu(expand(mixed) + shortcut(DD))), into the
-    /// fp32 disparity buffer.
-    fn skip_tail(&mut self, mixed: usize, image: usize, d_off: u32, final_off: u32) {
-        let (h, w) = (self.defs[mixed].h, self.defs[mixed].w);
-        let (we, be) = self.params("skip.expand", true);
-        let (ws, bs) = self.params("skip.shortcut", true);
-        let (wo, bo) = self.params("skip.out", true);
-        let (mix_bstride, dd_bstride) = (self.bstride(mixed), self.bstride(image));
-        let (mix_f32, dd_f32) = (self.flag(mixed), self.flag(image));
+    /// The fused skip tail ([`Tail`]) on `mixed` and `dd`: d = D +
+    /// out(relu(expand(mixed) + shortcut(dd))), into the fp32 disparity buffer.
+    fn skip_tail(
+        &mut self,
+        tail: Tail,
+        mixed: View,
+        dd: View,
+        graph: &Graph,
+        d_off: u32,
+        final_off: u32,
+    ) {
+        let prefix = |id: NodeId| {
+            let param = graph
+                .node(id)
+                .op
+                .param()
+                .expect("the tail's nodes are convolutions");
+            graph.param(param).prefix.clone()
+        };
+        let (mix, ddt) = (mixed.tensor, dd.tensor);
+        let (h, w) = (self.defs[mix].h, self.defs[mix].w);
+        let (we, be) = self.params(&prefix(tail.expand), true);
+        let (ws, bs) = self.params(&prefix(tail.shortcut), true);
+        let (wo, bo) = self.params(&prefix(tail.out), true);
+        let (mix_bstride, dd_bstride) = (self.bstride(mix), self.bstride(ddt));
+        let (mix_f32, dd_f32) = (self.flag(mix), self.flag(ddt));
+        let (mix_ch, dd_ch) = (mixed.channel, dd.channel);
         let spec = move |p: &Placed| SkipTailSpec {
             h: h as u32,
             w: w as u32,
-            mix_off: p.at(mixed, 0),
+            mix_off: p.at(mix, mix_ch * h * w),
             mix_bstride,
-            dd_off: p.at(image, 3 * h * w),
+            dd_off: p.at(ddt, dd_ch * h * w),
             dd_bstride,
             d_off,
             out_off: final_off,
@@ -703,7 +748,7 @@ impl Builder<'_> {
             "skip.tail",
             per_pixel(h * w),
             Batch::Axis(1),
-            &[mixed, image],
+            &[mix, ddt],
             spec,
         )
         .fp32_math = true;
@@ -731,8 +776,18 @@ impl Builder<'_> {
 /// Builds the plan for `weights` at `shape` with activations of
 /// `storage_bytes` (4 or 2) per element. `alias` lets tensors whose lifetimes
 /// do not intersect share memory (off only to inspect intermediates).
-pub fn build(weights: &Weights, shape: Shape, alias: bool, storage_bytes: usize) -> Plan {
-    let variant = weights.variant();
+///
+/// The plan is a lowering of the network's [`Graph`]: each node becomes a
+/// dispatch, a part of a fused dispatch ([`Fusions`]), or, for a
+/// concatenation, nothing at all, since its inputs write straight into its
+/// tensor at their channel offsets.
+pub fn build(
+    weights: &Weights,
+    shape: Shape,
+    alias: bool,
+    storage_bytes: usize,
+) -> Result<Plan, GpuError> {
+    let graph = Graph::new(weights.variant(), shape);
     let (h, w) = (shape.height(), shape.width());
     let (h2, w2) = shape.level(1);
     let hw = h * w;
@@ -742,8 +797,6 @@ pub fn build(weights: &Weights, shape: Shape, alias: bool, storage_bytes: usize)
         depth: HEADER_WORDS + h2 * w2 + hw,
         frame: HEADER_WORDS + h2 * w2 + 2 * hw,
     };
-    let d_off = 0u32;
-    let final_off = (D_ITEMS * hw) as u32;
     let mut b = Builder {
         weights,
         packed: Vec::new(),
@@ -751,90 +804,457 @@ pub fn build(weights: &Weights, shape: Shape, alias: bool, storage_bytes: usize)
         defs: Vec::new(),
         pending: Vec::new(),
     };
-
-    let c0 = variant.input_channels();
-    let image = b.wide("image", c0, h, w);
-    b.frame_to_tensor(io, image);
-
-    if variant == Variant::VopydNet {
-        let mut x = b.wide("sparse.input", 1, h2, w2);
-        let mut m = b.wide("sparse.mask.0", 1, h2, w2);
-        b.sparse_input(io, x, m);
-        for (i, (&k, &cout)) in SPARSE_KERNELS.iter().zip(&SPARSE_CHANNELS).enumerate() {
-            let prefix = format!("sparse.{i}");
-            let y = b.wide(prefix.clone(), cout, h2, w2);
-            let next = (i < 4).then(|| b.wide(format!("sparse.mask.{}", i + 1), 1, h2, w2));
-            let act = if i < 4 { Act::Relu } else { Act::Linear };
-            b.sparse_conv(&prefix, x, m, y, next, k, act);
-            x = y;
-            if let Some(t) = next {
-                m = t;
+    let fusions = Fusions::find(&graph);
+    let views = place_tensors(&graph, &fusions, &mut b)?;
+    let view = |id: NodeId| {
+        views[id.index()].ok_or_else(|| unsupported(&graph, id, "its output has no tensor"))
+    };
+    // D (the estimator's disparity) and d (after the VO correction) live in
+    // the fp32 disparity buffer, each for two batch items.
+    let d_off = 0u32;
+    let final_off = (D_ITEMS * hw) as u32;
+    let mut steps = Vec::new();
+    for (id, node) in graph.iter() {
+        if fusions.owner[id.index()].is_some() {
+            continue;
+        }
+        let before = b.pending.len();
+        match node.op {
+            Op::Input(Input::Image) => b.frame_to_tensor(io, view(id)?),
+            Op::SparseMask => {
+                let x = own_tensor(&graph, node.inputs[0], view(node.inputs[0])?)?;
+                b.sparse_input(io, x, own_tensor(&graph, id, view(id)?)?);
             }
+            Op::SparseConv { param, kernel, act } => {
+                let x = own_tensor(&graph, node.inputs[0], view(node.inputs[0])?)?;
+                let m = own_tensor(&graph, node.inputs[1], view(node.inputs[1])?)?;
+                let y = own_tensor(&graph, id, view(id)?)?;
+                let next = match fusions.next_mask[id.index()] {
+                    Some(mask) => Some(own_tensor(&graph, mask, view(mask)?)?),
+                    None => None,
+                };
+                let prefix = &graph.param(param).prefix;
+                b.sparse_conv(prefix, x, m, y, next, kernel, act_code(&graph, id, act)?);
+            }
+            Op::Conv {
+                param,
+                kernel,
+                stride,
+                pad,
+                act,
+            } => {
+                if pad != kernel / 2 || kernel % 2 == 0 {
+                    return Err(unsupported(
+                        &graph,
+                        id,
+                        "conv2d pads k/2 on odd kernels only",
+                    ));
+                }
+                let prefix = &graph.param(param).prefix;
+                let out = view(id)?;
+                let act = act_code(&graph, id, act)?;
+                match fusions.reduce[id.index()] {
+                    Some(reduce) => {
+                        let Op::Conv { param: r, .. } = graph.node(reduce).op else {
+                            unreachable!("the reduce rule matches convolutions only")
+                        };
+                        let input = view(graph.node(reduce).inputs[0])?;
+                        let offsets = b.params(&graph.param(r).prefix, true);
+                        b.winograd(
+                            prefix,
+                            input.tensor,
+                            input.channel,
+                            out.tensor,
+                            out.channel,
+                            act,
+                            Some(offsets),
+                        );
+                    }
+                    None => {
+                        let input = view(node.inputs[0])?;
+                        b.conv(
+                            prefix,
+                            input.tensor,
+                            input.channel,
+                            out.tensor,
+                            out.channel,
+                            stride,
+                            act,
+                        );
+                    }
+                }
+            }
+            Op::ConvTranspose2x2 { param, act } => {
+                if act != Activation::LeakyRelu {
+                    return Err(unsupported(
+                        &graph,
+                        id,
+                        "conv_transpose2x2 applies leaky ReLU only",
+                    ));
+                }
+                let input = own_tensor(&graph, node.inputs[0], view(node.inputs[0])?)?;
+                b.conv_transpose(&graph.param(param).prefix, input, view(id)?);
+            }
+            Op::Upsample2x(Interpolation::Bilinear) if fusions.head[id.index()].is_some() => {
+                let logits = fusions.head[id.index()].expect("checked");
+                b.disparity_head(view(logits.0)?, logits.1, d_off);
+            }
+            Op::Upsample2x(Interpolation::Bilinear) => {
+                b.upsample(
+                    &node.name,
+                    view(node.inputs[0])?,
+                    view(id)?,
+                    node.shape.channels,
+                );
+            }
+            Op::Concat => {
+                if node.inputs.iter().any(|&i| {
+                    views[i.index()].map(|v| v.tensor) != views[id.index()].map(|v| v.tensor)
+                }) {
+                    return Err(unsupported(
+                        &graph,
+                        id,
+                        "an input is not written in place (it feeds two concatenations)",
+                    ));
+                }
+            }
+            Op::Add { .. } if fusions.tail[id.index()].is_some() => {
+                let tail = fusions.tail[id.index()].expect("checked");
+                b.skip_tail(
+                    tail,
+                    view(tail.mixed)?,
+                    view(tail.dd)?,
+                    &graph,
+                    d_off,
+                    final_off,
+                );
+            }
+            _ => return Err(unsupported(&graph, id, "no GPU kernel computes it")),
         }
-        b.upsample("upsample.dd", x, image, 3);
+        steps.push(Step {
+            nodes: fusions.covered_by(id),
+            dispatches: before..b.pending.len(),
+        });
     }
-
-    // Encoder level k writes f_k into the front channels of u_k, the decoder's input.
-    let mut u = Vec::new();
-    let mut prev = image;
-    for k in 1..=6 {
-        let (hk, wk) = shape.level(k);
-        let c = ENCODER_CHANNELS[k - 1];
-        let a = b.tensor(format!("encoder.{k}.a"), c, hk, wk);
-        let uk = b.tensor(format!("u.{k}"), spec::decoder_input_channels(k), hk, wk);
-        b.conv(&format!("encoder.{k}.a"), prev, 0, a, 0, 2, Act::Leaky);
-        b.conv(&format!("encoder.{k}.b"), a, 0, uk, 0, 1, Act::Leaky);
-        prev = uk;
-        u.push(uk);
-    }
-
-    let mut e1 = 0;
-    for k in (1..=6).rev() {
-        let (hk, wk) = shape.level(k);
-        let mut x = u[k - 1];
-        for (i, &cout) in DECODER_CHANNELS.iter().enumerate() {
-            let prefix = format!("decoder.{k}.conv.{i}");
-            let y = b.tensor(prefix.clone(), cout, hk, wk);
-            let act = if i + 1 == DECODER_CHANNELS.len() {
-                Act::Linear
-            } else {
-                Act::Leaky
-            };
-            b.conv(&prefix, x, 0, y, 0, 1, act);
-            x = y;
-        }
-        if k >= 2 {
-            b.conv_transpose(
-                &format!("decoder.{k}.up"),
-                x,
-                u[k - 2],
-                ENCODER_CHANNELS[k - 2],
-            );
-        } else {
-            e1 = x;
-        }
-    }
-    b.disparity_head(e1, d_off);
-
-    let mut post_input = d_off;
-    if variant == Variant::VopydNet {
-        // skip.reduce (1x1, 1 -> 16, ReLU) is computed inside skip.conv's
-        // input load, so its 16-channel full-resolution output never exists.
-        let mixed = b.wide("skip.conv", 16, h, w);
-        let (rw, rb) = b.params("skip.reduce", true);
-        b.winograd("skip.conv", image, 3, mixed, 0, Act::Relu, Some((rw, rb)));
-        b.skip_tail(mixed, image, d_off, final_off);
-        post_input = final_off;
-    }
+    let output = graph.outputs().disparity;
+    let post_input = if fusions.tail[output.index()].is_some() {
+        final_off
+    } else if fusions.head[output.index()].is_some() {
+        d_off
+    } else {
+        return Err(unsupported(
+            &graph,
+            output,
+            "the disparity output must be the disparity head or the fused skip tail",
+        ));
+    };
     for pp in [false, true] {
         b.postprocess(io, shape, post_input, pp);
     }
-    b.finish(io, alias, storage_bytes, 2 * D_ITEMS * hw)
+    Ok(b.finish(io, alias, storage_bytes, 2 * D_ITEMS * hw, steps))
+}
+
+/// A node's output inside a plan tensor: its channels start at `channel`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct View {
+    tensor: usize,
+    channel: usize,
+}
+
+fn unsupported(graph: &Graph, id: NodeId, why: &str) -> GpuError {
+    let node = graph.node(id);
+    GpuError::Unsupported(format!("graph node {} ({:?}): {why}", node.name, node.op))
+}
+
+/// The tensor of a node that must own it whole (kernels that take no channel offset).
+fn own_tensor(graph: &Graph, id: NodeId, view: View) -> Result<usize, GpuError> {
+    if view.channel == 0 {
+        Ok(view.tensor)
+    } else {
+        Err(unsupported(
+            graph,
+            id,
+            "this kernel reads and writes whole tensors, not channel slices",
+        ))
+    }
+}
+
+fn act_code(graph: &Graph, id: NodeId, act: Activation) -> Result<Act, GpuError> {
+    match act {
+        Activation::Linear => Ok(Act::Linear),
+        Activation::Relu => Ok(Act::Relu),
+        Activation::LeakyRelu => Ok(Act::Leaky),
+        _ => Err(unsupported(
+            graph,
+            id,
+            "no kernel epilogue for this activation",
+        )),
+    }
+}
+
+/// The fused skip tail's nodes: h = relu(expand(mixed) + shortcut(dd)),
+/// d = D + out(h) (kernels/skip_tail.comp).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Tail {
+    expand: NodeId,
+    shortcut: NodeId,
+    sum: NodeId,
+    out: NodeId,
+    /// expand's input (16 channels).
+    mixed: NodeId,
+    /// shortcut's input (one channel).
+    dd: NodeId,
+}
+
+/// The GPU planner's fusion rules, matched on the graph's structure (ops,
+/// activations, channel counts, single consumers), never on layer names:
+/// - **Winograd input reduce:** a 1×1, one-input-channel ReLU convolution
+///   read only by a stride-1 3×3 convolution is computed inside that
+///   convolution's input transform, so its wide output never exists.
+/// - **Sparse mask:** the next mask of a sparse convolution is written by
+///   the convolution that counts it; the first mask by the sparse input's upload.
+/// - **Disparity head:** slice channel c → scaled sigmoid → bilinear ×2 is one
+///   dispatch into the fp32 disparity buffer.
+/// - **Skip tail:** the residual tail above and the final add of the
+///   estimator's disparity are one per-pixel dispatch.
+struct Fusions {
+    /// For each fused node, the node whose dispatch computes it.
+    owner: Vec<Option<NodeId>>,
+    /// For each node, the fused nodes its dispatches compute too.
+    members: Vec<Vec<NodeId>>,
+    /// Fused nodes whose values are never stored (computed inside the owner).
+    hidden: Vec<bool>,
+    /// For a 3×3 convolution, the 1×1 reduce fused into its input.
+    reduce: Vec<Option<NodeId>>,
+    /// For a sparse convolution, the next mask it writes.
+    next_mask: Vec<Option<NodeId>>,
+    /// For a head's upsampling: the estimator node and the channel it reads.
+    head: Vec<Option<(NodeId, usize)>>,
+    /// For a final add: the fused tail.
+    tail: Vec<Option<Tail>>,
+}
+
+impl Fusions {
+    fn find(graph: &Graph) -> Fusions {
+        let n = graph.nodes().len();
+        let consumers = graph.consumers();
+        let only = |id: NodeId| match consumers[id.index()].as_slice() {
+            [one] => Some(*one),
+            _ => None,
+        };
+        let conv1x1 = |id: NodeId, act: Activation| matches!(graph.node(id).op, Op::Conv { kernel: 1, stride: 1, act: a, .. } if a == act);
+        let mut f = Fusions {
+            owner: vec![None; n],
+            members: vec![Vec::new(); n],
+            hidden: vec![false; n],
+            reduce: vec![None; n],
+            next_mask: vec![None; n],
+            head: vec![None; n],
+            tail: vec![None; n],
+        };
+        for (id, node) in graph.iter() {
+            match node.op {
+                Op::Conv {
+                    kernel: 3,
+                    stride: 1,
+                    ..
+                } => {
+                    let r = node.inputs[0];
+                    let reduce = conv1x1(r, Activation::Relu)
+                        && graph.node(graph.node(r).inputs[0]).shape.channels == 1
+                        && only(r) == Some(id);
+                    if reduce {
+                        f.reduce[id.index()] = Some(r);
+                        f.fuse(r, id, true);
+                    }
+                }
+                // The upload writes the sparse map and its mask at once.
+                Op::SparseMask if graph.node(node.inputs[0]).op == Op::Input(Input::Sparse) => {
+                    f.fuse(node.inputs[0], id, false);
+                }
+                Op::MaskDilate { kernel } => {
+                    let mask = node.inputs[0];
+                    let counter = consumers[mask.index()].iter().copied().find(|&c| {
+                        matches!(graph.node(c).op, Op::SparseConv { kernel: k, .. } if k == kernel)
+                            && graph.node(c).inputs[1] == mask
+                    });
+                    if let Some(conv) = counter {
+                        f.next_mask[conv.index()] = Some(id);
+                        f.fuse(id, conv, false);
+                    }
+                }
+                Op::Upsample2x(Interpolation::Bilinear) => {
+                    let sig = node.inputs[0];
+                    if graph.node(sig).op != Op::Activate(Activation::ScaledSigmoid)
+                        || only(sig) != Some(id)
+                    {
+                        continue;
+                    }
+                    let slice = graph.node(sig).inputs[0];
+                    if let Op::SliceChannels { start, len: 1 } = graph.node(slice).op {
+                        if only(slice) == Some(sig) {
+                            f.head[id.index()] = Some((graph.node(slice).inputs[0], start));
+                            f.fuse(slice, id, true);
+                            f.fuse(sig, id, true);
+                        }
+                    }
+                }
+                _ => {}
+            }
+        }
+        // The tail reads the head's D from the disparity buffer: heads first.
+        for (id, node) in graph.iter() {
+            let Op::Add {
+                act: Activation::Linear,
+            } = node.op
+            else {
+                continue;
+            };
+            let [base, out] = node.inputs[..] else {
+                continue;
+            };
+            if f.head[base.index()].is_none()
+                || !conv1x1(out, Activation::Linear)
+                || only(out) != Some(id)
+            {
+                continue;
+            }
+            let sum = graph.node(out).inputs[0];
+            if graph.node(out).shape.channels != 1
+                || graph.node(sum).op
+                    != (Op::Add {
+                        act: Activation::Relu,
+                    })
+                || only(sum) != Some(out)
+            {
+                continue;
+            }
+            let [expand, shortcut] = graph.node(sum).inputs[..] else {
+                continue;
+            };
+            let tail = Tail {
+                expand,
+                shortcut,
+                sum,
+                out,
+                mixed: graph.node(expand).inputs[0],
+                dd: graph.node(shortcut).inputs[0],
+            };
+            // kernels/skip_tail.comp's CM and CH.
+            let fits = conv1x1(expand, Activation::Linear)
+                && conv1x1(shortcut, Activation::Linear)
+                && only(expand) == Some(sum)
+                && only(shortcut) == Some(sum)
+                && graph.node(tail.mixed).shape.channels == 16
+                && graph.node(expand).shape.channels == 64
+                && graph.node(tail.dd).shape.channels == 1;
+            if fits {
+                f.tail[id.index()] = Some(tail);
+                for covered in [expand, shortcut, sum, out] {
+                    f.fuse(covered, id, true);
+                }
+            }
+        }
+        f
+    }
+
+    /// Marks `member` as computed by `owner`'s dispatches; `hidden`: never stored.
+    fn fuse(&mut self, member: NodeId, owner: NodeId, hidden: bool) {
+        self.owner[member.index()] = Some(owner);
+        self.members[owner.index()].push(member);
+        self.hidden[member.index()] = hidden;
+    }
+
+    /// The graph nodes the dispatches emitted at `id` compute.
+    fn covered_by(&self, id: NodeId) -> Vec<NodeId> {
+        let mut nodes = vec![id];
+        nodes.extend_from_slice(&self.members[id.index()]);
+        nodes
+    }
+}
+
+/// Gives every node that the dispatches read or write a [`View`]: a tensor
+/// of its own, or channels of the concatenation it feeds (a concatenation
+/// costs no copy). Fused intermediates and the outputs that live in the
+/// disparity buffer get none.
+///
+/// The fp32 branch ([`TensorInfo::wide`]) is a rule too: the graph inputs,
+/// everything computed from the sparse map up to the concatenation that
+/// hands it to the estimator, and concatenations holding any of those.
+fn place_tensors(
+    graph: &Graph,
+    fusions: &Fusions,
+    b: &mut Builder,
+) -> Result<Vec<Option<View>>, GpuError> {
+    let n = graph.nodes().len();
+    let mut wide = vec![false; n];
+    for (id, node) in graph.iter() {
+        wide[id.index()] = match node.op {
+            Op::Input(_) => true,
+            Op::Concat => node.inputs.iter().any(|i| wide[i.index()]),
+            _ => node.inputs.iter().any(|&i| {
+                wide[i.index()]
+                    && graph.node(i).op != Op::Concat
+                    && graph.node(i).op != Op::Input(Input::Image)
+            }),
+        };
+    }
+    // Concatenations from last to first, so that a member's parent is known.
+    let mut parent: Vec<Option<(NodeId, usize)>> = vec![None; n];
+    for (id, node) in graph.iter().rev() {
+        if node.op != Op::Concat {
+            continue;
+        }
+        let mut channel = 0;
+        for &input in &node.inputs {
+            if parent[input.index()].is_none() {
+                parent[input.index()] = Some((id, channel));
+            }
+            channel += graph.node(input).shape.channels;
+        }
+    }
+    let in_accf =
+        |id: NodeId| fusions.head[id.index()].is_some() || fusions.tail[id.index()].is_some();
+    let mut views: Vec<Option<View>> = vec![None; n];
+    for (id, node) in graph.iter().rev() {
+        if fusions.hidden[id.index()] || in_accf(id) {
+            continue;
+        }
+        views[id.index()] = Some(match parent[id.index()] {
+            Some((p, offset)) => {
+                let pv = views[p.index()].expect("a concatenation is placed before its inputs");
+                View {
+                    tensor: pv.tensor,
+                    channel: pv.channel + offset,
+                }
+            }
+            None => {
+                let s = node.shape;
+                let t = if wide[id.index()] {
+                    b.wide(node.name.clone(), s.channels, s.height, s.width)
+                } else {
+                    b.tensor(node.name.clone(), s.channels, s.height, s.width)
+                };
+                View {
+                    tensor: t,
+                    channel: 0,
+                }
+            }
+        });
+    }
+    Ok(views)
 }
 
 impl Builder<'_> {
     /// Places the tensors by liveness and resolves every dispatch's constants.
-    fn finish(self, io: IoLayout, alias: bool, storage_bytes: usize, accf_elements: usize) -> Plan {
+    fn finish(
+        self,
+        io: IoLayout,
+        alias: bool,
+        storage_bytes: usize,
+        accf_elements: usize,
+        steps: Vec<Step>,
+    ) -> Plan {
         // Liveness: a tensor lives from the first to the last dispatch touching it.
         let mut life: Vec<Option<(usize, usize)>> = vec![None; self.defs.len()];
         for (i, p) in self.pending.iter().enumerate() {
@@ -890,6 +1310,7 @@ impl Builder<'_> {
             .collect();
         Plan {
             dispatches,
+            steps,
             act_elements,
             unaliased_elements,
             weights: self.packed,
@@ -904,12 +1325,13 @@ impl Builder<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::spec::{self, Variant};
 
     #[test]
     fn every_parameter_is_packed_once_and_aliasing_saves_memory() {
         for variant in [Variant::PydNet, Variant::VopydNet] {
             let weights = Weights::glorot(variant, 1);
-            let plan = build(&weights, Shape::default(), true, 2);
+            let plan = build(&weights, Shape::default(), true, 2).unwrap();
             // Winograd layers hold 36 transformed values per 9 weights,
             // output channels padded to the GEMM's block, and start on a
             // vec4 (up to 3 zeros before each).

@@ -83,6 +83,14 @@ impl std::str::FromStr for Variant {
     }
 }
 
+/// Config files name the variant as `model.variant = "vopydnet"`.
+impl<'de> serde::Deserialize<'de> for Variant {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let name = String::deserialize(d)?;
+        name.parse().map_err(serde::de::Error::custom)
+    }
+}
+
 /// The largest height or width a [`Shape`] may have: far above any camera
 /// the network is meant for, and small enough that every buffer size and
 /// every `u32` dispatch size derived from it fits.

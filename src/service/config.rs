@@ -1,6 +1,7 @@
 //! `vopyd serve --config FILE`: the TOML configuration, read strictly so that
 //! a typo is an error naming the key rather than a silently ignored setting.
 
+use crate::engine::{check_precision, Backend, EngineSpec, Precision};
 use crate::model::{Shape, Variant, Weights};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
@@ -54,7 +55,7 @@ pub struct ModelConfig {
     /// embedded in the binary.
     pub weights: Option<PathBuf>,
     /// Variant served when `weights` is absent: `vopydnet` or `pydnet`.
-    pub variant: String,
+    pub variant: Variant,
     /// Serve seeded, untrained stand-in weights of `variant` instead of the
     /// shipped model (right speed, meaningless depth: for load tests only).
     pub seeded: bool,
@@ -72,7 +73,7 @@ impl Default for ModelConfig {
     fn default() -> ModelConfig {
         ModelConfig {
             weights: None,
-            variant: "vopydnet".into(),
+            variant: Variant::VopydNet,
             seeded: false,
             baseline_m: None,
             height: None,
@@ -82,38 +83,12 @@ impl Default for ModelConfig {
     }
 }
 
-/// Which engine runs the network.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum BackendChoice {
-    /// The GPU engine when the build and the machine have one, otherwise the CPU.
-    #[default]
-    Auto,
-    /// The GPU engine, or fail.
-    Gpu,
-    /// The f32 CPU reference.
-    Cpu,
-}
-
-/// Arithmetic precision of the engine.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Precision {
-    /// The engine's fastest supported precision.
-    #[default]
-    Auto,
-    /// Half floats (GPU only).
-    Fp16,
-    /// Single floats.
-    Fp32,
-}
-
 /// `[engine]`.
 #[derive(Clone, Debug, Default, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EngineConfig {
     /// Backend.
-    pub backend: BackendChoice,
+    pub backend: Backend,
     /// Precision.
     pub precision: Precision,
     /// GPU index.
@@ -123,7 +98,7 @@ pub struct EngineConfig {
 }
 
 /// What the depth service carries.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Output {
     /// Depth in metres.
@@ -217,14 +192,8 @@ impl Config {
                 "seeded = true replaces the weights: remove model.weights or model.seeded".into(),
             );
         }
-        if self.variant().is_none() {
-            return value(
-                "model.variant",
-                format!(
-                    "{:?} is not a variant: use \"vopydnet\" or \"pydnet\"",
-                    self.model.variant
-                ),
-            );
+        if let Err(e) = check_precision(self.engine.backend, self.engine.precision) {
+            return value("engine.precision", e.to_string());
         }
         if let Some(b) = self.model.baseline_m {
             if !(b.is_finite() && b > 0.0) {
@@ -301,8 +270,16 @@ impl Config {
         }
     }
 
-    /// The variant served without a weights file.
-    pub fn variant(&self) -> Option<Variant> {
-        Variant::parse(&self.model.variant)
+    /// The engine this configuration asks for, at `shape`. The device index
+    /// counts only with `backend = "gpu"`: `auto` takes the best real GPU,
+    /// whatever its index.
+    pub fn engine_spec(&self, shape: Shape) -> EngineSpec {
+        EngineSpec {
+            backend: self.engine.backend,
+            precision: self.engine.precision,
+            device: (self.engine.backend == Backend::Gpu).then_some(self.engine.device as usize),
+            shape: Some(shape),
+            profile: false,
+        }
     }
 }

@@ -3,15 +3,17 @@
 //! the form of the paper's Table 3, as JSON and as a PNG chart; or, with
 //! `--service`, the same frame streamed through a running server.
 
+#[cfg(feature = "charts")]
 mod figure;
 mod matrix;
 mod report;
 mod service;
 mod table;
 
-use crate::common::{self, Backend, PrecisionArg};
+use crate::common;
 use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
+use vopyd::engine::{Backend, Precision};
 use vopyd::model::{Shape, Variant};
 use vopyd::power::{self, PowerChoice};
 use vopyd::sample;
@@ -75,7 +77,7 @@ pub struct Args {
     pub backend: Vec<Backend>,
     /// Precisions to run, comma-separated (auto,fp16,fp32); the cpu backend is fp32 only.
     #[arg(long, value_enum, value_delimiter = ',', default_value = "auto")]
-    pub precision: Vec<PrecisionArg>,
+    pub precision: Vec<Precision>,
     /// Fixed network input size HEIGHTxWIDTH (multiples of 64).
     #[arg(long, default_value = "256x512", value_parser = common::parse_shape)]
     pub size: Shape,
@@ -141,6 +143,13 @@ pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
 
 /// Runs `vopyd bench`.
 pub fn run(args: Args) -> Result<()> {
+    #[cfg(not(feature = "charts"))]
+    if let Some(path) = &args.chart {
+        anyhow::bail!(
+            "cannot write {}: this vopyd was built without the charts feature (the board's service build); write --json and chart it on a workstation",
+            path.display()
+        );
+    }
     if args.service {
         return service::run(&args);
     }
@@ -224,10 +233,7 @@ pub fn run(args: Args) -> Result<()> {
                 format!(
                     "cannot build the {} {} engine",
                     matrix::method(config.variant),
-                    match config.backend {
-                        Backend::Cpu => "cpu",
-                        Backend::Gpu => "gpu",
-                    }
+                    config.backend.name()
                 )
             })?;
         for &pp in pps {
@@ -302,6 +308,7 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(path) = &args.json {
         write_json(path, &report)?;
     }
+    #[cfg(feature = "charts")]
     if let Some(path) = &args.chart {
         figure::write(&report, path)?;
         eprintln!("wrote {}", path.display());

@@ -25,7 +25,7 @@ pub struct Args {
     pub gpu: bool,
     /// Precision of the GPU plan (with --gpu).
     #[arg(long, value_enum, default_value = "auto")]
-    pub precision: common::PrecisionArg,
+    pub precision: vopyd::engine::Precision,
     /// Vulkan device (with --gpu).
     #[arg(long)]
     pub device: Option<usize>,
@@ -53,20 +53,21 @@ pub fn run(args: Args) -> Result<()> {
         2.0 * macs as f64 / 1e9
     );
     if args.gpu {
-        let engine_args = common::EngineArgs {
-            backend: common::Backend::Gpu,
-            size: Some(args.size),
+        let spec = vopyd::engine::EngineSpec {
+            backend: vopyd::engine::Backend::Gpu,
+            shape: Some(args.size),
             precision: args.precision,
             device: args.device,
+            profile: false,
         };
         let t = std::time::Instant::now();
-        let engine = common::build_gpu(&engine_args, &weights, false)?;
+        let engine = vopyd::engine::build_gpu(&spec, &weights)?;
         let cold = t.elapsed();
         let load = engine.load_report().clone();
         drop(engine);
         // A second load shows what the pipeline cache saves.
         let t = std::time::Instant::now();
-        let engine = common::build_gpu(&engine_args, &weights, false)?;
+        let engine = vopyd::engine::build_gpu(&spec, &weights)?;
         let warm = t.elapsed();
         let m = engine.memory();
         let mib = |b: u64| b as f64 / 1048576.0;

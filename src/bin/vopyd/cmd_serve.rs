@@ -1,13 +1,15 @@
 //! `vopyd serve`: the shared-memory depth service (docs/ipc.md).
 
-use crate::common::{self, Backend, EngineArgs, PrecisionArg};
-use anyhow::{bail, Context, Result};
+use crate::common;
+use anyhow::{Context, Result};
 use std::path::PathBuf;
 use std::time::Duration;
+use vopyd::engine::{Backend, Precision};
 use vopyd::ipc::Limits;
+use vopyd::model::Variant;
 use vopyd::notify::Notifier;
 use vopyd::pipeline::{FrameOptions, FrameRunner};
-use vopyd::service::config::{BackendChoice, Output, Precision};
+use vopyd::service::config::Output;
 use vopyd::service::{stats, Config, Ports, Server, ServerSettings, Shutdown};
 
 /// Flags of `vopyd serve`; each overrides the same key of the config file.
@@ -24,7 +26,7 @@ pub struct Args {
     pub weights: Option<PathBuf>,
     /// model.variant served without a weights file: vopydnet or pydnet.
     #[arg(long)]
-    pub variant: Option<String>,
+    pub variant: Option<Variant>,
     /// model.seeded = true: seeded, untrained weights (right speed, meaningless depth).
     #[arg(long, conflicts_with = "weights")]
     pub seeded: bool,
@@ -37,21 +39,21 @@ pub struct Args {
     /// model.max_depth_m.
     #[arg(long)]
     pub max_depth: Option<f32>,
-    /// engine.backend: auto, gpu or cpu.
-    #[arg(long)]
-    pub backend: Option<String>,
-    /// engine.precision: auto, fp16 or fp32.
-    #[arg(long)]
-    pub precision: Option<String>,
+    /// engine.backend.
+    #[arg(long, value_enum)]
+    pub backend: Option<Backend>,
+    /// engine.precision.
+    #[arg(long, value_enum)]
+    pub precision: Option<Precision>,
     /// engine.device.
     #[arg(long)]
     pub device: Option<u32>,
     /// engine.post_processing = true.
     #[arg(long)]
     pub pp: bool,
-    /// service.output: depth or disparity.
-    #[arg(long)]
-    pub output: Option<String>,
+    /// service.output.
+    #[arg(long, value_enum)]
+    pub output: Option<Output>,
     /// service.max_frame_bytes.
     #[arg(long)]
     pub max_frame_bytes: Option<u64>,
@@ -69,18 +71,6 @@ pub struct Args {
     pub stats_file: Option<PathBuf>,
 }
 
-/// Parses one enum-valued flag the way the config file would.
-fn choice<T: serde::de::DeserializeOwned>(key: &str, flag: &str, value: &str) -> Result<T> {
-    #[derive(serde::Deserialize)]
-    struct One<T> {
-        v: T,
-    }
-    let parsed: Result<One<T>, _> = toml::from_str(&format!("v = {value:?}"));
-    parsed
-        .map(|one| one.v)
-        .map_err(|_| anyhow::anyhow!("--{flag} {value:?} is not a valid {key}"))
-}
-
 impl Args {
     /// The config file with the flags applied, checked.
     pub fn config(&self) -> Result<Config> {
@@ -94,8 +84,8 @@ impl Args {
         if let Some(v) = &self.weights {
             c.model.weights = Some(v.clone());
         }
-        if let Some(v) = &self.variant {
-            c.model.variant = v.clone();
+        if let Some(v) = self.variant {
+            c.model.variant = v;
         }
         if self.seeded {
             c.model.seeded = true;
@@ -109,11 +99,11 @@ impl Args {
         if let Some(v) = self.max_depth {
             c.model.max_depth_m = v;
         }
-        if let Some(v) = &self.backend {
-            c.engine.backend = choice("engine.backend (auto, gpu, cpu)", "backend", v)?;
+        if let Some(v) = self.backend {
+            c.engine.backend = v;
         }
-        if let Some(v) = &self.precision {
-            c.engine.precision = choice("engine.precision (auto, fp16, fp32)", "precision", v)?;
+        if let Some(v) = self.precision {
+            c.engine.precision = v;
         }
         if let Some(v) = self.device {
             c.engine.device = v;
@@ -121,8 +111,8 @@ impl Args {
         if self.pp {
             c.engine.post_processing = true;
         }
-        if let Some(v) = &self.output {
-            c.service.output = choice("service.output (depth, disparity)", "output", v)?;
+        if let Some(v) = self.output {
+            c.service.output = v;
         }
         if let Some(v) = self.max_frame_bytes {
             c.service.max_frame_bytes = v;
@@ -144,39 +134,11 @@ impl Args {
     }
 }
 
-/// The engine the configuration asks for; the GPU engine plugs in here.
-fn backend(c: &Config) -> Result<Backend> {
-    let backend = match c.engine.backend {
-        BackendChoice::Cpu => Backend::Cpu,
-        BackendChoice::Gpu => Backend::Gpu,
-        // A real GPU when there is one. A CPU Vulkan implementation (lavapipe)
-        // is an order of magnitude slower than the CPU reference, so auto does
-        // not pick it; `backend = "gpu"` still can.
-        BackendChoice::Auto => {
-            match vopyd::gpu::device::list_devices() {
-                Ok(devices) if devices.iter().any(|d| d.usable && !d.is_cpu()) => Backend::Gpu,
-                Ok(_) => {
-                    eprintln!("vopyd serve: engine.backend = \"auto\": no GPU found, using the CPU reference");
-                    Backend::Cpu
-                }
-                Err(e) => {
-                    eprintln!("vopyd serve: engine.backend = \"auto\": no Vulkan ({e}), using the CPU reference");
-                    Backend::Cpu
-                }
-            }
-        }
-    };
-    if backend == Backend::Cpu && c.engine.precision == Precision::Fp16 {
-        bail!("engine.precision = \"fp16\" needs the GPU engine; the CPU reference runs fp32 (use \"auto\" or \"fp32\")");
-    }
-    Ok(backend)
-}
-
 /// Runs `vopyd serve`.
 pub fn run(args: Args) -> Result<()> {
     quiet_iceoryx2();
     let c = args.config()?;
-    let variant = c.variant().expect("validated");
+    let variant = c.model.variant;
     let (weights, origin) = match &c.model.weights {
         Some(path) => (common::load_weights(path)?, path.display().to_string()),
         None if c.model.seeded => {
@@ -207,18 +169,13 @@ pub fn run(args: Args) -> Result<()> {
         max_depth_m: c.model.max_depth_m,
         post_process: c.engine.post_processing,
     };
-    let engine_args = EngineArgs {
-        backend: backend(&c)?,
-        size: Some(shape),
-        precision: match c.engine.precision {
-            Precision::Auto => PrecisionArg::Auto,
-            Precision::Fp16 => PrecisionArg::Fp16,
-            Precision::Fp32 => PrecisionArg::Fp32,
-        },
-        // With "auto" the engine takes the best real GPU, whatever its index.
-        device: (c.engine.backend == BackendChoice::Gpu).then_some(c.engine.device as usize),
-    };
-    let mut engine = common::build_engine(&engine_args, weights)?;
+    let mut spec = c.engine_spec(shape);
+    let (backend, note) = spec.backend.resolve();
+    if let Some(note) = note {
+        eprintln!("vopyd serve: engine.{note}");
+    }
+    spec.backend = backend;
+    let mut engine = vopyd::engine::build(&spec, weights)?;
     let info = engine.info();
     // systemd must not see READY before the engine has really run a frame:
     // the first one pays for lazy allocations, caches and (on the GPU)

@@ -3,36 +3,14 @@
 use anyhow::{bail, Context, Result};
 use glam::{Mat4, Vec3};
 use std::path::{Path, PathBuf};
-use vopyd::cpu::CpuEngine;
-use vopyd::engine::Engine;
-use vopyd::gpu::{GpuEngine, GpuOptions, Precision};
+use vopyd::engine::{Backend, Engine, EngineSpec, Precision};
 use vopyd::model::{Shape, Weights};
 use vopyd::prep::{parse_points, FrameView, Intrinsics, PixelFormat, PointsFrame};
-
-/// Which engine runs the network.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum Backend {
-    /// f32 reference on all CPU cores.
-    Cpu,
-    /// Vulkan compute (a real GPU if there is one, else the CPU implementation lavapipe).
-    Gpu,
-}
-
-/// Arithmetic precision of the GPU backend.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum PrecisionArg {
-    /// fp16 where the device has shaderFloat16 and storageBuffer16BitAccess, else fp32.
-    Auto,
-    /// fp16 storage and products (sums in fp32); needs storageBuffer16BitAccess.
-    Fp16,
-    /// fp32 everywhere.
-    Fp32,
-}
 
 /// Network size flags shared by commands that build an engine.
 #[derive(clap::Args, Clone, Debug)]
 pub struct EngineArgs {
-    /// Backend that runs the network.
+    /// Backend that runs the network (auto: a real GPU if Vulkan has one, else cpu).
     #[arg(long, value_enum, default_value = "cpu")]
     pub backend: Backend,
     /// Fixed network input size HEIGHTxWIDTH (multiples of 64)
@@ -41,39 +19,23 @@ pub struct EngineArgs {
     pub size: Option<Shape>,
     /// Precision (the cpu backend is fp32 only).
     #[arg(long, value_enum, default_value = "auto")]
-    pub precision: PrecisionArg,
+    pub precision: Precision,
     /// Vulkan device index from `vopyd devices` (gpu backend; default: the best GPU).
     #[arg(long)]
     pub device: Option<usize>,
 }
 
 impl EngineArgs {
-    /// The network size: `--size`, else the weights' training size, else 256×512.
-    pub fn shape(&self, weights: &Weights) -> Shape {
-        self.size.or(weights.trained_size()).unwrap_or_default()
-    }
-
-    /// GPU engine options from the flags.
-    pub fn gpu_options(&self) -> GpuOptions {
-        GpuOptions {
-            precision: match self.precision {
-                PrecisionArg::Auto => Precision::Auto,
-                PrecisionArg::Fp16 => Precision::Fp16,
-                PrecisionArg::Fp32 => Precision::Fp32,
-            },
+    /// The engine the flags ask for.
+    pub fn spec(&self) -> EngineSpec {
+        EngineSpec {
+            backend: self.backend,
+            precision: self.precision,
             device: self.device,
-            ..GpuOptions::default()
+            shape: self.size,
+            profile: false,
         }
     }
-}
-
-/// Builds the Vulkan engine (for commands that need its extra reports).
-pub fn build_gpu(args: &EngineArgs, weights: &Weights, profile: bool) -> Result<GpuEngine> {
-    let options = GpuOptions {
-        profile,
-        ..args.gpu_options()
-    };
-    Ok(GpuEngine::new(weights, args.shape(weights), &options)?)
 }
 
 /// clap parser for `HxW`.
@@ -86,18 +48,9 @@ pub fn load_weights(path: &Path) -> Result<Weights> {
     Ok(Weights::load(path)?)
 }
 
-/// Builds the chosen backend.
+/// Builds the engine the flags ask for.
 pub fn build_engine(args: &EngineArgs, weights: Weights) -> Result<Box<dyn Engine>> {
-    match args.backend {
-        Backend::Cpu => {
-            if args.precision == PrecisionArg::Fp16 {
-                bail!("the cpu backend computes in fp32 only: drop --precision fp16 or use --backend gpu");
-            }
-            let shape = args.shape(&weights);
-            Ok(Box::new(CpuEngine::new(weights, shape)))
-        }
-        Backend::Gpu => Ok(Box::new(build_gpu(args, &weights, false)?)),
-    }
+    Ok(vopyd::engine::build(&args.spec(), weights)?)
 }
 
 /// A decoded image file as packed RGB8.

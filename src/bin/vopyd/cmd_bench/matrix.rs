@@ -1,12 +1,12 @@
 //! The configurations of a bench run and the timed loop of one of them.
 
 use super::report::{GpuReport, PeakMemory, Record};
-use crate::common::{self, Backend, EngineArgs, ImageFile, PrecisionArg};
+use crate::common::ImageFile;
 use anyhow::{bail, Context, Result};
 use glam::Vec3;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::time::Instant;
-use vopyd::engine::Engine;
+use vopyd::engine::{check_precision, Backend, Engine, EngineSpec, Precision};
 use vopyd::gpu::GpuEngine;
 use vopyd::model::{Shape, Variant, Weights};
 use vopyd::pipeline::{FrameOptions, FrameRunner};
@@ -21,7 +21,7 @@ pub struct EngineConfig {
     /// Backend.
     pub backend: Backend,
     /// Requested precision.
-    pub precision: PrecisionArg,
+    pub precision: Precision,
     /// Network variant.
     pub variant: Variant,
 }
@@ -30,15 +30,23 @@ pub struct EngineConfig {
 /// and a note for every combination left out.
 pub fn engines(
     backends: &[Backend],
-    precisions: &[PrecisionArg],
+    precisions: &[Precision],
     variants: &[Variant],
     notes: &mut Vec<String>,
 ) -> Result<Vec<EngineConfig>> {
     let mut out = Vec::new();
+    let mut resolved: Vec<Backend> = Vec::new();
     for &backend in backends {
+        let (backend, note) = backend.resolve();
+        notes.extend(note);
+        if !resolved.contains(&backend) {
+            resolved.push(backend);
+        }
+    }
+    for backend in resolved {
         for &precision in precisions {
-            if backend == Backend::Cpu && precision == PrecisionArg::Fp16 {
-                notes.push("cpu × fp16 left out: the cpu backend computes in fp32 only".into());
+            if let Err(e) = check_precision(backend, precision) {
+                notes.push(format!("cpu × fp16 left out: {e}"));
                 continue;
             }
             // `auto` and `fp32` are the same engine on the CPU: run it once.
@@ -57,7 +65,8 @@ pub fn engines(
         }
     }
     if out.is_empty() {
-        bail!("no configuration to run: the cpu backend computes in fp32 only, so --backend cpu needs --precision fp32 or auto (or add --backend gpu)");
+        let rule = check_precision(Backend::Cpu, Precision::Fp16).unwrap_err();
+        bail!("no configuration to run: {rule}");
     }
     Ok(out)
 }
@@ -87,15 +96,16 @@ impl Built {
         weights: Weights,
         profile: bool,
     ) -> Result<Built> {
-        let args = EngineArgs {
+        let spec = EngineSpec {
             backend: config.backend,
-            size: Some(size),
             precision: config.precision,
             device,
+            shape: Some(size),
+            profile,
         };
         Ok(match config.backend {
-            Backend::Gpu => Built::Gpu(Box::new(common::build_gpu(&args, &weights, profile)?)),
-            Backend::Cpu => Built::Plain(common::build_engine(&args, weights)?),
+            Backend::Gpu => Built::Gpu(Box::new(vopyd::engine::build_gpu(&spec, &weights)?)),
+            _ => Built::Plain(vopyd::engine::build(&spec, weights)?),
         })
     }
 

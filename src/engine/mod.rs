@@ -4,6 +4,11 @@
 //! The boundary sits at the raw frame rather than at a tensor so that a GPU
 //! backend can convert and resize the frame on the device.
 
+mod factory;
+
+pub use factory::{build, build_gpu, check_precision, Backend, EngineSpec, Precision};
+
+use crate::gpu::GpuError;
 use crate::model::graph::TensorShape;
 use crate::model::{Shape, Variant};
 use crate::prep::FrameView;
@@ -103,9 +108,22 @@ pub enum EngineError {
     /// The frame or request does not fit the engine (sizes, formats).
     #[error("invalid input: {0}")]
     InvalidInput(String),
-    /// The device failed (lost, out of memory, ...).
-    #[error("device error: {0}")]
-    Device(String),
+    /// The request asks for something this engine cannot do (fp16 on the CPU).
+    #[error("{0}")]
+    Unsupported(String),
+    /// The GPU engine failed (no device, lost, out of memory, ...), typed so
+    /// that a caller can tell a lost device from a missing driver.
+    #[error(transparent)]
+    Gpu(GpuError),
+}
+
+impl From<GpuError> for EngineError {
+    fn from(e: GpuError) -> EngineError {
+        match e {
+            GpuError::InvalidInput(m) => EngineError::InvalidInput(m),
+            e => EngineError::Gpu(e),
+        }
+    }
 }
 
 /// A backend that runs the network on frames.

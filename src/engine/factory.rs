@@ -1,0 +1,159 @@
+//! One way to build an engine: the CLI, the service, the bench and eval all
+//! describe what they want as an [`EngineSpec`] and call [`build`].
+//!
+//! The config file and the command-line flags parse straight into
+//! [`Backend`] and [`Precision`], so a spelling is checked in one place, and
+//! the rule that the CPU reference computes in fp32 only lives in
+//! [`check_precision`].
+
+use super::{Engine, EngineError};
+use crate::cpu::CpuEngine;
+use crate::gpu::{GpuEngine, GpuOptions};
+use crate::model::{Shape, Weights};
+use serde::Deserialize;
+
+/// Which engine runs the network.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Backend {
+    /// A real GPU when Vulkan has one, else the CPU reference. A CPU Vulkan
+    /// implementation (lavapipe) is an order of magnitude slower than the CPU
+    /// reference, so `auto` never picks it; `gpu` still can.
+    #[default]
+    Auto,
+    /// The f32 reference on all CPU cores.
+    Cpu,
+    /// Vulkan compute (a real GPU if there is one, else lavapipe), or fail.
+    Gpu,
+}
+
+impl Backend {
+    /// `auto`, `cpu` or `gpu`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Backend::Auto => "auto",
+            Backend::Cpu => "cpu",
+            Backend::Gpu => "gpu",
+        }
+    }
+
+    /// `Cpu` or `Gpu`: `Auto` looks for a real GPU. The note, when there is
+    /// one, says why `auto` fell back to the CPU, for the caller to log.
+    pub fn resolve(self) -> (Backend, Option<String>) {
+        match self {
+            Backend::Auto => match crate::gpu::device::list_devices() {
+                Ok(devices) if devices.iter().any(|d| d.usable && !d.is_cpu()) => {
+                    (Backend::Gpu, None)
+                }
+                Ok(_) => (
+                    Backend::Cpu,
+                    Some("backend auto: no GPU found, using the CPU reference".into()),
+                ),
+                Err(e) => (
+                    Backend::Cpu,
+                    Some(format!(
+                        "backend auto: no Vulkan ({e}), using the CPU reference"
+                    )),
+                ),
+            },
+            chosen => (chosen, None),
+        }
+    }
+}
+
+/// Arithmetic precision of the engine.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    /// fp16 where the device has shaderFloat16 and storageBuffer16BitAccess,
+    /// else fp32; always fp32 on the CPU.
+    #[default]
+    Auto,
+    /// fp16 storage (needs storageBuffer16BitAccess), fp16 products where
+    /// shaderFloat16 exists; sums always fp32. GPU only.
+    Fp16,
+    /// fp32 storage and arithmetic everywhere.
+    Fp32,
+}
+
+impl Precision {
+    /// `fp32`, `fp16` or `auto`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::Fp32 => "fp32",
+            Precision::Fp16 => "fp16",
+            Precision::Auto => "auto",
+        }
+    }
+}
+
+/// The one rule tying precision to backend: the CPU reference computes in
+/// fp32 only, so fp16 there is an error rather than a silent fp32 run.
+pub fn check_precision(backend: Backend, precision: Precision) -> Result<(), EngineError> {
+    if backend == Backend::Cpu && precision == Precision::Fp16 {
+        return Err(EngineError::Unsupported(
+            "the CPU reference computes in fp32 only: use precision auto or fp32, \
+             or backend gpu for fp16"
+                .into(),
+        ));
+    }
+    Ok(())
+}
+
+/// What engine to build, independent of where the request came from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct EngineSpec {
+    /// Which engine.
+    pub backend: Backend,
+    /// Which precision.
+    pub precision: Precision,
+    /// Vulkan device index from `vopyd devices`; `None` picks the best GPU.
+    pub device: Option<usize>,
+    /// Fixed network input size; `None`: the size the weights were trained
+    /// at, else 256×512.
+    pub shape: Option<Shape>,
+    /// GPU only: record timestamps around every dispatch (`bench --layers`).
+    pub profile: bool,
+}
+
+impl EngineSpec {
+    /// The network size this spec gives `weights`.
+    pub fn shape_for(&self, weights: &Weights) -> Shape {
+        self.shape.or(weights.trained_size()).unwrap_or_default()
+    }
+
+    /// GPU engine options for this spec (validation and caches as their defaults).
+    pub fn gpu_options(&self) -> GpuOptions {
+        GpuOptions {
+            precision: self.precision,
+            device: self.device,
+            profile: self.profile,
+            ..GpuOptions::default()
+        }
+    }
+}
+
+/// Builds the engine `spec` asks for, running `weights`. `Auto` resolves
+/// silently here; callers that log the choice call [`Backend::resolve`]
+/// first and pass the result.
+pub fn build(spec: &EngineSpec, weights: Weights) -> Result<Box<dyn Engine>, EngineError> {
+    let (backend, _) = spec.backend.resolve();
+    check_precision(backend, spec.precision)?;
+    match backend {
+        Backend::Gpu => Ok(Box::new(build_gpu(spec, &weights)?)),
+        _ => {
+            let shape = spec.shape_for(&weights);
+            Ok(Box::new(CpuEngine::new(weights, shape)))
+        }
+    }
+}
+
+/// Builds the Vulkan engine itself, for callers that need its own reports
+/// (per-dispatch times, device memory).
+pub fn build_gpu(spec: &EngineSpec, weights: &Weights) -> Result<GpuEngine, EngineError> {
+    Ok(GpuEngine::new(
+        weights,
+        spec.shape_for(weights),
+        &spec.gpu_options(),
+    )?)
+}
