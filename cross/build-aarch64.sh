@@ -10,9 +10,12 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 source cross/env.sh
 
-cargo zigbuild --locked --release --target "$ZIG_TARGET" -p vopyd -p vopyd-client "$@"
+# The service build: no default features, so no renderer, ONNX writer or
+# plotting code (Cargo.toml's `tools`). cross/test-aarch64.sh builds the
+# test suites with the tools and replaces this binary with a full one.
+cargo zigbuild --locked --release --target "$ZIG_TARGET" -p vopyd -p vopyd-client --no-default-features "$@"
 bin="target/$RUST_TARGET/release/vopyd"
 lib="target/$RUST_TARGET/release/libvopyd_client.so"
 bash cross/check-glibc.sh "$bin"
 bash cross/check-glibc.sh "$lib"
-echo "built $bin and $lib"
+echo "built $bin ($(stat -c %s "$bin") bytes) and $lib"

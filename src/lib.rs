@@ -5,6 +5,7 @@
 //! an engine ([`cpu`] here, the Vulkan plan later) runs the network
 //! described by [`model`], and [`post`] turns its disparity into depth.
 
+#[cfg(feature = "charts")]
 pub mod chart;
 pub mod cpu;
 pub mod dataset;
@@ -15,6 +16,7 @@ pub use vopyd_ipc as ipc;
 pub mod model;
 pub mod notify;
 pub mod npy;
+#[cfg(feature = "onnx")]
 pub mod onnx;
 pub mod pipeline;
 pub mod post;
@@ -23,6 +25,7 @@ pub mod prep;
 pub mod sample;
 pub mod service;
 pub mod stats;
+#[cfg(feature = "synth")]
 pub mod synth;
 pub mod tensor;
 #[cfg(feature = "train")]

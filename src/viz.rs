@@ -18,6 +18,7 @@ pub fn depth_colour(depth_m: f32, max_depth_m: f32, min_depth_m: f32) -> Rgb<u8>
 pub const MIN_SHOWN_DEPTH_M: f32 = 2.0;
 
 /// Depths labelled on the colour bar, metres.
+#[cfg(feature = "charts")]
 const BAR_TICKS_M: [f32; 8] = [2.0, 3.0, 5.0, 10.0, 15.0, 20.0, 40.0, 80.0];
 
 /// Width of the colour bar with its labels, pixels.
@@ -76,6 +77,15 @@ pub fn depth_picture(
             img.put_pixel(x as u32, (fh + y) as u32, colour);
         }
     }
+    #[cfg(feature = "charts")]
+    draw_colour_bar(&mut img, fw, fh, max_depth_m);
+    img
+}
+
+/// The colour bar in metres in the right margin (needs the `charts` feature
+/// for its labels; without it the margin stays white).
+#[cfg(feature = "charts")]
+fn draw_colour_bar(img: &mut RgbImage, fw: usize, fh: usize, max_depth_m: f32) {
     let (lo, hi) = (1.0 / max_depth_m, 1.0 / MIN_SHOWN_DEPTH_M);
     let ticks: Vec<(f64, String)> = BAR_TICKS_M
         .iter()
@@ -88,7 +98,6 @@ pub fn depth_picture(
     });
     // A bar that cannot be drawn (a frame under 32 rows) leaves the margin white.
     if let Ok(bar) = bar {
-        image::imageops::replace(&mut img, &bar, fw as i64, 0);
+        image::imageops::replace(img, &bar, fw as i64, 0);
     }
-    img
 }

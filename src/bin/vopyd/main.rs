@@ -6,6 +6,7 @@ mod cmd_bench;
 mod cmd_demo;
 mod cmd_devices;
 mod cmd_eval;
+#[cfg(feature = "onnx")]
 mod cmd_export_onnx;
 mod cmd_infer;
 mod cmd_info;
@@ -14,6 +15,7 @@ mod cmd_seeded;
 mod cmd_send;
 mod cmd_serve;
 mod cmd_stats;
+#[cfg(feature = "synth")]
 mod cmd_synth;
 #[cfg(feature = "train")]
 mod cmd_train;
@@ -43,8 +45,10 @@ enum Command {
     Demo(cmd_demo::Args),
     /// Write the calibrated seeded weights (and sample inputs) for checking other runtimes.
     ExportSeeded(cmd_seeded::Args),
+    #[cfg(feature = "onnx")]
     /// Write the network as a standard ONNX graph (opset 17) for onnxruntime, Netron or TensorRT.
     ExportOnnx(cmd_export_onnx::Args),
+    #[cfg(feature = "synth")]
     /// Render synthetic stereo driving sequences with ground-truth depth and VO points.
     Synth(cmd_synth::Args),
     /// Serve depth over iceoryx2 shared memory to camera and VO processes (docs/ipc.md).
@@ -71,7 +75,9 @@ fn main() -> std::process::ExitCode {
         Command::Bench(args) => cmd_bench::run(args),
         Command::Demo(args) => cmd_demo::run(args),
         Command::ExportSeeded(args) => cmd_seeded::run(args),
+        #[cfg(feature = "onnx")]
         Command::ExportOnnx(args) => cmd_export_onnx::run(args),
+        #[cfg(feature = "synth")]
         Command::Synth(args) => cmd_synth::run(args),
         Command::Serve(args) => cmd_serve::run(args),
         Command::Send(args) => cmd_send::run(args),
