@@ -57,6 +57,7 @@ fn main() -> anyhow::Result<()> {
                 init: None,
                 reinit_vo: false,
                 checkpoint_every: 0,
+                ablation: Default::default(),
             };
             let init = vopyd::train::initial_weights(variant, shape);
             let mut trainer = Trainer::new(config, &init, set.baseline_m, &tmp.path().join("run"))?;

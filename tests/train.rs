@@ -244,6 +244,7 @@ fn config(variant: Variant, data: &Path, epochs: usize) -> TrainConfig {
         init: None,
         reinit_vo: false,
         checkpoint_every: 0,
+        ablation: Default::default(),
     }
 }
 
@@ -682,4 +683,150 @@ fn a_checkpoint_inside_an_epoch_resumes_at_the_next_step() {
     assert!(run_b.finished());
     let rows = vopyd::train::trainer::read_log(&b.join("losses.csv")).unwrap();
     assert_eq!(rows.len(), 3, "every step logged once");
+}
+
+/// The parameters of the layers whose names start with `prefix`, flattened.
+fn layer_values(weights: &vopyd::model::Weights, prefix: &str) -> Vec<f32> {
+    weights
+        .tensors()
+        .filter(|(name, _)| name.starts_with(prefix))
+        .flat_map(|(_, t)| t.data.clone())
+        .collect()
+}
+
+fn ablated(data_dir: &Path, run: &Path, ablation: vopyd::train::Ablation, shape: Shape) -> Trainer {
+    let init = vopyd::train::initial_weights(Variant::VopydNet, shape);
+    let mut cfg = config(Variant::VopydNet, data_dir, 1);
+    cfg.ablation = ablation;
+    Trainer::new(cfg, &init, 0.54, run).unwrap()
+}
+
+#[test]
+fn ablations_switch_off_what_they_name_and_nothing_else() {
+    use vopyd::train::Ablation;
+    let tmp = tempfile::tempdir().unwrap();
+    let data_dir = tmp.path().join("data");
+    let dataset = tiny_dataset(&data_dir);
+    let shape = Shape::new(64, 128).unwrap();
+    let set = TrainSet::load(&dataset, shape, PointsSource::Stereo, &|| {}).unwrap();
+    let init = vopyd::train::initial_weights(Variant::VopydNet, shape);
+    let steps = |t: &mut Trainer| {
+        for step in 0..3 {
+            let pair = [step % 6, (step + 3) % 6];
+            t.step(&set, &pair, &[Augment::NONE; 2], 1e-3);
+        }
+    };
+    let full = Ablation::default();
+
+    // No skip module: its layers get no gradient and export a zero
+    // correction, so the CPU engine computes d = D, as training did.
+    let no_skip = Ablation {
+        skip: false,
+        ..full
+    };
+    let mut t = ablated(&data_dir, &tmp.path().join("no-skip"), no_skip, shape);
+    steps(&mut t);
+    let w = t.weights().unwrap();
+    assert!(layer_values(&w, "skip.out").iter().all(|&v| v == 0.0));
+    assert_eq!(
+        layer_values(&w, "skip.conv"),
+        layer_values(&init, "skip.conv")
+    );
+    assert_ne!(layer_values(&w, "sparse."), layer_values(&init, "sparse."));
+    assert_ne!(
+        layer_values(&w, "encoder.1.a"),
+        layer_values(&init, "encoder.1.a")
+    );
+    let s = &set.samples[0];
+    let out = CpuNet::new(w, shape).forward(&s.left, Some(&s.sparse_half[0]));
+    assert_eq!(
+        out.disparity, out.pydnet_disparity,
+        "d = D without the skip module"
+    );
+    assert!(t.deployable());
+
+    // No autoencoder: its layers get no gradient, there is no inner term,
+    // and the run writes no deployable model.
+    let no_ae = Ablation {
+        autoencoder: false,
+        ..full
+    };
+    let run = tmp.path().join("no-ae");
+    let mut t = ablated(&data_dir, &run, no_ae, shape);
+    let terms = t.step(&set, &[0, 3], &[Augment::NONE; 2], 1e-3);
+    assert_eq!(terms.inner, 0.0);
+    assert!(terms.outer > 0.0);
+    steps(&mut t);
+    let w = t.weights().unwrap();
+    assert_eq!(layer_values(&w, "sparse."), layer_values(&init, "sparse."));
+    assert_ne!(
+        layer_values(&w, "skip.out"),
+        layer_values(&init, "skip.out")
+    );
+    assert!(!t.deployable());
+    t.run_epoch(&set, &mut |_| {}).unwrap();
+    assert!(run.join("checkpoint/model.safetensors").exists());
+    assert!(
+        !run.join("model.safetensors").exists(),
+        "no model the engines would run wrong"
+    );
+    // The burn engine evaluates it as trained: DD is SD itself, so the
+    // output differs from the same weights with their autoencoder.
+    let dev = Device::flex();
+    let image = tensor4(s.left.clone(), [1, 3, 64, 128], &dev);
+    let sd = tensor4(s.sparse_half[0].clone(), [1, 1, 32, 64], &dev);
+    let bypassed = values(
+        t.net()
+            .forward_ablated(image.clone(), Some(sd.clone()), no_ae),
+    );
+    let with_ae = values(t.net().forward(image, Some(sd)));
+    assert!(max_abs_diff(&bypassed, &with_ae) > 1e-6);
+
+    // Not symmetric: one side through the VO branch, and the right
+    // disparity is the estimator's own.
+    let no_sym = Ablation {
+        symmetric: false,
+        ..full
+    };
+    let net = TrainNet::from_weights(&init, &training_device());
+    let tensors = batch(&set, &[0, 3], &[Augment::NONE; 2], &training_device());
+    for (ablation, sides) in [(full, 2), (no_sym, 1)] {
+        let out = net.forward_train(
+            tensors.left.clone(),
+            Some(tensors.sparse_half.clone()),
+            ablation,
+        );
+        assert_eq!(out.vo_sides, sides);
+        assert_eq!(out.densified.unwrap().dims()[1], sides);
+    }
+    // The skip module starts at zero: train a few steps so that its
+    // correction shows where it is applied.
+    let mut t = ablated(&data_dir, &tmp.path().join("no-sym"), no_sym, shape);
+    steps(&mut t);
+    let out = t.net().forward_train(
+        tensors.left.clone(),
+        Some(tensors.sparse_half.clone()),
+        no_sym,
+    );
+    let right = values(out.full.clone().narrow(1, 1, 1));
+    let estimator = values(upsample2(out.levels[0].clone()).narrow(1, 1, 1));
+    assert!(
+        max_abs_diff(&right, &estimator) < 1e-6,
+        "d^R = D^R without symmetry"
+    );
+    let left = values(out.full.narrow(1, 0, 1));
+    let estimator = values(upsample2(out.levels[0].clone()).narrow(1, 0, 1));
+    assert!(
+        max_abs_diff(&left, &estimator) > 1e-7,
+        "d^L carries the VO correction"
+    );
+
+    // PyD-Net has no VO branch to ablate.
+    let mut cfg = config(Variant::PydNet, &data_dir, 1);
+    cfg.ablation = no_skip;
+    let pyd = vopyd::sample::seeded_weights(Variant::PydNet, shape);
+    let err = Trainer::new(cfg, &pyd, 0.54, &tmp.path().join("pyd"))
+        .err()
+        .unwrap();
+    assert!(err.to_string().contains("has none"), "{err}");
 }

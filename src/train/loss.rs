@@ -281,23 +281,29 @@ pub fn total_loss(
         });
     }
     let mut total = stereo.expect("four scales").mul_scalar(weights.stereo);
+    let side = |t: &Tensor<4>, i: usize| t.clone().narrow(1, i, 1);
     if let Some(dd) = &out.densified {
-        let side = |t: &Tensor<4>, i: usize| t.clone().narrow(1, i, 1);
         // At the VO branch's working scale, where SD is O(1): in raw
         // disparities the inner term is ~0.005 and too weak to fit DD to SD.
-        let inner = (masked_l1(side(dd, 0), side(&batch.sparse_half, 0))
-            + masked_l1(side(dd, 1), side(&batch.sparse_half, 1))
-            + out_of_range(dd.clone()))
-        .mul_scalar(VO_SCALE);
+        let mut inner = out_of_range(dd.clone());
+        for i in 0..dd.dims()[1] {
+            inner = inner + masked_l1(side(dd, i), side(&batch.sparse_half, i));
+        }
+        let inner = inner.mul_scalar(VO_SCALE);
+        terms.inner = scalar(&inner);
+        total = total + inner.mul_scalar(weights.inner);
+    }
+    if out.vo_sides > 0 {
         // The same scale for the final disparity at the points: in raw units
         // α_out·L_out is ~0.005 against stereo terms of ~1, so nothing made
         // the network follow its points where the image suggests otherwise.
-        let outer = (masked_l1(side(&out.full, 0), side(&batch.sparse_full, 0))
-            + masked_l1(side(&out.full, 1), side(&batch.sparse_full, 1)))
-        .mul_scalar(VO_SCALE);
-        terms.inner = scalar(&inner);
+        let mut outer = masked_l1(side(&out.full, 0), side(&batch.sparse_full, 0));
+        for i in 1..out.vo_sides {
+            outer = outer + masked_l1(side(&out.full, i), side(&batch.sparse_full, i));
+        }
+        let outer = outer.mul_scalar(VO_SCALE);
         terms.outer = scalar(&outer);
-        total = total + inner.mul_scalar(weights.inner) + outer.mul_scalar(weights.outer);
+        total = total + outer.mul_scalar(weights.outer);
     }
     terms.total = scalar(&total);
     (total, terms)

@@ -8,14 +8,16 @@
 //! computes what burn computes.
 
 pub mod data;
+pub mod engine;
 pub mod loss;
 pub mod net;
 pub mod trainer;
 pub mod vo_scale;
 
 pub use data::{PointsSource, TrainDataError, TrainSet};
+pub use engine::BurnEngine;
 pub use loss::{LossTerms, LossWeights};
-pub use net::TrainNet;
+pub use net::{Ablation, TrainNet};
 pub use trainer::{learning_rate, StepReport, TrainConfig, TrainError, TrainState, Trainer};
 
 use crate::model::{Shape, Variant, Weights};

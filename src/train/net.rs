@@ -52,8 +52,61 @@ pub struct TrainOutputs {
     pub full: Tensor<4>,
     /// The estimator's disparities (D^LR, D^RL) of decoder levels 1, 2, 3, at H/2, H/4, H/8.
     pub levels: Vec<Tensor<4>>,
-    /// Densified maps at H/2 for the inner loss, `[B, 2, H/2, W/2]` (DD_L, DD_R); `None` for PyD-Net.
+    /// Densified maps at H/2 for the inner loss, `[B, S, H/2, W/2]` (DD_L, and
+    /// DD_R when symmetric); `None` for PyD-Net and without the autoencoder.
     pub densified: Option<Tensor<4>>,
+    /// The channels of `full` that the VO points steer (the outer loss's
+    /// sides): 2 in symmetric training, 1 without it, 0 for PyD-Net.
+    pub vo_sides: usize,
+}
+
+/// The paper's ablations of VOPyD-Net (Table 1) as switches of one network;
+/// the full model has all three on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Ablation {
+    /// The sparse autoencoder densifies SD; off, the estimator reads SD itself
+    /// (upsampled; the baseline row).
+    pub autoencoder: bool,
+    /// The skip module adds its correction DD′ to the estimator's disparity.
+    pub skip: bool,
+    /// The VO branch also processes the right camera's points, steering d^R.
+    pub symmetric: bool,
+}
+
+impl Default for Ablation {
+    fn default() -> Ablation {
+        Ablation {
+            autoencoder: true,
+            skip: true,
+            symmetric: true,
+        }
+    }
+}
+
+impl Ablation {
+    /// Whether this is the full network, which the engines run as it is.
+    pub fn is_full(&self) -> bool {
+        *self == Ablation::default()
+    }
+
+    /// The row's name in the ablation table, e.g. `no autoencoder, no skip`.
+    pub fn describe(&self) -> String {
+        let mut off = Vec::new();
+        for (on, name) in [
+            (self.autoencoder, "no autoencoder"),
+            (self.skip, "no skip module"),
+            (self.symmetric, "not symmetric"),
+        ] {
+            if !on {
+                off.push(name);
+            }
+        }
+        if off.is_empty() {
+            "full".into()
+        } else {
+            off.join(", ")
+        }
+    }
 }
 
 /// The graph of a variant, built once. Burn tensors carry their own sizes,
@@ -163,21 +216,39 @@ impl TrainNet {
 
     /// Evaluates the nodes of the graph that `wanted` depend on, in order;
     /// `sparse` is the sparse input in disparities (VO variants).
+    ///
+    /// Without the autoencoder ([`Ablation::autoencoder`] off) the graph's
+    /// DD_half takes the sparse input's value and its own inputs are not run.
     fn eval(
         &self,
         image: Tensor<4>,
         sparse: Option<Tensor<4>>,
         wanted: &[NodeId],
+        ablation: Ablation,
     ) -> Vec<Option<Tensor<4>>> {
         let g = graph(self.variant());
+        let bypass = match (
+            ablation.autoencoder,
+            g.outputs().densified_half,
+            g.input(Input::Sparse),
+        ) {
+            (false, Some(half), Some(sd)) => Some((half, sd)),
+            _ => None,
+        };
         let mut needed = vec![false; g.nodes().len()];
         for &id in wanted {
             needed[id.index()] = true;
         }
         for (id, node) in g.iter().rev() {
-            if needed[id.index()] {
-                for &input in &node.inputs {
-                    needed[input.index()] = true;
+            if !needed[id.index()] {
+                continue;
+            }
+            match bypass {
+                Some((half, sd)) if half == id => needed[sd.index()] = true,
+                _ => {
+                    for &input in &node.inputs {
+                        needed[input.index()] = true;
+                    }
                 }
             }
         }
@@ -196,6 +267,12 @@ impl TrainNet {
                     .expect("inputs come earlier")
             };
             let act = node.op.activation();
+            if let Some((half, sd)) = bypass {
+                if half == id {
+                    values[id.index()] = values[sd.index()].clone();
+                    continue;
+                }
+            }
             let y = match node.op {
                 Op::Input(Input::Image) => image.take().expect("one image input"),
                 Op::Input(Input::Sparse) => sparse
@@ -300,9 +377,24 @@ impl TrainNet {
 
     /// The deployed network's disparity `[B, 1, H, W]` (channel 0 only), as the engines compute it.
     pub fn forward(&self, image: Tensor<4>, sparse: Option<Tensor<4>>) -> Tensor<4> {
+        self.forward_ablated(image, sparse, Ablation::default())
+    }
+
+    /// [`TrainNet::forward`] of an ablated network: without the skip module the
+    /// output is the estimator's disparity D.
+    pub fn forward_ablated(
+        &self,
+        image: Tensor<4>,
+        sparse: Option<Tensor<4>>,
+        ablation: Ablation,
+    ) -> Tensor<4> {
         let g = graph(self.variant());
-        let d = g.outputs().disparity;
-        self.eval(image, sparse, &[d])
+        let d = if ablation.skip {
+            g.outputs().disparity
+        } else {
+            g.outputs().base_disparity
+        };
+        self.eval(image, sparse, &[d], ablation)
             .swap_remove(d.index())
             .expect("the output is evaluated")
     }
@@ -312,43 +404,78 @@ impl TrainNet {
     /// module (shared weights) process the points seen from both cameras.
     ///
     /// `sparse` is `[B, 2, H/2, W/2]` (SD_L, SD_R); ignored for PyD-Net.
-    pub fn forward_train(&self, left: Tensor<4>, sparse: Option<Tensor<4>>) -> TrainOutputs {
+    ///
+    /// `ablation` switches off parts of the VO branch (the paper's Table 1);
+    /// not symmetric, only the left camera's points go through it.
+    pub fn forward_train(
+        &self,
+        left: Tensor<4>,
+        sparse: Option<Tensor<4>>,
+        ablation: Ablation,
+    ) -> TrainOutputs {
         let [b, _, h, w] = left.dims();
         let g = graph(self.variant());
         let outputs = g.outputs();
+        let vo = self.variant().uses_points();
+        let sides = match (vo, ablation.symmetric) {
+            (false, _) => 0,
+            (true, true) => 2,
+            (true, false) => 1,
+        };
         let levels_of = &outputs.estimators[..3];
         let mut wanted = levels_of.to_vec();
-        wanted.extend(outputs.skip_correction);
-        wanted.extend(outputs.densified_half);
+        if ablation.skip {
+            wanted.extend(outputs.skip_correction);
+        }
+        if ablation.autoencoder {
+            wanted.extend(outputs.densified_half);
+        }
         // Both sides as one batch of 2B through the shared modules.
-        let both = match (self.variant().uses_points(), sparse) {
+        let vo_input = match (vo, sparse) {
             (true, Some(sd)) => Some(Tensor::cat(
-                vec![sd.clone().narrow(1, 0, 1), sd.narrow(1, 1, 1)],
+                (0..sides).map(|i| sd.clone().narrow(1, i, 1)).collect(),
                 0,
             )),
             (true, None) => panic!("VOPyD-Net needs a sparse input"),
             (false, _) => None,
         };
-        let mut values = self.eval(left, both, &wanted);
+        let mut values = self.eval(left, vo_input, &wanted, ablation);
         let mut take = |id: NodeId| values[id.index()].take().expect("evaluated");
-        let per_side =
-            |t: Tensor<4>| Tensor::cat(vec![t.clone().narrow(0, 0, b), t.narrow(0, b, b)], 1);
+        let per_side = |t: Tensor<4>| {
+            Tensor::cat(
+                (0..sides).map(|i| t.clone().narrow(0, i * b, b)).collect(),
+                1,
+            )
+        };
         let levels: Vec<Tensor<4>> = levels_of
             .iter()
             .map(|&e| disparity_of(take(e).narrow(1, 0, 2)))
             .collect();
         let mut full = upsample2(levels[0].clone());
-        if let Some(r) = outputs.skip_correction {
-            full = full + per_side(take(r));
+        if let Some(r) = outputs.skip_correction.filter(|_| ablation.skip) {
+            let correction = per_side(take(r));
+            full = if sides == 2 {
+                full + correction
+            } else {
+                Tensor::cat(
+                    vec![
+                        full.clone().narrow(1, 0, 1) + correction,
+                        full.narrow(1, 1, 1),
+                    ],
+                    1,
+                )
+            };
         }
         let densified = outputs
             .densified_half
+            .filter(|_| ablation.autoencoder)
             .map(|dd| per_side(take(dd).div_scalar(VO_SCALE)));
         debug_assert_eq!(full.dims(), [b, 2, h, w]);
         TrainOutputs {
             full,
             levels,
             densified,
+            vo_sides: sides,
         }
     }
 }

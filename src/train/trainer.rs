@@ -11,7 +11,7 @@
 
 use super::data::{batch, Augment, PointsSource, TrainDataError, TrainSet};
 use super::loss::{total_loss, LossTerms, LossWeights};
-use super::net::TrainNet;
+use super::net::{Ablation, TrainNet};
 use crate::model::weights::StorageDtype;
 use crate::model::{Shape, Variant, Weights, WeightsError};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -49,6 +49,9 @@ pub struct TrainConfig {
     /// Whether the VO branch of `init` was started afresh (`--reinit-vo`).
     #[serde(default)]
     pub reinit_vo: bool,
+    /// Parts of VOPyD-Net's VO branch switched off (the paper's ablations).
+    #[serde(default)]
+    pub ablation: Ablation,
 }
 
 impl TrainConfig {
@@ -223,6 +226,11 @@ impl Trainer {
                 init.variant()
             )));
         }
+        if !config.ablation.is_full() && !variant.uses_points() {
+            return Err(TrainError::Config(format!(
+                "--no-autoencoder, --no-skip and --no-symmetric switch off parts of VOPyD-Net's VO branch; {variant} has none"
+            )));
+        }
         if config.epochs == 0 || config.batch == 0 {
             return Err(TrainError::Config(
                 "--epochs and --batch must be at least 1".into(),
@@ -359,7 +367,9 @@ impl Trainer {
             .variant
             .uses_points()
             .then(|| tensors.sparse_half.clone());
-        let out = self.net.forward_train(tensors.left.clone(), sparse);
+        let out = self
+            .net
+            .forward_train(tensors.left.clone(), sparse, self.config.ablation);
         let forward = lap();
         let (loss, terms) = total_loss(&out, &tensors, &self.loss_weights);
         let loss_time = lap();
@@ -445,10 +455,31 @@ impl Trainer {
 
     /// The current weights in the contract's form.
     /// They record the training size, so engines run them at it by default.
+    ///
+    /// Without the skip module its last layer is exported as zeros, so the
+    /// engines' correction DD′ is 0 and they compute what training did.
     pub fn weights(&self) -> Result<Weights, TrainError> {
         let mut weights = self.net.to_weights(self.baseline_m)?;
         weights.set_trained_size(Some(self.shape));
+        if !self.config.ablation.skip {
+            let graph = crate::model::graph::Graph::new(self.variant, self.shape);
+            let correction = graph.outputs().skip_correction.expect("a VO variant");
+            let layer = graph.node(correction).op.param().expect("a convolution");
+            let layer = graph.param(layer);
+            for name in [&layer.weight, &layer.bias] {
+                if let Some(t) = weights.tensor_mut(name) {
+                    t.data.iter_mut().for_each(|v| *v = 0.0);
+                }
+            }
+        }
         Ok(weights)
+    }
+
+    /// Whether the engines can run the trained network as it is: all but
+    /// the ablation without the autoencoder, which has no form in the
+    /// weights contract (evaluate it with `vopyd eval --run`).
+    pub fn deployable(&self) -> bool {
+        self.config.ablation.autoencoder
     }
 
     /// The burn model (for tests that compare it with the engines).
@@ -472,7 +503,10 @@ impl Trainer {
         std::fs::rename(&tmp, &optimizer_path).map_err(io_error(&optimizer_path))?;
         let state = serde_json::to_string(&self.state).expect("the state serialises");
         write_atomic(&dir.join("state.json"), state.as_bytes())?;
-        write_atomic(&self.run_dir.join("model.safetensors"), &bytes)
+        if self.deployable() {
+            write_atomic(&self.run_dir.join("model.safetensors"), &bytes)?;
+        }
+        Ok(())
     }
 }
 

@@ -14,8 +14,13 @@ pub struct Args {
     #[arg(long)]
     pub data: PathBuf,
     /// Weights file to evaluate.
-    #[arg(long, required_unless_present = "points_only")]
+    #[arg(long, required_unless_present_any = ["points_only", "run"])]
     pub weights: Option<PathBuf>,
+    /// A training run folder: evaluate its last checkpoint with the burn model
+    /// it was trained as, ablations included (built with --features train).
+    #[cfg(feature = "train")]
+    #[arg(long, conflicts_with_all = ["weights", "points_only"])]
+    pub run: Option<PathBuf>,
     /// Evaluate the VO points alone, densified with no network: `linear` interpolates
     /// inverse depth over their triangulation (nearest outside it), `nearest` copies the
     /// nearest point. The row a network fed those points must beat.
@@ -130,23 +135,55 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(mode) = args.points_only {
         return run_points_only(&args, mode);
     }
-    let weights_path = args
-        .weights
-        .as_ref()
-        .expect("clap requires --weights without --points-only");
-    let weights = common::load_weights(weights_path)?;
-    let variant = weights.variant();
-    let baseline = weights.baseline_m();
-    let shape = args.engine.shape(&weights);
+    #[cfg(feature = "train")]
+    let run_dir = args.run.clone();
+    #[cfg(not(feature = "train"))]
+    let run_dir: Option<PathBuf> = None;
+    let (weights_path, mut engine, ablation, baseline) = match &run_dir {
+        #[cfg(feature = "train")]
+        Some(run) => {
+            let config: vopyd::train::TrainConfig = serde_json::from_str(
+                &std::fs::read_to_string(run.join("config.json"))
+                    .with_context(|| format!("{} is not a training run folder", run.display()))?,
+            )
+            .with_context(|| format!("{}/config.json", run.display()))?;
+            let path = run.join("checkpoint").join("model.safetensors");
+            let weights = common::load_weights(&path)?;
+            let shape = args.engine.spec().shape_for(&weights);
+            let engine: Box<dyn vopyd::engine::Engine> = Box::new(vopyd::train::BurnEngine::new(
+                &weights,
+                config.ablation,
+                shape,
+            ));
+            let baseline = weights.baseline_m();
+            (path, engine, Some(config.ablation.describe()), baseline)
+        }
+        _ => {
+            let path = args
+                .weights
+                .clone()
+                .expect("clap requires --weights without --points-only or --run");
+            let weights = common::load_weights(&path)?;
+            let baseline = weights.baseline_m();
+            let ablation: Option<String> = None;
+            (
+                path,
+                common::build_engine(&args.engine, weights)?,
+                ablation,
+                baseline,
+            )
+        }
+    };
+    let (shape, variant) = engine.model();
     let mut dataset = Dataset::open(&args.data)?;
     if let Some(root) = &args.depth_root {
         dataset = dataset.with_depth_root(root);
     }
     let frames = dataset.frame_count();
-    let mut engine = common::build_engine(&args.engine, weights)?;
     eprintln!(
-        "evaluating {variant} ({}) at {shape} on {frames} frames of {}, depth capped to [{MIN_DEPTH_M}, {MAX_DEPTH_M}] m",
+        "evaluating {variant} ({}) on {} at {shape} on {frames} frames of {}, depth capped to [{MIN_DEPTH_M}, {MAX_DEPTH_M}] m",
         weights_path.display(),
+        engine.info().backend,
         args.data.display()
     );
     let bar = progress_bar(frames);
@@ -160,7 +197,11 @@ pub fn run(args: Args) -> Result<()> {
     )?;
     bar.finish_and_clear();
     println!("{TABLE_HEADER}");
-    println!("{}", table_row(variant.name(), args.pp, &report));
+    let method = match &ablation {
+        Some(a) => format!("{variant} ({a})"),
+        None => variant.name().to_string(),
+    };
+    println!("{}", table_row(&method, args.pp, &report));
     eprintln!(
         "{} images evaluated, {} without ground truth skipped",
         report.images, report.skipped
@@ -171,6 +212,7 @@ pub fn run(args: Args) -> Result<()> {
             "variant": variant.name(),
             "size": shape.to_string(),
             "pp": args.pp,
+            "ablation": ablation,
         });
         write_json(path, &args, &report, method)?;
     }

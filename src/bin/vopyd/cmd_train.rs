@@ -58,6 +58,17 @@ pub struct Args {
     /// Seeds the epoch orders and the augmentation.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Ablation (VOPyD-Net): the estimator reads SD itself, with no autoencoder
+    /// (the paper's baseline row). The engines cannot run the result; `vopyd
+    /// eval --run RUN/` evaluates it.
+    #[arg(long)]
+    pub no_autoencoder: bool,
+    /// Ablation (VOPyD-Net): no skip module, d = D (exported with a zero correction).
+    #[arg(long)]
+    pub no_skip: bool,
+    /// Ablation (VOPyD-Net): only the left camera's points go through the VO branch.
+    #[arg(long)]
+    pub no_symmetric: bool,
 }
 
 fn load_data(data: &Path, shape: Shape, points: vopyd::dataset::PointsSource) -> Result<TrainSet> {
@@ -134,6 +145,11 @@ pub fn run(args: Args) -> Result<()> {
                 init: args.init.clone(),
                 reinit_vo: args.reinit_vo,
                 checkpoint_every: args.checkpoint_every,
+                ablation: vopyd::train::Ablation {
+                    autoencoder: !args.no_autoencoder,
+                    skip: !args.no_skip,
+                    symmetric: !args.no_symmetric,
+                },
             };
             let set = load_data(&data, args.size, config.points)?;
             if set.samples.len() < config.batch {
@@ -221,6 +237,16 @@ pub fn run(args: Args) -> Result<()> {
 }
 
 fn write_outputs(trainer: &Trainer, run_dir: &Path) -> Result<()> {
+    if !trainer.deployable() {
+        write_chart(run_dir)?;
+        eprintln!(
+            "{} trains VOPyD-Net with {}: the engines cannot run it, so no model.safetensors is written; evaluate the checkpoint with `vopyd eval --run {}`",
+            run_dir.display(),
+            trainer.config().ablation.describe(),
+            run_dir.display()
+        );
+        return Ok(());
+    }
     // The F32 model.safetensors is the last checkpoint's; only the F16 copy is new.
     let f32_path = run_dir.join("model.safetensors");
     let f16_path = run_dir.join("model.f16.safetensors");

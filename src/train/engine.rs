@@ -1,0 +1,84 @@
+//! The burn model behind the [`Engine`] interface, on burn's CPU backend
+//! without autodiff: a run's checkpoint evaluated exactly as it was trained,
+//! ablations included (`vopyd eval --run RUN/`). The engines proper run only
+//! the full network of the weights contract; an ablation without the
+//! autoencoder has no such form.
+
+use super::net::{tensor4, values, Ablation, TrainNet};
+use crate::cpu::ops::flip_horizontal;
+use crate::engine::{check_sparse_len, Engine, EngineError, EngineInfo, InferRequest, Prediction};
+use crate::model::graph::{Graph, Input};
+use crate::model::{Shape, Variant, Weights};
+use crate::prep::{self, FrameView};
+use burn::prelude::*;
+
+/// A [`TrainNet`] at a fixed shape.
+pub struct BurnEngine {
+    net: TrainNet,
+    ablation: Ablation,
+    variant: Variant,
+    shape: Shape,
+    device: Device,
+}
+
+impl BurnEngine {
+    /// The network of `weights` with `ablation`, at `shape`.
+    pub fn new(weights: &Weights, ablation: Ablation, shape: Shape) -> BurnEngine {
+        let device = Device::flex();
+        BurnEngine {
+            net: TrainNet::from_weights(weights, &device),
+            ablation,
+            variant: weights.variant(),
+            shape,
+            device,
+        }
+    }
+
+    fn forward(&self, image: Vec<f32>, sparse: Option<Vec<f32>>) -> Vec<f32> {
+        let (h, w) = (self.shape.height(), self.shape.width());
+        let (h2, w2) = self.shape.level(1);
+        let image = tensor4(image, [1, 3, h, w], &self.device);
+        let sparse = sparse.map(|s| tensor4(s, [1, 1, h2, w2], &self.device));
+        values(self.net.forward_ablated(image, sparse, self.ablation))
+    }
+}
+
+impl Engine for BurnEngine {
+    fn info(&self) -> EngineInfo {
+        EngineInfo {
+            backend: "burn".into(),
+            device: format!("burn flex CPU ({})", self.ablation.describe()),
+            precision: "fp32".into(),
+            variant: self.variant,
+            shape: self.shape,
+        }
+    }
+
+    fn infer(
+        &mut self,
+        frame: &FrameView<'_>,
+        request: &InferRequest<'_>,
+        out: &mut Prediction,
+    ) -> Result<(), EngineError> {
+        let graph = Graph::new(self.variant, self.shape);
+        let sparse = match graph.input(Input::Sparse) {
+            Some(id) => {
+                check_sparse_len(request.sparse.len(), graph.node(id).shape)?;
+                Some(request.sparse)
+            }
+            None => None,
+        };
+        let w = self.shape.width();
+        let image = prep::frame_to_tensor(frame, self.shape);
+        let mut disparity = self.forward(image.clone(), sparse.map(<[f32]>::to_vec));
+        if request.post_process {
+            let flipped = self.forward(
+                flip_horizontal(&image, w),
+                sparse.map(|s| flip_horizontal(s, w / 2)),
+            );
+            disparity = crate::post::flip_average(&disparity, &flipped, w);
+        }
+        crate::post::fill_prediction(disparity, &request.depth, out);
+        Ok(())
+    }
+}
