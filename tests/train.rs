@@ -508,6 +508,25 @@ fn the_train_command_writes_checkpoint_log_chart_and_f16_model() {
         f16_bytes * 2 < f32_bytes + 16 * 1024,
         "F16 is half the size: {f16_bytes} vs {f32_bytes}"
     );
+    // The run evaluated through burn (`--run`) scores as its exported model
+    // does through the CPU engine: same network, two implementations.
+    let metrics = |args: &[&str]| {
+        let out = common::vopyd(args);
+        assert!(out.status.success(), "{}", common::stderr(&out));
+        let table = String::from_utf8_lossy(&out.stdout).to_string();
+        let row = table.lines().last().unwrap().to_string();
+        row.split('|')
+            .skip(3)
+            .map(str::trim)
+            .collect::<Vec<_>>()
+            .join("|")
+    };
+    let common_args = ["eval", "--data", &s(&data), "--points", "vo_stereo"];
+    let by_burn = metrics(&[&common_args[..], &["--run", &s(&run)]].concat());
+    let weights = s(&run.join("model.safetensors"));
+    let by_cpu = metrics(&[&common_args[..], &["--weights", &weights]].concat());
+    assert_eq!(by_burn, by_cpu);
+
     let again = common::vopyd(&["train", "--data", &s(&data), "--resume", &s(&run)]);
     assert!(
         again.status.success() && common::stderr(&again).contains("nothing to do"),
