@@ -105,3 +105,25 @@ fn gpu_plan_covers_the_graph() {
         }
     }
 }
+
+#[test]
+fn the_architecture_page_shows_the_graph_the_code_builds() {
+    let page =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/architecture.md"))
+            .unwrap();
+    let (_, rest) = page
+        .split_once("<!-- graph vopydnet 256x512 -->\n```\n")
+        .expect("the marker");
+    let (listing, _) = rest
+        .split_once("```\n<!-- end graph -->")
+        .expect("the end marker");
+    let code = Graph::new(Variant::VopydNet, Shape::default()).to_text();
+    let trimmed: String = code
+        .lines()
+        .map(|l| l.trim_end().to_string() + "\n")
+        .collect();
+    assert_eq!(
+        listing, trimmed,
+        "docs/architecture.md: rerun vopyd info --graph --size 256x512"
+    );
+}
