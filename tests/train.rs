@@ -534,6 +534,26 @@ fn the_train_command_writes_checkpoint_log_chart_and_f16_model() {
         common::stderr(&again)
     );
 
+    // A GPU device this build lacks is an error that says how to get it.
+    #[cfg(not(feature = "train-wgpu"))]
+    {
+        let out = common::vopyd(&[
+            "train",
+            "--device",
+            "wgpu",
+            "--data",
+            &s(&data),
+            "--out",
+            &s(&tmp.path().join("gpu")),
+        ]);
+        assert!(!out.status.success());
+        assert!(
+            common::stderr(&out).contains("--features train-wgpu"),
+            "{}",
+            common::stderr(&out)
+        );
+    }
+
     let empty = tmp.path().join("empty");
     std::fs::create_dir_all(&empty).unwrap();
     let out = common::vopyd(&[

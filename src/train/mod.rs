@@ -18,7 +18,9 @@ pub use data::{PointsSource, TrainDataError, TrainSet};
 pub use engine::BurnEngine;
 pub use loss::{LossTerms, LossWeights};
 pub use net::{Ablation, TrainNet};
-pub use trainer::{learning_rate, StepReport, TrainConfig, TrainError, TrainState, Trainer};
+pub use trainer::{
+    learning_rate, StepReport, TrainConfig, TrainDevice, TrainError, TrainState, Trainer,
+};
 
 use crate::model::{Shape, Variant, Weights};
 

@@ -196,6 +196,44 @@ pub fn training_device() -> Device {
     Device::flex().autodiff()
 }
 
+/// Where `vopyd train --device` runs: burn's CPU backend, or one of its GPU
+/// backends when vopyd is built with them (`train-wgpu`, `train-cuda`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum TrainDevice {
+    /// burn's pure-Rust CPU backend (flex) on all cores rayon gives it.
+    #[default]
+    Cpu,
+    /// burn's wgpu backend on the default adapter: Vulkan, Metal or DX12
+    /// (feature `train-wgpu`).
+    Wgpu,
+    /// burn's CUDA backend on GPU 0 (feature `train-cuda`).
+    Cuda,
+}
+
+impl TrainDevice {
+    /// The autodiff device, or what to rebuild with to get it.
+    pub fn device(self) -> Result<Device, TrainError> {
+        let missing = |feature: &str| {
+            TrainError::Config(format!(
+                "this vopyd was built without {self:?} training: rebuild with `cargo build --release --features {feature}` (docs/training.md, On a GPU)"
+            ))
+        };
+        match self {
+            TrainDevice::Cpu => Ok(training_device()),
+            #[cfg(feature = "train-wgpu")]
+            TrainDevice::Wgpu => {
+                Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice).autodiff())
+            }
+            #[cfg(not(feature = "train-wgpu"))]
+            TrainDevice::Wgpu => Err(missing("train-wgpu")),
+            #[cfg(feature = "train-cuda")]
+            TrainDevice::Cuda => Ok(Device::cuda(0).autodiff()),
+            #[cfg(not(feature = "train-cuda"))]
+            TrainDevice::Cuda => Err(missing("train-cuda")),
+        }
+    }
+}
+
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
     let tmp = path.with_extension("tmp");
     std::fs::write(&tmp, bytes).map_err(io_error(&tmp))?;
@@ -218,6 +256,18 @@ impl Trainer {
         baseline_m: f32,
         run_dir: &Path,
     ) -> Result<Trainer, TrainError> {
+        Trainer::new_on(TrainDevice::Cpu, config, init, baseline_m, run_dir)
+    }
+
+    /// [`Trainer::new`] on `device`.
+    pub fn new_on(
+        device: TrainDevice,
+        config: TrainConfig,
+        init: &Weights,
+        baseline_m: f32,
+        run_dir: &Path,
+    ) -> Result<Trainer, TrainError> {
+        let device = device.device()?;
         let variant = config.variant()?;
         let shape = config.shape()?;
         if init.variant() != variant {
@@ -252,7 +302,6 @@ impl Trainer {
             format!("epoch,step,learning_rate,{}\n", LossTerms::CSV_HEADER),
         )
         .map_err(io_error(&csv))?;
-        let device = training_device();
         Ok(Trainer {
             net: TrainNet::from_weights(init, &device),
             config,
@@ -269,6 +318,12 @@ impl Trainer {
 
     /// Continues the run in `run_dir` from its last checkpoint, exactly as if it had not stopped.
     pub fn resume(run_dir: &Path) -> Result<Trainer, TrainError> {
+        Trainer::resume_on(TrainDevice::Cpu, run_dir)
+    }
+
+    /// [`Trainer::resume`] on `device` (a run may move between devices).
+    pub fn resume_on(device: TrainDevice, run_dir: &Path) -> Result<Trainer, TrainError> {
+        let device = device.device()?;
         let config: TrainConfig = read_json(&run_dir.join("config.json"))?;
         let variant = config.variant()?;
         let shape = config.shape()?;
@@ -284,7 +339,6 @@ impl Trainer {
                 ),
             });
         }
-        let device = training_device();
         let net = TrainNet::from_weights(&weights, &device);
         let optimizer_path = checkpoint.join("optimizer.bpk");
         let optimizer = adam()

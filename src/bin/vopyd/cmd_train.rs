@@ -58,6 +58,10 @@ pub struct Args {
     /// Seeds the epoch orders and the augmentation.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Where the training runs: cpu, or a GPU through burn's wgpu or CUDA backend
+    /// (vopyd built with --features train-wgpu or train-cuda). A run may resume on another.
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub device: vopyd::train::TrainDevice,
     /// Ablation (VOPyD-Net): the estimator reads SD itself, with no autoencoder
     /// (the paper's baseline row). The engines cannot run the result; `vopyd
     /// eval --run RUN/` evaluates it.
@@ -94,7 +98,7 @@ pub fn run(args: Args) -> Result<()> {
     // Data is read before a new run folder is made, so bad data leaves nothing behind.
     let (mut trainer, set) = match &args.resume {
         Some(run_dir) => {
-            let trainer = Trainer::resume(run_dir)?;
+            let trainer = Trainer::resume_on(args.device, run_dir)?;
             let s = trainer.state();
             eprintln!(
                 "resuming {} after epoch {} of {} ({} steps)",
@@ -161,7 +165,10 @@ pub fn run(args: Args) -> Result<()> {
                 );
             }
             let baseline = set.baseline_m;
-            (Trainer::new(config, &init, baseline, &out)?, set)
+            (
+                Trainer::new_on(args.device, config, &init, baseline, &out)?,
+                set,
+            )
         }
     };
     let run_dir = args
