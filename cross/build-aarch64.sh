@@ -12,7 +12,7 @@ source cross/env.sh
 
 # The service build: no default features, so no renderer, ONNX writer or
 # plotting code (Cargo.toml's `tools`). cross/test-aarch64.sh builds the
-# test suites with the tools and replaces this binary with a full one.
+# test suites with the renderer added and replaces this binary with that one.
 cargo zigbuild --locked --release --target "$ZIG_TARGET" -p vopyd -p vopyd-client --no-default-features "$@"
 bin="target/$RUST_TARGET/release/vopyd"
 lib="target/$RUST_TARGET/release/libvopyd_client.so"

@@ -24,7 +24,10 @@ suites=("$@")
 [ ${#suites[@]} -gt 0 ] || suites=(vopyd weights prep ops network dataset synth cli service power)
 
 list=$(mktemp)
-cargo zigbuild --locked --release --tests --target "$ZIG_TARGET" --message-format=json-render-diagnostics \
+# The board's features plus the renderer (for the synth suite): charts and
+# ONNX are workstation tools, and building them for aarch64 costs CI minutes.
+cargo zigbuild --locked --release --tests --no-default-features --features synth \
+    --target "$ZIG_TARGET" --message-format=json-render-diagnostics \
     | python3 -c '
 import json, sys
 for line in sys.stdin:

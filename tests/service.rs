@@ -1113,7 +1113,11 @@ fn bench_service_counts_add_up() {
     let name = unique("bench");
     let server = Server::spawn(&f, &name, &[]);
     let json = f.path("service.json");
-    let timeout_ms = reply_timeout().as_millis().to_string();
+    // The server keeps the newest frame, so the bench waits out this timeout
+    // for each frame it dropped: a tenth of the usual reply timeout keeps
+    // that short under qemu. A slower reply counts as dropped, which the
+    // sums below allow for.
+    let timeout_ms = (reply_timeout() / 10).as_millis().to_string();
     let out = vopyd(&[
         "bench",
         "--service",
