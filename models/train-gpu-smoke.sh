@@ -14,8 +14,8 @@ cd "$(dirname "$0")/.."
 device=${1:-wgpu}
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp/xdg-runtime-$(id -u)}"
 mkdir -p "$XDG_RUNTIME_DIR" && chmod 700 "$XDG_RUNTIME_DIR"
-cargo build --locked --features "train-$device"
-bin=target/debug/vopyd
+cargo build --locked --release --features "train-$device"
+bin=${CARGO_TARGET_DIR:-target}/release/vopyd
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 "$bin" synth --out "$work/data" --sequences 1 --frames 4 --size 256x96 --samples 1 --seed 9 >/dev/null
