@@ -441,6 +441,8 @@ fn disparity_output_and_send_command() {
     write_png(&frames.join("000.png"), &rgb);
     write_points(&frames.join("000.txt"), &pts);
     write_png(&frames.join("001.png"), &frame_rgb(2));
+    // Its reply timeout stretches with the tests' (under qemu a frame takes seconds).
+    let timeout_ms = reply_timeout().as_millis().to_string();
     let out = vopyd(&[
         "send",
         "--frames",
@@ -449,6 +451,8 @@ fn disparity_output_and_send_command() {
         &name,
         "--intrinsics",
         K_TEXT,
+        "--timeout-ms",
+        &timeout_ms,
         "--out",
         &f.s("out"),
     ]);
@@ -668,6 +672,8 @@ fn killed_client_does_not_disturb_the_server() {
     for i in 0..200 {
         write_png(&frames.join(format!("{i:03}.png")), &frame_rgb(i % 5));
     }
+    // Its reply timeout stretches with the tests' (under qemu a frame takes seconds).
+    let timeout_ms = reply_timeout().as_millis().to_string();
     let mut sender = common::vopyd_command()
         .args([
             "send",
@@ -677,6 +683,8 @@ fn killed_client_does_not_disturb_the_server() {
             &name,
             "--intrinsics",
             K_TEXT,
+            "--timeout-ms",
+            &timeout_ms,
         ])
         .stderr(Stdio::null())
         .spawn()
