@@ -647,6 +647,9 @@ fn python_example_matches_infer() {
             &f.s("py.npy"),
             "--seq",
             "42",
+            // The tests' reply timeout, which stretches under qemu.
+            "--timeout",
+            &reply_timeout().as_secs_f64().to_string(),
         ])
         .output()
         .unwrap();
