@@ -7,7 +7,7 @@
 use super::net::{tensor4, values, Ablation, TrainNet};
 use crate::cpu::ops::flip_horizontal;
 use crate::engine::{check_sparse_len, Engine, EngineError, EngineInfo, InferRequest, Prediction};
-use crate::model::graph::{Graph, Input};
+use crate::model::graph::{Graph, Input, TensorShape};
 use crate::model::{Shape, Variant, Weights};
 use crate::prep::{self, FrameView};
 use burn::prelude::*;
@@ -15,6 +15,8 @@ use burn::prelude::*;
 /// A [`TrainNet`] at a fixed shape.
 pub struct BurnEngine {
     net: TrainNet,
+    /// The sparse input's shape (VO variants), read off the graph once.
+    sparse: Option<TensorShape>,
     ablation: Ablation,
     variant: Variant,
     shape: Shape,
@@ -25,8 +27,10 @@ impl BurnEngine {
     /// The network of `weights` with `ablation`, at `shape`.
     pub fn new(weights: &Weights, ablation: Ablation, shape: Shape) -> BurnEngine {
         let device = Device::flex();
+        let graph = Graph::new(weights.variant(), shape);
         BurnEngine {
             net: TrainNet::from_weights(weights, &device),
+            sparse: graph.input(Input::Sparse).map(|id| graph.node(id).shape),
             ablation,
             variant: weights.variant(),
             shape,
@@ -60,10 +64,9 @@ impl Engine for BurnEngine {
         request: &InferRequest<'_>,
         out: &mut Prediction,
     ) -> Result<(), EngineError> {
-        let graph = Graph::new(self.variant, self.shape);
-        let sparse = match graph.input(Input::Sparse) {
-            Some(id) => {
-                check_sparse_len(request.sparse.len(), graph.node(id).shape)?;
+        let sparse = match self.sparse {
+            Some(want) => {
+                check_sparse_len(request.sparse.len(), want)?;
                 Some(request.sparse)
             }
             None => None,
