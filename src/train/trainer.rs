@@ -65,6 +65,11 @@ impl TrainConfig {
         })
     }
 
+    /// Reads the `config.json` of the run folder `run_dir`.
+    pub fn load(run_dir: &Path) -> Result<TrainConfig, TrainError> {
+        read_json(&run_dir.join("config.json"))
+    }
+
     /// The training size named in the config.
     pub fn shape(&self) -> Result<Shape, TrainError> {
         Shape::parse(&self.size).map_err(|e| TrainError::Config(e.to_string()))
@@ -324,7 +329,7 @@ impl Trainer {
     /// [`Trainer::resume`] on `device` (a run may move between devices).
     pub fn resume_on(device: TrainDevice, run_dir: &Path) -> Result<Trainer, TrainError> {
         let device = device.device()?;
-        let config: TrainConfig = read_json(&run_dir.join("config.json"))?;
+        let config = TrainConfig::load(run_dir)?;
         let variant = config.variant()?;
         let shape = config.shape()?;
         let checkpoint = run_dir.join("checkpoint");

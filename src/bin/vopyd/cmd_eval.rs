@@ -139,41 +139,36 @@ pub fn run(args: Args) -> Result<()> {
     let run_dir = args.run.clone();
     #[cfg(not(feature = "train"))]
     let run_dir: Option<PathBuf> = None;
-    let (weights_path, mut engine, ablation, baseline) = match &run_dir {
-        #[cfg(feature = "train")]
-        Some(run) => {
-            let config: vopyd::train::TrainConfig = serde_json::from_str(
-                &std::fs::read_to_string(run.join("config.json"))
-                    .with_context(|| format!("{} is not a training run folder", run.display()))?,
-            )
-            .with_context(|| format!("{}/config.json", run.display()))?;
-            let path = run.join("checkpoint").join("model.safetensors");
-            let weights = common::load_weights(&path)?;
-            let shape = args.engine.spec().shape_for(&weights);
-            let engine: Box<dyn vopyd::engine::Engine> = Box::new(vopyd::train::BurnEngine::new(
-                &weights,
-                config.ablation,
-                shape,
-            ));
-            let baseline = weights.baseline_m();
-            (path, engine, Some(config.ablation.describe()), baseline)
-        }
-        _ => {
-            let path = args
-                .weights
-                .clone()
-                .expect("clap requires --weights without --points-only or --run");
-            let weights = common::load_weights(&path)?;
-            let baseline = weights.baseline_m();
-            let ablation: Option<String> = None;
-            (
-                path,
-                common::build_engine(&args.engine, weights)?,
-                ablation,
-                baseline,
-            )
-        }
-    };
+    let (weights_path, mut engine, ablation, baseline) =
+        match &run_dir {
+            #[cfg(feature = "train")]
+            Some(run) => {
+                let config = vopyd::train::TrainConfig::load(run)?;
+                let path = run.join("checkpoint").join("model.safetensors");
+                let weights = common::load_weights(&path)?;
+                let shape = args.engine.spec().shape_for(&weights);
+                let engine: Box<dyn vopyd::engine::Engine> = Box::new(
+                    vopyd::train::BurnEngine::new(&weights, config.ablation, shape),
+                );
+                let baseline = weights.baseline_m();
+                (path, engine, Some(config.ablation.describe()), baseline)
+            }
+            _ => {
+                let path = args
+                    .weights
+                    .clone()
+                    .expect("clap requires --weights without --points-only or --run");
+                let weights = common::load_weights(&path)?;
+                let baseline = weights.baseline_m();
+                let ablation: Option<String> = None;
+                (
+                    path,
+                    common::build_engine(&args.engine, weights)?,
+                    ablation,
+                    baseline,
+                )
+            }
+        };
     let (shape, variant) = engine.model();
     let mut dataset = Dataset::open(&args.data)?;
     if let Some(root) = &args.depth_root {
