@@ -94,7 +94,7 @@ impl FrameRunner {
     ) -> Result<DepthParams, EngineError> {
         k.validate().map_err(EngineError::InvalidInput)?;
         let (shape, variant) = engine.model();
-        let (gh, gw) = shape.level(1);
+        let (gh, gw) = shape.sparse(variant);
         let cam_points: &[Vec3] = if variant.uses_points() { points } else { &[] };
         self.points = prep::rasterize(
             cam_points,

@@ -33,18 +33,26 @@ pub const PYDNET_MODEL_ORIGIN: &str = "models/pydnet.safetensors (embedded)";
 
 /// The shipped VOPyD-Net model, decoded.
 pub fn trained_vopydnet() -> Weights {
-    trained(Variant::VopydNet).0
+    trained(Variant::VopydNet)
+        .expect("VOPyD-Net ships trained")
+        .0
 }
 
+/// A variant that vopyd ships no trained model for.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+#[error("vopyd ships no trained {0} model (the ResNet50 variants have 58M parameters, and no machine of this project has trained them): give a weights file (--weights, or model.weights in the config), or time seeded weights (--seeded, or model.seeded = true)")]
+pub struct NoTrainedModel(pub Variant);
+
 /// The shipped model of `variant`, decoded, and where it comes from.
-pub fn trained(variant: Variant) -> (Weights, &'static str) {
+pub fn trained(variant: Variant) -> Result<(Weights, &'static str), NoTrainedModel> {
     let (bytes, origin) = match variant {
         Variant::VopydNet => (VOPYDNET_MODEL, VOPYDNET_MODEL_ORIGIN),
         Variant::PydNet => (PYDNET_MODEL, PYDNET_MODEL_ORIGIN),
+        Variant::Monodepth | Variant::VoMonodepth => return Err(NoTrainedModel(variant)),
     };
     let weights =
         Weights::from_bytes(bytes, origin).expect("the shipped models are valid weights files");
-    (weights, origin)
+    Ok((weights, origin))
 }
 
 /// Where the sample comes from, for messages.
@@ -75,7 +83,7 @@ pub fn seeded_weights(variant: Variant, shape: Shape) -> Weights {
     let frame = FrameView::new(decoded.as_raw(), w, h, 3 * w, PixelFormat::Rgb8)
         .expect("RGB rows fill the buffer");
     let points = prep::parse_points(POINTS_TXT, ORIGIN).expect("the embedded sample points parse");
-    let (gh, gw) = shape.level(1);
+    let (gh, gw) = shape.sparse(variant);
     let mut sparse = Vec::new();
     let base = Weights::glorot(variant, SEED);
     prep::rasterize(

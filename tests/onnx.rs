@@ -63,20 +63,42 @@ fn run_ort(python: &str, jobs: &str) {
 
 #[test]
 fn onnxruntime_matches_the_cpu_backend_for_both_variants_with_and_without_pp() {
-    let Some(python) = common::python_with(
-        &["onnxruntime", "numpy"],
+    let shape = Shape::parse(SIZE).unwrap();
+    ort_matches_cpu(
         "onnxruntime_matches_the_cpu_backend_for_both_variants_with_and_without_pp",
-    ) else {
+        &[(Variant::PydNet, shape), (Variant::VopydNet, shape)],
+    );
+}
+
+#[test]
+fn onnxruntime_matches_the_cpu_backend_for_the_resnet_variants_at_two_sizes() {
+    // The paper's shape, and a non-square one that ends at 3×10 at H/64.
+    let mut cases = Vec::new();
+    for size in ["256x512", "192x640"] {
+        for variant in [Variant::Monodepth, Variant::VoMonodepth] {
+            cases.push((variant, Shape::parse(size).unwrap()));
+        }
+    }
+    ort_matches_cpu(
+        "onnxruntime_matches_the_cpu_backend_for_the_resnet_variants_at_two_sizes",
+        &cases,
+    );
+}
+
+/// Exports calibrated seeded weights of each case with and without PP, runs
+/// them in onnxruntime, and checks the disparity against the CPU backend.
+fn ort_matches_cpu(test: &str, cases: &[(Variant, Shape)]) {
+    let Some(python) = common::python_with(&["onnxruntime", "numpy"], test) else {
         return;
     };
     let dir = tempfile::tempdir().unwrap();
-    let shape = Shape::parse(SIZE).unwrap();
     let mut jobs = String::new();
-    let mut cases = Vec::new();
-    for variant in [Variant::PydNet, Variant::VopydNet] {
+    let mut runs = Vec::new();
+    for &(variant, shape) in cases {
         // Calibrated seeded weights: activations O(1), so 1e-4 is a real bound
         // (Glorot weights would let the output collapse to a near-constant).
-        let vdir = dir.path().join(variant.name());
+        let size = shape.to_string();
+        let vdir = dir.path().join(format!("{}-{size}", variant.name()));
         std::fs::create_dir(&vdir).unwrap();
         let weights = vdir.join("w.safetensors");
         ok(vopyd(&[
@@ -84,7 +106,7 @@ fn onnxruntime_matches_the_cpu_backend_for_both_variants_with_and_without_pp() {
             "--variant",
             variant.name(),
             "--size",
-            SIZE,
+            &size,
             "--out",
             &s(&weights),
             "--inputs",
@@ -92,7 +114,7 @@ fn onnxruntime_matches_the_cpu_backend_for_both_variants_with_and_without_pp() {
         ]));
         for pp in [false, true] {
             let (weights_s, model_s) = (s(&weights), s(&vdir.join(format!("pp{pp}.onnx"))));
-            let mut args = vec!["export-onnx", "--weights", &weights_s, "--size", SIZE];
+            let mut args = vec!["export-onnx", "--weights", &weights_s, "--size", &size];
             args.extend(["--out", &model_s]);
             if pp {
                 args.push("--pp");
@@ -109,39 +131,41 @@ fn onnxruntime_matches_the_cpu_backend_for_both_variants_with_and_without_pp() {
                 jobs += &format!("\tsparse={}", s(&vdir.join("sparse.npy")));
             }
             jobs.push('\n');
-            cases.push((variant, pp, weights.clone(), vdir.clone(), result));
+            runs.push((variant, shape, pp, weights.clone(), vdir.clone(), result));
         }
     }
     run_ort(&python, &jobs);
 
-    let (h, w) = (shape.height() as u64, shape.width() as u64);
     let mut direct = None;
-    for (variant, pp, weights, vdir, result) in cases {
+    for (variant, shape, pp, weights, vdir, result) in runs {
+        let (h, w) = (shape.height() as u64, shape.width() as u64);
         let (_, image) = npy::read_f32(&vdir.join("image.npy")).unwrap();
         let (_, sparse) = npy::read_f32(&vdir.join("sparse.npy")).unwrap();
         let net = CpuNet::new(Weights::load(&weights).unwrap(), shape);
         let sparse = variant.uses_points().then_some(sparse.as_slice());
         let want = net.disparity(&image, sparse, pp);
         let (dims, got) = npy::read_f32(&result).unwrap();
-        assert_eq!(dims, vec![1, 1, h, w], "{variant} pp={pp}");
+        assert_eq!(dims, vec![1, 1, h, w], "{variant} {shape} pp={pp}");
         let diff = max_abs_diff(&got, &want);
         let (mean, std) = vopyd::tensor::mean_std(&want);
-        eprintln!("{variant} pp={pp}: max abs {diff:.2e} (disparity mean {mean:.3}, std {std:.3})");
+        eprintln!(
+            "{variant} {shape} pp={pp}: max abs {diff:.2e} (disparity mean {mean:.3}, std {std:.3})"
+        );
         assert!(
             diff <= TOLERANCE,
-            "{variant} pp={pp}: onnxruntime differs from cpu by {diff:e}"
+            "{variant} {shape} pp={pp}: onnxruntime differs from cpu by {diff:e}"
         );
         // The bound means something only if the map is not flat.
         assert!(
             std > 0.01,
-            "{variant}: disparity std {std} is too flat to compare"
+            "{variant} {shape}: disparity std {std} is too flat to compare"
         );
         if pp {
             // And the PP graph really post-processes: it differs from the direct pass.
             let d: &Vec<f32> = direct.as_ref().unwrap();
             assert!(
                 max_abs_diff(&got, d) > 1e-3,
-                "{variant}: --pp changed nothing"
+                "{variant} {shape}: --pp changed nothing"
             );
         } else {
             direct = Some(want);

@@ -437,7 +437,8 @@ impl CpuNet {
         }
         let w = self.shape.width();
         let flipped_image = ops::flip_horizontal(image, w);
-        let flipped_sparse = sparse.map(|sd| ops::flip_horizontal(sd, w / 2));
+        let sparse_width = self.shape.sparse(self.graph.variant()).1;
+        let flipped_sparse = sparse.map(|sd| ops::flip_horizontal(sd, sparse_width));
         let d1 = self
             .forward(&flipped_image, flipped_sparse.as_deref())
             .disparity;

@@ -273,7 +273,7 @@ impl GpuEngine {
         frame: &FrameView<'_>,
         request: &InferRequest<'_>,
     ) -> Result<(), GpuError> {
-        let (h2, w2) = self.shape.level(1);
+        let (h2, w2) = self.shape.sparse(self.weights_variant);
         let io = self.plan.io;
         if self.weights_variant.uses_points() && request.sparse.len() != h2 * w2 {
             return Err(GpuError::InvalidInput(format!(

@@ -789,7 +789,7 @@ pub fn build(
 ) -> Result<Plan, GpuError> {
     let graph = Graph::new(weights.variant(), shape);
     let (h, w) = (shape.height(), shape.width());
-    let (h2, w2) = shape.level(1);
+    let (h2, w2) = shape.sparse(weights.variant());
     let hw = h * w;
     let io = IoLayout {
         sparse: HEADER_WORDS,

@@ -16,7 +16,7 @@
 
 use super::spec::{
     LayerKind, Shape, Variant, DECODER_CHANNELS, DISPARITY_SCALE, ENCODER_CHANNELS, LEAKY_SLOPE,
-    SPARSE_CHANNELS, SPARSE_KERNELS, UP_CHANNELS,
+    RESNET_DECODER_CHANNELS, RESNET_GROUPS, SPARSE_CHANNELS, SPARSE_KERNELS, UP_CHANNELS,
 };
 use std::fmt;
 
@@ -312,14 +312,20 @@ pub struct Outputs {
     pub base_disparity: NodeId,
     /// The densified sparse input DD at the estimator's resolution (VO variants).
     pub densified: Option<NodeId>,
-    /// The sparse autoencoder's own output DD_half (VO variants; the inner loss reads it).
+    /// The sparse autoencoder's own output at the sparse input's resolution:
+    /// DD_half for VOPyD-Net, DD itself for VOMonodepth (VO variants; the
+    /// inner loss reads it).
     pub densified_half: Option<NodeId>,
     /// The skip module's correction DD' at H × W (VO variants).
     pub skip_correction: Option<NodeId>,
     /// The estimator outputs, finest first: PyD-Net's e_k for k = 1..6 (8
-    /// channels at H/2^k × W/2^k, channel 0 the left disparity's logit,
-    /// channel 1 the right's).
+    /// channels at H/2^k × W/2^k), or Monodepth's disp_k logits for k = 1..4
+    /// (2 channels at H/2^(k−1) × W/2^(k−1)). Channel 0 is the left
+    /// disparity's logit, channel 1 the right's.
     pub estimators: Vec<NodeId>,
+    /// How many of `estimators`, finest first, the training loss reads: 3
+    /// for PyD-Net (as the paper trains it), 4 for Monodepth.
+    pub training_scales: usize,
 }
 
 /// The network of one variant at one shape.
@@ -341,36 +347,54 @@ impl Graph {
         let mut inputs = vec![image];
         let mut vo = None;
         let estimator_input = if variant.uses_points() {
-            let (h2, w2) = shape.level(1);
-            let sparse = b.input(Input::Sparse, 1, h2, w2);
+            let (hs, ws) = shape.sparse(variant);
+            let sparse = b.input(Input::Sparse, 1, hs, ws);
             inputs.push(sparse);
-            let half = b.sparse_autoencoder(sparse);
-            let dd = b.push(
-                Op::Upsample2x(Interpolation::Bilinear),
-                &[half],
-                "dd".into(),
-            );
-            vo = Some((half, dd));
+            let own = b.sparse_autoencoder(sparse);
+            // VOPyD-Net densifies at half resolution and upsamples; VOMonodepth
+            // densifies at the image's.
+            let dd = if (hs, ws) == (shape.height(), shape.width()) {
+                own
+            } else {
+                b.push(Op::Upsample2x(Interpolation::Bilinear), &[own], "dd".into())
+            };
+            vo = Some((own, dd));
             b.push(Op::Concat, &[image, dd], "encoder.input".into())
         } else {
             image
         };
-        let estimators = b.pydnet(estimator_input);
-        let logit = b.push(
-            Op::SliceChannels { start: 0, len: 1 },
-            &[estimators[0]],
-            "pydnet.disparity/channel0".into(),
-        );
-        let half = b.push(
-            Op::Activate(Activation::ScaledSigmoid),
-            &[logit],
-            "pydnet.disparity_half".into(),
-        );
-        let base = b.push(
-            Op::Upsample2x(Interpolation::Bilinear),
-            &[half],
-            "pydnet.disparity".into(),
-        );
+        let (estimators, training_scales, base) = if variant.is_resnet() {
+            let estimators = b.monodepth(estimator_input);
+            let logit = b.push(
+                Op::SliceChannels { start: 0, len: 1 },
+                &[estimators[0]],
+                "monodepth.disparity/channel0".into(),
+            );
+            let base = b.push(
+                Op::Activate(Activation::ScaledSigmoid),
+                &[logit],
+                "monodepth.disparity".into(),
+            );
+            (estimators, 4, base)
+        } else {
+            let estimators = b.pydnet(estimator_input);
+            let logit = b.push(
+                Op::SliceChannels { start: 0, len: 1 },
+                &[estimators[0]],
+                "pydnet.disparity/channel0".into(),
+            );
+            let half = b.push(
+                Op::Activate(Activation::ScaledSigmoid),
+                &[logit],
+                "pydnet.disparity_half".into(),
+            );
+            let base = b.push(
+                Op::Upsample2x(Interpolation::Bilinear),
+                &[half],
+                "pydnet.disparity".into(),
+            );
+            (estimators, 3, base)
+        };
         let (disparity, skip_correction) = match vo {
             Some((_, dd)) => {
                 let correction = b.skip_module(dd);
@@ -395,9 +419,10 @@ impl Graph {
                 disparity,
                 base_disparity: base,
                 densified: vo.map(|(_, dd)| dd),
-                densified_half: vo.map(|(half, _)| half),
+                densified_half: vo.map(|(own, _)| own),
                 skip_correction,
                 estimators,
+                training_scales,
             },
         }
     }
@@ -782,6 +807,79 @@ impl Builder {
         estimators
     }
 
+    /// Monodepth's ResNet50 encoder and decoder on `input` (docs/model.md,
+    /// Monodepth-ResNet50); returns the disp logits, finest first.
+    fn monodepth(&mut self, input: NodeId) -> Vec<NodeId> {
+        let elu = Activation::Elu;
+        let conv1 = self.conv("encoder.conv1".into(), input, 64, 7, 2, elu);
+        let pool1 = self.push(
+            Op::MaxPool {
+                kernel: 3,
+                stride: 2,
+                pad: 1,
+            },
+            &[conv1],
+            "encoder.pool1".into(),
+        );
+        let mut groups = Vec::with_capacity(RESNET_GROUPS.len());
+        let mut x = pool1;
+        for (g, &(n, blocks)) in RESNET_GROUPS.iter().enumerate() {
+            for block in 0..blocks {
+                // Monodepth strides the last block of a group, not the first.
+                let stride = if block + 1 == blocks { 2 } else { 1 };
+                x = self.residual(format!("encoder.group{}.{block}", g + 1), x, n, stride);
+            }
+            groups.push(x);
+        }
+        let skips = [groups[2], groups[1], groups[0], pool1, conv1];
+        let mut x = groups[3];
+        let mut disp: Option<NodeId> = None;
+        let mut logits = Vec::new();
+        for (i, &n) in RESNET_DECODER_CHANNELS.iter().enumerate() {
+            let level = 6 - i;
+            let up = self.push(
+                Op::Upsample2x(Interpolation::Nearest),
+                &[x],
+                format!("decoder.upconv{level}.up"),
+            );
+            let u = self.conv(format!("decoder.upconv{level}"), up, n, 3, 1, elu);
+            let mut parts = vec![u];
+            parts.extend(skips.get(i));
+            if let Some(d) = disp {
+                let name = format!("{}.up", self.nodes[d.0].name);
+                parts.push(self.push(Op::Upsample2x(Interpolation::Nearest), &[d], name));
+            }
+            let concat = self.push(Op::Concat, &parts, format!("decoder.iconv{level}.input"));
+            x = self.conv(format!("decoder.iconv{level}"), concat, n, 3, 1, elu);
+            if level <= 4 {
+                let prefix = format!("decoder.disp{level}");
+                let logit = self.conv(prefix.clone(), x, 2, 3, 1, Activation::Linear);
+                logits.push(logit);
+                disp = (level > 1).then(|| {
+                    self.push(
+                        Op::Activate(Activation::ScaledSigmoid),
+                        &[logit],
+                        format!("{prefix}.sigmoid"),
+                    )
+                });
+            }
+        }
+        logits.reverse();
+        logits
+    }
+
+    /// Monodepth's bottleneck block: 1×1, 3×3 (strided), 1×1 to 4n, plus a
+    /// strided 1×1 projection of the input, summed, then ELU.
+    fn residual(&mut self, prefix: String, x: NodeId, n: usize, stride: usize) -> NodeId {
+        let elu = Activation::Elu;
+        let linear = Activation::Linear;
+        let a = self.conv(format!("{prefix}.a"), x, n, 1, 1, elu);
+        let b = self.conv(format!("{prefix}.b"), a, n, 3, stride, elu);
+        let c = self.conv(format!("{prefix}.c"), b, 4 * n, 1, 1, linear);
+        let p = self.conv(format!("{prefix}.proj"), x, 4 * n, 1, stride, linear);
+        self.push(Op::Add { act: elu }, &[c, p], format!("{prefix}.sum"))
+    }
+
     /// The residual skip module on DD; returns DD'.
     fn skip_module(&mut self, dd: NodeId) -> NodeId {
         let relu = Activation::Relu;
@@ -872,7 +970,7 @@ mod tests {
 
     #[test]
     fn nodes_read_only_earlier_nodes_and_names_are_unique() {
-        for variant in [Variant::PydNet, Variant::VopydNet] {
+        for variant in Variant::ALL {
             let g = Graph::new(variant, Shape::new(128, 256).unwrap());
             let mut names = HashSet::new();
             let consumers = g.consumers();
@@ -889,9 +987,100 @@ mod tests {
             let d = g.node(g.outputs().disparity).shape;
             assert_eq!((d.channels, d.height, d.width), (1, 128, 256));
             let e1 = g.node(g.outputs().estimators[0]).shape;
-            assert_eq!((e1.channels, e1.height, e1.width), (8, 64, 128));
+            let want = if variant.is_resnet() {
+                (2, 128, 256)
+            } else {
+                (8, 64, 128)
+            };
+            assert_eq!((e1.channels, e1.height, e1.width), want);
             assert_eq!(g.inputs().len(), 1 + variant.uses_points() as usize);
         }
+    }
+
+    #[test]
+    fn monodepth_counts_match_the_issue_and_a_hand_count() {
+        let shape = Shape::default();
+        let m = Graph::new(Variant::Monodepth, shape);
+        let v = Graph::new(Variant::VoMonodepth, shape);
+        // The counts issue 14 states, which a Python count of the spec reproduces.
+        assert_eq!(m.parameter_count(), 58_452_008);
+        assert_eq!(v.parameter_count(), 58_471_162);
+        // conv1; 16 blocks of four; 6 upconvs, 6 iconvs, 4 disps.
+        let convs = |g: &Graph| count(g, |op| matches!(op, Op::Conv { .. }));
+        assert_eq!(convs(&m), 1 + 16 * 4 + 6 + 6 + 4);
+        assert_eq!(convs(&v), convs(&m) + 5);
+        assert_eq!(count(&m, |op| matches!(op, Op::MaxPool { .. })), 1);
+        assert_eq!(count(&m, |op| matches!(op, Op::Add { .. })), 16);
+        // Six nearest upsamplings before the upconvs, three of disps.
+        let nearest = |op: &Op| *op == Op::Upsample2x(Interpolation::Nearest);
+        assert_eq!(count(&m, nearest), 9);
+        assert_eq!(
+            count(&m, |op| *op == Op::Upsample2x(Interpolation::Bilinear)),
+            0
+        );
+        // Hand count at 256×512 (P_f = 131072 / f² output pixels): conv1
+        // P_2·64·3·49; per block P_in·n·c_in + P_out·(9n² + 4n² + 4n·c_in);
+        // decoder P·9·(n·c_in + n·c_cat) plus P·9·2n for the disps; summed in Python.
+        assert_eq!(m.macs(), 22_490_382_336);
+        // VOMonodepth: the 4th input channel of conv1 (P_2·64·49), the
+        // autoencoder at H×W (131072·Σ(c_out·c_in + 1)·k²) and the skip module.
+        assert_eq!(
+            v.macs(),
+            22_490_382_336 + 102_760_448 + 1_631_191_040 + 455_081_984
+        );
+        let shape_of = |g: &Graph, name: &str| {
+            let (_, n) = g.iter().find(|(_, n)| n.name == name).expect(name);
+            (n.shape.channels, n.shape.height, n.shape.width)
+        };
+        assert_eq!(shape_of(&m, "encoder.conv1"), (64, 128, 256));
+        assert_eq!(shape_of(&m, "encoder.pool1"), (64, 64, 128));
+        assert_eq!(shape_of(&m, "encoder.group1.1.sum"), (256, 64, 128));
+        assert_eq!(shape_of(&m, "encoder.group1.2.sum"), (256, 32, 64));
+        assert_eq!(shape_of(&m, "encoder.group4.2.sum"), (2048, 4, 8));
+        assert_eq!(shape_of(&m, "decoder.iconv3.input"), (130, 64, 128));
+        assert_eq!(shape_of(&m, "decoder.iconv1.input"), (18, 256, 512));
+        assert_eq!(shape_of(&v, "sparse"), (1, 256, 512));
+        // DD is the autoencoder's own output: VOMonodepth does not upsample it.
+        assert_eq!(v.outputs().densified, v.outputs().densified_half);
+        let e: Vec<_> = m
+            .outputs()
+            .estimators
+            .iter()
+            .map(|&e| m.node(e).shape)
+            .collect();
+        assert_eq!(
+            e.iter().map(|s| (s.channels, s.height)).collect::<Vec<_>>(),
+            vec![(2, 256), (2, 128), (2, 64), (2, 32)]
+        );
+        assert_eq!(m.outputs().training_scales, 4);
+        // Tensor names of the issue, in its order.
+        let names: Vec<&str> = m.params().iter().map(|p| p.prefix.as_str()).collect();
+        assert_eq!(
+            &names[..5],
+            [
+                "encoder.conv1",
+                "encoder.group1.0.a",
+                "encoder.group1.0.b",
+                "encoder.group1.0.c",
+                "encoder.group1.0.proj"
+            ]
+        );
+        assert!(names.contains(&"decoder.upconv6") && names.contains(&"decoder.disp1"));
+        assert_eq!(
+            v.params()
+                .iter()
+                .filter(|p| p.prefix.starts_with("sparse.") || p.prefix.starts_with("skip."))
+                .count(),
+            10
+        );
+    }
+
+    #[test]
+    fn monodepth_runs_at_a_non_square_size() {
+        // 192×640 ends at 3×10 at H/64 and back at 192×640.
+        let g = Graph::new(Variant::VoMonodepth, Shape::new(192, 640).unwrap());
+        let d = g.node(g.outputs().disparity).shape;
+        assert_eq!((d.channels, d.height, d.width), (1, 192, 640));
     }
 
     #[test]

@@ -15,6 +15,11 @@ pub const UP_CHANNELS: usize = 8;
 pub const SPARSE_KERNELS: [usize; 5] = [9, 5, 3, 3, 1];
 /// Output channels of the five sparsity-invariant convolutions.
 pub const SPARSE_CHANNELS: [usize; 5] = [16, 16, 16, 16, 1];
+/// Monodepth-ResNet50's four encoder groups: bottleneck width n (the group
+/// ends with 4n channels) and blocks.
+pub const RESNET_GROUPS: [(usize, usize); 4] = [(64, 3), (128, 4), (256, 6), (512, 3)];
+/// Output channels of Monodepth's decoder levels 6..1 (upconv and iconv alike).
+pub const RESNET_DECODER_CHANNELS: [usize; 6] = [512, 256, 128, 64, 32, 16];
 /// Slope of the leaky ReLU used throughout PyD-Net.
 pub const LEAKY_SLOPE: f32 = 0.2;
 /// PyD-Net's disparity is `DISPARITY_SCALE · sigmoid(·)`, a fraction of the width.
@@ -35,37 +40,79 @@ pub enum Variant {
     PydNet,
     /// PyD-Net with the sparse autoencoder in front and the skip module after (4 input channels).
     VopydNet,
+    /// Monodepth's ResNet50 model (Godard et al. 2017) on the RGB image (3 input channels).
+    Monodepth,
+    /// Monodepth-ResNet50 fed concat(image, DD), with VOPyD-Net's autoencoder
+    /// (at full resolution) and skip module (4 input channels).
+    VoMonodepth,
 }
 
 impl Variant {
+    /// Every variant, in the order of docs/model.md.
+    pub const ALL: [Variant; 4] = [
+        Variant::PydNet,
+        Variant::VopydNet,
+        Variant::Monodepth,
+        Variant::VoMonodepth,
+    ];
+
     /// The name used on the command line and in weights metadata.
     pub fn name(self) -> &'static str {
         match self {
             Variant::PydNet => "pydnet",
             Variant::VopydNet => "vopydnet",
+            Variant::Monodepth => "monodepth",
+            Variant::VoMonodepth => "vomonodepth",
         }
     }
 
-    /// Parses `pydnet` or `vopydnet`.
-    pub fn parse(name: &str) -> Option<Variant> {
-        match name {
-            "pydnet" => Some(Variant::PydNet),
-            "vopydnet" => Some(Variant::VopydNet),
-            _ => None,
+    /// The paper's name of the method.
+    pub fn title(self) -> &'static str {
+        match self {
+            Variant::PydNet => "PyD-Net",
+            Variant::VopydNet => "VOPyD-Net",
+            Variant::Monodepth => "Monodepth-ResNet50",
+            Variant::VoMonodepth => "VOMonodepth-ResNet50",
         }
+    }
+
+    /// Parses a variant's [`name`](Variant::name).
+    pub fn parse(name: &str) -> Option<Variant> {
+        Variant::ALL.into_iter().find(|v| v.name() == name)
     }
 
     /// Whether this variant consumes VO points.
     pub fn uses_points(self) -> bool {
-        self == Variant::VopydNet
+        matches!(self, Variant::VopydNet | Variant::VoMonodepth)
     }
 
-    /// Input channels of the first encoder convolution (RGB, plus DD for VOPyD-Net).
+    /// Whether the depth network is Monodepth's ResNet50 (else PyD-Net).
+    pub fn is_resnet(self) -> bool {
+        matches!(self, Variant::Monodepth | Variant::VoMonodepth)
+    }
+
+    /// Input channels of the first encoder convolution (RGB, plus DD for the VO variants).
     pub fn input_channels(self) -> usize {
+        3 + self.uses_points() as usize
+    }
+
+    /// The level the sparse input SD is rasterised at: 1 (H/2 × W/2) for
+    /// VOPyD-Net, whose autoencoder runs at half resolution, 0 (H × W) for
+    /// VOMonodepth, as the paper has it. Meaningless for variants without points.
+    pub fn sparse_level(self) -> usize {
         match self {
-            Variant::PydNet => 3,
-            Variant::VopydNet => 4,
+            Variant::VoMonodepth => 0,
+            _ => 1,
         }
+    }
+
+    /// The names [`parse`](Variant::parse) accepts, for error messages.
+    pub fn expected() -> String {
+        let names: Vec<String> = Variant::ALL
+            .iter()
+            .map(|v| format!("{:?}", v.name()))
+            .collect();
+        names.join(", ")
     }
 }
 
@@ -78,8 +125,12 @@ impl fmt::Display for Variant {
 impl std::str::FromStr for Variant {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Variant::parse(s)
-            .ok_or_else(|| format!("unknown variant {s:?}: expected pydnet or vopydnet"))
+        Variant::parse(s).ok_or_else(|| {
+            format!(
+                "unknown variant {s:?}: expected one of {}",
+                Variant::expected()
+            )
+        })
     }
 }
 
@@ -171,6 +222,11 @@ impl Shape {
     /// Height and width at encoder level `k` (k = 0 is the input, k = 1 half resolution).
     pub fn level(self, k: usize) -> (usize, usize) {
         (self.height >> k, self.width >> k)
+    }
+
+    /// Height and width of `variant`'s sparse input SD.
+    pub fn sparse(self, variant: Variant) -> (usize, usize) {
+        self.level(variant.sparse_level())
     }
 
     /// Pixels at full resolution.

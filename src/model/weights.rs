@@ -35,7 +35,8 @@ pub enum WeightsError {
     },
     /// The `variant` metadata names no known variant.
     #[error(
-        "{origin}: metadata variant {value:?} is unknown: expected \"pydnet\" or \"vopydnet\""
+        "{origin}: metadata variant {value:?} is unknown: expected one of {}",
+        Variant::expected()
     )]
     UnknownVariant {
         /// File or buffer name.
@@ -177,14 +178,21 @@ impl Weights {
                 origin: origin.to_string(),
                 value: value.clone(),
             })?,
-            None if file
-                .names()
-                .iter()
-                .any(|n| n.starts_with("sparse.") || n.starts_with("skip.")) =>
-            {
-                Variant::VopydNet
+            None => {
+                // Files without metadata name their variant by their tensors:
+                // ResNet's encoder, and the VO branch's layers.
+                let names = file.names();
+                let vo = names
+                    .iter()
+                    .any(|n| n.starts_with("sparse.") || n.starts_with("skip."));
+                let resnet = names.iter().any(|n| n.starts_with("encoder.conv1."));
+                match (resnet, vo) {
+                    (false, false) => Variant::PydNet,
+                    (false, true) => Variant::VopydNet,
+                    (true, false) => Variant::Monodepth,
+                    (true, true) => Variant::VoMonodepth,
+                }
             }
-            None => Variant::PydNet,
         };
         let baseline_m = match metadata.get("baseline_m") {
             None => DEFAULT_BASELINE_M,

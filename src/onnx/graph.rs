@@ -515,7 +515,7 @@ pub(super) fn post_processed(
         batch_axis(),
     );
     let sparse_batch = sparse.map(|sd| {
-        let mirrored = b.flip(sd, width / 2, "pp/sparse_mirrored");
+        let mirrored = b.flip(sd, shape.sparse(w.variant()).1, "pp/sparse_mirrored");
         b.node("Concat", "pp/sparse_batch", &[sd, &mirrored], batch_axis())
     });
     let both = network(

@@ -11,7 +11,7 @@ pub mod proto;
 
 pub use graph::{flip_blend_weights, lowering};
 
-use crate::model::{Shape, Variant, Weights};
+use crate::model::{Shape, Weights};
 use prost::Message;
 use proto::{
     Dimension, DimensionValue, GraphProto, ModelProto, OperatorSetIdProto, StringStringEntryProto,
@@ -125,10 +125,15 @@ pub fn export(
         "RGB in [0, 1], NCHW, resized to the network size (docs/model.md, Preprocessing)",
     )];
     if variant.uses_points() {
+        let (hs, ws) = shape.sparse(variant);
         inputs.push(tensor_value(
             INPUT_SPARSE,
-            &[n, Some(1), Some(h / 2), Some(w / 2)],
-            "sparse disparity from the VO points at half resolution, a fraction of the width; 0 = no point",
+            &[n, Some(1), Some(hs), Some(ws)],
+            if variant.sparse_level() == 0 {
+                "sparse disparity from the VO points at the network's resolution, a fraction of the width; 0 = no point"
+            } else {
+                "sparse disparity from the VO points at half resolution, a fraction of the width; 0 = no point"
+            },
         ));
     }
     let mut b = graph::Builder::default();
@@ -179,7 +184,7 @@ pub fn export(
         producer_version: Some(env!("CARGO_PKG_VERSION").into()),
         doc_string: Some(format!(
             "{} at {shape}{pp}, exported by vopyd export-onnx (docs/model.md)",
-            title(variant)
+            variant.title()
         )),
         graph: Some(GraphProto {
             node: b.nodes,
@@ -197,13 +202,6 @@ pub fn export(
             })
             .collect(),
     })
-}
-
-fn title(variant: Variant) -> &'static str {
-    match variant {
-        Variant::PydNet => "PyD-Net",
-        Variant::VopydNet => "VOPyD-Net",
-    }
 }
 
 /// The model in the protobuf wire format of a `.onnx` file.

@@ -3,6 +3,7 @@
 use super::proto::*;
 use super::*;
 use crate::model::spec::{self, LayerKind};
+use crate::model::Variant;
 use prost::Message;
 use std::collections::{HashMap, HashSet};
 

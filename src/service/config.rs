@@ -264,9 +264,19 @@ impl Config {
     /// The network size: the configured one, else the size `weights` were
     /// trained at, else 256×512.
     pub fn shape(&self, weights: &Weights) -> Shape {
+        self.configured_shape()
+            .unwrap_or_else(|| weights.trained_size().unwrap_or_default())
+    }
+
+    /// The network size: the configured one, else 256×512.
+    pub fn shape_or_default(&self) -> Shape {
+        self.configured_shape().unwrap_or_default()
+    }
+
+    fn configured_shape(&self) -> Option<Shape> {
         match (self.model.height, self.model.width) {
-            (Some(h), Some(w)) => Shape::new(h, w).expect("validated"),
-            _ => weights.trained_size().unwrap_or_default(),
+            (Some(h), Some(w)) => Some(Shape::new(h, w).expect("validated")),
+            _ => None,
         }
     }
 

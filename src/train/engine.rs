@@ -40,7 +40,7 @@ impl BurnEngine {
 
     fn forward(&self, image: Vec<f32>, sparse: Option<Vec<f32>>) -> Vec<f32> {
         let (h, w) = (self.shape.height(), self.shape.width());
-        let (h2, w2) = self.shape.level(1);
+        let (h2, w2) = self.shape.sparse(self.variant);
         let image = tensor4(image, [1, 3, h, w], &self.device);
         let sparse = sparse.map(|s| tensor4(s, [1, 1, h2, w2], &self.device));
         values(self.net.forward_ablated(image, sparse, self.ablation))
@@ -77,7 +77,7 @@ impl Engine for BurnEngine {
         if request.post_process {
             let flipped = self.forward(
                 flip_horizontal(&image, w),
-                sparse.map(|s| flip_horizontal(s, w / 2)),
+                sparse.map(|s| flip_horizontal(s, self.shape.sparse(self.variant).1)),
             );
             disparity = crate::post::flip_average(&disparity, &flipped, w);
         }

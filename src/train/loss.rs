@@ -237,6 +237,18 @@ pub struct BatchTensors {
     pub sparse_full: Tensor<4>,
 }
 
+impl BatchTensors {
+    /// The points at the resolution of `t`: H/2 for VOPyD-Net's autoencoder,
+    /// H for VOMonodepth's.
+    pub fn sparse_like(&self, t: &Tensor<4>) -> &Tensor<4> {
+        if t.dims()[2] == self.sparse_full.dims()[2] {
+            &self.sparse_full
+        } else {
+            &self.sparse_half
+        }
+    }
+}
+
 fn halve(t: Tensor<4>) -> Tensor<4> {
     avg_pool2d(t, AvgPoolOptions::new([2, 2]).with_stride([2, 2]))
 }
@@ -287,7 +299,7 @@ pub fn total_loss(
         // disparities the inner term is ~0.005 and too weak to fit DD to SD.
         let mut inner = out_of_range(dd.clone());
         for i in 0..dd.dims()[1] {
-            inner = inner + masked_l1(side(dd, i), side(&batch.sparse_half, i));
+            inner = inner + masked_l1(side(dd, i), side(batch.sparse_like(dd), i));
         }
         let inner = inner.mul_scalar(VO_SCALE);
         terms.inner = scalar(&inner);

@@ -113,13 +113,12 @@ impl Ablation {
 /// so the topology is all the module needs and any input size works; the
 /// graph is built at the default shape.
 fn graph(variant: Variant) -> &'static Graph {
-    static PYDNET: OnceLock<Graph> = OnceLock::new();
-    static VOPYDNET: OnceLock<Graph> = OnceLock::new();
-    let cell = match variant {
-        Variant::PydNet => &PYDNET,
-        Variant::VopydNet => &VOPYDNET,
-    };
-    cell.get_or_init(|| Graph::new(variant, Shape::default()))
+    static GRAPHS: [OnceLock<Graph>; Variant::ALL.len()] = [const { OnceLock::new() }; 4];
+    let index = Variant::ALL
+        .iter()
+        .position(|&v| v == variant)
+        .expect("ALL lists every variant");
+    GRAPHS[index].get_or_init(|| Graph::new(variant, Shape::default()))
 }
 
 /// A trainable parameter with a fixed id (gradients are only tracked on an autodiff device).
@@ -422,7 +421,7 @@ impl TrainNet {
             (true, true) => 2,
             (true, false) => 1,
         };
-        let levels_of = &outputs.estimators[..3];
+        let levels_of = &outputs.estimators[..outputs.training_scales];
         let mut wanted = levels_of.to_vec();
         if ablation.skip {
             wanted.extend(outputs.skip_correction);
@@ -447,11 +446,17 @@ impl TrainNet {
                 1,
             )
         };
-        let levels: Vec<Tensor<4>> = levels_of
+        let mut levels: Vec<Tensor<4>> = levels_of
             .iter()
             .map(|&e| disparity_of(take(e).narrow(1, 0, 2)))
             .collect();
-        let mut full = upsample2(levels[0].clone());
+        // PyD-Net's finest estimator is at H/2 and is upsampled, as its
+        // inference does; Monodepth's is at H and is the full scale itself.
+        let mut full = if levels[0].dims()[2] == h {
+            levels.remove(0)
+        } else {
+            upsample2(levels[0].clone())
+        };
         if let Some(r) = outputs.skip_correction.filter(|_| ablation.skip) {
             let correction = per_side(take(r));
             full = if sides == 2 {

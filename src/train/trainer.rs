@@ -59,8 +59,9 @@ impl TrainConfig {
     pub fn variant(&self) -> Result<Variant, TrainError> {
         Variant::parse(&self.variant).ok_or_else(|| {
             TrainError::Config(format!(
-                "unknown variant {:?}: expected pydnet or vopydnet",
-                self.variant
+                "unknown variant {:?}: expected one of {}",
+                self.variant,
+                Variant::expected()
             ))
         })
     }
@@ -425,7 +426,10 @@ impl Trainer {
         let sparse = self
             .variant
             .uses_points()
-            .then(|| tensors.sparse_half.clone());
+            .then(|| match self.variant.sparse_level() {
+                0 => tensors.sparse_full.clone(),
+                _ => tensors.sparse_half.clone(),
+            });
         let out = self
             .net
             .forward_train(tensors.left.clone(), sparse, self.config.ablation);

@@ -21,12 +21,32 @@ use vopyd::sample;
 /// Which variants to run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum VariantArg {
-    /// PyD-Net and VOPyD-Net.
+    /// PyD-Net and VOPyD-Net, the variants vopyd ships trained.
     All,
-    /// PyD-Net only.
+    /// Monodepth-ResNet50 and VOMonodepth-ResNet50 (no trained model ships: with --seeded or --weights).
+    Resnet,
+    /// PyD-Net.
     Pydnet,
-    /// VOPyD-Net only.
+    /// VOPyD-Net.
     Vopydnet,
+    /// Monodepth-ResNet50.
+    Monodepth,
+    /// VOMonodepth-ResNet50.
+    Vomonodepth,
+}
+
+impl VariantArg {
+    /// The variants the choice stands for.
+    fn variants(self) -> Vec<Variant> {
+        match self {
+            VariantArg::All => vec![Variant::PydNet, Variant::VopydNet],
+            VariantArg::Resnet => vec![Variant::Monodepth, Variant::VoMonodepth],
+            VariantArg::Pydnet => vec![Variant::PydNet],
+            VariantArg::Vopydnet => vec![Variant::VopydNet],
+            VariantArg::Monodepth => vec![Variant::Monodepth],
+            VariantArg::Vomonodepth => vec![Variant::VoMonodepth],
+        }
+    }
 }
 
 /// Which post-processing settings to run.
@@ -66,9 +86,9 @@ pub struct Args {
     /// speed; for shapes or variants without a trained model).
     #[arg(long, conflicts_with = "weights")]
     pub seeded: bool,
-    /// Variants to run.
-    #[arg(long, value_enum, default_value = "all")]
-    pub variant: VariantArg,
+    /// Variants to run, comma-separated (e.g. all,resnet for the paper's four rows).
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "all")]
+    pub variant: Vec<VariantArg>,
     /// Post-processing settings to run; `--pp` alone means on.
     #[arg(long, value_enum, default_value = "both", num_args = 0..=1, default_missing_value = "on")]
     pub pp: PpArg,
@@ -158,25 +178,29 @@ pub fn run(args: Args) -> Result<()> {
         .as_deref()
         .map(common::load_weights)
         .transpose()?;
-    let variants: Vec<Variant> = match (&file_weights, args.variant) {
-        (Some(w), VariantArg::All) => vec![w.variant()],
-        (Some(w), v) if (v == VariantArg::Pydnet) != (w.variant() == Variant::PydNet) => {
+    let mut variants: Vec<Variant> = Vec::new();
+    for v in args.variant.iter().flat_map(|v| v.variants()) {
+        if !variants.contains(&v) {
+            variants.push(v);
+        }
+    }
+    if let Some(w) = &file_weights {
+        // A file fixes the variant; naming another one is a mistake worth saying.
+        let named_only_default = args.variant == [VariantArg::All];
+        if !named_only_default && !variants.contains(&w.variant()) {
             anyhow::bail!(
-                "--variant {} but {} holds {}: drop --variant or pick the other file",
-                if v == VariantArg::Pydnet {
-                    "pydnet"
-                } else {
-                    "vopydnet"
-                },
+                "--variant {} but {} holds {}: drop --variant or pick another file",
+                variants
+                    .iter()
+                    .map(|v| v.name())
+                    .collect::<Vec<_>>()
+                    .join(","),
                 args.weights.as_ref().expect("a file").display(),
                 w.variant().name()
             )
         }
-        (Some(w), _) => vec![w.variant()],
-        (None, VariantArg::All) => vec![Variant::PydNet, Variant::VopydNet],
-        (None, VariantArg::Pydnet) => vec![Variant::PydNet],
-        (None, VariantArg::Vopydnet) => vec![Variant::VopydNet],
-    };
+        variants = vec![w.variant()];
+    }
     let pps: &[bool] = match args.pp {
         PpArg::Off => &[false],
         PpArg::On => &[true],
@@ -225,14 +249,14 @@ pub fn run(args: Args) -> Result<()> {
         let weights = match &file_weights {
             Some(w) => w.clone(),
             None if args.seeded => sample::seeded_weights(config.variant, args.size),
-            None => sample::trained(config.variant).0,
+            None => sample::trained(config.variant)?.0,
         };
         let baseline_m = weights.baseline_m();
         let mut built = matrix::Built::new(config, args.size, args.device, weights, profile)
             .with_context(|| {
                 format!(
                     "cannot build the {} {} engine",
-                    matrix::method(config.variant),
+                    config.variant.title(),
                     config.backend.name()
                 )
             })?;

@@ -42,10 +42,14 @@ pub fn run(args: Args) -> Result<()> {
     println!("tensors     {}", weights.tensors().count());
     println!("parameters  {}", weights.parameter_count());
     println!(
-        "shape       {} (input), sparse input {}x{}",
+        "shape       {} (input){}",
         args.size,
-        args.size.height() / 2,
-        args.size.width() / 2
+        if variant.uses_points() {
+            let (hs, ws) = args.size.sparse(variant);
+            format!(", sparse input {hs}x{ws}")
+        } else {
+            String::new()
+        }
     );
     println!(
         "MACs        {:.3} G per frame, {:.3} G with post-processing",

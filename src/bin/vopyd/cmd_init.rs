@@ -8,7 +8,7 @@ use vopyd::model::{Variant, Weights};
 /// Flags of `vopyd init-weights`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Network variant: vopydnet or pydnet.
+    /// Network variant: vopydnet, pydnet, monodepth or vomonodepth.
     #[arg(long, default_value = "vopydnet")]
     pub variant: Variant,
     /// Seed; the same seed gives the same file on every platform.

@@ -48,7 +48,7 @@ pub fn run(args: Args) -> Result<()> {
     let frame = FrameView::new(decoded.as_raw(), w, h, 3 * w, PixelFormat::Rgb8)?;
     let image = prep::frame_to_tensor(&frame, args.size);
     let points = prep::parse_points(sample::POINTS_TXT, sample::ORIGIN)?;
-    let (gh, gw) = args.size.level(1);
+    let (gh, gw) = args.size.sparse(args.variant);
     let mut sparse = Vec::new();
     prep::rasterize(
         &points,

@@ -24,7 +24,7 @@ pub struct Args {
     /// model.weights: safetensors file (default: the shipped trained model of model.variant).
     #[arg(long)]
     pub weights: Option<PathBuf>,
-    /// model.variant served without a weights file: vopydnet or pydnet.
+    /// model.variant served without a weights file: vopydnet, pydnet, monodepth or vomonodepth.
     #[arg(long)]
     pub variant: Option<Variant>,
     /// model.seeded = true: seeded, untrained weights (right speed, meaningless depth).
@@ -142,8 +142,10 @@ pub fn run(args: Args) -> Result<()> {
     let (weights, origin) = match &c.model.weights {
         Some(path) => (common::load_weights(path)?, path.display().to_string()),
         None if c.model.seeded => {
-            let (trained, _) = vopyd::sample::trained(variant);
-            let shape = c.shape(&trained);
+            let shape = match vopyd::sample::trained(variant) {
+                Ok((trained, _)) => c.shape(&trained),
+                Err(_) => c.shape_or_default(),
+            };
             eprintln!(
                 "vopyd serve: model.seeded = true: serving seeded, untrained {variant} weights (right speed, meaningless depth)"
             );
@@ -151,7 +153,7 @@ pub fn run(args: Args) -> Result<()> {
             (seeded, "seeded weights".to_string())
         }
         None => {
-            let (trained, origin) = vopyd::sample::trained(variant);
+            let (trained, origin) = vopyd::sample::trained(variant)?;
             (trained, origin.to_string())
         }
     };

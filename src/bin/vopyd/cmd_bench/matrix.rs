@@ -71,14 +71,6 @@ pub fn engines(
     Ok(out)
 }
 
-/// The paper's name of a variant.
-pub fn method(variant: Variant) -> &'static str {
-    match variant {
-        Variant::PydNet => "PyD-Net",
-        Variant::VopydNet => "VOPyD-Net",
-    }
-}
-
 /// A built engine, with the GPU engine's extra reports reachable.
 pub enum Built {
     /// The CPU reference engine (or any without extra reports).
@@ -188,7 +180,7 @@ pub fn run(
     let mut runner = FrameRunner::new();
     let name = format!(
         "{} {} {}{}",
-        method(info.variant),
+        info.variant.title(),
         info.backend,
         info.precision,
         if pp { " PP" } else { "" }
@@ -260,7 +252,7 @@ pub fn run(
     };
     let passes = if pp { 2 } else { 1 };
     Ok(Record {
-        method: method(info.variant).into(),
+        method: info.variant.title().into(),
         variant: info.variant.name().into(),
         backend: info.backend.clone(),
         device: info.device.clone(),
