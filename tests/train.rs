@@ -167,14 +167,14 @@ fn learning_rate_halves_at_three_and_four_fifths() {
 }
 
 /// burn's forward on weights, against the CPU engine on the same weights.
-fn check_against_cpu(variant: Variant) {
-    let shape = Shape::new(64, 128).unwrap();
+fn check_against_cpu(variant: Variant, shape: Shape) {
     let weights = vopyd::sample::seeded_weights(variant, shape);
+    let (h, w) = (shape.height(), shape.width());
     let image: Vec<f32> = common::random_values(3 * shape.pixels(), 5)
         .iter()
         .map(|v| 0.5 + 0.5 * v)
         .collect();
-    let (gh, gw) = shape.level(1);
+    let (gh, gw) = shape.sparse(variant);
     let sparse: Vec<f32> = (0..gh * gw)
         .map(|i| {
             if i % 37 == 0 {
@@ -190,7 +190,7 @@ fn check_against_cpu(variant: Variant) {
     let net = TrainNet::from_weights(&weights, &device());
     let burn = values(
         net.forward(
-            tensor4(image, [1, 3, 64, 128], &device()),
+            tensor4(image, [1, 3, h, w], &device()),
             variant
                 .uses_points()
                 .then(|| tensor4(sparse, [1, 1, gh, gw], &device())),
@@ -205,19 +205,66 @@ fn check_against_cpu(variant: Variant) {
         "the output must vary for the comparison to mean anything (std {std})"
     );
     let diff = max_abs_diff(&cpu, &burn);
-    assert!(diff <= 1e-4, "{variant}: burn vs CPU engine max abs {diff}");
+    assert!(
+        diff <= 1e-4,
+        "{variant} {shape}: burn vs CPU engine max abs {diff}"
+    );
     // And the export is exactly the weights it came from.
     assert_eq!(net.to_weights(weights.baseline_m()).unwrap(), weights);
 }
 
 #[test]
 fn burn_network_matches_the_cpu_engine_vopydnet() {
-    check_against_cpu(Variant::VopydNet);
+    check_against_cpu(Variant::VopydNet, Shape::new(64, 128).unwrap());
 }
 
 #[test]
 fn burn_network_matches_the_cpu_engine_pydnet() {
-    check_against_cpu(Variant::PydNet);
+    check_against_cpu(Variant::PydNet, Shape::new(64, 128).unwrap());
+}
+
+#[test]
+fn burn_network_matches_the_cpu_engine_for_the_resnet_variants_at_two_sizes() {
+    // The paper's shape, and a non-square one that ends at 3×10 at H/64.
+    for size in [(256, 512), (192, 640)] {
+        for variant in [Variant::Monodepth, Variant::VoMonodepth] {
+            check_against_cpu(variant, Shape::new(size.0, size.1).unwrap());
+        }
+    }
+}
+
+#[test]
+fn vomonodepth_steps_lower_the_loss() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data_dir = tmp.path().join("data");
+    let dataset = tiny_dataset(&data_dir);
+    let shape = Shape::new(64, 128).unwrap();
+    let set = TrainSet::load(&dataset, shape, PointsSource::Stereo, &|| {}).unwrap();
+    let init = vopyd::train::initial_weights(Variant::VoMonodepth, shape);
+    let mut cfg = config(Variant::VoMonodepth, &data_dir, 1);
+    cfg.batch = 1;
+    let mut trainer = Trainer::new(cfg, &init, 0.54, &tmp.path().join("run")).unwrap();
+    // The same frame, unaugmented: two updates must lower its loss.
+    let (fixed, none) = ([1], [Augment::NONE]);
+    let first = trainer.step(&set, &fixed, &none, 1e-4);
+    trainer.step(&set, &fixed, &none, 1e-4);
+    let last = trainer.step(&set, &fixed, &none, 1e-4);
+    assert!(
+        last.total < first.total,
+        "VOMonodepth: 2 steps did not lower the loss: {} -> {}",
+        first.total,
+        last.total
+    );
+    // Every term of the paper's loss is live, the VO ones included.
+    assert!(first.inner > 0.0 && first.outer > 0.0, "{first:?}");
+    // And the trained weights are a valid VOMonodepth file the CPU engine runs.
+    let exported = trainer.weights().unwrap();
+    assert_eq!(exported.variant(), Variant::VoMonodepth);
+    let s = &set.samples[1];
+    let d = CpuNet::new(exported, shape)
+        .forward(&s.left, Some(&s.sparse_full[0]))
+        .disparity;
+    assert!(d.iter().all(|v| v.is_finite()));
 }
 
 /// A tiny synthetic dataset: 2 sequences × 3 frames at 256×80.

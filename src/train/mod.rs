@@ -42,17 +42,21 @@ pub const INITIAL_DISPARITY: f32 = 0.02;
 /// just to reach plausible depths.
 pub fn initial_weights(variant: Variant, shape: Shape) -> Weights {
     let mut weights = crate::sample::seeded_weights(variant, shape);
-    for k in 1..=6 {
+    let graph = crate::model::graph::Graph::new(variant, shape);
+    // The disparity heads: PyD-Net's decoder.k.conv.3, Monodepth's decoder.dispk.
+    let heads = graph.outputs().estimators.iter().filter_map(|&e| {
+        let param = graph.node(e).op.param()?;
+        Some(graph.param(param).prefix.clone())
+    });
+    let logit = (INITIAL_DISPARITY / crate::model::spec::DISPARITY_SCALE).ln()
+        - (1.0 - INITIAL_DISPARITY / crate::model::spec::DISPARITY_SCALE).ln();
+    for prefix in heads {
         for suffix in ["weight", "bias"] {
-            if let Some(t) = weights.tensor_mut(&format!("decoder.{k}.conv.3.{suffix}")) {
+            if let Some(t) = weights.tensor_mut(&format!("{prefix}.{suffix}")) {
                 t.data.iter_mut().for_each(|v| *v *= 0.1);
             }
         }
-    }
-    let logit = (INITIAL_DISPARITY / crate::model::spec::DISPARITY_SCALE).ln()
-        - (1.0 - INITIAL_DISPARITY / crate::model::spec::DISPARITY_SCALE).ln();
-    for k in 1..=6 {
-        if let Some(t) = weights.tensor_mut(&format!("decoder.{k}.conv.3.bias")) {
+        if let Some(t) = weights.tensor_mut(&format!("{prefix}.bias")) {
             t.data[0] = logit;
             t.data[1] = logit;
         }

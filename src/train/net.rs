@@ -173,11 +173,11 @@ impl TrainNet {
 
     /// The variant, from which layers exist.
     pub fn variant(&self) -> Variant {
-        if self.layers.len() == graph(Variant::VopydNet).params().len() {
-            Variant::VopydNet
-        } else {
-            Variant::PydNet
-        }
+        // Every variant has its own number of layers (41, 51, 81 and 91).
+        Variant::ALL
+            .into_iter()
+            .find(|&v| graph(v).params().len() == self.layers.len())
+            .expect("a TrainNet is built from one variant's layers")
     }
 
     /// Writes the parameters into the weights contract (validated shapes, finite values).

@@ -20,7 +20,7 @@
 //! | `sparse.4.weight`, `sparse.4.bias` | 1/s (DD = its output / s) |
 //! | `skip.reduce.weight`, `skip.shortcut.weight` | s (their input DD·s) |
 //! | `skip.out.weight`, `skip.out.bias` | 1/s (DD' = its output / s) |
-//! | `encoder.1.a.weight`, input channel 3 | s (the DD channel, DD·s) |
+//! | the estimator's first weight (`encoder.1.a.weight`, or `encoder.conv1.weight` for VOMonodepth), input channel 3 | s (the DD channel, DD·s) |
 //!
 //! s is a power of two, so folding and unfolding are exact in f32: a resumed
 //! run continues bit for bit.
@@ -45,8 +45,17 @@ enum Fold {
 /// The VO input channel of the estimator's first convolution.
 const DD_CHANNEL: usize = 3;
 
+/// The weight of the estimator's first convolution, which reads concat(image, DD).
+fn estimator_input_weight(variant: Variant) -> &'static str {
+    if variant.is_resnet() {
+        "encoder.conv1.weight"
+    } else {
+        "encoder.1.a.weight"
+    }
+}
+
 fn fold_of(variant: Variant, name: &str) -> Option<Fold> {
-    if variant != Variant::VopydNet {
+    if !variant.uses_points() {
         return None;
     }
     let s = VO_SCALE;
@@ -55,7 +64,7 @@ fn fold_of(variant: Variant, name: &str) -> Option<Fold> {
         "sparse.4.weight" | "sparse.4.bias" | "skip.out.weight" | "skip.out.bias" => {
             Some(Fold::Whole(1.0 / s))
         }
-        "encoder.1.a.weight" => Some(Fold::InputChannel(DD_CHANNEL, s)),
+        _ if name == estimator_input_weight(variant) => Some(Fold::InputChannel(DD_CHANNEL, s)),
         _ => None,
     }
 }
@@ -95,7 +104,7 @@ fn uniform(rng: &mut ChaCha8Rng, lo: f32, hi: f32) -> f32 {
     lo + (hi - lo) * unit
 }
 
-/// Replaces the VO branch of VOPyD-Net `weights` (the autoencoder, the skip
+/// Replaces the VO branch of VOPyD-Net or VOMonodepth `weights` (the autoencoder, the skip
 /// module and the estimator's DD input channel) by a fresh start made for the
 /// training scale, given in exported form:
 ///
@@ -109,9 +118,9 @@ fn uniform(rng: &mut ChaCha8Rng, lo: f32, hi: f32) -> f32 {
 ///   the estimator hears the points as loudly as the colours from step one.
 ///
 /// Used for new runs and, with `--reinit-vo`, on weights whose VO branch was
-/// trained at the old scale. Does nothing to PyD-Net.
+/// trained at the old scale. Does nothing to the variants without points.
 pub fn reinit_vo_branch(weights: &mut Weights, seed: u64) {
-    if weights.variant() != Variant::VopydNet {
+    if !weights.variant().uses_points() {
         return;
     }
     let variant = weights.variant();
@@ -153,10 +162,10 @@ pub fn reinit_vo_branch(weights: &mut Weights, seed: u64) {
             .expect("VOPyD-Net has skip biases");
         bias.data.iter_mut().for_each(|v| *v = 0.0);
     }
-    let name = "encoder.1.a.weight";
+    let name = estimator_input_weight(variant);
     let t = weights
         .tensor_mut(name)
-        .expect("every variant has encoder.1.a");
+        .expect("the estimator has a first convolution");
     let (inputs, taps) = (t.shape[1], t.shape[2] * t.shape[3]);
     let rgb: Vec<f32> = t
         .data
@@ -198,6 +207,17 @@ mod tests {
         assert_eq!(
             data,
             vec![1.0, 2.0, 3.0, 4.0 * 32.0, 5.0, 6.0, 7.0, 8.0 * 32.0]
+        );
+        let mut resnet = vec![1.0; 8];
+        fold(
+            Variant::VoMonodepth,
+            "encoder.conv1.weight",
+            &shape,
+            &mut resnet,
+        );
+        assert_eq!(
+            resnet, data,
+            "VOMonodepth folds its conv1's DD channel the same way"
         );
         let mut pyd = vec![1.0; 8];
         fold(Variant::PydNet, "encoder.1.a.weight", &shape, &mut pyd);
