@@ -63,14 +63,20 @@ const BINDINGS: [(&str, &str, &str); 7] = [
 ];
 
 /// Activation codes the kernels apply: (Rust variant, GLSL suffix of `ACT_`, what).
-const ACTIVATIONS: [(&str, &str, &str); 3] = [
+const ACTIVATIONS: [(&str, &str, &str); 5] = [
     ("Linear", "LINEAR", "None."),
     ("Relu", "RELU", "max(x, 0)."),
     ("Leaky", "LEAKY", "Leaky ReLU with spec::LEAKY_SLOPE."),
+    ("Elu", "ELU", "ELU with spec::ELU_ALPHA (Monodepth)."),
+    (
+        "Sigmoid",
+        "SIGMOID",
+        "spec::DISPARITY_SCALE · sigmoid(x), the disparity heads.",
+    ),
 ];
 
 /// Model constants of src/model/spec.rs that kernels use, as GLSL float macros.
-const SPEC_CONSTANTS: [&str; 2] = ["LEAKY_SLOPE", "DISPARITY_SCALE"];
+const SPEC_CONSTANTS: [&str; 3] = ["LEAKY_SLOPE", "DISPARITY_SCALE", "ELU_ALPHA"];
 
 const SPEC_STRUCTS: &str = "src/gpu/kernels.rs";
 const MODEL_SPEC: &str = "src/model/spec.rs";

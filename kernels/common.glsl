@@ -87,6 +87,12 @@ float activate(float v, uint kind) {
     if (kind == ACT_LEAKY) {
         return v >= 0.0 ? v : LEAKY_SLOPE * v;
     }
+    if (kind == ACT_ELU) {
+        return v > 0.0 ? v : ELU_ALPHA * (exp(v) - 1.0);
+    }
+    if (kind == ACT_SIGMOID) {
+        return DISPARITY_SCALE / (1.0 + exp(-v));
+    }
     return v;
 }
 

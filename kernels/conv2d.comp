@@ -2,7 +2,7 @@
 #extension GL_GOOGLE_include_directive : require
 #include "common.glsl"
 
-// Dense KxK convolution (K = 1 or 3, stride 1 or 2, zero padding K/2) with
+// Dense KxK convolution (odd K up to 7, stride 1 or 2, zero padding K/2) with
 // bias and activation. Register-blocked: each invocation computes PX
 // horizontally adjacent output pixels x CO_BLK output channels, the workgroup
 // a TW x TH tile for CO_BLK channels. Input channels are walked in chunks
@@ -44,7 +44,7 @@ layout(constant_id = 20) const uint LY = 8;
 // Bounds of the shared arrays; the host picks CI_CHUNK to fit them.
 #define MAX_TILE 7000
 #define MAX_WTS (CO_BLK * 8 * 9)
-#define MAX_ROW 20
+#define MAX_ROW 24
 
 layout(local_size_x_id = 19, local_size_y_id = 20, local_size_z = 1) in;
 

@@ -110,12 +110,17 @@ struct Sample {
 
 impl Sample {
     fn new(shape: Shape) -> Sample {
+        Sample::for_variant(shape, Variant::VopydNet)
+    }
+
+    /// The sample with its points rasterised at `variant`'s sparse resolution.
+    fn for_variant(shape: Shape, variant: Variant) -> Sample {
         let img = image::load_from_memory(sample::FRAME_PNG)
             .unwrap()
             .to_rgb8();
         let (width, height) = (img.width() as usize, img.height() as usize);
         let points = prep::parse_points(sample::POINTS_TXT, sample::ORIGIN).unwrap();
-        let (gh, gw) = shape.level(1);
+        let (gh, gw) = shape.sparse(variant);
         let mut sparse = Vec::new();
         prep::rasterize(
             &points,
@@ -186,15 +191,33 @@ fn diff(a: &[f32], b: &[f32]) -> (f64, f64) {
 }
 
 fn end_to_end(precision: Precision, mean_tol: f64, max_tol: f64) {
-    let shape = Shape::default();
-    let sample = Sample::new(shape);
-    let (weights, image) = calibrated(Variant::VopydNet, shape, &sample, 7);
+    end_to_end_of(
+        Variant::VopydNet,
+        Shape::default(),
+        precision,
+        mean_tol,
+        max_tol,
+    );
+}
+
+/// `variant` at `shape` on the GPU at `precision` against the CPU reference,
+/// with and without PP, on calibrated seeded weights and the sample frame.
+fn end_to_end_of(
+    variant: Variant,
+    shape: Shape,
+    precision: Precision,
+    mean_tol: f64,
+    max_tol: f64,
+) {
+    let sample = Sample::for_variant(shape, variant);
+    let (weights, image) = calibrated(variant, shape, &sample, 7);
     let net = CpuNet::new(weights.clone(), shape);
     let Some(mut gpu) = engine(&weights, shape, &options(precision, true)) else {
         return;
     };
     for pp in [false, true] {
-        let cpu = net.disparity(&image, Some(&sample.sparse), pp);
+        let sparse = variant.uses_points().then_some(sample.sparse.as_slice());
+        let cpu = net.disparity(&image, sparse, pp);
         let std = mean_std(&cpu).1;
         assert!(std > 0.01, "the reference disparity must vary (std {std})");
         let mut out = Prediction::default();
@@ -202,12 +225,12 @@ fn end_to_end(precision: Precision, mean_tol: f64, max_tol: f64) {
             .unwrap();
         let (mean, max) = diff(&out.disparity, &cpu);
         eprintln!(
-            "{} pp={pp}: disparity std {std:.4}, |gpu - cpu| mean {mean:.3e} max {max:.3e}",
+            "{variant} {shape} {} pp={pp}: disparity std {std:.4}, |gpu - cpu| mean {mean:.3e} max {max:.3e}",
             precision.name()
         );
         assert!(
             mean <= mean_tol && max <= max_tol,
-            "{} pp={pp}: mean {mean:.3e} (≤ {mean_tol:e}), max {max:.3e} (≤ {max_tol:e})",
+            "{variant} {shape} {} pp={pp}: mean {mean:.3e} (≤ {mean_tol:e}), max {max:.3e} (≤ {max_tol:e})",
             precision.name()
         );
         let depth: Vec<f32> = out
@@ -230,6 +253,30 @@ fn fp32_matches_the_cpu_reference_at_256x512() {
 fn fp16_matches_the_cpu_reference_at_256x512() {
     let _serial = serial();
     end_to_end(Precision::Fp16, 5e-4, 1e-2);
+}
+
+#[test]
+fn resnet_variants_match_the_cpu_reference_in_fp32() {
+    let _serial = serial();
+    for (variant, size) in [
+        (Variant::VoMonodepth, (256, 512)),
+        (Variant::Monodepth, (192, 640)),
+    ] {
+        let shape = Shape::new(size.0, size.1).unwrap();
+        end_to_end_of(variant, shape, Precision::Fp32, 1e-4, 1e-3);
+    }
+}
+
+#[test]
+fn resnet_variants_match_the_cpu_reference_in_fp16() {
+    let _serial = serial();
+    for (variant, size) in [
+        (Variant::Monodepth, (256, 512)),
+        (Variant::VoMonodepth, (192, 640)),
+    ] {
+        let shape = Shape::new(size.0, size.1).unwrap();
+        end_to_end_of(variant, shape, Precision::Fp16, 5e-4, 1e-2);
+    }
 }
 
 #[test]

@@ -6,7 +6,7 @@ use vopyd::cpu::CpuNet;
 use vopyd::model::graph::{CoverError, Graph, Input, NodeId, Op};
 use vopyd::model::{Shape, Variant, Weights};
 
-const VARIANTS: [Variant; 2] = [Variant::PydNet, Variant::VopydNet];
+const VARIANTS: [Variant; 4] = Variant::ALL;
 
 fn shape() -> Shape {
     Shape::new(64, 128).unwrap()
@@ -96,11 +96,27 @@ fn gpu_plan_covers_the_graph() {
                 .map(|d| d.name.as_str())
                 .collect();
             assert_eq!(rest, ["post", "post.pp"], "{variant}");
-            // Only concatenations are free: every other step dispatches.
+            // Only concatenations are free: every other step dispatches. A
+            // concatenation dispatches only copies of inputs that a sparse
+            // kernel wrote into a tensor of their own (VOMonodepth's DD).
             for step in &plan.steps {
-                let free = step.dispatches.is_empty();
                 let concat = step.nodes.iter().all(|&n| g.node(n).op == Op::Concat);
-                assert_eq!(free, concat, "{variant}: {:?}", step.nodes);
+                if concat {
+                    let names: Vec<&str> = plan.dispatches[step.dispatches.clone()]
+                        .iter()
+                        .map(|d| d.name.as_str())
+                        .collect();
+                    let want: &[&str] = if variant == Variant::VoMonodepth
+                        && g.node(step.nodes[0]).name == "encoder.input"
+                    {
+                        &["sparse.4/copy"]
+                    } else {
+                        &[]
+                    };
+                    assert_eq!(names, want, "{variant}: {:?}", step.nodes);
+                } else {
+                    assert!(!step.dispatches.is_empty(), "{variant}: {:?}", step.nodes);
+                }
             }
         }
     }
@@ -126,4 +142,38 @@ fn the_architecture_page_shows_the_graph_the_code_builds() {
         listing, trimmed,
         "docs/architecture.md: rerun vopyd info --graph --size 256x512"
     );
+}
+
+#[test]
+fn weights_beyond_one_binding_are_split_into_windows_no_layer_straddles() {
+    use vopyd::gpu::kernels::KernelSpec;
+    use vopyd::gpu::plan::WEIGHT_WINDOW_BYTES;
+    // Monodepth-ResNet50 in fp32 is 234 MB of weights, more than a 128 MiB window.
+    let weights = Weights::glorot(Variant::Monodepth, 1);
+    let plan = vopyd::gpu::plan::build(&weights, shape(), true, 4).unwrap();
+    let window = WEIGHT_WINDOW_BYTES / 4;
+    assert!(plan.weights.len() > window, "{}", plan.weights.len());
+    let windows: std::collections::BTreeSet<u32> =
+        plan.dispatches.iter().map(|d| d.window.wts).collect();
+    let last = plan.weights.len().div_ceil(window) as u32 - 1;
+    assert_eq!(
+        windows,
+        (0..=last).collect(),
+        "every window is used, none beyond the buffer"
+    );
+    let mut convs = 0;
+    for d in &plan.dispatches {
+        if let KernelSpec::Conv2d(s) = d.spec {
+            // The layer's weights and bias sit inside the dispatch's window,
+            // and are the layer's: the first weight is where the file has it.
+            let taps = (s.cout * s.cin * s.k * s.k) as usize;
+            assert!(s.w_off as usize + taps <= window, "{}", d.name);
+            assert!(s.b_off as usize + s.cout as usize <= window, "{}", d.name);
+            let at = d.window.wts as usize * window + s.w_off as usize;
+            let layer = weights.layer(&d.name);
+            assert_eq!(plan.weights[at..at + taps], *layer.weight, "{}", d.name);
+            convs += 1;
+        }
+    }
+    assert!(convs > 50, "{convs} direct convolutions checked");
 }

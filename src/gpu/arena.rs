@@ -52,22 +52,23 @@ impl Arena {
         let local = |size: u64, usage, what| {
             Buffer::new(device, size, storage | usage, false, what).map_err(with_need)
         };
+        let windowed = |size: u64, what| {
+            Buffer::new_windowed(
+                device,
+                size,
+                storage | vk::BufferUsageFlags::TRANSFER_DST,
+                what,
+            )
+            .map_err(with_need)
+        };
         Ok(Arena {
             act: local(
                 plan.act_elements as u64 * elem_bytes,
                 vk::BufferUsageFlags::TRANSFER_SRC,
                 "activations",
             )?,
-            wts: local(
-                plan.weights.len() as u64 * elem_bytes,
-                vk::BufferUsageFlags::TRANSFER_DST,
-                "weights",
-            )?,
-            wts32: local(
-                plan.weights32.len() as u64 * 4,
-                vk::BufferUsageFlags::TRANSFER_DST,
-                "fp32 weights",
-            )?,
+            wts: windowed(plan.weights.len() as u64 * elem_bytes, "weights")?,
+            wts32: windowed(plan.weights32.len() as u64 * 4, "fp32 weights")?,
             accf: local(
                 plan.accf_elements as u64 * 4,
                 vk::BufferUsageFlags::TRANSFER_SRC,

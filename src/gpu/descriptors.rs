@@ -1,6 +1,8 @@
-//! The one descriptor set every kernel sees, its layout, the pipeline layout
-//! and the pool, written once from the arena (and again if the io buffer
-//! grows).
+//! The descriptor set layout every kernel sees, the pipeline layout, the
+//! pool, and one set per weights window the plan uses (see
+//! [`WeightWindow`]): the sets differ only in which window of the weights
+//! buffers they bind. Written once from the arena (and again if the io
+//! buffer grows).
 
 use super::arena::Arena;
 use super::device::Device;
@@ -8,6 +10,7 @@ use super::error::{GpuError, VkContext};
 use super::kernels::Binding;
 use super::memory::Buffer;
 use super::owned::Owned;
+use super::plan::{WeightWindow, WEIGHT_WINDOW_BYTES};
 use ash::vk;
 use std::sync::Arc;
 
@@ -16,16 +19,26 @@ const BINDINGS: u32 = Binding::ALL.len() as u32;
 /// The descriptor set and the layouts pipelines are created against.
 pub(crate) struct Descriptors {
     device: Arc<Device>,
-    // The set is freed with its pool.
-    set: vk::DescriptorSet,
+    // The sets are freed with their pool; sorted by window.
+    sets: Vec<(WeightWindow, vk::DescriptorSet)>,
     _pool: Owned<vk::DescriptorPool>,
     pipeline_layout: Owned<vk::PipelineLayout>,
     _set_layout: Owned<vk::DescriptorSetLayout>,
 }
 
 impl Descriptors {
-    /// Creates the layouts, the pool and the set (not yet written).
-    pub fn new(device: &Arc<Device>) -> Result<Descriptors, GpuError> {
+    /// Creates the layouts, the pool and a set for each of `windows` (not yet written).
+    pub fn new(
+        device: &Arc<Device>,
+        windows: impl IntoIterator<Item = WeightWindow>,
+    ) -> Result<Descriptors, GpuError> {
+        let mut windows: Vec<WeightWindow> = windows.into_iter().collect();
+        windows.sort();
+        windows.dedup();
+        if windows.is_empty() {
+            windows.push(WeightWindow::default());
+        }
+        let count = windows.len() as u32;
         let d = &device.raw;
         let bindings: Vec<vk::DescriptorSetLayoutBinding> = Binding::ALL
             .iter()
@@ -57,10 +70,10 @@ impl Descriptors {
         }?;
         let sizes = [vk::DescriptorPoolSize {
             ty: vk::DescriptorType::STORAGE_BUFFER,
-            descriptor_count: BINDINGS,
+            descriptor_count: BINDINGS * count,
         }];
         let info = vk::DescriptorPoolCreateInfo::default()
-            .max_sets(1)
+            .max_sets(count)
             .pool_sizes(&sizes);
         let pool = unsafe {
             Owned::new(
@@ -69,17 +82,18 @@ impl Descriptors {
                 "creating the descriptor pool",
             )
         }?;
-        let set = unsafe {
+        let all_layouts = vec![set_layout.get(); windows.len()];
+        let raw = unsafe {
             d.allocate_descriptor_sets(
                 &vk::DescriptorSetAllocateInfo::default()
                     .descriptor_pool(pool.get())
-                    .set_layouts(&layouts),
+                    .set_layouts(&all_layouts),
             )
         }
-        .ctx("allocating the descriptor set")?[0];
+        .ctx("allocating the descriptor sets")?;
         Ok(Descriptors {
             device: device.clone(),
-            set,
+            sets: windows.into_iter().zip(raw).collect(),
             _pool: pool,
             pipeline_layout,
             _set_layout: set_layout,
@@ -91,10 +105,11 @@ impl Descriptors {
         self.pipeline_layout.get()
     }
 
-    /// Points every binding at its buffer of `arena`.
+    /// Points every binding of every set at its buffer of `arena`, the
+    /// weights at the set's window.
     ///
     /// # Safety
-    /// No submission that uses the set is pending.
+    /// No submission that uses the sets is pending.
     pub unsafe fn write(&self, arena: &Arena) {
         let buffer = |b: Binding| -> &Buffer {
             match b {
@@ -105,39 +120,57 @@ impl Descriptors {
                 Binding::Accf => &arena.accf,
             }
         };
-        let infos = Binding::ALL.map(|b| {
-            [vk::DescriptorBufferInfo {
-                buffer: buffer(b).raw(),
-                offset: 0,
-                range: vk::WHOLE_SIZE,
-            }]
-        });
-        let writes: Vec<vk::WriteDescriptorSet> = Binding::ALL
-            .iter()
-            .zip(&infos)
-            .map(|(&b, info)| {
-                vk::WriteDescriptorSet::default()
-                    .dst_set(self.set)
-                    .dst_binding(b as u32)
-                    .descriptor_type(vk::DescriptorType::STORAGE_BUFFER)
-                    .buffer_info(info)
-            })
-            .collect();
-        unsafe { self.device.raw.update_descriptor_sets(&writes, &[]) };
+        let window_of = |buffer: &Buffer, index: u32| {
+            let offset = (index as u64 * WEIGHT_WINDOW_BYTES as u64).min(buffer.size);
+            let range = (buffer.size - offset).min(WEIGHT_WINDOW_BYTES as u64);
+            (offset, range.max(16))
+        };
+        for &(window, set) in &self.sets {
+            let infos = Binding::ALL.map(|b| {
+                let buffer = buffer(b);
+                let (offset, range) = match b {
+                    Binding::Wts => window_of(buffer, window.wts),
+                    Binding::Wts32 => window_of(buffer, window.wts32),
+                    _ => (0, vk::WHOLE_SIZE),
+                };
+                [vk::DescriptorBufferInfo {
+                    buffer: buffer.raw(),
+                    offset,
+                    range,
+                }]
+            });
+            let writes: Vec<vk::WriteDescriptorSet> = Binding::ALL
+                .iter()
+                .zip(&infos)
+                .map(|(&b, info)| {
+                    vk::WriteDescriptorSet::default()
+                        .dst_set(set)
+                        .dst_binding(b as u32)
+                        .descriptor_type(vk::DescriptorType::STORAGE_BUFFER)
+                        .buffer_info(info)
+                })
+                .collect();
+            unsafe { self.device.raw.update_descriptor_sets(&writes, &[]) };
+        }
     }
 
-    /// Binds the set in `cmd`.
+    /// Binds the set of `window` in `cmd`.
     ///
     /// # Safety
-    /// `cmd` is recording.
-    pub unsafe fn bind(&self, d: &ash::Device, cmd: vk::CommandBuffer) {
+    /// `cmd` is recording, and `window` is one the sets were made for.
+    pub unsafe fn bind(&self, d: &ash::Device, cmd: vk::CommandBuffer, window: WeightWindow) {
+        let set = self
+            .sets
+            .iter()
+            .find(|(w, _)| *w == window)
+            .map_or(self.sets[0].1, |&(_, s)| s);
         unsafe {
             d.cmd_bind_descriptor_sets(
                 cmd,
                 vk::PipelineBindPoint::COMPUTE,
                 self.pipeline_layout.get(),
                 0,
-                &[self.set],
+                &[set],
                 &[],
             )
         };

@@ -397,3 +397,109 @@ mod tests {
         assert_eq!(KernelSpec::from(s).kernel(), Kernel::WinoGemm);
     }
 }
+
+/// Max pooling over a zero-padded input (kernels/max_pool.comp).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MaxPoolSpec {
+    /// Input height.
+    pub hin: u32,
+    /// Input width.
+    pub win: u32,
+    /// Output height.
+    pub hout: u32,
+    /// Output width.
+    pub wout: u32,
+    /// Window size.
+    pub k: u32,
+    /// Stride.
+    pub stride: u32,
+    /// Zero padding on every side.
+    pub pad: u32,
+    /// Input offset (batch item 0, first channel read).
+    pub in_off: u32,
+    /// Input elements per batch item.
+    pub in_bstride: u32,
+    /// Output offset (first channel written).
+    pub out_off: u32,
+    /// Output elements per batch item.
+    pub out_bstride: u32,
+    /// The input is fp32.
+    pub in_f32: Bool32,
+    /// The output is fp32.
+    pub out_f32: Bool32,
+}
+
+/// Nearest ×2 upsampling of every channel (kernels/upsample_nearest.comp).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct UpsampleNearestSpec {
+    /// Input height.
+    pub h: u32,
+    /// Input width.
+    pub w: u32,
+    /// Input offset (first channel read).
+    pub in_off: u32,
+    /// Input elements per batch item.
+    pub in_bstride: u32,
+    /// Output offset (first channel written).
+    pub out_off: u32,
+    /// Output elements per batch item.
+    pub out_bstride: u32,
+    /// The input is fp32.
+    pub in_f32: Bool32,
+    /// The output is fp32.
+    pub out_f32: Bool32,
+}
+
+/// Elementwise act(a + b) (kernels/add.comp).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct AddSpec {
+    /// Elements per channel.
+    pub plane: u32,
+    /// First operand's offset.
+    pub a_off: u32,
+    /// First operand's elements per batch item.
+    pub a_bstride: u32,
+    /// Second operand's offset.
+    pub b_off: u32,
+    /// Second operand's elements per batch item.
+    pub b_bstride: u32,
+    /// Output offset.
+    pub out_off: u32,
+    /// Output elements per batch item.
+    pub out_bstride: u32,
+    /// [`Act`] code.
+    pub act: u32,
+    /// The first operand is fp32.
+    pub a_f32: Bool32,
+    /// The second operand is fp32.
+    pub b_f32: Bool32,
+    /// The output is fp32.
+    pub out_f32: Bool32,
+}
+
+/// An activation on its own, optionally into the fp32 disparity buffer (kernels/activate.comp).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ActivateSpec {
+    /// Elements per channel.
+    pub plane: u32,
+    /// Input offset (first channel read).
+    pub in_off: u32,
+    /// Input elements per batch item.
+    pub in_bstride: u32,
+    /// Output offset (an activation, or the disparity buffer with `out_accf`).
+    pub out_off: u32,
+    /// Output elements per batch item.
+    pub out_bstride: u32,
+    /// [`Act`] code.
+    pub act: u32,
+    /// The input is fp32.
+    pub in_f32: Bool32,
+    /// The output is fp32.
+    pub out_f32: Bool32,
+    /// Write into the fp32 disparity buffer.
+    pub out_accf: Bool32,
+}

@@ -36,11 +36,34 @@ impl Buffer {
         host: bool,
         what: &str,
     ) -> Result<Buffer, GpuError> {
+        Buffer::create(device, size, usage, host, what, false)
+    }
+
+    /// [`Buffer::new`] for a storage buffer that is bound in windows of
+    /// [`WEIGHT_WINDOW_BYTES`](super::plan::WEIGHT_WINDOW_BYTES), so it may
+    /// exceed the largest single binding.
+    pub fn new_windowed(
+        device: &Arc<Device>,
+        size: u64,
+        usage: vk::BufferUsageFlags,
+        what: &str,
+    ) -> Result<Buffer, GpuError> {
+        Buffer::create(device, size, usage, false, what, true)
+    }
+
+    fn create(
+        device: &Arc<Device>,
+        size: u64,
+        usage: vk::BufferUsageFlags,
+        host: bool,
+        what: &str,
+        windowed: bool,
+    ) -> Result<Buffer, GpuError> {
         // Kernels read the frame as 32-bit words: a size that is not a whole
         // number of words would make the last one an out-of-bounds read.
         let size = size.max(16).next_multiple_of(16);
         let limit = device.props.limits.max_storage_buffer_range as u64;
-        if usage.contains(vk::BufferUsageFlags::STORAGE_BUFFER) && size > limit {
+        if usage.contains(vk::BufferUsageFlags::STORAGE_BUFFER) && size > limit && !windowed {
             return Err(GpuError::OutOfMemory {
                 context: format!(
                     "allocating {what}: {:.1} MiB is more than the largest storage buffer the device binds ({:.1} MiB)",

@@ -170,7 +170,7 @@ impl GpuEngine {
         let device = &ctx.device;
         let plan = plan::build(weights, shape, options.alias, ctx.elem_bytes() as usize)?;
         let arena = Arena::new(device, &plan, ctx.elem_bytes(), options.frame_capacity)?;
-        let descriptors = Descriptors::new(device)?;
+        let descriptors = Descriptors::new(device, plan.dispatches.iter().map(|d| d.window))?;
 
         let key = pipelines::CacheKey {
             device_uuid: device.device_uuid,

@@ -5,9 +5,9 @@
 
 use super::error::GpuError;
 use super::kernels::{
-    Act, Conv2dSpec, ConvTranspose2x2Spec, FrameToTensorSpec, Kernel, KernelSpec, PostprocessSpec,
-    SkipTailSpec, SparseConvSpec, SparseInputSpec, SpecConstants, Upsample2xSpec, WinoGemmSpec,
-    WinoInSpec, WinoOutSpec,
+    Act, ActivateSpec, AddSpec, Conv2dSpec, ConvTranspose2x2Spec, FrameToTensorSpec, Kernel,
+    KernelSpec, MaxPoolSpec, PostprocessSpec, SkipTailSpec, SparseConvSpec, SparseInputSpec,
+    SpecConstants, Upsample2xSpec, UpsampleNearestSpec, WinoGemmSpec, WinoInSpec, WinoOutSpec,
 };
 use super::memory::{self, Lifetime};
 use crate::model::graph::{Activation, Graph, Input, Interpolation, NodeId, Op};
@@ -69,7 +69,27 @@ pub struct Dispatch {
     pub only_pp: Option<bool>,
     /// Multiply in fp32 even in an fp16-arithmetic plan (the fp32 branch, see [`TensorInfo::wide`]).
     pub fp32_math: bool,
+    /// The [`WEIGHT_WINDOW_BYTES`] windows of the weights and the fp32
+    /// weights that the dispatch's weight offsets count from.
+    pub window: WeightWindow,
 }
+
+/// Which window of each weights buffer a dispatch sees: the buffers are
+/// bound in windows of [`WEIGHT_WINDOW_BYTES`], so a network whose weights
+/// exceed a device's largest storage-buffer binding (128 MiB on many, and
+/// ResNet50's are 234 MB in fp32) still runs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct WeightWindow {
+    /// Window index into the weights (storage precision).
+    pub wts: u32,
+    /// Window index into the fp32 weights.
+    pub wts32: u32,
+}
+
+/// Bytes of one weights window: 2^27, the smallest maxStorageBufferRange
+/// Vulkan allows, so every device binds one. No layer's parameters straddle
+/// a window: the packer pads to the next one instead.
+pub const WEIGHT_WINDOW_BYTES: usize = 1 << 27;
 
 impl Dispatch {
     /// The kernel it runs.
@@ -169,6 +189,7 @@ impl Placed<'_> {
 type MakeSpec = Box<dyn Fn(&Placed) -> KernelSpec>;
 
 struct Pending {
+    window: WeightWindow,
     name: String,
     groups: [u32; 3],
     batch: Batch,
@@ -194,6 +215,9 @@ impl Def {
 
 struct Builder<'a> {
     weights: &'a Weights,
+    storage_bytes: usize,
+    /// The windows the weights packed last lie in: the next dispatches' [`WeightWindow`].
+    window: WeightWindow,
     packed: Vec<f32>,
     packed32: Vec<f32>,
     defs: Vec<Def>,
@@ -205,6 +229,17 @@ const NONE: u32 = u32::MAX;
 /// Largest shared input tile of conv2d.comp (elements) and its channel chunk.
 const MAX_TILE: usize = 7000;
 const MAX_CHUNK: usize = 8;
+/// conv2d.comp's shared weights (its MAX_WTS: 8 output channels × chunk × K²).
+const MAX_WTS: usize = 8 * 8 * 9;
+/// The largest kernel conv2d.comp takes (its MAX_ROW of 24 holds 7 + 7·stride 2 taps).
+pub const MAX_CONV_KERNEL: usize = 7;
+
+/// Stride-1 3×3 convolutions with fewer output pixels than this run direct,
+/// not as Winograd: at 16×16 and below a layer is bound by its weight
+/// traffic (each weight is used once per output pixel), and Winograd's
+/// transformed weights are 16/9 as many, kept fp32, 3.6× the bytes of fp16
+/// weights (ResNet50's H/32 and H/64 decoder layers hold 16M weights each).
+const WINOGRAD_MIN_PIXELS: usize = 256;
 
 impl Builder<'_> {
     fn tensor(&mut self, name: impl Into<String>, channels: usize, h: usize, w: usize) -> usize {
@@ -230,19 +265,51 @@ impl Builder<'_> {
         self.defs[t].wide as u32
     }
 
-    /// Packs `{prefix}.weight` and `.bias` (in the fp32 buffer if `wide`); returns their offsets.
-    fn params(&mut self, prefix: &str, wide: bool) -> (u32, u32) {
-        let p = self.weights.layer(prefix);
+    /// Makes room for `elements` more in the weights (fp32 ones if `wide`)
+    /// inside one window, padding to the next window if they would straddle
+    /// one; the window becomes the current one. Call it with everything one
+    /// dispatch reads from that buffer before packing any of it.
+    fn reserve(&mut self, wide: bool, elements: usize) {
+        let bytes = if wide { 4 } else { self.storage_bytes };
+        let per_window = WEIGHT_WINDOW_BYTES / bytes;
         let packed = if wide {
             &mut self.packed32
         } else {
             &mut self.packed
         };
-        let w = packed.len() as u32;
+        let used = packed.len() % per_window;
+        if used + elements > per_window && used > 0 {
+            packed.resize(packed.len() - used + per_window, 0.0);
+        }
+        let window = (packed.len() / per_window) as u32;
+        if wide {
+            self.window.wts32 = window;
+        } else {
+            self.window.wts = window;
+        }
+    }
+
+    /// `offset` (elements of the weights, fp32 ones if `wide`) from the start of its window.
+    fn in_window(&self, wide: bool, offset: usize) -> u32 {
+        let bytes = if wide { 4 } else { self.storage_bytes };
+        (offset % (WEIGHT_WINDOW_BYTES / bytes)) as u32
+    }
+
+    /// Packs `{prefix}.weight` and `.bias` (in the fp32 buffer if `wide`);
+    /// returns their offsets in their window.
+    fn params(&mut self, prefix: &str, wide: bool) -> (u32, u32) {
+        let p = self.weights.layer(prefix);
+        self.reserve(wide, p.weight.len() + p.bias.len());
+        let packed = if wide {
+            &mut self.packed32
+        } else {
+            &mut self.packed
+        };
+        let w = packed.len();
         packed.extend_from_slice(p.weight);
-        let b = packed.len() as u32;
+        let b = packed.len();
         packed.extend_from_slice(p.bias);
-        (w, b)
+        (self.in_window(wide, w), self.in_window(wide, b))
     }
 
     /// Elements of one batch item of tensor `t`.
@@ -261,6 +328,7 @@ impl Builder<'_> {
         spec: impl Fn(&Placed) -> S + 'static,
     ) -> &mut Pending {
         self.pending.push(Pending {
+            window: self.window,
             name: name.into(),
             groups,
             batch,
@@ -289,7 +357,7 @@ impl Builder<'_> {
         let (hin, win) = (self.defs[input].h, self.defs[input].w);
         let (hout, wout) = (self.defs[output].h, self.defs[output].w);
         let wide = self.defs[input].wide && self.defs[output].wide;
-        if k == 3 && stride == 1 {
+        if k == 3 && stride == 1 && hout * wout >= WINOGRAD_MIN_PIXELS {
             self.winograd(prefix, input, in_ch, output, out_ch, act, None);
             return;
         }
@@ -301,7 +369,9 @@ impl Builder<'_> {
         let ith = (ly - 1) * stride + k;
         // conv2d.comp pads tile rows to a multiple of 4 for vec4 loads.
         let itw = ((8 * lx - 1) * stride + k).next_multiple_of(4);
-        let max_chunk = (MAX_TILE / (ith * itw)).clamp(1, MAX_CHUNK);
+        let max_chunk = (MAX_TILE / (ith * itw))
+            .min(MAX_WTS / (8 * k * k))
+            .clamp(1, MAX_CHUNK);
         let chunk = (1..=max_chunk.min(cin))
             .rev()
             .find(|c| cin % c == 0)
@@ -357,10 +427,14 @@ impl Builder<'_> {
         output: usize,
         out_ch: usize,
         act: Act,
-        reduce: Option<(u32, u32)>,
+        reduce: Option<&str>,
     ) {
         let layer = self.weights.layer(prefix);
         let (cout, cin) = (layer.shape[0], layer.shape[1]);
+        let reduce_len = reduce.map_or(0, |r| {
+            let p = self.weights.layer(r);
+            p.weight.len() + p.bias.len()
+        });
         // The fp32 branch (see TensorInfo::wide) keeps V, bias and output fp32.
         let wide = self.defs[input].wide && self.defs[output].wide;
         let (hin, win) = (self.defs[input].h, self.defs[input].w);
@@ -372,18 +446,27 @@ impl Builder<'_> {
         let cop = cout.next_multiple_of(WINO_CB);
         // U is kept fp32 (the weights buffer of the fp32 branch): rounding it
         // to fp16 is amplified by the output transform to ~4e-3 of the range.
+        let u = winograd_weights(layer.weight, cout, cin, cop);
+        let bias_in_u = if wide { cout } else { 0 };
+        // Room for the reduce, the vec4 alignment, U, and the bias when it
+        // is fp32 too: everything the three dispatches read, in one window.
+        self.reserve(true, reduce_len + 3 + u.len() + bias_in_u);
+        if !wide {
+            self.reserve(false, cout);
+        }
+        let reduce = reduce.map(|r| self.params(r, true));
         self.packed32
             .resize(self.packed32.len().next_multiple_of(4), 0.0);
-        let u_off = self.packed32.len() as u32;
-        self.packed32
-            .extend(winograd_weights(layer.weight, cout, cin, cop));
+        let u_off = self.in_window(true, self.packed32.len());
+        self.packed32.extend(u);
         let bias = if wide {
             &mut self.packed32
         } else {
             &mut self.packed
         };
-        let b_off = bias.len() as u32;
+        let b_at = bias.len();
         bias.extend_from_slice(layer.bias);
+        let b_off = self.in_window(wide, b_at);
         let v_name = format!("{prefix}.wino.v");
         let v = if wide {
             self.wide(v_name, 36 * cin, 1, tp)
@@ -513,6 +596,12 @@ pub fn winograd_weights(weight: &[f32], cout: usize, cin: usize, cop: usize) -> 
 
 fn per_pixel(n: usize) -> [u32; 3] {
     [n.div_ceil(64) as u32, 1, 1]
+}
+
+/// Workgroups of 64 over a plane of `n` elements, one row of them per channel
+/// (the batch item goes on z).
+fn per_channel(n: usize, channels: usize) -> [u32; 3] {
+    [n.div_ceil(64) as u32, channels as u32, 1]
 }
 
 /// The per-frame steps that are not layers of the network: moving the
@@ -719,6 +808,12 @@ impl Builder<'_> {
         };
         let (mix, ddt) = (mixed.tensor, dd.tensor);
         let (h, w) = (self.defs[mix].h, self.defs[mix].w);
+        let len = |id: NodeId| {
+            let p = self.weights.layer(&prefix(id));
+            p.weight.len() + p.bias.len()
+        };
+        let total = len(tail.expand) + len(tail.shortcut) + len(tail.out);
+        self.reserve(true, total);
         let (we, be) = self.params(&prefix(tail.expand), true);
         let (ws, bs) = self.params(&prefix(tail.shortcut), true);
         let (wo, bo) = self.params(&prefix(tail.out), true);
@@ -752,6 +847,138 @@ impl Builder<'_> {
             spec,
         )
         .fp32_math = true;
+    }
+
+    /// Max pooling of every channel of `input` into `output`.
+    #[allow(clippy::too_many_arguments)]
+    fn max_pool(
+        &mut self,
+        name: &str,
+        input: View,
+        output: View,
+        channels: usize,
+        kernel: usize,
+        stride: usize,
+        pad: usize,
+    ) {
+        let (src, dst) = (input.tensor, output.tensor);
+        let (hin, win) = (self.defs[src].h, self.defs[src].w);
+        let (hout, wout) = (self.defs[dst].h, self.defs[dst].w);
+        let (in_bstride, out_bstride) = (self.bstride(src), self.bstride(dst));
+        let (in_f32, out_f32) = (self.flag(src), self.flag(dst));
+        let (in_ch, out_ch) = (input.channel, output.channel);
+        let spec = move |p: &Placed| MaxPoolSpec {
+            hin: hin as u32,
+            win: win as u32,
+            hout: hout as u32,
+            wout: wout as u32,
+            k: kernel as u32,
+            stride: stride as u32,
+            pad: pad as u32,
+            in_off: p.at(src, in_ch * hin * win),
+            in_bstride,
+            out_off: p.at(dst, out_ch * hout * wout),
+            out_bstride,
+            in_f32,
+            out_f32,
+        };
+        let groups = per_channel(hout * wout, channels);
+        self.push(name, groups, Batch::Axis(2), &[src, dst], spec);
+    }
+
+    /// Nearest ×2 of every channel of `input` into `output`.
+    fn upsample_nearest(&mut self, name: &str, input: View, output: View, channels: usize) {
+        let (src, dst) = (input.tensor, output.tensor);
+        let (h, w) = (self.defs[src].h, self.defs[src].w);
+        let (in_bstride, out_bstride) = (self.bstride(src), self.bstride(dst));
+        let (in_f32, out_f32) = (self.flag(src), self.flag(dst));
+        let (in_ch, out_ch) = (input.channel, output.channel);
+        let spec = move |p: &Placed| UpsampleNearestSpec {
+            h: h as u32,
+            w: w as u32,
+            in_off: p.at(src, in_ch * h * w),
+            in_bstride,
+            out_off: p.at(dst, out_ch * 4 * h * w),
+            out_bstride,
+            in_f32,
+            out_f32,
+        };
+        let groups = per_channel(4 * h * w, channels);
+        self.push(name, groups, Batch::Axis(2), &[src, dst], spec);
+    }
+
+    /// act(a + b) over `channels` channels of one plane size.
+    fn add(&mut self, name: &str, a: View, b: View, out: View, channels: usize, act: Act) {
+        let (ta, tb, to) = (a.tensor, b.tensor, out.tensor);
+        let plane = self.defs[to].h * self.defs[to].w;
+        let (a_bstride, b_bstride, out_bstride) =
+            (self.bstride(ta), self.bstride(tb), self.bstride(to));
+        let (a_f32, b_f32, out_f32) = (self.flag(ta), self.flag(tb), self.flag(to));
+        let (ac, bc, oc) = (a.channel, b.channel, out.channel);
+        let spec = move |p: &Placed| AddSpec {
+            plane: plane as u32,
+            a_off: p.at(ta, ac * plane),
+            a_bstride,
+            b_off: p.at(tb, bc * plane),
+            b_bstride,
+            out_off: p.at(to, oc * plane),
+            out_bstride,
+            act: act as u32,
+            a_f32,
+            b_f32,
+            out_f32,
+        };
+        let groups = per_channel(plane, channels);
+        self.push(name, groups, Batch::Axis(2), &[ta, tb, to], spec);
+    }
+
+    /// act of `channels` channels of `input` into `out`.
+    fn activate(&mut self, name: &str, input: View, out: View, channels: usize, act: Act) {
+        let (src, dst) = (input.tensor, out.tensor);
+        let plane = self.defs[dst].h * self.defs[dst].w;
+        let (in_bstride, out_bstride) = (self.bstride(src), self.bstride(dst));
+        let (in_f32, out_f32) = (self.flag(src), self.flag(dst));
+        let (ic, oc) = (input.channel, out.channel);
+        let spec = move |p: &Placed| ActivateSpec {
+            plane: plane as u32,
+            in_off: p.at(src, ic * plane),
+            in_bstride,
+            out_off: p.at(dst, oc * plane),
+            out_bstride,
+            act: act as u32,
+            in_f32,
+            out_f32,
+            out_accf: 0,
+        };
+        let groups = per_channel(plane, channels);
+        self.push(name, groups, Batch::Axis(2), &[src, dst], spec);
+    }
+
+    /// Monodepth's disparity: the scaled sigmoid of channel `channel` of
+    /// `view`, at full resolution, into the fp32 disparity buffer at `d_off`.
+    fn disparity_full(&mut self, view: View, channel: usize, d_off: u32) {
+        let input = view.tensor;
+        let plane = self.defs[input].h * self.defs[input].w;
+        let channel = view.channel + channel;
+        let (in_bstride, in_f32) = (self.bstride(input), self.flag(input));
+        let spec = move |p: &Placed| ActivateSpec {
+            plane: plane as u32,
+            in_off: p.at(input, channel * plane),
+            in_bstride,
+            out_off: d_off,
+            out_bstride: plane as u32,
+            act: Act::Sigmoid as u32,
+            in_f32,
+            out_f32: 0,
+            out_accf: 1,
+        };
+        self.push(
+            "disparity",
+            per_channel(plane, 1),
+            Batch::Axis(2),
+            &[input],
+            spec,
+        );
     }
 
     /// Post-processing (flip blend if `pp`) and depth into the io buffer,
@@ -799,6 +1026,8 @@ pub fn build(
     };
     let mut b = Builder {
         weights,
+        storage_bytes,
+        window: WeightWindow::default(),
         packed: Vec::new(),
         packed32: Vec::new(),
         defs: Vec::new(),
@@ -834,7 +1063,7 @@ pub fn build(
                     None => None,
                 };
                 let prefix = &graph.param(param).prefix;
-                b.sparse_conv(prefix, x, m, y, next, kernel, act_code(&graph, id, act)?);
+                b.sparse_conv(prefix, x, m, y, next, kernel, act_code(act));
             }
             Op::Conv {
                 param,
@@ -850,16 +1079,23 @@ pub fn build(
                         "conv2d pads k/2 on odd kernels only",
                     ));
                 }
+                if kernel > MAX_CONV_KERNEL || stride > 2 {
+                    return Err(unsupported(
+                        &graph,
+                        id,
+                        "conv2d takes kernels up to 7x7 and strides 1 and 2",
+                    ));
+                }
                 let prefix = &graph.param(param).prefix;
                 let out = view(id)?;
-                let act = act_code(&graph, id, act)?;
+                let act = act_code(act);
                 match fusions.reduce[id.index()] {
                     Some(reduce) => {
                         let Op::Conv { param: r, .. } = graph.node(reduce).op else {
                             unreachable!("the reduce rule matches convolutions only")
                         };
                         let input = view(graph.node(reduce).inputs[0])?;
-                        let offsets = b.params(&graph.param(r).prefix, true);
+                        let reduce_prefix = graph.param(r).prefix.clone();
                         b.winograd(
                             prefix,
                             input.tensor,
@@ -867,7 +1103,7 @@ pub fn build(
                             out.tensor,
                             out.channel,
                             act,
-                            Some(offsets),
+                            Some(&reduce_prefix),
                         );
                     }
                     None => {
@@ -908,15 +1144,56 @@ pub fn build(
                 );
             }
             Op::Concat => {
-                if node.inputs.iter().any(|&i| {
-                    views[i.index()].map(|v| v.tensor) != views[id.index()].map(|v| v.tensor)
-                }) {
-                    return Err(unsupported(
-                        &graph,
-                        id,
-                        "an input is not written in place (it feeds two concatenations)",
-                    ));
+                let whole = view(id)?;
+                let mut channel = whole.channel;
+                for &input in &node.inputs {
+                    let part = view(input)?;
+                    let channels = graph.node(input).shape.channels;
+                    let target = View {
+                        tensor: whole.tensor,
+                        channel,
+                    };
+                    if part != target {
+                        if part.tensor == whole.tensor || writes_own_tensor(&graph.node(input).op) {
+                            // A sparse kernel's own output: one copy into place.
+                            let name = format!("{}/copy", graph.node(input).name);
+                            b.activate(&name, part, target, channels, Act::Linear);
+                        } else {
+                            return Err(unsupported(
+                                &graph,
+                                id,
+                                "an input is not written in place (it feeds two concatenations)",
+                            ));
+                        }
+                    }
+                    channel += channels;
                 }
+            }
+            Op::Activate(Activation::ScaledSigmoid) if fusions.head[id.index()].is_some() => {
+                let (logits, channel) = fusions.head[id.index()].expect("checked");
+                b.disparity_full(view(logits)?, channel, d_off);
+            }
+            Op::Activate(act) => {
+                let code = act_code(act);
+                let (x, y) = (view(node.inputs[0])?, view(id)?);
+                b.activate(&node.name, x, y, node.shape.channels, code);
+            }
+            Op::Upsample2x(Interpolation::Nearest) => {
+                let (x, y) = (view(node.inputs[0])?, view(id)?);
+                b.upsample_nearest(&node.name, x, y, node.shape.channels);
+            }
+            Op::MaxPool {
+                kernel,
+                stride,
+                pad,
+            } => {
+                let (x, y) = (view(node.inputs[0])?, view(id)?);
+                b.max_pool(&node.name, x, y, node.shape.channels, kernel, stride, pad);
+            }
+            Op::Add { act } if fusions.tail[id.index()].is_none() => {
+                let code = act_code(act);
+                let (x0, x1) = (view(node.inputs[0])?, view(node.inputs[1])?);
+                b.add(&node.name, x0, x1, view(id)?, node.shape.channels, code);
             }
             Op::Add { .. } if fusions.tail[id.index()].is_some() => {
                 let tail = fusions.tail[id.index()].expect("checked");
@@ -979,17 +1256,23 @@ fn own_tensor(graph: &Graph, id: NodeId, view: View) -> Result<usize, GpuError> 
     }
 }
 
-fn act_code(graph: &Graph, id: NodeId, act: Activation) -> Result<Act, GpuError> {
+fn act_code(act: Activation) -> Act {
     match act {
-        Activation::Linear => Ok(Act::Linear),
-        Activation::Relu => Ok(Act::Relu),
-        Activation::LeakyRelu => Ok(Act::Leaky),
-        _ => Err(unsupported(
-            graph,
-            id,
-            "no kernel epilogue for this activation",
-        )),
+        Activation::Linear => Act::Linear,
+        Activation::Relu => Act::Relu,
+        Activation::LeakyRelu => Act::Leaky,
+        Activation::Elu => Act::Elu,
+        Activation::ScaledSigmoid => Act::Sigmoid,
     }
+}
+
+/// Whether the op's kernel writes a whole tensor of its own, never a
+/// channel slice (the sparse kernels); a concatenation then copies it in.
+fn writes_own_tensor(op: &Op) -> bool {
+    matches!(
+        op,
+        Op::SparseConv { .. } | Op::SparseMask | Op::MaskDilate { .. }
+    )
 }
 
 /// The fused skip tail's nodes: h = relu(expand(mixed) + shortcut(dd)),
@@ -1013,8 +1296,9 @@ struct Tail {
 ///   convolution's input transform, so its wide output never exists.
 /// - **Sparse mask:** the next mask of a sparse convolution is written by
 ///   the convolution that counts it; the first mask by the sparse input's upload.
-/// - **Disparity head:** slice channel c → scaled sigmoid → bilinear ×2 is one
-///   dispatch into the fp32 disparity buffer.
+/// - **Disparity head:** slice channel c → scaled sigmoid → bilinear ×2
+///   (PyD-Net), or slice → scaled sigmoid at full resolution (Monodepth), is
+///   one dispatch into the fp32 disparity buffer.
 /// - **Skip tail:** the residual tail above and the final add of the
 ///   estimator's disparity are one per-pixel dispatch.
 struct Fusions {
@@ -1081,6 +1365,23 @@ impl Fusions {
                     if let Some(conv) = counter {
                         f.next_mask[conv.index()] = Some(id);
                         f.fuse(id, conv, false);
+                    }
+                }
+                // Monodepth's head is at full resolution: slice → scaled sigmoid.
+                Op::Activate(Activation::ScaledSigmoid)
+                    if node.shape.channels == 1
+                        && (node.shape.height, node.shape.width)
+                            == (graph.shape().height(), graph.shape().width())
+                        && !consumers[id.index()].iter().any(|&c| {
+                            graph.node(c).op == Op::Upsample2x(Interpolation::Bilinear)
+                        }) =>
+                {
+                    let slice = node.inputs[0];
+                    if let Op::SliceChannels { start, len: 1 } = graph.node(slice).op {
+                        if only(slice) == Some(id) {
+                            f.head[id.index()] = Some((graph.node(slice).inputs[0], start));
+                            f.fuse(slice, id, true);
+                        }
                     }
                 }
                 Op::Upsample2x(Interpolation::Bilinear) => {
@@ -1207,7 +1508,7 @@ fn place_tensors(
         }
         let mut channel = 0;
         for &input in &node.inputs {
-            if parent[input.index()].is_none() {
+            if parent[input.index()].is_none() && !writes_own_tensor(&graph.node(input).op) {
                 parent[input.index()] = Some((id, channel));
             }
             channel += graph.node(input).shape.channels;
@@ -1293,6 +1594,7 @@ impl Builder<'_> {
                 batch: p.batch,
                 only_pp: p.only_pp,
                 fp32_math: p.fp32_math,
+                window: p.window,
             })
             .collect();
         let tensors = self

@@ -88,13 +88,17 @@ impl Recorder {
                 d.begin_command_buffer(cmd, &vk::CommandBufferBeginInfo::default())
                     .ctx("recording the frame")?;
                 profiler.begin(d, cmd);
-                descriptors.bind(d, cmd);
+                let mut bound = None;
                 let barrier = vk::MemoryBarrier::default()
                     .src_access_mask(vk::AccessFlags::SHADER_WRITE)
                     .dst_access_mask(vk::AccessFlags::SHADER_READ | vk::AccessFlags::SHADER_WRITE);
                 for (i, dispatch) in plan.dispatches.iter().enumerate() {
                     if dispatch.only_pp.is_some_and(|p| p != pp) {
                         continue;
+                    }
+                    if bound != Some(dispatch.window) {
+                        descriptors.bind(d, cmd, dispatch.window);
+                        bound = Some(dispatch.window);
                     }
                     d.cmd_bind_pipeline(cmd, vk::PipelineBindPoint::COMPUTE, pipelines.get(i));
                     let [x, y, z] = dispatch.groups_for(batch);

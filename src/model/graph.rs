@@ -20,8 +20,7 @@ use super::spec::{
 };
 use std::fmt;
 
-/// The α of the ELU activation (Monodepth uses PyTorch's default).
-pub const ELU_ALPHA: f32 = 1.0;
+pub use super::spec::ELU_ALPHA;
 
 /// A node of one [`Graph`]: its position in execution order.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]

@@ -20,6 +20,8 @@ pub const SPARSE_CHANNELS: [usize; 5] = [16, 16, 16, 16, 1];
 pub const RESNET_GROUPS: [(usize, usize); 4] = [(64, 3), (128, 4), (256, 6), (512, 3)];
 /// Output channels of Monodepth's decoder levels 6..1 (upconv and iconv alike).
 pub const RESNET_DECODER_CHANNELS: [usize; 6] = [512, 256, 128, 64, 32, 16];
+/// The α of the ELU activation (Monodepth uses PyTorch's default).
+pub const ELU_ALPHA: f32 = 1.0;
 /// Slope of the leaky ReLU used throughout PyD-Net.
 pub const LEAKY_SLOPE: f32 = 0.2;
 /// PyD-Net's disparity is `DISPARITY_SCALE · sigmoid(·)`, a fraction of the width.
