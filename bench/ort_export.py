@@ -19,7 +19,7 @@ network alone on ready tensors, so the ratio is conservative for vopyd.
 
 Needs: pip install onnxruntime numpy (bash .ci/setup puts both in .venv), and
 a built vopyd (nice -n 5 cargo build --release).
-Usage: .venv/bin/python3 bench/ort_export.py [--variant vopydnet|pydnet] [--pp]
+Usage: .venv/bin/python3 bench/ort_export.py [--variant vopydnet|pydnet|monodepth|vomonodepth] [--pp]
        [--frames 30] [--rounds 2] [--threads N] [--size 256x512] [--json OUT]
 """
 import argparse
@@ -58,7 +58,7 @@ def cpu_name():
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--variant", default="vopydnet", choices=["vopydnet", "pydnet"])
+    ap.add_argument("--variant", default="vopydnet", choices=["vopydnet", "pydnet", "monodepth", "vomonodepth"])
     ap.add_argument("--pp", action="store_true", help="flip post-processing (in the graph, and vopyd bench --pp)")
     ap.add_argument("--frames", type=int, default=30, help="timed frames per round and runtime")
     ap.add_argument("--warmup", type=int, default=3, help="untimed frames before each round")
@@ -89,7 +89,7 @@ def main():
         opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         sess = ort.InferenceSession(model, opts, providers=["CPUExecutionProvider"])
         feeds = {"image": np.load(os.path.join(tmp, "image.npy"))[None]}
-        if args.variant == "vopydnet":
+        if args.variant in ("vopydnet", "vomonodepth"):
             feeds["sparse"] = np.load(os.path.join(tmp, "sparse.npy"))[None, None]
         ours = np.load(os.path.join(tmp, "disparity_pp.npy" if args.pp else "disparity.npy"))
         theirs = sess.run(["disparity"], feeds)[0]

@@ -255,7 +255,26 @@ fn fp16_matches_the_cpu_reference_at_256x512() {
     end_to_end(Precision::Fp16, 5e-4, 1e-2);
 }
 
+/// Both ResNet variants at both precisions, small enough for lavapipe in CI
+/// (64×192 is non-square and ends at 1×3 at H/64).
 #[test]
+fn resnet_variants_match_the_cpu_reference_at_a_small_size() {
+    let _serial = serial();
+    for (variant, size) in [
+        (Variant::VoMonodepth, (64, 192)),
+        (Variant::Monodepth, (64, 128)),
+    ] {
+        let shape = Shape::new(size.0, size.1).unwrap();
+        end_to_end_of(variant, shape, Precision::Fp32, 1e-4, 1e-3);
+        end_to_end_of(variant, shape, Precision::Fp16, 5e-4, 1e-2);
+    }
+}
+
+/// The same at the paper's shape and at 192×640: about 10 minutes each on
+/// lavapipe, so CI runs the small-size test above and these run by hand on
+/// a machine with a GPU (`cargo test --test gpu resnet -- --ignored`).
+#[test]
+#[ignore = "about 10 minutes on lavapipe; run with --ignored on a GPU"]
 fn resnet_variants_match_the_cpu_reference_in_fp32() {
     let _serial = serial();
     for (variant, size) in [
@@ -268,6 +287,7 @@ fn resnet_variants_match_the_cpu_reference_in_fp32() {
 }
 
 #[test]
+#[ignore = "about 10 minutes on lavapipe; run with --ignored on a GPU"]
 fn resnet_variants_match_the_cpu_reference_in_fp16() {
     let _serial = serial();
     for (variant, size) in [

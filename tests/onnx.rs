@@ -72,13 +72,12 @@ fn onnxruntime_matches_the_cpu_backend_for_both_variants_with_and_without_pp() {
 
 #[test]
 fn onnxruntime_matches_the_cpu_backend_for_the_resnet_variants_at_two_sizes() {
-    // The paper's shape, and a non-square one that ends at 3×10 at H/64.
-    let mut cases = Vec::new();
-    for size in ["256x512", "192x640"] {
-        for variant in [Variant::Monodepth, Variant::VoMonodepth] {
-            cases.push((variant, Shape::parse(size).unwrap()));
-        }
-    }
+    // The paper's shape, and a non-square one that ends at 3×10 at H/64;
+    // each variant at one of them (both at both doubles a two-minute test).
+    let cases = [
+        (Variant::VoMonodepth, Shape::parse("256x512").unwrap()),
+        (Variant::Monodepth, Shape::parse("192x640").unwrap()),
+    ];
     ort_matches_cpu(
         "onnxruntime_matches_the_cpu_backend_for_the_resnet_variants_at_two_sizes",
         &cases,

@@ -225,12 +225,10 @@ fn burn_network_matches_the_cpu_engine_pydnet() {
 
 #[test]
 fn burn_network_matches_the_cpu_engine_for_the_resnet_variants_at_two_sizes() {
-    // The paper's shape, and a non-square one that ends at 3×10 at H/64.
-    for size in [(256, 512), (192, 640)] {
-        for variant in [Variant::Monodepth, Variant::VoMonodepth] {
-            check_against_cpu(variant, Shape::new(size.0, size.1).unwrap());
-        }
-    }
+    // The paper's shape, and a non-square one that ends at 3×10 at H/64;
+    // each variant at one of them, the other pairing than tests/onnx.rs.
+    check_against_cpu(Variant::Monodepth, Shape::new(256, 512).unwrap());
+    check_against_cpu(Variant::VoMonodepth, Shape::new(192, 640).unwrap());
 }
 
 #[test]

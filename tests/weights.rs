@@ -290,3 +290,70 @@ fn an_oversized_training_size_is_named_with_the_file() {
     let w = load(&safetensors_bytes(&tensors, Some(meta))).unwrap();
     assert_eq!(w.trained_size(), Some(spec::Shape::new(4096, 64).unwrap()));
 }
+
+#[test]
+fn resnet_files_are_recognised_and_bad_ones_name_the_tensor() {
+    let mut tensors = valid_tensors(Variant::Monodepth);
+    // Without metadata, encoder.conv1 makes it a ResNet file.
+    let w = load(&safetensors_bytes(&tensors, None)).unwrap();
+    assert_eq!(w.variant(), Variant::Monodepth);
+    assert_eq!(w.parameter_count(), 58_452_008);
+    drop(w);
+
+    // A ResNet tensor of the wrong shape.
+    let i = tensors
+        .iter()
+        .position(|t| t.0 == "encoder.group3.4.b.weight")
+        .unwrap();
+    let good_shape = std::mem::replace(&mut tensors[i].2, vec![256, 256, 1, 9]);
+    let err = load(&safetensors_bytes(&tensors, None)).unwrap_err();
+    assert!(
+        matches!(&err, WeightsError::WrongShape { name, expected, found, .. }
+            if name == "encoder.group3.4.b.weight" && expected == &vec![256, 256, 3, 3] && found == &vec![256, 256, 1, 9]),
+        "{err:?}"
+    );
+    tensors[i].2 = good_shape;
+
+    // A PyD-Net layer among ResNet ones is named as foreign to the variant.
+    tensors.push((
+        "encoder.1.a.weight".into(),
+        Dtype::F32,
+        vec![16, 3, 3, 3],
+        vec![0; 16 * 27 * 4],
+    ));
+    let err = load(&safetensors_bytes(&tensors, None)).unwrap_err();
+    assert!(
+        matches!(&err, WeightsError::Unexpected { name, variant: Variant::Monodepth, .. }
+            if name == "encoder.1.a.weight"),
+        "{err:?}"
+    );
+    assert!(
+        err.to_string()
+            .contains("unexpected tensor encoder.1.a.weight: monodepth has no such parameter"),
+        "{err}"
+    );
+    tensors.pop();
+
+    // VOPyD-Net's VO layers on it make it VOMonodepth, whose conv1 reads 4
+    // channels: the 3-channel conv1 is the tensor named.
+    tensors.extend(
+        valid_tensors(Variant::VopydNet)
+            .into_iter()
+            .filter(|t| t.0.starts_with("sparse.") || t.0.starts_with("skip.")),
+    );
+    let err = load(&safetensors_bytes(&tensors, None)).unwrap_err();
+    assert!(
+        matches!(&err, WeightsError::WrongShape { name, expected, .. }
+            if name == "encoder.conv1.weight" && expected == &vec![64, 4, 7, 7]),
+        "{err:?}"
+    );
+
+    // And ResNet names in a file that says it is PyD-Net.
+    let meta = HashMap::from([("variant".to_string(), "pydnet".to_string())]);
+    let err = load(&safetensors_bytes(&tensors, Some(meta))).unwrap_err();
+    assert!(
+        matches!(&err, WeightsError::Unexpected { variant: Variant::PydNet, name, .. }
+            if name.starts_with("decoder.disp") || name.starts_with("decoder.iconv") || name.starts_with("decoder.upconv")),
+        "{err:?}"
+    );
+}

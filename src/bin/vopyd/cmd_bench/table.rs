@@ -74,13 +74,21 @@ pub fn format(report: &MatrixReport) -> String {
                 .unwrap_or("not measured")
         ),
     };
+    let rows: Vec<_> = report.configurations.iter().map(cells).collect();
+    // The method column fits the longest name (VOMonodepth-ResNet50).
+    let m = rows
+        .iter()
+        .map(|c| c.method.len())
+        .max()
+        .unwrap_or(0)
+        .max(10);
     out += &format!(
-        "{:<10} {:<3} {:<4} {:<5} {:>8} {:>9} {:>9} {:>15} {:>9} {:>11}\n",
+        "{:<m$} {:<3} {:<4} {:<5} {:>8} {:>9} {:>9} {:>15} {:>9} {:>11}\n",
         "method", "PP", "bk", "prec", "FPS", "p50 ms", "p99 ms", "peak memory", "W", "mJ/frame"
     );
-    for c in report.configurations.iter().map(cells) {
+    for c in rows {
         out += &format!(
-            "{:<10} {:<3} {:<4} {:<5} {:>8} {:>9} {:>9} {:>15} {:>9} {:>11}\n",
+            "{:<m$} {:<3} {:<4} {:<5} {:>8} {:>9} {:>9} {:>15} {:>9} {:>11}\n",
             c.method, c.pp, c.backend, c.precision, c.fps, c.p50, c.p99, c.memory, c.watts, c.mj
         );
     }
