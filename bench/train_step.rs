@@ -5,7 +5,9 @@
 //! optimiser over the timed steps, and images per second. Threads come from
 //! RAYON_NUM_THREADS (burn's CPU backend runs on rayon's global pool), so run
 //! it once per thread count, side by side with nothing else, or say what else ran.
-//! Environment: STEPS (timed steps, default 5), BATCH (default 4).
+//! Environment: STEPS (timed steps, default 5), BATCH (default 4), VARIANTS
+//! (comma-separated, default `pydnet,vopydnet`; the ResNet ones are
+//! `monodepth,vomonodepth`).
 
 use std::path::PathBuf;
 use vopyd::dataset::{Dataset, PointsSource};
@@ -36,6 +38,11 @@ fn main() -> anyhow::Result<()> {
         sizes = vec![Shape::new(128, 256)?, Shape::new(256, 512)?];
     }
     let (steps, batch) = (env("STEPS", 5), env("BATCH", 4));
+    let variants: Vec<Variant> = std::env::var("VARIANTS")
+        .unwrap_or_else(|_| "pydnet,vopydnet".into())
+        .split(',')
+        .map(|v| v.parse().map_err(anyhow::Error::msg))
+        .collect::<anyhow::Result<_>>()?;
     let threads = rayon::current_num_threads();
     let dataset = Dataset::open(&data)?;
     println!("| variant | size | batch | threads | data | forward | loss | backward | optimiser | step s | images/s |");
@@ -43,7 +50,7 @@ fn main() -> anyhow::Result<()> {
     for shape in sizes {
         let set = TrainSet::load(&dataset, shape, PointsSource::Stereo, &|| {})?;
         anyhow::ensure!(set.samples.len() >= batch, "need at least {batch} frames");
-        for variant in [Variant::PydNet, Variant::VopydNet] {
+        for &variant in &variants {
             let tmp = tempfile::tempdir()?;
             let config = TrainConfig {
                 variant: variant.name().into(),

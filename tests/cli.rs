@@ -630,3 +630,37 @@ fn eval_points_only_scores_the_densified_points_against_metrics_computed_here() 
         rows[0]
     );
 }
+
+#[test]
+fn resnet_weights_are_counted_and_commands_without_a_model_say_what_to_give() {
+    let f = Fixture::new();
+    ok(vopyd(&[
+        "init-weights",
+        "--variant",
+        "vomonodepth",
+        "--f16",
+        "--out",
+        &f.s("r.safetensors"),
+    ]));
+    let text =
+        String::from_utf8(ok(vopyd(&["info", "--weights", &f.s("r.safetensors")])).stdout).unwrap();
+    // The counts of issue 14, and the MACs of the graph at 256×512.
+    assert!(text.contains("variant     vomonodepth"), "{text}");
+    assert!(text.contains("parameters  58471162"), "{text}");
+    assert!(text.contains("tensors     182"), "{text}");
+    assert!(text.contains("sparse input 256x512"), "{text}");
+    assert!(text.contains("MACs        24.679 G per frame"), "{text}");
+    // No trained ResNet ships: serve and bench name the two ways out.
+    for args in [
+        &["serve", "--variant", "monodepth"][..],
+        &["bench", "--variant", "resnet", "--frames", "1"][..],
+    ] {
+        let o = vopyd(args);
+        assert!(!o.status.success(), "{args:?} succeeded");
+        let e = stderr(&o);
+        assert!(
+            e.contains("ships no trained") && e.contains("--weights") && e.contains("--seeded"),
+            "{args:?}: {e}"
+        );
+    }
+}

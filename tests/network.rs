@@ -214,7 +214,9 @@ fn matches_a_direct_loop_implementation_of_the_spec() {
 
 #[test]
 fn output_is_deterministic_and_independent_of_the_thread_count() {
-    let shape = Shape::default();
+    // Big enough that the GEMMs split across threads; 256×512 made this one
+    // test minutes long under qemu.
+    let shape = Shape::new(128, 256).unwrap();
     let weights = calibrated(Variant::VopydNet, Shape::new(64, 128).unwrap());
     let net = CpuNet::new(weights, shape);
     let image = test_image(shape, 3);
@@ -232,14 +234,14 @@ fn output_is_deterministic_and_independent_of_the_thread_count() {
 
 #[test]
 fn added_points_change_the_output_where_they_are() {
-    let shape = Shape::default();
+    let shape = Shape::new(128, 256).unwrap();
     let weights = calibrated(Variant::VopydNet, shape);
     let net = CpuNet::new(weights, shape);
     let image = test_image(shape, 5);
     let mut sd = test_sparse(shape, 6);
     // Clear a 40×40 half-resolution window, then put one point in its middle.
     let (hh, wh) = shape.level(1);
-    let (pi, pj) = (64usize, 128usize);
+    let (pi, pj) = (32usize, 64usize);
     for i in pi - 20..pi + 20 {
         for j in pj - 20..pj + 20 {
             sd[i * wh + j] = 0.0;
@@ -279,7 +281,7 @@ fn added_points_change_the_output_where_they_are() {
         d_change > 1e-4,
         "the disparity did not change at the point ({d_change})"
     );
-    assert_eq!(hh, 128);
+    assert_eq!(hh, 64);
 }
 
 #[test]

@@ -363,9 +363,14 @@ impl Builder<'_> {
         }
         let (w_off, b_off) = self.params(prefix, wide);
         // Invocations per workgroup (conv2d.comp's LX, LY): 8 × 8, fewer for
-        // outputs narrower than 64 or lower than 8, each computing 8 pixels.
+        // outputs narrower than 64 or lower than 8 (but at least 4 rows),
+        // each computing 8 pixels.
         let lx = wout.div_ceil(8).next_power_of_two().min(8);
-        let ly = hout.next_power_of_two().min(8);
+        // At least 4 rows: with 2, lavapipe computed Monodepth's 2×6 upconv6
+        // and iconv6 (2048 and 1536 input channels) wrong while 512 channels
+        // and every layer at 4 rows or more were right. Not understood; the
+        // idle rows cost nothing at the H/32 and H/64 levels where it applies.
+        let ly = hout.next_power_of_two().clamp(4, 8);
         let ith = (ly - 1) * stride + k;
         // conv2d.comp pads tile rows to a multiple of 4 for vec4 loads.
         let itw = ((8 * lx - 1) * stride + k).next_multiple_of(4);

@@ -423,6 +423,22 @@ mod tests {
     }
 
     #[test]
+    fn variants_parse_their_names_and_place_their_sparse_input() {
+        for v in Variant::ALL {
+            assert_eq!(Variant::parse(v.name()), Some(v));
+            assert_eq!(v.name().parse::<Variant>(), Ok(v));
+        }
+        let err = "resnet".parse::<Variant>().unwrap_err();
+        assert!(err.contains("\"vomonodepth\""), "{err}");
+        let s = Shape::new(128, 256).unwrap();
+        assert_eq!(s.sparse(Variant::VopydNet), (64, 128));
+        assert_eq!(s.sparse(Variant::VoMonodepth), (128, 256));
+        assert_eq!(Variant::ALL.map(|v| v.input_channels()), [3, 4, 3, 4]);
+        assert_eq!(parameter_count(Variant::Monodepth), 58_452_008);
+        assert_eq!(tensor_specs(Variant::VoMonodepth).len(), 2 * 91);
+    }
+
+    #[test]
     fn shapes_must_be_multiples_of_64() {
         assert!(Shape::new(256, 512).is_ok());
         assert!(Shape::new(128, 256).is_ok());

@@ -216,7 +216,8 @@ mod tests {
             &mut resnet,
         );
         assert_eq!(
-            resnet, data,
+            resnet,
+            vec![1.0, 1.0, 1.0, 32.0, 1.0, 1.0, 1.0, 32.0],
             "VOMonodepth folds its conv1's DD channel the same way"
         );
         let mut pyd = vec![1.0; 8];
