@@ -6,10 +6,16 @@
 # held-out sets. Nothing here replaces models/: that is done by hand, and only
 # when the held-out metrics improve.
 #
-#   bash models/train-round3.sh            # DATA=/work/data RUNS=/work/runs by default
+#   setsid nohup bash models/train-round3.sh >runs.log 2>&1 &   # DATA=/work/data RUNS=/work/runs by default
 #   tail -f $RUNS/*.log                     # progress
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# `nice` ranks processes only inside one scheduler autogroup (one session),
+# so a job started with setsid would still take an equal share beside the
+# builds of another session. As a session leader, lower the whole session.
+if [ "$(ps -o sid= -p $$ | tr -d ' ')" = "$$" ] && [ -w /proc/self/autogroup ]; then
+    echo 19 >/proc/self/autogroup
+fi
 DATA=${DATA:-/work/data}
 RUNS=${RUNS:-/work/runs}
 mkdir -p "$DATA" "$RUNS"
