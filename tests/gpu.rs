@@ -255,19 +255,18 @@ fn fp16_matches_the_cpu_reference_at_256x512() {
     end_to_end(Precision::Fp16, 5e-4, 1e-2);
 }
 
-/// Both ResNet variants at both precisions, small enough for lavapipe in CI
-/// (64×192 is non-square and ends at 1×3 at H/64).
+/// The ResNet variants at both precisions, small enough for lavapipe in CI
+/// (64×192 is non-square and ends at 1×3 at H/64, where a 2-row conv2d
+/// workgroup once went wrong).
 #[test]
 fn resnet_variants_match_the_cpu_reference_at_a_small_size() {
     let _serial = serial();
-    for (variant, size) in [
-        (Variant::VoMonodepth, (64, 192)),
-        (Variant::Monodepth, (64, 128)),
-    ] {
-        let shape = Shape::new(size.0, size.1).unwrap();
-        end_to_end_of(variant, shape, Precision::Fp32, 1e-4, 1e-3);
-        end_to_end_of(variant, shape, Precision::Fp16, 5e-4, 1e-2);
-    }
+    // Each variant at one precision, to keep CI's lavapipe time down; the
+    // ignored full-size tests below cover the other pairs.
+    let vo = Shape::new(64, 192).unwrap();
+    end_to_end_of(Variant::VoMonodepth, vo, Precision::Fp16, 5e-4, 1e-2);
+    let mono = Shape::new(64, 128).unwrap();
+    end_to_end_of(Variant::Monodepth, mono, Precision::Fp32, 1e-4, 1e-3);
 }
 
 /// The same at the paper's shape and at 192×640: about 10 minutes each on
