@@ -163,7 +163,8 @@ impl Descriptors {
             .sets
             .iter()
             .find(|(w, _)| *w == window)
-            .map_or(self.sets[0].1, |&(_, s)| s);
+            .map(|&(_, s)| s)
+            .expect("the sets were made from the plan's windows");
         unsafe {
             d.cmd_bind_descriptor_sets(
                 cmd,

@@ -1159,7 +1159,7 @@ pub fn build(
                         channel,
                     };
                     if part != target {
-                        if part.tensor == whole.tensor || writes_own_tensor(&graph.node(input).op) {
+                        if writes_own_tensor(&graph.node(input).op) {
                             // A sparse kernel's own output: one copy into place.
                             let name = format!("{}/copy", graph.node(input).name);
                             b.activate(&name, part, target, channels, Act::Linear);
