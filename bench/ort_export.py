@@ -15,7 +15,10 @@
 
 vopyd's time is the whole frame (converting and resizing the 1242x375 camera
 frame, rasterising the VO points, the network, depth); onnxruntime's is the
-network alone on ready tensors, so the ratio is conservative for vopyd.
+network alone on ready tensors, so the ratio is conservative for vopyd. The
+script also prints the network's own share of vopyd's frame (the sum of the
+CPU steps of `bench --layers` over the mean frame time) and the ratio of the
+networks alone.
 
 Needs: pip install onnxruntime numpy (bash .ci/setup puts both in .venv), and
 a built vopyd (nice -n 5 cargo build --release).
@@ -101,7 +104,7 @@ def main():
         if not diff.max() <= args.tolerance:
             sys.exit(f"error: onnxruntime and vopyd differ by {diff.max():.2e} > {args.tolerance:.0e}")
 
-        ort_ms, ours_ms = [], []
+        ort_ms, ours_ms, net_share = [], [], []
         jpath = os.path.join(tmp, "bench.json")
         env = dict(os.environ, RAYON_NUM_THREADS=str(args.threads))
         for _ in range(args.rounds):
@@ -115,11 +118,16 @@ def main():
             ort_ms.append(float(np.median(times)))
             run([args.vopyd, "bench", "--weights", weights, "--size", args.size,
                  "--frames", str(args.frames), "--warmup", str(args.warmup), "--json", jpath,
-                 "--pp", "on" if args.pp else "off", "--power", "off"],
+                 "--pp", "on" if args.pp else "off", "--power", "off", "--layers"],
                 env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             with open(jpath) as f:
                 report = json.load(f)
-            ours_ms.append(report["configurations"][0]["latency_ms"]["p50"])
+            record = report["configurations"][0]
+            ours_ms.append(record["latency_ms"]["p50"])
+            # The network's own steps in the last frame: the rest of a frame
+            # is preprocessing (resize, rasterise) and depth.
+            steps = sum(ms for _, ms in record.get("layers_ms", []))
+            net_share.append(steps / record["latency_ms"]["mean"])
 
     ort_median = float(np.median(ort_ms))
     ours_median = float(np.median(ours_ms))
@@ -130,6 +138,10 @@ def main():
     print(f"  onnxruntime {ort.__version__} (network only): {ort_median:8.1f} ms   (rounds: {rounds(ort_ms)})")
     print(f"  vopyd cpu (whole frame)          : {ours_median:8.1f} ms   (rounds: {rounds(ours_ms)})")
     print(f"  ratio vopyd / onnxruntime        : {ours_median / ort_median:8.2f}")
+    share = float(np.median(net_share))
+    print(f"  vopyd network steps (est.)       : {ours_median * share:8.1f} ms   "
+          f"({100 * (1 - share):.0f}% of a frame is preprocessing and depth)")
+    print(f"  ratio of the networks alone      : {ours_median * share / ort_median:8.2f}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"variant": args.variant, "size": args.size, "pp": args.pp, "threads": args.threads,
@@ -137,7 +149,8 @@ def main():
                        "onnxruntime": ort.__version__, "parity_max_abs": float(diff.max()),
                        "ort_ms_median": ort_median, "vopyd_ms_median": ours_median,
                        "ort_ms_rounds": ort_ms, "vopyd_ms_rounds": ours_ms,
-                       "ratio": ours_median / ort_median}, f, indent=2)
+                       "ratio": ours_median / ort_median, "network_share": share,
+                       "network_ratio": ours_median * share / ort_median}, f, indent=2)
             f.write("\n")
 
 

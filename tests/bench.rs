@@ -6,6 +6,7 @@ mod common;
 
 use common::{stderr, vopyd};
 use serde_json::Value;
+use std::collections::HashSet;
 use std::path::Path;
 
 fn ok(o: std::process::Output) -> std::process::Output {
@@ -151,11 +152,40 @@ fn default_matrix_table_json_and_chart() {
         assert_eq!(*cells.last().unwrap(), "unavailable", "{line}");
     }
 
-    // The chart: FPS bars for four configurations and the note panel (no GPU ran).
+    // A chart profiles every configuration: one time per CPU step of the
+    // graph, each inside the frame that ran it.
+    for r in configs {
+        let layers = r["layers_ms"].as_array().unwrap();
+        let names: Vec<&str> = layers.iter().map(|l| l[0].as_str().unwrap()).collect();
+        // The graph's first computed node: the image is an input, the sparse
+        // branch starts with its mask.
+        let first = if r["variant"] == "pydnet" {
+            "encoder.1.a"
+        } else {
+            "sparse.mask.0"
+        };
+        assert_eq!(names.first(), Some(&first), "{names:?}");
+        assert!(names.contains(&"decoder.1.conv.0"), "{names:?}");
+        let (mut previous, mut total) = (HashSet::new(), 0.0);
+        for l in layers {
+            assert!(previous.insert(l[0].as_str().unwrap()), "repeated: {l}");
+            assert!(f(&l[1]) >= 0.0, "{l}");
+            total += f(&l[1]);
+        }
+        assert!(
+            total > 0.0 && total <= f(&r["latency_ms"]["mean"]) * 3.0,
+            "{total} ms in steps against {r}"
+        );
+    }
+    // The chart: FPS bars for four configurations, then the first one's steps.
     let png = image::open(&chart).unwrap();
+    let steps = configs[0]["layers_ms"].as_array().unwrap().len();
     assert_eq!(
         (png.width(), png.height()),
-        (900, vopyd::chart::BarChart::height_for(4) + 140)
+        (
+            900,
+            vopyd::chart::BarChart::height_for(4) + vopyd::chart::BarChart::height_for(steps)
+        )
     );
 }
 
@@ -235,7 +265,7 @@ fn gpu_rows_report_device_memory_and_dispatch_times() {
     );
     assert_eq!(r["peak_memory"]["what"], "gpu_device_memory");
     assert_eq!(r["peak_memory"]["bytes"], r["gpu"]["device_memory_bytes"]);
-    let layers = r["gpu"]["layers_ms"].as_array().unwrap();
+    let layers = r["layers_ms"].as_array().unwrap();
     assert!(layers.len() > 10, "{r}");
     assert!(
         table.contains("dispatch") && table.contains("dev"),

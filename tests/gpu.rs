@@ -6,7 +6,7 @@
 //! suite still runs on machines without Vulkan; CI installs lavapipe.
 
 use vopyd::cpu::{ops, CpuNet};
-use vopyd::engine::{DepthParams, InferRequest, Prediction};
+use vopyd::engine::{DepthParams, Engine as _, InferRequest, Prediction};
 use vopyd::gpu::{
     live_objects, CacheStatus, GpuEngine, GpuError, GpuOptions, Precision, ValidationLog,
 };
@@ -211,7 +211,7 @@ fn end_to_end_of(
 ) {
     let sample = Sample::for_variant(shape, variant);
     let (weights, image) = calibrated(variant, shape, &sample, 7);
-    let net = CpuNet::new(weights.clone(), shape);
+    let net = CpuNet::reference(weights.clone(), shape);
     let Some(mut gpu) = engine(&weights, shape, &options(precision, true)) else {
         return;
     };
@@ -304,7 +304,7 @@ fn pydnet_matches_the_cpu_reference() {
     let shape = Shape::new(128, 256).unwrap();
     let sample = Sample::new(shape);
     let (weights, image) = calibrated(Variant::PydNet, shape, &sample, 3);
-    let net = CpuNet::new(weights.clone(), shape);
+    let net = CpuNet::reference(weights.clone(), shape);
     let Some(mut gpu) = engine(&weights, shape, &options(Precision::Fp32, true)) else {
         return;
     };
@@ -398,7 +398,7 @@ fn per_op(precision: Precision, tol: f64) {
             ops::Activation::Linear
         };
         for b in 0..2 {
-            let (cy, cm) = ops::sparse_conv(
+            let (cy, cm) = ops::sparse_conv_reference(
                 &item(&x, b),
                 &item(&m, b),
                 h2,
@@ -604,6 +604,7 @@ fn per_op(precision: Precision, tol: f64) {
             &item(&mixed, b),
             dd,
             &conv,
+            None,
             (sh.weight, sh.bias),
             (po.weight, po.bias),
         );

@@ -198,17 +198,31 @@ fn matches_a_direct_loop_implementation_of_the_spec() {
         let weights = calibrated(variant, shape);
         let image = test_image(shape, 1);
         let sd = test_sparse(shape, 2);
-        let net = CpuNet::new(weights.clone(), shape);
-        let ours = net.forward(&image, Some(&sd)).disparity;
         let reference = naive_forward(&weights, shape, &image, &sd);
-        let err = max_abs_diff(&ours, &reference);
         let (_, std) = mean_std(&reference);
         assert!(
             std > 0.01,
             "{variant}: the reference output must vary (std {std})"
         );
-        // f32 im2col/GEMM against f64-accumulated direct loops over ~35 layers.
-        assert!(err < 1e-4, "{variant}: max abs disparity error {err}");
+        let fast = CpuNet::new(weights.clone(), shape);
+        assert!(
+            fast.winograd_layers() >= 8,
+            "{variant}: {} Winograd layers",
+            fast.winograd_layers()
+        );
+        let exact = CpuNet::reference(weights.clone(), shape);
+        assert_eq!(exact.winograd_layers(), 0);
+        for (path, net) in [("reference", exact), ("fast", fast)] {
+            let ours = net.forward(&image, Some(&sd)).disparity;
+            let err = max_abs_diff(&ours, &reference);
+            // f32 im2col/GEMM (and Winograd F(4×4, 3×3)) against
+            // f64-accumulated direct loops over ~35 layers.
+            assert!(
+                err < 1e-4,
+                "{variant} {path}: max abs disparity error {err}"
+            );
+            eprintln!("{variant} {path}: max abs {err:.2e} against the spec");
+        }
     }
 }
 

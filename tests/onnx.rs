@@ -140,7 +140,7 @@ fn ort_matches_cpu(test: &str, cases: &[(Variant, Shape)]) {
         let (h, w) = (shape.height() as u64, shape.width() as u64);
         let (_, image) = npy::read_f32(&vdir.join("image.npy")).unwrap();
         let (_, sparse) = npy::read_f32(&vdir.join("sparse.npy")).unwrap();
-        let net = CpuNet::new(Weights::load(&weights).unwrap(), shape);
+        let net = CpuNet::reference(Weights::load(&weights).unwrap(), shape);
         let sparse = variant.uses_points().then_some(sparse.as_slice());
         let want = net.disparity(&image, sparse, pp);
         let (dims, got) = npy::read_f32(&result).unwrap();
@@ -228,7 +228,7 @@ fn dynamic_batch_pp_graph_post_processes_each_image_on_its_own() {
     run_ort(&python, &jobs);
     let (dims, got) = npy::read_f32(&dir.path().join("out.npy")).unwrap();
     assert_eq!(dims, vec![2, 1, h, w64]);
-    let net = CpuNet::new(
+    let net = CpuNet::reference(
         Weights::load(dir.path().join("w.safetensors")).unwrap(),
         shape,
     );

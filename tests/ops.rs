@@ -77,7 +77,8 @@ fn sparse_conv_isolated_point_normalisation_and_mask_growth() {
     x[3 * w + 3] = 2.0;
     let mask: Vec<f32> = x.iter().map(|&v| if v > 0.0 { 1.0 } else { 0.0 }).collect();
     let weight: Vec<f32> = (1..=9).map(|v| v as f32).collect();
-    let (y, next) = ops::sparse_conv(&x, &mask, h, w, &weight, &[0.5], 1, 1, 3, Activation::Relu);
+    let (y, next) =
+        ops::sparse_conv_reference(&x, &mask, h, w, &weight, &[0.5], 1, 1, 3, Activation::Relu);
     // Output (2,2) sees the point through tap (ky, kx) = (2, 2), value 9.
     assert_eq!(y[2 * w + 2], 2.0 * 9.0 + 0.5);
     assert_eq!(y[3 * w + 3], 2.0 * 5.0 + 0.5);
@@ -100,7 +101,7 @@ fn sparse_conv_isolated_point_normalisation_and_mask_growth() {
     // input of 1 the normalised output is exactly 1 wherever the count is
     // positive, and the bias elsewhere.
     let ones = vec![1.0f32; h * w];
-    let (y2, next2) = ops::sparse_conv(
+    let (y2, next2) = ops::sparse_conv_reference(
         &ones,
         &next,
         h,
@@ -133,7 +134,7 @@ fn sparse_conv_divides_by_the_number_of_valid_inputs() {
     x[3 * w + 3] = 2.0;
     x[3 * w + 4] = 4.0;
     let mask: Vec<f32> = x.iter().map(|&v| if v > 0.0 { 1.0 } else { 0.0 }).collect();
-    let (y, _) = ops::sparse_conv(
+    let (y, _) = ops::sparse_conv_reference(
         &x,
         &mask,
         h,
@@ -162,7 +163,7 @@ fn sparse_conv_multichannel_matches_direct_formula() {
         .collect();
     let weight = random_values(cout * cin * k * k, 9);
     let bias = random_values(cout, 10);
-    let (y, next) = ops::sparse_conv(
+    let (y, next) = ops::sparse_conv_reference(
         &x,
         &mask,
         h,
@@ -327,17 +328,24 @@ fn skip_tail_matches_unfused_layers() {
         stride: 1,
         pad: 0,
     };
-    let out = ops::skip_tail(&mixed, &dd, &expand, (&ws, &bs), (&wo, &bo));
-    for p in 0..plane {
-        let mut acc = bo[0] as f64;
-        for c in 0..m {
-            let mut e = be[c] as f64;
-            for i in 0..k {
-                e += (we[c * k + i] * mixed[i * plane + p]) as f64;
+    let packed = vopyd::cpu::gemm::PackedA::new(&we, m, k, k, 1);
+    for weights in [None, Some(&packed)] {
+        let out = ops::skip_tail(&mixed, &dd, &expand, weights, (&ws, &bs), (&wo, &bo));
+        for p in 0..plane {
+            let mut acc = bo[0] as f64;
+            for c in 0..m {
+                let mut e = be[c] as f64;
+                for i in 0..k {
+                    e += (we[c * k + i] * mixed[i * plane + p]) as f64;
+                }
+                acc += wo[c] as f64 * (e + (ws[c] * dd[p] + bs[c]) as f64).max(0.0);
             }
-            acc += wo[c] as f64 * (e + (ws[c] * dd[p] + bs[c]) as f64).max(0.0);
+            assert!(
+                (out[p] as f64 - acc).abs() < 1e-4,
+                "pixel {p}, packed {}",
+                weights.is_some()
+            );
         }
-        assert!((out[p] as f64 - acc).abs() < 1e-4, "pixel {p}");
     }
 }
 

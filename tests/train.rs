@@ -184,7 +184,7 @@ fn check_against_cpu(variant: Variant, shape: Shape) {
             }
         })
         .collect();
-    let cpu = CpuNet::new(weights.clone(), shape)
+    let cpu = CpuNet::reference(weights.clone(), shape)
         .forward(&image, Some(&sparse))
         .disparity;
     let net = TrainNet::from_weights(&weights, &device());
@@ -259,7 +259,7 @@ fn vomonodepth_steps_lower_the_loss() {
     let exported = trainer.weights().unwrap();
     assert_eq!(exported.variant(), Variant::VoMonodepth);
     let s = &set.samples[1];
-    let d = CpuNet::new(exported, shape)
+    let d = CpuNet::reference(exported, shape)
         .forward(&s.left, Some(&s.sparse_full[0]))
         .disparity;
     assert!(d.iter().all(|v| v.is_finite()));
@@ -334,7 +334,7 @@ fn a_few_steps_lower_the_loss_and_the_checkpoint_resumes_exactly() {
     let exported = vopyd::model::Weights::load(&path).unwrap();
     assert_ne!(exported, init, "training changed the weights");
     let s = &set.samples[0];
-    let cpu = CpuNet::new(exported, shape)
+    let cpu = CpuNet::reference(exported, shape)
         .forward(&s.left, Some(&s.sparse_half[0]))
         .disparity;
     let dev = training_device();
@@ -662,7 +662,7 @@ fn the_vo_branch_starts_as_an_average_of_the_points_and_its_residual_grows() {
     let init = vopyd::train::initial_weights(Variant::VopydNet, shape);
     // The exported start, run by the CPU engine: DD follows the points and
     // stays a disparity everywhere, where round 2's start gave DD in ±10.
-    let cpu = CpuNet::new(init.clone(), shape);
+    let cpu = CpuNet::reference(init.clone(), shape);
     // Isolated points (17 cells apart, beyond the autoencoder's reach of 8):
     // DD is each point's own disparity, up to the ±10% weight noise that
     // averages out over the taps.
@@ -712,7 +712,7 @@ fn the_vo_branch_starts_as_an_average_of_the_points_and_its_residual_grows() {
         let pair = [step % 6, (step + 3) % 6];
         trainer.step(&set, &pair, &[Augment::NONE; 2], 1e-3);
     }
-    let trained = CpuNet::new(trainer.weights().unwrap(), shape);
+    let trained = CpuNet::reference(trainer.weights().unwrap(), shape);
     let dd = trained.sparse_autoencoder(sd);
     let dd_full = vopyd::cpu::ops::upsample2x(&dd, 1, shape.height() / 2, shape.width() / 2);
     let residual = trained.skip_module(&dd_full);
@@ -822,7 +822,7 @@ fn ablations_switch_off_what_they_name_and_nothing_else() {
         layer_values(&init, "encoder.1.a")
     );
     let s = &set.samples[0];
-    let out = CpuNet::new(w, shape).forward(&s.left, Some(&s.sparse_half[0]));
+    let out = CpuNet::reference(w, shape).forward(&s.left, Some(&s.sparse_half[0]));
     assert_eq!(
         out.disparity, out.pydnet_disparity,
         "d = D without the skip module"

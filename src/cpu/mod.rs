@@ -6,18 +6,25 @@
 //! cleverness, but it is not slow: the convolutions go through im2col and a
 //! multithreaded GEMM.
 
+pub mod gemm;
 pub mod ops;
 pub mod plan;
+pub mod winograd;
 
+use crate::engine::LayerTime;
 use crate::engine::{check_sparse_len, Engine, EngineError, EngineInfo, InferRequest, Prediction};
 use crate::model::graph::{Graph, Input, Interpolation, NodeId, Op};
 use crate::model::spec::Variant;
 use crate::model::{Shape, Weights};
 use crate::post;
 use crate::prep::{self, FrameView};
+use gemm::PackedA;
 use ops::Conv;
 use plan::{Plan, Slot, Step};
+use rayon::prelude::*;
 use std::collections::HashMap;
+use std::time::Instant;
+use winograd::WinogradConv;
 
 /// Everything one forward pass produces, at network resolution.
 #[derive(Clone, Debug, PartialEq)]
@@ -40,19 +47,125 @@ pub struct CpuNet {
     shape: Shape,
     graph: Graph,
     plan: Plan,
+    /// By convolution node: how the fast path computes it (all `None` in
+    /// the reference, which multiplies with matrixmultiply).
+    fast: Vec<Option<FastConv>>,
 }
 
+/// A convolution's weights prepared at load for the fast path.
+enum FastConv {
+    /// Winograd F(4×4, 3×3): stride-1 3×3 layers with enough pixels.
+    Winograd(WinogradConv),
+    /// im2col and the GEMM with these packed weights: the others.
+    Packed(PackedA),
+}
+
+impl FastConv {
+    /// Whether a 3×3 stride-1 convolution of `in_channels` to an `out_plane`
+    /// of pixels takes Winograd.
+    fn winograd_pays(kernel: usize, stride: usize, in_channels: usize, out_plane: usize) -> bool {
+        kernel == 3
+            && stride == 1
+            && out_plane >= WINOGRAD_MIN_PIXELS
+            && in_channels >= WINOGRAD_MIN_CHANNELS
+    }
+
+    /// `out = act(conv(input) + bias)`; a sparse convolution's product
+    /// passes no bias (`conv.bias` is `None`, and its Winograd form was
+    /// built with zeros).
+    fn run(
+        &self,
+        input: &[f32],
+        h: usize,
+        w: usize,
+        conv: &Conv<'_>,
+        act: ops::Activation,
+        out: &mut [f32],
+    ) {
+        match self {
+            FastConv::Winograd(fast) => fast.run(input, h, w, act, out),
+            FastConv::Packed(packed) => ops::conv2d_with(input, h, w, conv, Some(packed), act, out),
+        }
+    }
+}
+
+/// Below this many output pixels a 3×3 convolution stays direct: its 4×4
+/// tiles would be mostly padding, and its time is the weights' traffic,
+/// which Winograd's 36/9 larger weights only add to (the GPU plan's rule).
+const WINOGRAD_MIN_PIXELS: usize = 256;
+
+/// Below this many input channels the transforms outweigh the multiplies they save.
+const WINOGRAD_MIN_CHANNELS: usize = 4;
+
 impl CpuNet {
-    /// Binds validated weights to a shape.
+    /// Binds validated weights to a shape, with the fast convolutions
+    /// (Winograd F(4×4, 3×3) wherever it pays).
     pub fn new(weights: Weights, shape: Shape) -> CpuNet {
+        let mut net = CpuNet::reference(weights, shape);
+        net.fast = net
+            .graph
+            .iter()
+            .map(|(id, node)| {
+                let (stride, sparse) = match node.op {
+                    Op::Conv { stride, .. } => (stride, false),
+                    Op::SparseConv { .. } => (1, true),
+                    _ => return None,
+                };
+                let conv = net.conv(id);
+                let in_channels = net.graph.node(node.inputs[0]).shape.channels;
+                Some(
+                    if FastConv::winograd_pays(conv.kernel, stride, in_channels, node.shape.plane())
+                    {
+                        let zeros = vec![0.0; conv.out_channels];
+                        let bias = if sparse {
+                            &zeros
+                        } else {
+                            conv.bias.expect("convolutions have a bias")
+                        };
+                        FastConv::Winograd(WinogradConv::new(
+                            conv.weight,
+                            bias,
+                            conv.in_channels,
+                            conv.out_channels,
+                        ))
+                    } else {
+                        let depth = conv.in_channels * conv.kernel * conv.kernel;
+                        FastConv::Packed(PackedA::new(
+                            conv.weight,
+                            conv.out_channels,
+                            depth,
+                            depth,
+                            1,
+                        ))
+                    },
+                )
+            })
+            .collect();
+        net
+    }
+
+    /// Binds validated weights to a shape with every convolution computed
+    /// directly (im2col and GEMM), the summation order closest to the
+    /// spec's: what the fast path and the other engines' tests compare with.
+    pub fn reference(weights: Weights, shape: Shape) -> CpuNet {
         let graph = Graph::new(weights.variant(), shape);
         let plan = Plan::new(&graph, &kept_outputs(&graph));
+        let nodes = graph.nodes().len();
         CpuNet {
             weights,
             shape,
             graph,
             plan,
+            fast: (0..nodes).map(|_| None).collect(),
         }
+    }
+
+    /// How many convolutions take the Winograd path.
+    pub fn winograd_layers(&self) -> usize {
+        self.fast
+            .iter()
+            .filter(|f| matches!(f, Some(FastConv::Winograd(_))))
+            .count()
     }
 
     /// The weights.
@@ -117,6 +230,16 @@ impl CpuNet {
         sparse: Option<&[f32]>,
         trace: &mut dyn FnMut(&str, &mut [f32]),
     ) -> ForwardOutputs {
+        self.forward_with(image, sparse, trace, None)
+    }
+
+    fn forward_with(
+        &self,
+        image: &[f32],
+        sparse: Option<&[f32]>,
+        trace: &mut dyn FnMut(&str, &mut [f32]),
+        times: Option<&mut Vec<LayerTime>>,
+    ) -> ForwardOutputs {
         let g = &self.graph;
         let mut seeds = Vec::new();
         if let Some(id) = g.input(Input::Image) {
@@ -136,7 +259,7 @@ impl CpuNet {
             seeds.push((id, sd));
         }
         let outputs = g.outputs();
-        let arena = self.run(seeds, &kept_outputs(g), trace);
+        let arena = self.run(seeds, &kept_outputs(g), trace, times);
         let value = |id: NodeId| arena.read(self.plan.slot(id)).to_vec();
         ForwardOutputs {
             disparity: value(outputs.disparity),
@@ -180,18 +303,20 @@ impl CpuNet {
                 self.graph.node(*id).name
             );
         }
-        let arena = self.run(seeds, &[want], &mut |_, _| {});
+        let arena = self.run(seeds, &[want], &mut |_, _| {}, None);
         arena.read(self.plan.slot(want)).to_vec()
     }
 
     /// Runs the steps that `wanted` needs, with the `seeds` nodes given
     /// (their ancestors are not computed); returns the buffers, the wanted
-    /// nodes' still held.
+    /// nodes' still held. With `times`, adds each step's wall time to the
+    /// entry of its name there (appending entries the first time).
     fn run(
         &self,
         seeds: Vec<(NodeId, Vec<f32>)>,
         wanted: &[NodeId],
         trace: &mut dyn FnMut(&str, &mut [f32]),
+        mut times: Option<&mut Vec<LayerTime>>,
     ) -> Arena<'_> {
         let g = &self.graph;
         let mut needed = vec![false; g.nodes().len()];
@@ -217,17 +342,43 @@ impl CpuNet {
         // Next masks of sparse convolutions, by (mask node, kernel): the
         // count a sparse convolution divides by is the one its MaskDilate needs.
         let mut masks: HashMap<(NodeId, usize), Vec<f32>> = HashMap::new();
+        let mut timed = 0;
         for (s, step) in self.plan.steps.iter().enumerate() {
             let nodes = step.nodes();
             let runs = nodes
                 .iter()
                 .any(|id| needed[id.index()] && !seeded[id.index()]);
             if runs {
+                let start = Instant::now();
                 self.run_step(*step, &mut arena, &mut masks, trace);
+                if let Some(times) = times.as_deref_mut() {
+                    let ms = start.elapsed().as_secs_f64() * 1e3;
+                    let name = self.step_name(*step);
+                    match times.get_mut(timed) {
+                        Some(t) if t.name == name => t.ms += ms,
+                        _ => times.insert(
+                            timed,
+                            LayerTime {
+                                name: name.to_string(),
+                                ms,
+                            },
+                        ),
+                    }
+                    timed += 1;
+                }
             }
             arena.release_after(s, &held);
         }
         arena
+    }
+
+    /// The name a step's time is reported under: its (last) node's.
+    fn step_name(&self, step: Step) -> &str {
+        let id = match step {
+            Step::Node(id) | Step::InPlace(id) | Step::Concat(id) => id,
+            Step::ResidualTail { out, .. } => out,
+        };
+        &self.graph.node(id).name
     }
 
     fn run_step(
@@ -266,10 +417,15 @@ impl CpuNet {
                 let project = self.conv(out);
                 let mixed = arena.read(self.plan.slot(g.node(expand).inputs[0]));
                 let dd = arena.read(self.plan.slot(g.node(shortcut).inputs[0]));
+                let expand_packed = match &self.fast[expand.index()] {
+                    Some(FastConv::Packed(p)) => Some(p),
+                    _ => None,
+                };
                 let y = ops::skip_tail(
                     mixed,
                     dd,
                     &self.conv(expand),
+                    expand_packed,
                     (sc.weight, sc.bias.expect("convolutions have a bias")),
                     (
                         project.weight,
@@ -316,16 +472,19 @@ impl CpuNet {
                 let conv = self.conv(id);
                 let x = input(0);
                 let (h, w) = (shape_of(0).height, shape_of(0).width);
+                let product = Conv { bias: None, ..conv };
+                let fast = self.fast[id.index()].as_ref();
                 let (y, next) = ops::sparse_conv(
                     arena.read(x),
                     arena.read(input(1)),
                     h,
                     w,
-                    conv.weight,
+                    &product,
                     conv.bias.expect("convolutions have a bias"),
-                    conv.in_channels,
-                    conv.out_channels,
-                    kernel,
+                    &|masked: &[f32], out: &mut [f32]| match fast {
+                        Some(f) => f.run(masked, h, w, &product, ops::Activation::Linear, out),
+                        None => ops::conv2d(masked, h, w, &product, ops::Activation::Linear, out),
+                    },
                     act,
                 );
                 masks.insert((node.inputs[1], kernel), next);
@@ -354,20 +513,23 @@ impl CpuNet {
                 let x = arena.read(input(0));
                 let bias = conv.bias.expect("convolutions have a bias");
                 let mut y = vec![0.0f32; slot.len];
-                for (c, plane) in y.chunks_exact_mut(x.len()).enumerate() {
-                    let (wc, bc) = (conv.weight[c], bias[c]);
-                    for (r, &v) in plane.iter_mut().zip(x) {
-                        *r = act.apply(wc * v + bc);
-                    }
-                }
+                y.par_chunks_mut(x.len())
+                    .enumerate()
+                    .for_each(|(c, plane)| {
+                        let wc = conv.weight[c];
+                        plane.iter_mut().zip(x).for_each(|(r, &v)| *r = wc * v);
+                        ops::bias_activate(plane, bias[c], act);
+                    });
                 arena.put(slot, y);
                 self.trace(id, arena.slice_mut(slot), trace);
             }
             Op::Conv { .. } => {
                 let conv = self.conv(id);
                 let s = shape_of(0);
-                arena.compute(slot, &[input(0)], |ins, out| {
-                    ops::conv2d(ins[0], s.height, s.width, &conv, act, out)
+                let fast = self.fast[id.index()].as_ref();
+                arena.compute(slot, &[input(0)], |ins, out| match fast {
+                    Some(f) => f.run(ins[0], s.height, s.width, &conv, act, out),
+                    None => ops::conv2d(ins[0], s.height, s.width, &conv, act, out),
                 });
                 self.trace(id, arena.slice_mut(slot), trace);
             }
@@ -431,7 +593,21 @@ impl CpuNet {
 
     /// Disparity with optional flip post-processing: runs `[x, flip(x)]` and blends.
     pub fn disparity(&self, image: &[f32], sparse: Option<&[f32]>, post_process: bool) -> Vec<f32> {
-        let d0 = self.forward(image, sparse).disparity;
+        self.disparity_timed(image, sparse, post_process, None)
+    }
+
+    /// [`disparity`](Self::disparity), adding each step's wall time to
+    /// `times` (by name, both passes summed with PP) when given.
+    pub fn disparity_timed(
+        &self,
+        image: &[f32],
+        sparse: Option<&[f32]>,
+        post_process: bool,
+        mut times: Option<&mut Vec<LayerTime>>,
+    ) -> Vec<f32> {
+        let d0 = self
+            .forward_with(image, sparse, &mut |_, _| {}, times.as_deref_mut())
+            .disparity;
         if !post_process {
             return d0;
         }
@@ -440,7 +616,12 @@ impl CpuNet {
         let sparse_width = self.shape.sparse(self.graph.variant()).1;
         let flipped_sparse = sparse.map(|sd| ops::flip_horizontal(sd, sparse_width));
         let d1 = self
-            .forward(&flipped_image, flipped_sparse.as_deref())
+            .forward_with(
+                &flipped_image,
+                flipped_sparse.as_deref(),
+                &mut |_, _| {},
+                times,
+            )
             .disparity;
         post::flip_average(&d0, &d1, w)
     }
@@ -527,15 +708,36 @@ pub struct CpuEngine {
     net: CpuNet,
     /// Read once: `info()` is asked for every frame.
     device: String,
+    /// Time every step (`bench --layers`).
+    profile: bool,
+    /// The last frame's step times, when profiling.
+    times: Vec<LayerTime>,
 }
 
 impl CpuEngine {
     /// Builds the engine for weights at a shape.
     pub fn new(weights: Weights, shape: Shape) -> CpuEngine {
+        CpuEngine::on(CpuNet::new(weights, shape))
+    }
+
+    fn on(net: CpuNet) -> CpuEngine {
         CpuEngine {
-            net: CpuNet::new(weights, shape),
+            net,
             device: format!("{} ({} threads)", cpu_name(), rayon::current_num_threads()),
+            profile: false,
+            times: Vec::new(),
         }
+    }
+
+    /// The engine on [`CpuNet::reference`]: every convolution direct.
+    pub fn reference(weights: Weights, shape: Shape) -> CpuEngine {
+        CpuEngine::on(CpuNet::reference(weights, shape))
+    }
+
+    /// Times every step of each frame, for [`Engine::layer_times`].
+    pub fn with_profile(mut self, profile: bool) -> CpuEngine {
+        self.profile = profile;
+        self
     }
 
     /// The underlying network.
@@ -572,9 +774,17 @@ impl Engine for CpuEngine {
         }
         let image = prep::frame_to_tensor(frame, self.net.shape);
         let sparse = sparse_input.map(|_| request.sparse);
-        let disparity = self.net.disparity(&image, sparse, request.post_process);
+        self.times.clear();
+        let times = self.profile.then_some(&mut self.times);
+        let disparity = self
+            .net
+            .disparity_timed(&image, sparse, request.post_process, times);
         post::fill_prediction(disparity, &request.depth, out);
         Ok(())
+    }
+
+    fn layer_times(&self) -> &[LayerTime] {
+        &self.times
     }
 }
 

@@ -1,11 +1,12 @@
 //! The network's operations on single CHW images, f32.
 //!
 //! Convolutions are im2col over bands of output rows, each band small enough
-//! for its column matrix to stay in L2, multiplied by the `gemm` crate; the
-//! bands run in parallel on rayon's pool. Everything else is elementwise or
+//! for its column matrix to stay in L2, multiplied by matrixmultiply; the
+//! bands run in parallel on rayon's pool. Stride-1 3×3 convolutions have a
+//! faster path in [`super::winograd`]. Everything else is elementwise or
 //! separable and cheap next to the convolutions.
 
-use gemm::Parallelism;
+use super::gemm::PackedA;
 use rayon::prelude::*;
 
 /// Nonlinearity applied in an op's epilogue: the graph's own.
@@ -42,7 +43,7 @@ impl Conv<'_> {
 
 /// A raw pointer that rayon tasks share; each task writes a disjoint region.
 #[derive(Clone, Copy)]
-struct SharedMut(*mut f32);
+pub(super) struct SharedMut(pub(super) *mut f32);
 // SAFETY: only used where every task writes a disjoint set of elements.
 unsafe impl Send for SharedMut {}
 unsafe impl Sync for SharedMut {}
@@ -50,7 +51,7 @@ unsafe impl Sync for SharedMut {}
 impl SharedMut {
     /// Going through a method makes closures capture the whole (Send) wrapper
     /// rather than its raw-pointer field.
-    fn ptr(self) -> *mut f32 {
+    pub(super) fn ptr(self) -> *mut f32 {
         self.0
     }
 }
@@ -68,6 +69,21 @@ pub fn conv2d(
     act: Activation,
     out: &mut [f32],
 ) {
+    conv2d_with(input, h, w, conv, None, act, out)
+}
+
+/// [`conv2d`], with the weights packed at load for [`super::gemm`] when
+/// `packed` is given (the fast path), else multiplied by matrixmultiply (the
+/// reference path).
+pub fn conv2d_with(
+    input: &[f32],
+    h: usize,
+    w: usize,
+    conv: &Conv<'_>,
+    packed: Option<&PackedA>,
+    act: Activation,
+    out: &mut [f32],
+) {
     let (ho, wo) = conv.output_size(h, w);
     let k_dim = conv.in_channels * conv.kernel * conv.kernel;
     assert_eq!(input.len(), conv.in_channels * h * w, "conv input size");
@@ -77,60 +93,109 @@ pub fn conv2d(
         "conv weight size"
     );
     assert_eq!(out.len(), conv.out_channels * ho * wo, "conv output size");
+    if let Some(p) = packed {
+        assert_eq!(
+            (p.rows(), p.depth()),
+            (conv.out_channels, k_dim),
+            "packed weight shape"
+        );
+    }
     let pointwise = conv.kernel == 1 && conv.stride == 1 && conv.pad == 0;
     let rows_per_band = (BAND_FLOATS / (k_dim * wo)).clamp(1, ho);
     let bands = ho.div_ceil(rows_per_band);
     let out_ptr = SharedMut(out.as_mut_ptr());
     let plane = ho * wo;
 
-    (0..bands)
-        .into_par_iter()
-        .for_each_init(Vec::new, |col: &mut Vec<f32>, band| {
+    (0..bands).into_par_iter().for_each_init(
+        || (Vec::new(), Vec::new()),
+        |(col, packed_rhs): &mut (Vec<f32>, Vec<f32>), band| {
             let r0 = band * rows_per_band;
             let r1 = (r0 + rows_per_band).min(ho);
             let n = (r1 - r0) * wo;
-            let (rhs, rhs_rs) = if pointwise {
-                (input[r0 * w..].as_ptr(), (h * w) as isize)
+            let (rhs, rhs_rs): (&[f32], usize) = if pointwise {
+                (&input[r0 * w..], h * w)
             } else {
                 col.resize(k_dim * n, 0.0);
                 im2col_band(input, h, w, conv, r0, r1, wo, col);
-                (col.as_ptr(), n as isize)
+                (col, n)
             };
             // SAFETY: this band owns rows r0..r1 of every output channel; no other
             // task touches them, and the pointers stay inside `out` and `input`.
             unsafe {
                 let dst = out_ptr.ptr().add(r0 * wo);
+                match packed {
+                    Some(weights) => {
+                        super::gemm::pack_b(rhs, k_dim, n, rhs_rs, packed_rhs);
+                        super::gemm::gemm(weights, packed_rhs, n, dst, plane);
+                    }
+                    None => gemm_into(
+                        conv.out_channels,
+                        n,
+                        k_dim,
+                        conv.weight.as_ptr(),
+                        rhs.as_ptr(),
+                        rhs_rs as isize,
+                        dst,
+                        plane as isize,
+                        0.0,
+                    ),
+                }
+                // Bias and activation in one pass, while the band is in cache.
                 for c in 0..conv.out_channels {
                     let row = std::slice::from_raw_parts_mut(dst.add(c * plane), n);
-                    row.fill(conv.bias.map_or(0.0, |b| b[c]));
-                }
-                gemm_into(
-                    conv.out_channels,
-                    n,
-                    k_dim,
-                    conv.weight.as_ptr(),
-                    rhs,
-                    rhs_rs,
-                    dst,
-                    plane as isize,
-                );
-                if act != Activation::Linear {
-                    for c in 0..conv.out_channels {
-                        let row = std::slice::from_raw_parts_mut(dst.add(c * plane), n);
-                        row.iter_mut().for_each(|v| *v = act.apply(*v));
-                    }
+                    bias_activate(row, conv.bias.map_or(0.0, |b| b[c]), act);
                 }
             }
-        });
+        },
+    );
 }
 
-/// `dst[m × n] += weight[m × k] · rhs[k × n]`, all row-major with unit column
-/// stride; `rhs_rs` and `dst_rs` are the row strides. Single-threaded: the
-/// callers parallelise over bands.
+/// `v = act(v + bias)` over a row, the activation chosen once, not per value.
+pub fn bias_activate(row: &mut [f32], bias: f32, act: Activation) {
+    fn each(row: &mut [f32], f: impl Fn(f32) -> f32) {
+        row.iter_mut().for_each(|v| *v = f(*v));
+    }
+    match act {
+        Activation::Linear => each(row, |v| v + bias),
+        Activation::Relu => each(row, |v| (v + bias).max(0.0)),
+        Activation::LeakyRelu => each(row, |v| Activation::LeakyRelu.apply(v + bias)),
+        other => each(row, |v| other.apply(v + bias)),
+    }
+}
+
+/// `c[m × n] = a[m × k] · b[k × n] + beta · c`, each operand given as a
+/// pointer with its row and column strides (`c`'s columns are unit-strided).
+/// Single-threaded: the callers parallelise over bands or tiles.
+///
+/// matrixmultiply rather than `gemm`: on these shapes (m of 8–512, k of
+/// 27–4608) it measured 1.3–1.7× faster on the AVX-512 Xeon of CI, where
+/// `gemm`'s AVX-512 kernels need a nightly compiler (docs/cpu.md).
 ///
 /// # Safety
-/// The pointers must address matrices of these sizes and strides, and `dst`
+/// The pointers must address matrices of these sizes and strides, and `c`
 /// must not overlap the inputs.
+pub(super) unsafe fn sgemm(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: (*const f32, isize, isize),
+    b: (*const f32, isize, isize),
+    c: (*mut f32, isize),
+    beta: f32,
+) {
+    // SAFETY: forwarded from the caller.
+    unsafe {
+        matrixmultiply::sgemm(
+            m, k, n, 1.0, a.0, a.1, a.2, b.0, b.1, b.2, beta, c.0, c.1, 1,
+        );
+    }
+}
+
+/// `dst[m × n] = weight[m × k] · rhs[k × n] + beta · dst`, all row-major with
+/// unit column stride; `rhs_rs` and `dst_rs` are the row strides.
+///
+/// # Safety
+/// As [`sgemm`].
 #[allow(clippy::too_many_arguments)]
 pub unsafe fn gemm_into(
     m: usize,
@@ -141,28 +206,20 @@ pub unsafe fn gemm_into(
     rhs_rs: isize,
     dst: *mut f32,
     dst_rs: isize,
+    beta: f32,
 ) {
-    gemm::gemm(
-        m,
-        n,
-        k,
-        dst,
-        1,
-        dst_rs,
-        true,
-        weight,
-        1,
-        k as isize,
-        rhs,
-        1,
-        rhs_rs,
-        1.0,
-        1.0,
-        false,
-        false,
-        false,
-        Parallelism::None,
-    );
+    // SAFETY: forwarded from the caller.
+    unsafe {
+        sgemm(
+            m,
+            k,
+            n,
+            (weight, k as isize, 1),
+            (rhs, rhs_rs, 1),
+            (dst, dst_rs),
+            beta,
+        )
+    }
 }
 
 /// Fills `col[(ci·k + ky)·k + kx][j]` for the output rows `r0..r1` (j = pixel in band).
@@ -250,9 +307,43 @@ pub fn box_sum(map: &[f32], h: usize, w: usize, k: usize) -> Vec<f32> {
 /// One sparsity-invariant convolution (Uhrig et al. 2017), stride 1, padding k/2.
 ///
 /// `y_c = Σ W[c,ci]·x[ci]·m / max(cnt, 1) + b_c` with `cnt` the mask's window
-/// sum; returns `(y, m')` with `m' = min(cnt, 1)`.
-#[allow(clippy::too_many_arguments)]
+/// sum; returns `(y, m')` with `m' = min(cnt, 1)`. `product(masked, out)`
+/// computes the bias-free convolution `conv` of the masked input (the
+/// engine passes its fast or reference path; [`conv2d`] is the plain one).
 pub fn sparse_conv(
+    input: &[f32],
+    mask: &[f32],
+    h: usize,
+    w: usize,
+    conv: &Conv<'_>,
+    bias: &[f32],
+    product: &dyn Fn(&[f32], &mut [f32]),
+    act: Activation,
+) -> (Vec<f32>, Vec<f32>) {
+    let plane = h * w;
+    assert!(conv.bias.is_none() && conv.stride == 1 && conv.pad == conv.kernel / 2);
+    let masked: Vec<f32> = input
+        .chunks_exact(plane)
+        .flat_map(|ch| ch.iter().zip(mask).map(|(x, m)| x * m))
+        .collect();
+    let count = box_sum(mask, h, w, conv.kernel);
+    let mut out = vec![0.0; conv.out_channels * plane];
+    product(&masked, &mut out);
+    // One reciprocal per pixel, shared by the channels.
+    let inverse: Vec<f32> = count.iter().map(|&c| 1.0 / c.max(1.0)).collect();
+    out.par_chunks_mut(plane).zip(bias).for_each(|(ch, &b)| {
+        for (v, &r) in ch.iter_mut().zip(&inverse) {
+            *v *= r;
+        }
+        bias_activate(ch, b, act);
+    });
+    let next_mask = count.iter().map(|&c| c.min(1.0)).collect();
+    (out, next_mask)
+}
+
+/// [`sparse_conv`] with the plain [`conv2d`] product, from raw weights.
+#[allow(clippy::too_many_arguments)]
+pub fn sparse_conv_reference(
     input: &[f32],
     mask: &[f32],
     h: usize,
@@ -264,12 +355,6 @@ pub fn sparse_conv(
     kernel: usize,
     act: Activation,
 ) -> (Vec<f32>, Vec<f32>) {
-    let plane = h * w;
-    let masked: Vec<f32> = input
-        .chunks_exact(plane)
-        .flat_map(|ch| ch.iter().zip(mask).map(|(x, m)| x * m))
-        .collect();
-    let count = box_sum(mask, h, w, kernel);
     let conv = Conv {
         weight,
         bias: None,
@@ -279,15 +364,9 @@ pub fn sparse_conv(
         stride: 1,
         pad: kernel / 2,
     };
-    let mut out = vec![0.0; out_channels * plane];
-    conv2d(&masked, h, w, &conv, Activation::Linear, &mut out);
-    out.par_chunks_mut(plane).zip(bias).for_each(|(ch, &b)| {
-        for (v, &c) in ch.iter_mut().zip(&count) {
-            *v = act.apply(*v / c.max(1.0) + b);
-        }
-    });
-    let next_mask = count.iter().map(|&c| c.min(1.0)).collect();
-    (out, next_mask)
+    let product =
+        |masked: &[f32], out: &mut [f32]| conv2d(masked, h, w, &conv, Activation::Linear, out);
+    sparse_conv(input, mask, h, w, &conv, bias, &product, act)
 }
 
 /// 2×2 stride-2 transposed convolution (PyTorch ConvTranspose2d), weight `[in, out, 2, 2]`.
@@ -314,27 +393,16 @@ pub fn conv_transpose2x2(
     let mut tmp = vec![0.0f32; taps * h * w];
     // Row r = (co·2 + dy)·2 + dx of the product is weight[ci][r] against input[ci]:
     // the weight read transposed, through strides.
+    // SAFETY: tmp is taps × hw; weight is [in][taps] read transposed; input is in × hw.
     unsafe {
-        gemm::gemm(
+        sgemm(
             taps,
-            h * w,
             in_channels,
-            tmp.as_mut_ptr(),
-            1,
-            (h * w) as isize,
-            false,
-            weight.as_ptr(),
-            taps as isize,
-            1,
-            input.as_ptr(),
-            1,
-            (h * w) as isize,
+            h * w,
+            (weight.as_ptr(), 1, taps as isize),
+            (input.as_ptr(), (h * w) as isize, 1),
+            (tmp.as_mut_ptr(), (h * w) as isize),
             0.0,
-            1.0,
-            false,
-            false,
-            false,
-            Parallelism::None,
         );
     }
     let (ho, wo) = (2 * h, 2 * w);
@@ -461,6 +529,7 @@ pub fn skip_tail(
     mixed: &[f32],
     dd: &[f32],
     expand: &Conv<'_>,
+    expand_packed: Option<&PackedA>,
     shortcut: (&[f32], &[f32]),
     project: (&[f32], &[f32]),
 ) -> Vec<f32> {
@@ -469,32 +538,37 @@ pub fn skip_tail(
     assert_eq!(mixed.len(), k * plane, "skip tail input size");
     let mut out = vec![0.0f32; plane];
     out.par_chunks_mut(TAIL_BAND).enumerate().for_each_init(
-        Vec::new,
-        |tile: &mut Vec<f32>, (band, dst)| {
+        || (Vec::new(), Vec::new()),
+        |(tile, packed_rhs): &mut (Vec<f32>, Vec<f32>), (band, dst)| {
             let start = band * TAIL_BAND;
             let n = dst.len();
-            tile.clear();
-            for c in 0..m {
-                tile.extend(std::iter::repeat_n(expand.bias.map_or(0.0, |b| b[c]), n));
-            }
+            tile.resize(m * n, 0.0);
             // SAFETY: `tile` is m × n, `mixed` rows are `plane` apart and
             // columns start..start+n exist in every row.
             unsafe {
-                gemm_into(
-                    m,
-                    n,
-                    k,
-                    expand.weight.as_ptr(),
-                    mixed[start..].as_ptr(),
-                    plane as isize,
-                    tile.as_mut_ptr(),
-                    n as isize,
-                );
+                match expand_packed {
+                    Some(weights) => {
+                        super::gemm::pack_b(&mixed[start..], k, n, plane, packed_rhs);
+                        super::gemm::gemm(weights, packed_rhs, n, tile.as_mut_ptr(), n);
+                    }
+                    None => gemm_into(
+                        m,
+                        n,
+                        k,
+                        expand.weight.as_ptr(),
+                        mixed[start..].as_ptr(),
+                        plane as isize,
+                        tile.as_mut_ptr(),
+                        n as isize,
+                        0.0,
+                    ),
+                }
             }
             let dd = &dd[start..start + n];
             dst.fill(project.1[0]);
             for c in 0..m {
-                let (ws, bs, wo) = (shortcut.0[c], shortcut.1[c], project.0[c]);
+                let eb = expand.bias.map_or(0.0, |b| b[c]);
+                let (ws, bs, wo) = (shortcut.0[c], shortcut.1[c] + eb, project.0[c]);
                 for ((d, &t), &x) in dst.iter_mut().zip(&tile[c * n..(c + 1) * n]).zip(dd) {
                     *d += wo * (t + ws * x + bs).max(0.0);
                 }

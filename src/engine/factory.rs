@@ -112,7 +112,8 @@ pub struct EngineSpec {
     /// Fixed network input size; `None`: the size the weights were trained
     /// at, else 256×512.
     pub shape: Option<Shape>,
-    /// GPU only: record timestamps around every dispatch (`bench --layers`).
+    /// Time every layer (`bench --layers`): GPU timestamps around every
+    /// dispatch, the wall clock around every CPU step.
     pub profile: bool,
 }
 
@@ -143,7 +144,9 @@ pub fn build(spec: &EngineSpec, weights: Weights) -> Result<Box<dyn Engine>, Eng
         Backend::Gpu => Ok(Box::new(build_gpu(spec, &weights)?)),
         _ => {
             let shape = spec.shape_for(&weights);
-            Ok(Box::new(CpuEngine::new(weights, shape)))
+            Ok(Box::new(
+                CpuEngine::new(weights, shape).with_profile(spec.profile),
+            ))
         }
     }
 }

@@ -42,6 +42,16 @@ pub struct Prediction {
     pub depth: Vec<f32>,
 }
 
+/// The time one layer (a GPU dispatch, a CPU step) took in the last frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LayerTime {
+    /// The dispatch or step: the layer's name in the graph.
+    pub name: String,
+    /// Milliseconds: GPU timestamps on the GPU, wall clock on the CPU (both
+    /// passes summed with PP there, since the CPU runs them one after the other).
+    pub ms: f64,
+}
+
 /// Which of the two output maps a caller wants.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum MapKind {
@@ -165,5 +175,11 @@ pub trait Engine {
         check_map_len(dst.len(), src.len())?;
         dst.copy_from_slice(src);
         Ok(())
+    }
+
+    /// The time of every layer of the last frame; empty unless the engine
+    /// was built to profile ([`EngineSpec::profile`]).
+    fn layer_times(&self) -> &[LayerTime] {
+        &[]
     }
 }

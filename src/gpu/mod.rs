@@ -132,14 +132,7 @@ pub struct LoadReport {
     pub cache: CacheStatus,
 }
 
-/// GPU time of one dispatch of the last frame.
-#[derive(Clone, Debug, PartialEq)]
-pub struct LayerTime {
-    /// Dispatch name.
-    pub name: String,
-    /// Milliseconds.
-    pub ms: f64,
-}
+pub use crate::engine::LayerTime;
 
 /// The Vulkan engine bound to weights at one shape.
 pub struct GpuEngine {
@@ -319,11 +312,6 @@ impl GpuEngine {
         self.profiler.read(&self.ctx.device.raw, &self.plan, pp)
     }
 
-    /// GPU time of every dispatch of the last frame (empty unless profiling).
-    pub fn layer_times(&self) -> &[LayerTime] {
-        self.profiler.layer_times()
-    }
-
     /// The chosen device.
     pub fn device(&self) -> &DeviceSummary {
         &self.ctx.summary
@@ -400,5 +388,9 @@ impl Engine for GpuEngine {
         // SAFETY: dst holds H×W values (checked) and the frame completed.
         unsafe { self.read_map(map, dst.as_mut_ptr()) };
         Ok(())
+    }
+
+    fn layer_times(&self) -> &[LayerTime] {
+        self.profiler.layer_times()
     }
 }

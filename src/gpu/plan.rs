@@ -11,6 +11,7 @@ use super::kernels::{
 };
 use super::memory::{self, Lifetime};
 use crate::model::graph::{Activation, Graph, Input, Interpolation, NodeId, Op};
+use crate::model::winograd::winograd_weights;
 use crate::model::{Shape, Weights};
 use std::ops::Range;
 
@@ -566,38 +567,6 @@ impl Builder<'_> {
 /// Tiles × output channels per invocation of kernels/wino_gemm.comp (its TB, CB).
 const WINO_TB: usize = 8;
 const WINO_CB: usize = 16;
-
-/// Winograd F(4×4, 3×3) weights U = G g Gᵀ of a `[cout][cin][3][3]` kernel,
-/// laid out `[36][cin][cop]` (output channels innermost, zero beyond `cout`)
-/// so that kernels/wino_gemm.comp reads a block of output channels at once.
-pub fn winograd_weights(weight: &[f32], cout: usize, cin: usize, cop: usize) -> Vec<f32> {
-    const G: [[f64; 3]; 6] = [
-        [0.25, 0.0, 0.0],
-        [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
-        [-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
-        [1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0],
-        [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0],
-        [0.0, 0.0, 1.0],
-    ];
-    let mut u = vec![0.0f32; 36 * cin * cop];
-    for co in 0..cout {
-        for ci in 0..cin {
-            let g = &weight[(co * cin + ci) * 9..][..9];
-            for i in 0..6 {
-                for j in 0..6 {
-                    let mut s = 0.0f64;
-                    for a in 0..3 {
-                        for b in 0..3 {
-                            s += G[i][a] * g[a * 3 + b] as f64 * G[j][b];
-                        }
-                    }
-                    u[((i * 6 + j) * cin + ci) * cop + co] = s as f32;
-                }
-            }
-        }
-    }
-    u
-}
 
 fn per_pixel(n: usize) -> [u32; 3] {
     [n.div_ceil(64) as u32, 1, 1]
@@ -1668,87 +1637,6 @@ mod tests {
             let names: Vec<_> = plan.dispatches.iter().map(|d| d.name.as_str()).collect();
             assert_eq!(names.first(), Some(&"frame_to_tensor"));
             assert_eq!(names.last(), Some(&"post.pp"));
-        }
-    }
-
-    /// Y = Aᵀ [U ⊙ (Bᵀ d B)] A on a 6×6 patch, with the kernels' Bᵀ and Aᵀ.
-    fn winograd_tile(u: &[f32], d: &[[f64; 6]; 6]) -> [[f64; 4]; 4] {
-        const BT: [[f64; 6]; 6] = [
-            [4.0, 0.0, -5.0, 0.0, 1.0, 0.0],
-            [0.0, -4.0, -4.0, 1.0, 1.0, 0.0],
-            [0.0, 4.0, -4.0, -1.0, 1.0, 0.0],
-            [0.0, -2.0, -1.0, 2.0, 1.0, 0.0],
-            [0.0, 2.0, -1.0, -2.0, 1.0, 0.0],
-            [0.0, 4.0, 0.0, -5.0, 0.0, 1.0],
-        ];
-        const AT: [[f64; 6]; 4] = [
-            [1.0, 1.0, 1.0, 1.0, 1.0, 0.0],
-            [0.0, 1.0, -1.0, 2.0, -2.0, 0.0],
-            [0.0, 1.0, 1.0, 4.0, 4.0, 0.0],
-            [0.0, 1.0, -1.0, 8.0, -8.0, 1.0],
-        ];
-        let mut m = [[0.0f64; 6]; 6];
-        for i in 0..6 {
-            for j in 0..6 {
-                let mut v = 0.0;
-                for a in 0..6 {
-                    for b in 0..6 {
-                        v += BT[i][a] * d[a][b] * BT[j][b];
-                    }
-                }
-                m[i][j] = v * u[i * 6 + j] as f64;
-            }
-        }
-        let mut y = [[0.0f64; 4]; 4];
-        for (i, row) in y.iter_mut().enumerate() {
-            for (j, out) in row.iter_mut().enumerate() {
-                for a in 0..6 {
-                    for b in 0..6 {
-                        *out += AT[i][a] * m[a][b] * AT[j][b];
-                    }
-                }
-            }
-        }
-        y
-    }
-
-    #[test]
-    fn winograd_weights_reproduce_the_direct_3x3_convolution() {
-        // One output channel of two (the second padded to 16), input channel 1 of 3.
-        let (cout, cin, cop) = (2, 3, 16);
-        let weight: Vec<f32> = (0..cout * cin * 9)
-            .map(|i| ((i * 7919) % 23) as f32 / 11.0 - 1.0)
-            .collect();
-        let u = winograd_weights(&weight, cout, cin, cop);
-        assert_eq!(u.len(), 36 * cin * cop);
-        let (co, ci) = (1, 1);
-        let uc: Vec<f32> = (0..36).map(|c| u[(c * cin + ci) * cop + co]).collect();
-        assert!(
-            (0..36).all(|c| u[(c * cin + ci) * cop + 5] == 0.0),
-            "padding is zero"
-        );
-        let mut d = [[0.0f64; 6]; 6];
-        for (y, row) in d.iter_mut().enumerate() {
-            for (x, v) in row.iter_mut().enumerate() {
-                *v = ((y * 6 + x) as f64 * 0.37).sin();
-            }
-        }
-        let g = &weight[(co * cin + ci) * 9..][..9];
-        let y = winograd_tile(&uc, &d);
-        for oy in 0..4 {
-            for ox in 0..4 {
-                let mut direct = 0.0f64;
-                for a in 0..3 {
-                    for b in 0..3 {
-                        direct += g[a * 3 + b] as f64 * d[oy + a][ox + b];
-                    }
-                }
-                assert!(
-                    (y[oy][ox] - direct).abs() < 1e-5,
-                    "({oy},{ox}): {} vs {direct}",
-                    y[oy][ox]
-                );
-            }
         }
     }
 }

@@ -27,7 +27,7 @@ pub fn calibrate(
     image: &[f32],
     sparse: Option<&[f32]>,
 ) -> Weights {
-    let net = CpuNet::new(weights.clone(), shape);
+    let net = CpuNet::reference(weights.clone(), shape);
     let mut factors: HashMap<String, f32> = HashMap::new();
     net.forward_traced(image, sparse, &mut |name, output| {
         let std = mean_std(output).1;

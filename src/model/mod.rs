@@ -8,6 +8,7 @@ pub mod calibrate;
 pub mod graph;
 pub mod spec;
 pub mod weights;
+pub mod winograd;
 
 pub use spec::{Shape, ShapeError, Variant};
 pub use weights::{Weights, WeightsError};

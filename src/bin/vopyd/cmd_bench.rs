@@ -298,36 +298,40 @@ pub fn run(args: Args) -> Result<()> {
         print!("\n{}", table::markdown(&report));
     }
     for (i, r) in report.configurations.iter().enumerate() {
-        let Some(gpu) = &r.gpu else { continue };
-        // PP runs on the same engine as the row before it: its plan is not repeated.
-        let same_engine = i > 0 && {
-            let p = &report.configurations[i - 1];
-            p.pp != r.pp
-                && p.variant == r.variant
-                && p.backend == r.backend
-                && p.precision == r.precision
-        };
-        if !same_engine {
+        if let Some(gpu) = &r.gpu {
+            // PP runs on the same engine as the row before it: its plan is not repeated.
+            let same_engine = i > 0 && {
+                let p = &report.configurations[i - 1];
+                p.pp != r.pp
+                    && p.variant == r.variant
+                    && p.backend == r.backend
+                    && p.precision == r.precision
+            };
+            if !same_engine {
+                println!(
+                    "{} {} on {}: device memory {} (activations {}, {} without liveness sharing); load {:.0} ms, pipelines {:.0} ms, cache {}",
+                    r.method,
+                    r.precision,
+                    r.device,
+                    table::mib(gpu.device_memory_bytes),
+                    table::mib(gpu.activation_bytes),
+                    table::mib(gpu.activation_bytes_unaliased),
+                    gpu.load_ms,
+                    gpu.pipelines_ms,
+                    gpu.pipeline_cache
+                );
+            }
+        }
+        if args.layers && !r.layers_ms.is_empty() {
             println!(
-                "{} {} on {}: device memory {} (activations {}, {} without liveness sharing); load {:.0} ms, pipelines {:.0} ms, cache {}",
+                "{} {} {} PP {}:",
                 r.method,
+                r.backend,
                 r.precision,
-                r.device,
-                table::mib(gpu.device_memory_bytes),
-                table::mib(gpu.activation_bytes),
-                table::mib(gpu.activation_bytes_unaliased),
-                gpu.load_ms,
-                gpu.pipelines_ms,
-                gpu.pipeline_cache
+                if r.pp { "on" } else { "off" }
             );
+            print!("{}", table::layers(&r.layers_ms, &r.backend));
         }
-        if args.layers {
-            println!("{} PP {}:", r.method, if r.pp { "on" } else { "off" });
-            print!("{}", table::layers(&gpu.layers_ms));
-        }
-    }
-    if args.layers && report.configurations.iter().all(|r| r.gpu.is_none()) {
-        eprintln!("--layers needs --backend gpu; ignored");
     }
     if let Some(path) = &args.json {
         write_json(path, &report)?;

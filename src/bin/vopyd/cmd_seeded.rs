@@ -61,7 +61,7 @@ pub fn run(args: Args) -> Result<()> {
         weights.baseline_m(),
         &mut sparse,
     );
-    let net = CpuNet::new(weights, args.size);
+    let net = CpuNet::reference(weights, args.size);
     let disparity = net.forward(&image, Some(&sparse)).disparity;
     let (nh, nw) = (args.size.height() as u64, args.size.width() as u64);
     vopyd::npy::write_f32(&dir.join("image.npy"), &[3, nh, nw], &image)?;

@@ -1,5 +1,6 @@
-//! The bench chart: FPS per configuration, and the per-dispatch GPU time of
-//! the first GPU configuration (or a note saying why there is none).
+//! The bench chart: FPS per configuration, and the time per layer of the
+//! first profiled GPU configuration, else of the first CPU one (or a note
+//! saying why there is none).
 
 use super::report::MatrixReport;
 use anyhow::Result;
@@ -20,16 +21,21 @@ fn label(r: &super::report::Record) -> String {
     )
 }
 
+/// The configuration whose layers the chart shows: the first GPU one with
+/// a profile, else the first CPU one.
 fn layers(report: &MatrixReport) -> Option<(&super::report::Record, &[(String, f64)])> {
-    report.configurations.iter().find_map(|r| {
-        r.gpu
-            .as_ref()
-            .filter(|g| !g.layers_ms.is_empty())
-            .map(|g| (r, g.layers_ms.as_slice()))
-    })
+    let profiled = |gpu: bool| {
+        report
+            .configurations
+            .iter()
+            .find(|r| (r.backend == "gpu") == gpu && !r.layers_ms.is_empty())
+    };
+    profiled(true)
+        .or_else(|| profiled(false))
+        .map(|r| (r, r.layers_ms.as_slice()))
 }
 
-/// Height of the note panel drawn when no GPU configuration ran.
+/// Height of the note panel drawn when no configuration was profiled.
 const NOTE_HEIGHT: u32 = 140;
 
 /// The figure is `WIDTH` wide and `BarChart::height_for(configurations)` plus
@@ -64,16 +70,24 @@ pub fn write(report: &MatrixReport, path: &Path) -> Result<()> {
     let bottom = match layers(report) {
         Some((r, layers)) => chart::bar_chart(
             &BarChart {
-                title: format!("GPU time per dispatch, last frame of {}", label(r)),
-                value_label: "ms (Vulkan timestamps)".into(),
+                title: if r.backend == "gpu" {
+                    format!("GPU time per dispatch, last frame of {}", label(r))
+                } else {
+                    format!("CPU time per step, last frame of {}", label(r))
+                },
+                value_label: if r.backend == "gpu" {
+                    "ms (Vulkan timestamps)".into()
+                } else {
+                    "ms (wall clock; both passes with PP)".into()
+                },
                 width: WIDTH,
                 height: layers_height(report),
             },
             layers,
         )?,
         None => chart::message_panel(
-            "GPU time per dispatch",
-            "no GPU configuration ran (add --backend gpu for per-dispatch GPU times)",
+            "Time per layer",
+            "no per-layer times: the GPU has no compute timestamps",
             WIDTH,
             layers_height(report),
         )?,

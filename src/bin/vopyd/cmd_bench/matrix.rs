@@ -119,12 +119,15 @@ impl Built {
             load_ms: load.total.as_secs_f64() * 1e3,
             pipelines_ms: load.pipelines.as_secs_f64() * 1e3,
             pipeline_cache: format!("{:?}", load.cache),
-            layers_ms: g
-                .layer_times()
-                .iter()
-                .map(|l| (l.name.clone(), l.ms))
-                .collect(),
         })
+    }
+
+    fn layers_ms(&mut self) -> Vec<(String, f64)> {
+        self.engine()
+            .layer_times()
+            .iter()
+            .map(|l| (l.name.clone(), l.ms))
+            .collect()
     }
 }
 
@@ -269,6 +272,7 @@ pub fn run(
             / 1e9,
         peak_memory,
         energy,
+        layers_ms: built.layers_ms(),
         gpu,
     })
 }

@@ -59,6 +59,11 @@ pub struct Record {
     pub peak_memory: PeakMemory,
     /// Power while the timed frames ran; null where no power reader is available.
     pub energy: Option<EnergyReport>,
+    /// Time per layer of the last frame (with --layers or --chart), ms: GPU
+    /// timestamps per dispatch, or the CPU's wall clock per step (both PP
+    /// passes summed). Absent when not profiled.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub layers_ms: Vec<(String, f64)>,
     /// What only the GPU backend reports.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub gpu: Option<GpuReport>,
@@ -90,8 +95,6 @@ pub struct GpuReport {
     pub pipelines_ms: f64,
     /// Pipeline cache outcome.
     pub pipeline_cache: String,
-    /// GPU time per dispatch of the last frame (with --layers or --chart), ms.
-    pub layers_ms: Vec<(String, f64)>,
 }
 
 /// The machine a run came from.

@@ -110,10 +110,16 @@ pub fn markdown(report: &MatrixReport) -> String {
     out
 }
 
-/// The per-dispatch GPU times of one configuration, with shares.
-pub fn layers(layers_ms: &[(String, f64)]) -> String {
+/// The per-layer times of one configuration, with shares: GPU dispatches
+/// or CPU steps, as `backend` says.
+pub fn layers(layers_ms: &[(String, f64)], backend: &str) -> String {
     let total: f64 = layers_ms.iter().map(|l| l.1).sum();
-    let mut out = format!("{:<22} {:>9} {:>6}\n", "dispatch", "GPU ms", "%");
+    let (what, unit) = if backend == "gpu" {
+        ("dispatch", "GPU ms")
+    } else {
+        ("step", "CPU ms")
+    };
+    let mut out = format!("{what:<22} {unit:>9} {:>6}\n", "%");
     for (name, ms) in layers_ms {
         out += &format!(
             "{name:<22} {ms:>9.3} {:>6.1}\n",

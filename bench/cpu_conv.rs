@@ -1,0 +1,95 @@
+//! The CPU engine's three convolution paths side by side, on the layer shapes
+//! of the networks: the reference (im2col and matrixmultiply), the fast
+//! direct path (im2col and the GEMM with weights packed at load) and
+//! Winograd F(4×4, 3×3) for stride-1 3×3 layers. Median of 5 runs each, in
+//! one process, so their ratios hold on a loaded machine.
+//!
+//!   RAYON_NUM_THREADS=1 cargo bench --bench cpu_conv
+use std::time::Instant;
+use vopyd::cpu::gemm::PackedA;
+use vopyd::cpu::ops::{conv2d, conv2d_with, Activation, Conv};
+use vopyd::cpu::winograd::WinogradConv;
+
+/// (in, out, height, width, kernel, stride): PyD-Net's decoder at 256×512,
+/// its encoder's strided and sparse layers, a ResNet bottleneck 1×1.
+const SHAPES: [(usize, usize, usize, usize, usize, usize); 11] = [
+    (96, 64, 128, 256, 3, 1),
+    (64, 32, 128, 256, 3, 1),
+    (32, 8, 128, 256, 3, 1),
+    (16, 16, 128, 256, 3, 1),
+    (8, 16, 256, 512, 3, 1),
+    (128, 96, 32, 64, 3, 1),
+    (192, 192, 8, 16, 3, 1),
+    (16, 32, 128, 256, 3, 2),
+    (16, 16, 128, 256, 7, 1),
+    (1, 16, 128, 256, 11, 1),
+    (256, 64, 32, 64, 1, 1),
+];
+
+fn median_ms(f: &mut dyn FnMut()) -> f64 {
+    f();
+    let mut times: Vec<f64> = (0..5)
+        .map(|_| {
+            let start = Instant::now();
+            f();
+            start.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    times.sort_by(f64::total_cmp);
+    times[2]
+}
+
+fn main() {
+    println!(
+        "{:<24} {:>14} {:>14} {:>14}   (ms, GFLOP/s; Winograd's counts the direct FLOPs)",
+        "layer", "reference", "packed", "winograd"
+    );
+    for (cin, cout, h, w, k, stride) in SHAPES {
+        let input: Vec<f32> = (0..cin * h * w).map(|i| (i % 97) as f32 / 97.0).collect();
+        let weight: Vec<f32> = (0..cout * cin * k * k)
+            .map(|i| (i % 13) as f32 / 130.0 - 0.05)
+            .collect();
+        let bias = vec![0.1f32; cout];
+        let conv = Conv {
+            weight: &weight,
+            bias: Some(&bias),
+            in_channels: cin,
+            out_channels: cout,
+            kernel: k,
+            stride,
+            pad: k / 2,
+        };
+        let (ho, wo) = conv.output_size(h, w);
+        let mut out = vec![0.0f32; cout * ho * wo];
+        let gflop = 2.0 * (cin * cout * k * k * ho * wo) as f64 / 1e6;
+        let cell = |ms: f64| format!("{ms:7.2} {:5.1}", gflop / ms);
+        let reference = median_ms(&mut || conv2d(&input, h, w, &conv, Activation::Relu, &mut out));
+        let packed = PackedA::new(&weight, cout, cin * k * k, cin * k * k, 1);
+        let direct = median_ms(&mut || {
+            conv2d_with(
+                &input,
+                h,
+                w,
+                &conv,
+                Some(&packed),
+                Activation::Relu,
+                &mut out,
+            )
+        });
+        let winograd = if k == 3 && stride == 1 {
+            let fast = WinogradConv::new(&weight, &bias, cin, cout);
+            cell(median_ms(&mut || {
+                fast.run(&input, h, w, Activation::Relu, &mut out)
+            }))
+        } else {
+            "-".into()
+        };
+        println!(
+            "{:<24} {:>14} {:>14} {:>14}",
+            format!("{cin}→{cout} {k}×{k}/{stride} {h}×{w}"),
+            cell(reference),
+            cell(direct),
+            winograd
+        );
+    }
+}

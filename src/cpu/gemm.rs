@@ -1,0 +1,394 @@
+//! The fast path's matrix product: C = A·B with A a layer's weights,
+//! packed once at load, and B packed per band of pixels or tiles.
+//!
+//! A general GEMM (matrixmultiply, which the reference path uses) packs both
+//! operands on every call. For a convolution band that repacks the whole
+//! weight matrix per band, and on a CPU with wide FMA units the packing took
+//! as long as the multiplies. Here A is packed at load, B once per call, and
+//! a 6×16 register-blocked microkernel does the rest. The kernel is plain
+//! Rust over fixed-size arrays, which the compiler turns into one vector
+//! register per row of 16 (AVX-512), two (AVX2) or four (NEON); the x86
+//! builds for AVX2+FMA and AVX-512 are picked at run time.
+
+/// Rows of A per microkernel call.
+pub const MR: usize = 6;
+/// Columns of B per microkernel call.
+pub const NR: usize = 16;
+/// Depth per block: a 6×256 A panel and a 256×16 B panel stay in L1.
+const KC: usize = 256;
+
+/// The instruction sets the kernel is compiled for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Isa {
+    Baseline,
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
+}
+
+fn detect() -> Isa {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if is_x86_feature_detected!("avx512f") {
+            return Isa::Avx512;
+        }
+        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+            return Isa::Avx2;
+        }
+    }
+    Isa::Baseline
+}
+
+/// An m × k matrix packed for the microkernel: per depth block, per panel of
+/// [`MR`] rows (zero beyond m), the panel's MR values of each depth in turn.
+#[derive(Clone, Debug)]
+pub struct PackedA {
+    m: usize,
+    k: usize,
+    data: Vec<f32>,
+    isa: Isa,
+}
+
+impl PackedA {
+    /// Packs `a[i][p] = a[i * rs + p * cs]` for i < m, p < k.
+    pub fn new(a: &[f32], m: usize, k: usize, rs: usize, cs: usize) -> PackedA {
+        assert!(m > 0 && k > 0, "an empty matrix");
+        assert!(
+            (m - 1) * rs + (k - 1) * cs < a.len(),
+            "matrix outside its slice"
+        );
+        let panels = m.div_ceil(MR);
+        let mut data = vec![0.0f32; panels * MR * k];
+        let mut at = 0;
+        for k0 in (0..k).step_by(KC) {
+            let kc = KC.min(k - k0);
+            for panel in 0..panels {
+                for p in k0..k0 + kc {
+                    for r in 0..MR {
+                        let i = panel * MR + r;
+                        if i < m {
+                            data[at] = a[i * rs + p * cs];
+                        }
+                        at += 1;
+                    }
+                }
+            }
+        }
+        PackedA {
+            m,
+            k,
+            data,
+            isa: detect(),
+        }
+    }
+
+    /// Rows.
+    pub fn rows(&self) -> usize {
+        self.m
+    }
+
+    /// Depth.
+    pub fn depth(&self) -> usize {
+        self.k
+    }
+
+    /// Floats held.
+    pub fn floats(&self) -> usize {
+        self.data.len()
+    }
+}
+
+/// Packs the k × n matrix `b[p][j] = b[p * rs + j]` for [`gemm`]: per depth
+/// block, per panel of [`NR`] columns (zero beyond n), the panel's NR values
+/// of each depth in turn. `out` is resized, so a reused buffer stops
+/// allocating after its first call.
+pub fn pack_b(b: &[f32], k: usize, n: usize, rs: usize, out: &mut Vec<f32>) {
+    assert!(k > 0 && n > 0, "an empty matrix");
+    assert!((k - 1) * rs + n <= b.len(), "matrix outside its slice");
+    let panels = n.div_ceil(NR);
+    out.resize(panels * NR * k, 0.0);
+    let mut at = 0;
+    for k0 in (0..k).step_by(KC) {
+        let kc = KC.min(k - k0);
+        for panel in 0..panels {
+            let j0 = panel * NR;
+            let width = NR.min(n - j0);
+            let panel_out = &mut out[at..at + kc * NR];
+            at += kc * NR;
+            if width == NR {
+                // Fixed-size copies: a vector move each, not a memcpy call.
+                for (p, dst) in (k0..k0 + kc).zip(panel_out.as_chunks_mut::<NR>().0) {
+                    let src: &[f32; NR] = b[p * rs + j0..][..NR].try_into().expect("NR values");
+                    *dst = *src;
+                }
+            } else {
+                for (p, dst) in (k0..k0 + kc).zip(panel_out.chunks_exact_mut(NR)) {
+                    dst[..width].copy_from_slice(&b[p * rs + j0..][..width]);
+                    dst[width..].fill(0.0);
+                }
+            }
+        }
+    }
+}
+
+/// `c[i][j] = Σ_p a[i][p]·b[p][j]` for i < a.rows(), j < n, with `b` from
+/// [`pack_b`] of a `a.depth() × n` matrix and `c[i][j]` at `c[i * rsc + j]`.
+///
+/// # Safety
+/// `c` must address `a.rows()` rows of `n` floats `rsc` apart, which
+/// nothing else reads or writes during the call.
+pub unsafe fn gemm(a: &PackedA, b: &[f32], n: usize, c: *mut f32, rsc: usize) {
+    assert_eq!(b.len(), n.div_ceil(NR) * NR * a.k, "packed B size");
+    // SAFETY: forwarded; the feature checks were done by `detect`.
+    unsafe {
+        match a.isa {
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => gemm_avx512(a, b, n, c, rsc),
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => gemm_avx2(a, b, n, c, rsc),
+            Isa::Baseline => gemm_baseline(a, b, n, c, rsc),
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn gemm_avx2(a: &PackedA, b: &[f32], n: usize, c: *mut f32, rsc: usize) {
+    // SAFETY: forwarded.
+    unsafe { gemm_generic(a, b, n, c, rsc, |kc, ap, bp| kernel_avx2(kc, ap, bp)) }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+unsafe fn gemm_avx512(a: &PackedA, b: &[f32], n: usize, c: *mut f32, rsc: usize) {
+    // SAFETY: forwarded.
+    unsafe { gemm_generic(a, b, n, c, rsc, |kc, ap, bp| kernel_avx512(kc, ap, bp)) }
+}
+
+unsafe fn gemm_baseline(a: &PackedA, b: &[f32], n: usize, c: *mut f32, rsc: usize) {
+    // SAFETY: forwarded.
+    unsafe { gemm_generic(a, b, n, c, rsc, kernel_baseline) }
+}
+
+/// One MR × NR tile: Σ over `kc` depths of an A panel column times a B panel row.
+type Tile = [[f32; NR]; MR];
+
+/// The portable kernel: NEON on aarch64 (its baseline), scalar SSE2 on x86-64
+/// machines without AVX2 (rare enough not to tune).
+#[inline(always)]
+fn kernel_baseline(kc: usize, ap: &[f32], bp: &[f32]) -> Tile {
+    #[cfg(target_arch = "aarch64")]
+    {
+        // SAFETY: NEON is part of aarch64's baseline; the panels hold kc steps.
+        unsafe { kernel_neon(kc, ap, bp) }
+    }
+    #[cfg(not(target_arch = "aarch64"))]
+    {
+        let mut acc = [[0.0f32; NR]; MR];
+        for (av, bv) in ap[..kc * MR]
+            .as_chunks::<MR>()
+            .0
+            .iter()
+            .zip(bp[..kc * NR].as_chunks::<NR>().0)
+        {
+            for (row, &x) in acc.iter_mut().zip(av) {
+                for (v, &y) in row.iter_mut().zip(bv) {
+                    *v += x * y;
+                }
+            }
+        }
+        acc
+    }
+}
+
+#[cfg(target_arch = "aarch64")]
+#[inline(always)]
+unsafe fn kernel_neon(kc: usize, ap: &[f32], bp: &[f32]) -> Tile {
+    use std::arch::aarch64::*;
+    assert!(ap.len() >= kc * MR && bp.len() >= kc * NR);
+    // SAFETY: every load reads inside the panels (checked above).
+    unsafe {
+        let mut acc = [[vdupq_n_f32(0.0); 4]; MR];
+        let (mut a, mut b) = (ap.as_ptr(), bp.as_ptr());
+        for _ in 0..kc {
+            let bv = [
+                vld1q_f32(b),
+                vld1q_f32(b.add(4)),
+                vld1q_f32(b.add(8)),
+                vld1q_f32(b.add(12)),
+            ];
+            for (i, row) in acc.iter_mut().enumerate() {
+                let x = vdupq_n_f32(*a.add(i));
+                for (v, &y) in row.iter_mut().zip(&bv) {
+                    *v = vfmaq_f32(*v, x, y);
+                }
+            }
+            a = a.add(MR);
+            b = b.add(NR);
+        }
+        let mut tile = [[0.0f32; NR]; MR];
+        for (out, row) in tile.iter_mut().zip(&acc) {
+            for (q, v) in row.iter().enumerate() {
+                vst1q_f32(out.as_mut_ptr().add(4 * q), *v);
+            }
+        }
+        tile
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn kernel_avx2(kc: usize, ap: &[f32], bp: &[f32]) -> Tile {
+    use std::arch::x86_64::*;
+    assert!(ap.len() >= kc * MR && bp.len() >= kc * NR);
+    // SAFETY: the caller runs with AVX2 and FMA; loads stay inside the panels.
+    unsafe {
+        let mut acc = [[_mm256_setzero_ps(); 2]; MR];
+        let (mut a, mut b) = (ap.as_ptr(), bp.as_ptr());
+        for _ in 0..kc {
+            let (b0, b1) = (_mm256_loadu_ps(b), _mm256_loadu_ps(b.add(8)));
+            for (i, row) in acc.iter_mut().enumerate() {
+                let x = _mm256_broadcast_ss(&*a.add(i));
+                row[0] = _mm256_fmadd_ps(x, b0, row[0]);
+                row[1] = _mm256_fmadd_ps(x, b1, row[1]);
+            }
+            a = a.add(MR);
+            b = b.add(NR);
+        }
+        let mut tile = [[0.0f32; NR]; MR];
+        for (out, row) in tile.iter_mut().zip(&acc) {
+            _mm256_storeu_ps(out.as_mut_ptr(), row[0]);
+            _mm256_storeu_ps(out.as_mut_ptr().add(8), row[1]);
+        }
+        tile
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn kernel_avx512(kc: usize, ap: &[f32], bp: &[f32]) -> Tile {
+    use std::arch::x86_64::*;
+    assert!(ap.len() >= kc * MR && bp.len() >= kc * NR);
+    // SAFETY: the caller runs with AVX-512F; loads stay inside the panels.
+    unsafe {
+        let mut acc = [_mm512_setzero_ps(); MR];
+        let (mut a, mut b) = (ap.as_ptr(), bp.as_ptr());
+        for _ in 0..kc {
+            let bv = _mm512_loadu_ps(b);
+            for (i, v) in acc.iter_mut().enumerate() {
+                *v = _mm512_fmadd_ps(_mm512_set1_ps(*a.add(i)), bv, *v);
+            }
+            a = a.add(MR);
+            b = b.add(NR);
+        }
+        let mut tile = [[0.0f32; NR]; MR];
+        for (out, v) in tile.iter_mut().zip(&acc) {
+            _mm512_storeu_ps(out.as_mut_ptr(), *v);
+        }
+        tile
+    }
+}
+
+#[inline(always)]
+unsafe fn gemm_generic(
+    a: &PackedA,
+    b: &[f32],
+    n: usize,
+    c: *mut f32,
+    rsc: usize,
+    kernel: impl Fn(usize, &[f32], &[f32]) -> Tile,
+) {
+    let (m, k) = (a.m, a.k);
+    let (m_panels, n_panels) = (m.div_ceil(MR), n.div_ceil(NR));
+    for k0 in (0..k).step_by(KC) {
+        let kc = KC.min(k - k0);
+        let a_block = &a.data[k0 * m_panels * MR..][..kc * m_panels * MR];
+        let b_block = &b[k0 * n_panels * NR..][..kc * n_panels * NR];
+        for jp in 0..n_panels {
+            let bp = &b_block[jp * kc * NR..][..kc * NR];
+            let (j0, width) = (jp * NR, NR.min(n - jp * NR));
+            for ip in 0..m_panels {
+                let acc = kernel(kc, &a_block[ip * kc * MR..][..kc * MR], bp);
+                let (i0, height) = (ip * MR, MR.min(m - ip * MR));
+                for (r, row) in acc.iter().enumerate().take(height) {
+                    // SAFETY: row i0 + r < m and columns j0.. j0 + width ≤ n of c.
+                    let dst = unsafe {
+                        std::slice::from_raw_parts_mut(c.add((i0 + r) * rsc + j0), width)
+                    };
+                    if k0 == 0 {
+                        dst.copy_from_slice(&row[..width]);
+                    } else {
+                        for (d, v) in dst.iter_mut().zip(row) {
+                            *d += v;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn naive(a: &[f32], b: &[f32], m: usize, k: usize, n: usize) -> Vec<f64> {
+        let mut c = vec![0.0f64; m * n];
+        for i in 0..m {
+            for p in 0..k {
+                for j in 0..n {
+                    c[i * n + j] += a[i * k + p] as f64 * b[p * n + j] as f64;
+                }
+            }
+        }
+        c
+    }
+
+    /// Every edge: m and n not multiples of the panel sizes, k across
+    /// several depth blocks, a C with a row stride wider than n.
+    #[test]
+    fn matches_the_naive_product() {
+        for &(m, k, n) in &[
+            (1, 1, 1),
+            (5, 3, 17),
+            (6, 256, 16),
+            (13, 600, 37),
+            (64, 96, 130),
+        ] {
+            let a: Vec<f32> = (0..m * k)
+                .map(|i| ((i * 37) % 19) as f32 / 9.0 - 1.0)
+                .collect();
+            let b: Vec<f32> = (0..k * n)
+                .map(|i| ((i * 11) % 23) as f32 / 11.0 - 1.0)
+                .collect();
+            let packed = PackedA::new(&a, m, k, k, 1);
+            let mut bp = Vec::new();
+            pack_b(&b, k, n, n, &mut bp);
+            let rsc = n + 3;
+            let mut c = vec![f32::NAN; m * rsc];
+            unsafe { gemm(&packed, &bp, n, c.as_mut_ptr(), rsc) };
+            let want = naive(&a, &b, m, k, n);
+            for i in 0..m {
+                for j in 0..n {
+                    let (got, want) = (c[i * rsc + j] as f64, want[i * n + j]);
+                    assert!(
+                        (got - want).abs() < 1e-5 * (k as f64),
+                        "{m}×{k}×{n} at ({i},{j}): {got} vs {want}"
+                    );
+                }
+                assert!(c[i * rsc + n].is_nan(), "wrote past the row");
+            }
+        }
+    }
+
+    /// A transposed A (column stride 1 across rows) packs to the same product.
+    #[test]
+    fn packs_a_strided_a() {
+        let (m, k) = (7, 5);
+        let a: Vec<f32> = (0..m * k).map(|i| i as f32).collect();
+        let at: Vec<f32> = (0..k * m).map(|i| a[(i % m) * k + i / m]).collect();
+        let (x, y) = (PackedA::new(&a, m, k, k, 1), PackedA::new(&at, m, k, 1, m));
+        assert_eq!(x.data, y.data);
+    }
+}
