@@ -111,68 +111,51 @@ impl WinogradConv {
                 let ty = item / chunks_per_row;
                 let tx0 = (item % chunks_per_row) * chunk;
                 let n = chunk.min(tw - tx0);
-                self.chunk(input, h, w, ty, tx0, n, act, out_ptr, scratch);
+                let job = Chunk {
+                    input,
+                    h,
+                    w,
+                    ty,
+                    tx0,
+                    n,
+                    act,
+                    out: out_ptr,
+                };
+                self.chunk(job, scratch);
             },
         );
     }
 
-    /// One chunk: tiles `tx0..tx0 + n` of tile row `ty`, compiled for the
-    /// widest vector unit the CPU has.
-    #[allow(clippy::too_many_arguments)]
-    fn chunk(
-        &self,
-        input: &[f32],
-        h: usize,
-        w: usize,
-        ty: usize,
-        tx0: usize,
-        n: usize,
-        act: Activation,
-        out: SharedMut,
-        s: &mut Scratch,
-    ) {
+    /// One chunk, compiled for the widest vector unit the CPU has.
+    fn chunk(&self, job: Chunk<'_>, s: &mut Scratch) {
         #[cfg(target_arch = "x86_64")]
         if self.avx2 {
             // SAFETY: the CPU has AVX2 and FMA (checked at construction).
-            return unsafe { self.chunk_avx2(input, h, w, ty, tx0, n, act, out, s) };
+            return unsafe { self.chunk_avx2(job, s) };
         }
-        self.chunk_inline(input, h, w, ty, tx0, n, act, out, s)
+        self.chunk_inline(job, s)
     }
 
     /// [`Self::chunk_inline`] compiled for AVX2 and FMA: twice the vector
     /// width of x86-64's SSE2 baseline. (aarch64's baseline has NEON.)
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    #[allow(clippy::too_many_arguments)]
-    unsafe fn chunk_avx2(
-        &self,
-        input: &[f32],
-        h: usize,
-        w: usize,
-        ty: usize,
-        tx0: usize,
-        n: usize,
-        act: Activation,
-        out: SharedMut,
-        s: &mut Scratch,
-    ) {
-        self.chunk_inline(input, h, w, ty, tx0, n, act, out, s)
+    unsafe fn chunk_avx2(&self, job: Chunk<'_>, s: &mut Scratch) {
+        self.chunk_inline(job, s)
     }
 
     #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    fn chunk_inline(
-        &self,
-        input: &[f32],
-        h: usize,
-        w: usize,
-        ty: usize,
-        tx0: usize,
-        n: usize,
-        act: Activation,
-        out: SharedMut,
-        s: &mut Scratch,
-    ) {
+    fn chunk_inline(&self, job: Chunk<'_>, s: &mut Scratch) {
+        let Chunk {
+            input,
+            h,
+            w,
+            ty,
+            tx0,
+            n,
+            act,
+            out,
+        } = job;
         let (cin, cout) = (self.in_channels, self.out_channels);
         // The input columns of the chunk, x = 4·tx0 − 1 + 4t + r, are held
         // de-interleaved by phase r, so that tile t's six columns are
@@ -342,6 +325,20 @@ fn interleave_activate(columns: [&[f32]; 4], bias: f32, act: Activation, dst: &m
         Activation::LeakyRelu => each(columns, dst, |v| Activation::LeakyRelu.apply(v + bias)),
         other => each(columns, dst, |v| other.apply(v + bias)),
     }
+}
+
+/// One unit of work: tiles `tx0..tx0 + n` of tile row `ty` of an `h × w`
+/// convolution, written into `out`.
+#[derive(Clone, Copy)]
+struct Chunk<'a> {
+    input: &'a [f32],
+    h: usize,
+    w: usize,
+    ty: usize,
+    tx0: usize,
+    n: usize,
+    act: Activation,
+    out: SharedMut,
 }
 
 /// A worker's buffers, reused by every chunk it runs.
