@@ -15,6 +15,7 @@ fn conv2d_matches_direct_loops_for_every_kernel_stride_and_band_split() {
         (24, 96, 40, 37, 3, 1),
         (1, 16, 17, 21, 9, 1),
         (16, 16, 11, 15, 5, 1),
+        (16, 16, 20, 35, 7, 1),
         (16, 64, 7, 9, 1, 1),
         (64, 1, 6, 10, 1, 1),
     ] {
@@ -41,6 +42,25 @@ fn conv2d_matches_direct_loops_for_every_kernel_stride_and_band_split() {
         assert!(
             err < 1e-4,
             "conv {cin}->{cout} k{k} s{stride} {h}x{w}: max error {err}"
+        );
+        // The fast path: packed weights, an implicit GEMM at stride 1, im2col
+        // and packing otherwise.
+        let depth = cin * k * k;
+        let packed = vopyd::cpu::gemm::PackedA::new(&weight, cout, depth, depth, 1);
+        let mut fast = vec![f32::NAN; cout * ho * wo];
+        ops::conv2d_with(
+            &input,
+            h,
+            w,
+            &conv,
+            Some(&packed),
+            Activation::Linear,
+            &mut fast,
+        );
+        let err = max_abs_diff(&fast, &expected);
+        assert!(
+            err < 1e-4,
+            "packed conv {cin}->{cout} k{k} s{stride} {h}x{w}: max error {err}"
         );
 
         let mut leaky = vec![0.0; out.len()];

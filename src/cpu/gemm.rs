@@ -132,6 +132,19 @@ pub fn pack_b(b: &[f32], k: usize, n: usize, rs: usize, out: &mut Vec<f32>) {
     }
 }
 
+/// Where the microkernel finds the NR values of B at each depth.
+#[derive(Clone, Copy)]
+enum Rhs<'a> {
+    /// [`pack_b`]'s panels.
+    Packed(&'a [f32]),
+    /// Straight from an image: depth p's row of B starts at `offsets[p]`
+    /// in `base` (an implicit im2col; see [`gemm_rows`]).
+    Rows {
+        base: &'a [f32],
+        offsets: &'a [usize],
+    },
+}
+
 /// `c[i][j] = Σ_p a[i][p]·b[p][j]` for i < a.rows(), j < n, with `b` from
 /// [`pack_b`] of a `a.depth() × n` matrix and `c[i][j]` at `c[i * rsc + j]`.
 ///
@@ -140,6 +153,35 @@ pub fn pack_b(b: &[f32], k: usize, n: usize, rs: usize, out: &mut Vec<f32>) {
 /// nothing else reads or writes during the call.
 pub unsafe fn gemm(a: &PackedA, b: &[f32], n: usize, c: *mut f32, rsc: usize) {
     assert_eq!(b.len(), n.div_ceil(NR) * NR * a.k, "packed B size");
+    // SAFETY: forwarded.
+    unsafe { dispatch(a, Rhs::Packed(b), n, c, rsc) }
+}
+
+/// [`gemm`] with `b[p][j] = base[offsets[p] + j]`: a convolution's
+/// im2col matrix read in place from a zero-padded input, without building
+/// it. Reads up to `n` rounded up to [`NR`] values from each offset.
+///
+/// # Safety
+/// As [`gemm`].
+pub unsafe fn gemm_rows(
+    a: &PackedA,
+    base: &[f32],
+    offsets: &[usize],
+    n: usize,
+    c: *mut f32,
+    rsc: usize,
+) {
+    assert_eq!(offsets.len(), a.k, "one offset per depth");
+    let reach = n.div_ceil(NR) * NR;
+    assert!(
+        offsets.iter().all(|&o| o + reach <= base.len()),
+        "B rows outside their slice"
+    );
+    // SAFETY: forwarded; every load is inside `base` (checked).
+    unsafe { dispatch(a, Rhs::Rows { base, offsets }, n, c, rsc) }
+}
+
+unsafe fn dispatch(a: &PackedA, b: Rhs<'_>, n: usize, c: *mut f32, rsc: usize) {
     // SAFETY: forwarded; the feature checks were done by `detect`.
     unsafe {
         match a.isa {
@@ -147,53 +189,86 @@ pub unsafe fn gemm(a: &PackedA, b: &[f32], n: usize, c: *mut f32, rsc: usize) {
             Isa::Avx512 => gemm_avx512(a, b, n, c, rsc),
             #[cfg(target_arch = "x86_64")]
             Isa::Avx2 => gemm_avx2(a, b, n, c, rsc),
-            Isa::Baseline => gemm_baseline(a, b, n, c, rsc),
+            Isa::Baseline => gemm_generic::<Portable>(a, b, n, c, rsc),
         }
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn gemm_avx2(a: &PackedA, b: &[f32], n: usize, c: *mut f32, rsc: usize) {
+unsafe fn gemm_avx2(a: &PackedA, b: Rhs<'_>, n: usize, c: *mut f32, rsc: usize) {
     // SAFETY: forwarded.
-    unsafe { gemm_generic(a, b, n, c, rsc, |kc, ap, bp| kernel_avx2(kc, ap, bp)) }
+    unsafe { gemm_generic::<Avx2>(a, b, n, c, rsc) }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx2,fma")]
-unsafe fn gemm_avx512(a: &PackedA, b: &[f32], n: usize, c: *mut f32, rsc: usize) {
+unsafe fn gemm_avx512(a: &PackedA, b: Rhs<'_>, n: usize, c: *mut f32, rsc: usize) {
     // SAFETY: forwarded.
-    unsafe { gemm_generic(a, b, n, c, rsc, |kc, ap, bp| kernel_avx512(kc, ap, bp)) }
+    unsafe { gemm_generic::<Avx512>(a, b, n, c, rsc) }
 }
 
-unsafe fn gemm_baseline(a: &PackedA, b: &[f32], n: usize, c: *mut f32, rsc: usize) {
-    // SAFETY: forwarded.
-    unsafe { gemm_generic(a, b, n, c, rsc, kernel_baseline) }
-}
-
-/// One MR × NR tile: Σ over `kc` depths of an A panel column times a B panel row.
+/// One MR × NR tile: Σ over `kc` depths of an A panel column times a B row.
 type Tile = [[f32; NR]; MR];
 
+/// A microkernel, static so that the row closure inlines into its loop.
+trait Kernel {
+    /// The tile of `kc` depths of the A panel `ap` against the rows `row(p)`.
+    ///
+    /// # Safety
+    /// `row(p)` must point at NR readable floats for every p < kc, and the
+    /// CPU must have the kernel's instruction set.
+    unsafe fn tile(kc: usize, ap: &[f32], row: impl Fn(usize) -> *const f32) -> Tile;
+}
+
+struct Portable;
+impl Kernel for Portable {
+    #[inline(always)]
+    unsafe fn tile(kc: usize, ap: &[f32], row: impl Fn(usize) -> *const f32) -> Tile {
+        kernel_baseline(kc, ap, row)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+struct Avx2;
+#[cfg(target_arch = "x86_64")]
+impl Kernel for Avx2 {
+    #[inline(always)]
+    unsafe fn tile(kc: usize, ap: &[f32], row: impl Fn(usize) -> *const f32) -> Tile {
+        // SAFETY: forwarded.
+        unsafe { kernel_avx2(kc, ap, row) }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+struct Avx512;
+#[cfg(target_arch = "x86_64")]
+impl Kernel for Avx512 {
+    #[inline(always)]
+    unsafe fn tile(kc: usize, ap: &[f32], row: impl Fn(usize) -> *const f32) -> Tile {
+        // SAFETY: forwarded.
+        unsafe { kernel_avx512(kc, ap, row) }
+    }
+}
+
 /// The portable kernel: NEON on aarch64 (its baseline), scalar SSE2 on x86-64
-/// machines without AVX2 (rare enough not to tune).
+/// machines without AVX2 (rare enough not to tune). `row(p)` points at the
+/// NR values of B at depth p.
 #[inline(always)]
-fn kernel_baseline(kc: usize, ap: &[f32], bp: &[f32]) -> Tile {
+fn kernel_baseline(kc: usize, ap: &[f32], row: impl Fn(usize) -> *const f32) -> Tile {
     #[cfg(target_arch = "aarch64")]
     {
-        // SAFETY: NEON is part of aarch64's baseline; the panels hold kc steps.
-        unsafe { kernel_neon(kc, ap, bp) }
+        // SAFETY: NEON is part of aarch64's baseline; the caller's rows hold NR values.
+        unsafe { kernel_neon(kc, ap, row) }
     }
     #[cfg(not(target_arch = "aarch64"))]
     {
         let mut acc = [[0.0f32; NR]; MR];
-        for (av, bv) in ap[..kc * MR]
-            .as_chunks::<MR>()
-            .0
-            .iter()
-            .zip(bp[..kc * NR].as_chunks::<NR>().0)
-        {
-            for (row, &x) in acc.iter_mut().zip(av) {
-                for (v, &y) in row.iter_mut().zip(bv) {
+        for (p, av) in ap[..kc * MR].as_chunks::<MR>().0.iter().enumerate() {
+            // SAFETY: the caller's rows hold NR values.
+            let bv = unsafe { &*(row(p) as *const [f32; NR]) };
+            for (out, &x) in acc.iter_mut().zip(av) {
+                for (v, &y) in out.iter_mut().zip(bv) {
                     *v += x * y;
                 }
             }
@@ -204,32 +279,32 @@ fn kernel_baseline(kc: usize, ap: &[f32], bp: &[f32]) -> Tile {
 
 #[cfg(target_arch = "aarch64")]
 #[inline(always)]
-unsafe fn kernel_neon(kc: usize, ap: &[f32], bp: &[f32]) -> Tile {
+unsafe fn kernel_neon(kc: usize, ap: &[f32], row: impl Fn(usize) -> *const f32) -> Tile {
     use std::arch::aarch64::*;
-    assert!(ap.len() >= kc * MR && bp.len() >= kc * NR);
-    // SAFETY: every load reads inside the panels (checked above).
+    assert!(ap.len() >= kc * MR);
+    // SAFETY: A loads stay inside the panel (checked); B rows are the caller's.
     unsafe {
         let mut acc = [[vdupq_n_f32(0.0); 4]; MR];
-        let (mut a, mut b) = (ap.as_ptr(), bp.as_ptr());
-        for _ in 0..kc {
+        let mut a = ap.as_ptr();
+        for p in 0..kc {
+            let b = row(p);
             let bv = [
                 vld1q_f32(b),
                 vld1q_f32(b.add(4)),
                 vld1q_f32(b.add(8)),
                 vld1q_f32(b.add(12)),
             ];
-            for (i, row) in acc.iter_mut().enumerate() {
+            for (i, out) in acc.iter_mut().enumerate() {
                 let x = vdupq_n_f32(*a.add(i));
-                for (v, &y) in row.iter_mut().zip(&bv) {
+                for (v, &y) in out.iter_mut().zip(&bv) {
                     *v = vfmaq_f32(*v, x, y);
                 }
             }
             a = a.add(MR);
-            b = b.add(NR);
         }
         let mut tile = [[0.0f32; NR]; MR];
-        for (out, row) in tile.iter_mut().zip(&acc) {
-            for (q, v) in row.iter().enumerate() {
+        for (out, lanes) in tile.iter_mut().zip(&acc) {
+            for (q, v) in lanes.iter().enumerate() {
                 vst1q_f32(out.as_mut_ptr().add(4 * q), *v);
             }
         }
@@ -239,27 +314,28 @@ unsafe fn kernel_neon(kc: usize, ap: &[f32], bp: &[f32]) -> Tile {
 
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-unsafe fn kernel_avx2(kc: usize, ap: &[f32], bp: &[f32]) -> Tile {
+unsafe fn kernel_avx2(kc: usize, ap: &[f32], row: impl Fn(usize) -> *const f32) -> Tile {
     use std::arch::x86_64::*;
-    assert!(ap.len() >= kc * MR && bp.len() >= kc * NR);
-    // SAFETY: the caller runs with AVX2 and FMA; loads stay inside the panels.
+    assert!(ap.len() >= kc * MR);
+    // SAFETY: the caller runs with AVX2 and FMA; A loads stay inside the
+    // panel (checked), B rows are the caller's.
     unsafe {
         let mut acc = [[_mm256_setzero_ps(); 2]; MR];
-        let (mut a, mut b) = (ap.as_ptr(), bp.as_ptr());
-        for _ in 0..kc {
+        let mut a = ap.as_ptr();
+        for p in 0..kc {
+            let b = row(p);
             let (b0, b1) = (_mm256_loadu_ps(b), _mm256_loadu_ps(b.add(8)));
-            for (i, row) in acc.iter_mut().enumerate() {
+            for (i, out) in acc.iter_mut().enumerate() {
                 let x = _mm256_broadcast_ss(&*a.add(i));
-                row[0] = _mm256_fmadd_ps(x, b0, row[0]);
-                row[1] = _mm256_fmadd_ps(x, b1, row[1]);
+                out[0] = _mm256_fmadd_ps(x, b0, out[0]);
+                out[1] = _mm256_fmadd_ps(x, b1, out[1]);
             }
             a = a.add(MR);
-            b = b.add(NR);
         }
         let mut tile = [[0.0f32; NR]; MR];
-        for (out, row) in tile.iter_mut().zip(&acc) {
-            _mm256_storeu_ps(out.as_mut_ptr(), row[0]);
-            _mm256_storeu_ps(out.as_mut_ptr().add(8), row[1]);
+        for (out, v) in tile.iter_mut().zip(&acc) {
+            _mm256_storeu_ps(out.as_mut_ptr(), v[0]);
+            _mm256_storeu_ps(out.as_mut_ptr().add(8), v[1]);
         }
         tile
     }
@@ -267,20 +343,20 @@ unsafe fn kernel_avx2(kc: usize, ap: &[f32], bp: &[f32]) -> Tile {
 
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-unsafe fn kernel_avx512(kc: usize, ap: &[f32], bp: &[f32]) -> Tile {
+unsafe fn kernel_avx512(kc: usize, ap: &[f32], row: impl Fn(usize) -> *const f32) -> Tile {
     use std::arch::x86_64::*;
-    assert!(ap.len() >= kc * MR && bp.len() >= kc * NR);
-    // SAFETY: the caller runs with AVX-512F; loads stay inside the panels.
+    assert!(ap.len() >= kc * MR);
+    // SAFETY: the caller runs with AVX-512F; A loads stay inside the panel
+    // (checked), B rows are the caller's.
     unsafe {
         let mut acc = [_mm512_setzero_ps(); MR];
-        let (mut a, mut b) = (ap.as_ptr(), bp.as_ptr());
-        for _ in 0..kc {
-            let bv = _mm512_loadu_ps(b);
+        let mut a = ap.as_ptr();
+        for p in 0..kc {
+            let bv = _mm512_loadu_ps(row(p));
             for (i, v) in acc.iter_mut().enumerate() {
                 *v = _mm512_fmadd_ps(_mm512_set1_ps(*a.add(i)), bv, *v);
             }
             a = a.add(MR);
-            b = b.add(NR);
         }
         let mut tile = [[0.0f32; NR]; MR];
         for (out, v) in tile.iter_mut().zip(&acc) {
@@ -291,25 +367,28 @@ unsafe fn kernel_avx512(kc: usize, ap: &[f32], bp: &[f32]) -> Tile {
 }
 
 #[inline(always)]
-unsafe fn gemm_generic(
-    a: &PackedA,
-    b: &[f32],
-    n: usize,
-    c: *mut f32,
-    rsc: usize,
-    kernel: impl Fn(usize, &[f32], &[f32]) -> Tile,
-) {
+unsafe fn gemm_generic<K: Kernel>(a: &PackedA, b: Rhs<'_>, n: usize, c: *mut f32, rsc: usize) {
     let (m, k) = (a.m, a.k);
     let (m_panels, n_panels) = (m.div_ceil(MR), n.div_ceil(NR));
     for k0 in (0..k).step_by(KC) {
         let kc = KC.min(k - k0);
         let a_block = &a.data[k0 * m_panels * MR..][..kc * m_panels * MR];
-        let b_block = &b[k0 * n_panels * NR..][..kc * n_panels * NR];
         for jp in 0..n_panels {
-            let bp = &b_block[jp * kc * NR..][..kc * NR];
             let (j0, width) = (jp * NR, NR.min(n - jp * NR));
             for ip in 0..m_panels {
-                let acc = kernel(kc, &a_block[ip * kc * MR..][..kc * MR], bp);
+                let ap = &a_block[ip * kc * MR..][..kc * MR];
+                let acc = match b {
+                    Rhs::Packed(b) => {
+                        let bp = &b[k0 * n_panels * NR + jp * kc * NR..][..kc * NR];
+                        // SAFETY: each depth's NR values are inside the panel.
+                        unsafe { K::tile(kc, ap, |p| bp.as_ptr().add(p * NR)) }
+                    }
+                    Rhs::Rows { base, offsets } => {
+                        let offsets = &offsets[k0..k0 + kc];
+                        // SAFETY: gemm_rows checked every row's reach.
+                        unsafe { K::tile(kc, ap, |p| base.as_ptr().add(offsets[p] + j0)) }
+                    }
+                };
                 let (i0, height) = (ip * MR, MR.min(m - ip * MR));
                 for (r, row) in acc.iter().enumerate().take(height) {
                     // SAFETY: row i0 + r < m and columns j0.. j0 + width ≤ n of c.

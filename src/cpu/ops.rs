@@ -101,6 +101,9 @@ pub fn conv2d_with(
         );
     }
     let pointwise = conv.kernel == 1 && conv.stride == 1 && conv.pad == 0;
+    if let (Some(weights), false, 1) = (packed, pointwise, conv.stride) {
+        return conv2d_implicit(input, h, w, conv, weights, act, out);
+    }
     let rows_per_band = (BAND_FLOATS / (k_dim * wo)).clamp(1, ho);
     let bands = ho.div_ceil(rows_per_band);
     let out_ptr = SharedMut(out.as_mut_ptr());
@@ -148,6 +151,55 @@ pub fn conv2d_with(
             }
         },
     );
+}
+
+/// A stride-1 convolution as an implicit GEMM: the input is zero-padded once,
+/// and the GEMM reads each im2col row straight from it (depth (ci, ky, kx)
+/// of output row oy starts at `padded[ci][oy + ky][kx]`), so no column
+/// matrix is built or packed. One output row per GEMM, rows in parallel.
+fn conv2d_implicit(
+    input: &[f32],
+    h: usize,
+    w: usize,
+    conv: &Conv<'_>,
+    weights: &PackedA,
+    act: Activation,
+    out: &mut [f32],
+) {
+    let (k, p) = (conv.kernel, conv.pad);
+    let (ho, wo) = conv.output_size(h, w);
+    let (hp, wp) = (h + 2 * p, w + 2 * p);
+    // The GEMM reads whole panels of 16: slack past the last row.
+    let mut padded = vec![0.0f32; conv.in_channels * hp * wp + super::gemm::NR];
+    for (src, dst) in input
+        .chunks_exact(h * w)
+        .zip(padded.chunks_exact_mut(hp * wp))
+    {
+        for (row, dst_row) in src.chunks_exact(w).zip(dst[p * wp..].chunks_exact_mut(wp)) {
+            dst_row[p..p + w].copy_from_slice(row);
+        }
+    }
+    let depth: Vec<usize> = (0..conv.in_channels)
+        .flat_map(|ci| (0..k).flat_map(move |ky| (0..k).map(move |kx| (ci * hp + ky) * wp + kx)))
+        .collect();
+    let plane = ho * wo;
+    let out_ptr = SharedMut(out.as_mut_ptr());
+    let padded = &padded;
+    (0..ho)
+        .into_par_iter()
+        .for_each_init(Vec::new, |offsets: &mut Vec<usize>, oy| {
+            offsets.clear();
+            offsets.extend(depth.iter().map(|d| d + oy * wp));
+            // SAFETY: this task alone writes row oy of every output channel.
+            unsafe {
+                let dst = out_ptr.ptr().add(oy * wo);
+                super::gemm::gemm_rows(weights, padded, offsets, wo, dst, plane);
+                for c in 0..conv.out_channels {
+                    let row = std::slice::from_raw_parts_mut(dst.add(c * plane), wo);
+                    bias_activate(row, conv.bias.map_or(0.0, |b| b[c]), act);
+                }
+            }
+        });
 }
 
 /// `v = act(v + bias)` over a row, the activation chosen once, not per value.
