@@ -362,6 +362,7 @@ pub fn box_sum(map: &[f32], h: usize, w: usize, k: usize) -> Vec<f32> {
 /// sum; returns `(y, m')` with `m' = min(cnt, 1)`. `product(masked, out)`
 /// computes the bias-free convolution `conv` of the masked input (the
 /// engine passes its fast or reference path; [`conv2d`] is the plain one).
+#[allow(clippy::too_many_arguments)]
 pub fn sparse_conv(
     input: &[f32],
     mask: &[f32],
