@@ -410,3 +410,42 @@ fn infer_map_writes_the_chosen_map_and_checks_its_length() {
     );
     assert!(matches!(err, Err(EngineError::InvalidInput(_))), "{err:?}");
 }
+
+/// The fast path (Winograd, the implicit and packed GEMMs, the branch-free
+/// ELU) against the reference on every variant, ResNets included, at a size
+/// where every fast kernel runs. Each path is held to 1e-4 of the spec
+/// (above, for the PyD-Net variants), so they may differ by twice that.
+#[test]
+fn fast_path_matches_the_reference_for_every_variant() {
+    let shape = Shape::new(64, 128).unwrap();
+    for variant in Variant::ALL {
+        let (sh, sw) = shape.sparse(variant);
+        let sd: Vec<f32> = random_values(sh * sw, 4)
+            .iter()
+            .map(|&v| {
+                if v > 0.97 {
+                    0.01 + 0.05 * (v - 0.97) / 0.03
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let image = test_image(shape, 3);
+        let weights = calibrate(&Weights::glorot(variant, 12), shape, &image, Some(&sd));
+        let fast = CpuNet::new(weights.clone(), shape);
+        let exact = CpuNet::reference(weights, shape);
+        assert!(fast.winograd_layers() > 0 && !fast.is_reference() && exact.is_reference());
+        let (a, b) = (
+            fast.forward(&image, Some(&sd)).disparity,
+            exact.forward(&image, Some(&sd)).disparity,
+        );
+        let (_, std) = mean_std(&b);
+        let err = max_abs_diff(&a, &b);
+        assert!(std > 0.01, "{variant}: the output must vary (std {std})");
+        assert!(
+            err < 1e-4,
+            "{variant}: fast against reference, max abs {err}"
+        );
+        eprintln!("{variant}: fast against reference, max abs {err:.2e} (std {std:.3})");
+    }
+}

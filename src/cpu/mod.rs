@@ -94,6 +94,9 @@ impl FastConv {
 /// which Winograd's 36/9 larger weights only add to (the GPU plan's rule).
 const WINOGRAD_MIN_PIXELS: usize = 256;
 
+/// Elements per parallel task of a residual sum.
+const ADD_CHUNK: usize = 64 * 1024;
+
 /// Below this many input channels the transforms outweigh the multiplies they save.
 const WINOGRAD_MIN_CHANNELS: usize = 4;
 
@@ -158,6 +161,12 @@ impl CpuNet {
             plan,
             fast: (0..nodes).map(|_| None).collect(),
         }
+    }
+
+    /// Whether this is [`CpuNet::reference`]: no convolution prepared for
+    /// the fast path, and the activations' exact `exp_m1`.
+    pub fn is_reference(&self) -> bool {
+        self.fast.iter().all(Option::is_none)
     }
 
     /// How many convolutions take the Winograd path.
@@ -575,7 +584,14 @@ impl CpuNet {
             Op::Concat => unreachable!("concatenations are Concat or InPlace steps"),
             Op::Add { .. } => {
                 let (a, b) = (arena.read(input(0)), arena.read(input(1)));
-                let y = a.iter().zip(b).map(|(x, y)| act.apply(x + y)).collect();
+                let mut y = a.to_vec();
+                let fast = !self.is_reference();
+                y.par_chunks_mut(ADD_CHUNK)
+                    .zip(b.par_chunks(ADD_CHUNK))
+                    .for_each(|(y, b)| {
+                        y.iter_mut().zip(b).for_each(|(v, &w)| *v += w);
+                        ops::bias_activate_with(y, 0.0, act, fast);
+                    });
                 arena.put(slot, y);
             }
             Op::Activate(_) => {

@@ -146,7 +146,8 @@ pub fn conv2d_with(
                 // Bias and activation in one pass, while the band is in cache.
                 for c in 0..conv.out_channels {
                     let row = std::slice::from_raw_parts_mut(dst.add(c * plane), n);
-                    bias_activate(row, conv.bias.map_or(0.0, |b| b[c]), act);
+                    let bias = conv.bias.map_or(0.0, |b| b[c]);
+                    bias_activate_with(row, bias, act, packed.is_some());
                 }
             }
         },
@@ -204,6 +205,11 @@ fn conv2d_implicit(
 
 /// `v = act(v + bias)` over a row, the activation chosen once, not per value.
 pub fn bias_activate(row: &mut [f32], bias: f32, act: Activation) {
+    bias_activate_with(row, bias, act, false)
+}
+
+/// [`bias_activate`]; with `fast`, ELU takes [`fast_elu`] (the fast path's).
+pub fn bias_activate_with(row: &mut [f32], bias: f32, act: Activation, fast: bool) {
     fn each(row: &mut [f32], f: impl Fn(f32) -> f32) {
         row.iter_mut().for_each(|v| *v = f(*v));
     }
@@ -211,7 +217,38 @@ pub fn bias_activate(row: &mut [f32], bias: f32, act: Activation) {
         Activation::Linear => each(row, |v| v + bias),
         Activation::Relu => each(row, |v| (v + bias).max(0.0)),
         Activation::LeakyRelu => each(row, |v| Activation::LeakyRelu.apply(v + bias)),
+        Activation::Elu if fast => each(row, |v| fast_elu(v + bias)),
         other => each(row, |v| other.apply(v + bias)),
+    }
+}
+
+/// ELU (α = 1) with eˣ − 1 computed branch-free, so that a loop of it
+/// vectorises; within 2e-7 of `exp_m1` over x ≤ 0. libm's `exp_m1` is a
+/// scalar call of ~20 ns, which made the activation of Monodepth's residual
+/// sums cost as much as their convolutions.
+#[inline(always)]
+pub fn fast_elu(x: f32) -> f32 {
+    const LOG2_E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    let t = x.clamp(-87.0, 0.0);
+    // t = k·ln2 + r with k = round(t·log2 e) (t ≤ 0: truncating t·log2 e − ½
+    // rounds to nearest) and |r| ≤ ln2 / 2.
+    let k = (t * LOG2_E - 0.5) as i32;
+    let kf = k as f32;
+    let r = t - kf * LN2_HI - kf * LN2_LO;
+    // eʳ − 1 by its Taylor series to r⁷ (error below 2e-8 at |r| ≤ 0.35).
+    let p = r + r
+        * r
+        * (0.5
+            + r * (1.0 / 6.0
+                + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0))))));
+    let scale = f32::from_bits(((k + 127) as u32) << 23);
+    let em1 = scale * p + (scale - 1.0);
+    if x > 0.0 {
+        x
+    } else {
+        crate::model::graph::ELU_ALPHA * em1
     }
 }
 
@@ -629,4 +666,38 @@ pub fn skip_tail(
         },
     );
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Against libm over ELU's whole negative range, at the points where
+    /// the range reduction switches k, and at the ends.
+    #[test]
+    fn fast_elu_matches_exp_m1() {
+        let mut worst = 0.0f32;
+        for i in 0..=200_000 {
+            let x = -100.0 + i as f32 * 0.0005 * 2.0 + if i % 7 == 0 { 1e-7 } else { 0.0 };
+            let exact = Activation::Elu.apply(x);
+            worst = worst.max((fast_elu(x) - exact).abs());
+        }
+        for x in [
+            0.0f32,
+            -0.0,
+            1e-30,
+            -1e-30,
+            0.346_573_6,
+            -0.346_573_6,
+            3.5,
+            -88.0,
+            -1e9,
+        ] {
+            let exact = Activation::Elu.apply(x);
+            worst = worst.max((fast_elu(x) - exact).abs());
+        }
+        assert!(worst < 2e-7, "max abs {worst}");
+        assert_eq!(fast_elu(2.5), 2.5);
+        assert_eq!(fast_elu(-1e9), -1.0);
+    }
 }

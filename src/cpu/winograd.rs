@@ -323,6 +323,7 @@ fn interleave_activate(columns: [&[f32]; 4], bias: f32, act: Activation, dst: &m
         Activation::Linear => each(columns, dst, |v| v + bias),
         Activation::Relu => each(columns, dst, |v| (v + bias).max(0.0)),
         Activation::LeakyRelu => each(columns, dst, |v| Activation::LeakyRelu.apply(v + bias)),
+        Activation::Elu => each(columns, dst, |v| super::ops::fast_elu(v + bias)),
         other => each(columns, dst, |v| other.apply(v + bias)),
     }
 }
