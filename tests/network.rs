@@ -415,10 +415,17 @@ fn infer_map_writes_the_chosen_map_and_checks_its_length() {
 /// ELU) against the reference on every variant, ResNets included, at a size
 /// where every fast kernel runs. Each path is held to 1e-4 of the spec
 /// (above, for the PyD-Net variants), so they may differ by twice that.
+/// Under emulation (the aarch64 run) the ResNets are left out: they are two
+/// minutes of CI there, their convolution kernels are the PyD-Nets', and the
+/// branch-free ELU has its own unit test, which runs there too.
 #[test]
 fn fast_path_matches_the_reference_for_every_variant() {
     let shape = Shape::new(64, 128).unwrap();
-    for variant in Variant::ALL {
+    let emulated = common::slowdown() > 1;
+    for variant in Variant::ALL
+        .into_iter()
+        .filter(|v| !(emulated && v.is_resnet()))
+    {
         let (sh, sw) = shape.sparse(variant);
         let sd: Vec<f32> = random_values(sh * sw, 4)
             .iter()
