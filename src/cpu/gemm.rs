@@ -33,11 +33,18 @@ fn detect() -> Isa {
         if is_x86_feature_detected!("avx512f") {
             return Isa::Avx512;
         }
-        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+        if has_avx2_fma() {
             return Isa::Avx2;
         }
     }
     Isa::Baseline
+}
+
+/// Whether the CPU runs code compiled for AVX2 and FMA (the Winograd
+/// transforms' and this GEMM's AVX2 builds).
+#[cfg(target_arch = "x86_64")]
+pub(super) fn has_avx2_fma() -> bool {
+    is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")
 }
 
 /// An m × k matrix packed for the microkernel: per depth block, per panel of
@@ -91,11 +98,6 @@ impl PackedA {
     /// Depth.
     pub fn depth(&self) -> usize {
         self.k
-    }
-
-    /// Floats held.
-    pub fn floats(&self) -> usize {
-        self.data.len()
     }
 }
 

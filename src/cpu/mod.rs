@@ -358,9 +358,9 @@ impl CpuNet {
                 .iter()
                 .any(|id| needed[id.index()] && !seeded[id.index()]);
             if runs {
-                let start = Instant::now();
+                let start = times.is_some().then(Instant::now);
                 self.run_step(*step, &mut arena, &mut masks, trace);
-                if let Some(times) = times.as_deref_mut() {
+                if let (Some(times), Some(start)) = (times.as_deref_mut(), start) {
                     let ms = start.elapsed().as_secs_f64() * 1e3;
                     let name = self.step_name(*step);
                     match times.get_mut(timed) {
@@ -379,6 +379,25 @@ impl CpuNet {
             arena.release_after(s, &held);
         }
         arena
+    }
+
+    /// Convolution node `id` on `input` (`h × w`), on the path this net
+    /// prepared for it: fast where it has a [`FastConv`], else the reference.
+    #[allow(clippy::too_many_arguments)]
+    fn convolve(
+        &self,
+        id: NodeId,
+        input: &[f32],
+        h: usize,
+        w: usize,
+        conv: &Conv<'_>,
+        act: ops::Activation,
+        out: &mut [f32],
+    ) {
+        match &self.fast[id.index()] {
+            Some(fast) => fast.run(input, h, w, conv, act, out),
+            None => ops::conv2d(input, h, w, conv, act, out),
+        }
     }
 
     /// The name a step's time is reported under: its (last) node's.
@@ -482,7 +501,6 @@ impl CpuNet {
                 let x = input(0);
                 let (h, w) = (shape_of(0).height, shape_of(0).width);
                 let product = Conv { bias: None, ..conv };
-                let fast = self.fast[id.index()].as_ref();
                 let (y, next) = ops::sparse_conv(
                     arena.read(x),
                     arena.read(input(1)),
@@ -490,9 +508,8 @@ impl CpuNet {
                     w,
                     &product,
                     conv.bias.expect("convolutions have a bias"),
-                    &|masked: &[f32], out: &mut [f32]| match fast {
-                        Some(f) => f.run(masked, h, w, &product, ops::Activation::Linear, out),
-                        None => ops::conv2d(masked, h, w, &product, ops::Activation::Linear, out),
+                    &|masked: &[f32], out: &mut [f32]| {
+                        self.convolve(id, masked, h, w, &product, ops::Activation::Linear, out)
                     },
                     act,
                 );
@@ -535,10 +552,8 @@ impl CpuNet {
             Op::Conv { .. } => {
                 let conv = self.conv(id);
                 let s = shape_of(0);
-                let fast = self.fast[id.index()].as_ref();
-                arena.compute(slot, &[input(0)], |ins, out| match fast {
-                    Some(f) => f.run(ins[0], s.height, s.width, &conv, act, out),
-                    None => ops::conv2d(ins[0], s.height, s.width, &conv, act, out),
+                arena.compute(slot, &[input(0)], |ins, out| {
+                    self.convolve(id, ins[0], s.height, s.width, &conv, act, out)
                 });
                 self.trace(id, arena.slice_mut(slot), trace);
             }

@@ -85,13 +85,8 @@ impl WinogradConv {
             in_channels,
             out_channels,
             #[cfg(target_arch = "x86_64")]
-            avx2: is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"),
+            avx2: super::gemm::has_avx2_fma(),
         }
-    }
-
-    /// Floats this layer's transformed weights take.
-    pub fn weight_floats(&self) -> usize {
-        self.u.iter().map(PackedA::floats).sum()
     }
 
     /// `out[out, h, w] = act(conv3×3(input[in, h, w]) + bias)`, zero padding 1.
