@@ -197,7 +197,7 @@ fn conv2d_implicit(
                 super::gemm::gemm_rows(weights, padded, offsets, wo, dst, plane);
                 for c in 0..conv.out_channels {
                     let row = std::slice::from_raw_parts_mut(dst.add(c * plane), wo);
-                    bias_activate(row, conv.bias.map_or(0.0, |b| b[c]), act);
+                    bias_activate_with(row, conv.bias.map_or(0.0, |b| b[c]), act, true);
                 }
             }
         });
