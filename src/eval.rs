@@ -212,17 +212,19 @@ fn frame_points(seq: &Sequence, i: usize, points: PointsSource) -> Result<Vec<Ve
 /// Evaluates `engine` on every frame of `dataset` that has ground truth.
 /// `points` picks the VO points for VOPyD-Net; `progress` is called per frame.
 ///
-/// Depth is B·fx/(d·W) with `baseline_m`, the baseline the points were
-/// rasterised with: the network's disparities are in the units of its input
-/// points, so this is how the service turns them into depth too. On a rig
-/// with the model's baseline (KITTI's and the default synthetic one) it is
-/// the rig's baseline.
+/// Depth is B·fx/(d·W). `baseline_m` is the baseline the points are
+/// rasterised with and the depth comes back with; `None` takes each
+/// sequence's calibrated one, as training does (it rasterises every
+/// sequence's points with its own rig). On a rendered set of varied rigs that
+/// is the only honest choice: one baseline for all would rescale every
+/// sequence whose rig differs. `Some` overrides it for every frame, as
+/// `vopyd infer --baseline` does.
 pub fn evaluate(
     engine: &mut dyn Engine,
     dataset: &Dataset,
     points: PointsSource,
     post_process: bool,
-    baseline_m: f32,
+    baseline_m: Option<f32>,
     progress: &mut dyn FnMut(),
 ) -> Result<EvalReport, EvalError> {
     let (shape, variant) = engine.model();
@@ -238,6 +240,7 @@ pub fn evaluate(
         } else {
             Vec::new()
         };
+        let baseline_m = baseline_m.unwrap_or(seq.calib.baseline as f32);
         let options = FrameOptions {
             baseline_m,
             max_depth_m: MAX_DEPTH_M,

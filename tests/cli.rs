@@ -484,60 +484,93 @@ fn eval_matches_metrics_computed_here_from_the_ground_truth() {
     let f = Fixture::new();
     let data = f.s("data");
     synth_small(&data, 2);
+    // A 1.1 m rig, not the weights' 0.54 m: by default eval converts with
+    // each sequence's calibrated baseline, as training rasterises with it.
+    let seq = f.path("data").join("seq_0000");
+    let calib_path = seq.join("calib_cam_to_cam.txt");
+    let text = std::fs::read_to_string(&calib_path).unwrap();
+    let moved: Vec<String> = text
+        .lines()
+        .map(|line| match line.strip_prefix("P_rect_03:") {
+            Some(values) => {
+                let mut v: Vec<f64> = values
+                    .split_whitespace()
+                    .map(|x| x.parse().unwrap())
+                    .collect();
+                v[3] = -v[0] * 1.1;
+                let v: Vec<String> = v.iter().map(|x| format!("{x:e}")).collect();
+                format!("P_rect_03: {}", v.join(" "))
+            }
+            None => line.to_string(),
+        })
+        .collect();
+    std::fs::write(&calib_path, moved.join("\n") + "\n").unwrap();
     let d = constant_disparity_weights(&f.path("const.safetensors"), -2.0);
-    let out = ok(vopyd(&[
-        "eval",
-        "--data",
-        &data,
-        "--weights",
-        &f.s("const.safetensors"),
-        "--size",
-        "64x128",
-        "--json",
-        &f.s("m.json"),
-    ]));
-    let table = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        table.contains("| Abs Rel | Sq Rel | RMSE |") && table.contains("| pydnet |"),
-        "{table}"
-    );
-    let json: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(f.path("m.json")).unwrap()).unwrap();
-    assert_eq!(json["images"], 2);
+    let metrics = |extra: &[&str]| {
+        let mut args = vec![
+            "eval",
+            "--data",
+            &data,
+            "--weights",
+            f.s("const.safetensors").leak(),
+            "--size",
+            "64x128",
+            "--json",
+            f.s("m.json").leak(),
+        ];
+        args.extend_from_slice(extra);
+        let out = ok(vopyd(&args));
+        let table = String::from_utf8_lossy(&out.stdout).to_string();
+        assert!(
+            table.contains("| Abs Rel | Sq Rel | RMSE |") && table.contains("| pydnet |"),
+            "{table}"
+        );
+        let json: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(f.path("m.json")).unwrap()).unwrap();
+        assert_eq!(json["images"], 2);
+        json
+    };
 
     // The same numbers, computed independently: depth = B·fx/(d·W) everywhere.
-    let seq = f.path("data").join("seq_0000");
-    let calib = vopyd::dataset::read_calib(&seq.join("calib_cam_to_cam.txt")).unwrap();
-    let (mut abs_rel, mut rmse, mut a1) = (0.0f64, 0.0f64, 0.0f64);
-    for frame in 0..2 {
-        let gt = vopyd::dataset::read_depth_png(
-            &seq.join(format!("proj_depth/groundtruth/image_02/{frame:010}.png")),
-        )
-        .unwrap();
-        let z = (calib.baseline * calib.fx / (d as f64 * gt.width as f64)).clamp(1e-3, 80.0);
-        let valid: Vec<f64> = gt
-            .data
-            .iter()
-            .filter(|&&g| g > 1e-3 && g < 80.0)
-            .map(|&g| g as f64)
-            .collect();
-        let n = valid.len() as f64;
-        abs_rel += valid.iter().map(|g| (z - g).abs() / g).sum::<f64>() / n / 2.0;
-        rmse += (valid.iter().map(|g| (z - g) * (z - g)).sum::<f64>() / n).sqrt() / 2.0;
-        a1 += valid.iter().filter(|&&g| (z / g).max(g / z) < 1.25).count() as f64 / n / 2.0;
-    }
-    let m = &json["metrics"];
-    for (name, want) in [("abs_rel", abs_rel), ("rmse", rmse), ("a1", a1)] {
-        let got = m[name].as_f64().unwrap();
+    let calib = vopyd::dataset::read_calib(&calib_path).unwrap();
+    assert!((calib.baseline - 1.1).abs() < 1e-9, "{}", calib.baseline);
+    let expected = |baseline: f64| {
+        let (mut abs_rel, mut rmse, mut a1) = (0.0f64, 0.0f64, 0.0f64);
+        for frame in 0..2 {
+            let gt = vopyd::dataset::read_depth_png(
+                &seq.join(format!("proj_depth/groundtruth/image_02/{frame:010}.png")),
+            )
+            .unwrap();
+            let z = (baseline * calib.fx / (d as f64 * gt.width as f64)).clamp(1e-3, 80.0);
+            let valid: Vec<f64> = gt
+                .data
+                .iter()
+                .filter(|&&g| g > 1e-3 && g < 80.0)
+                .map(|&g| g as f64)
+                .collect();
+            let n = valid.len() as f64;
+            abs_rel += valid.iter().map(|g| (z - g).abs() / g).sum::<f64>() / n / 2.0;
+            rmse += (valid.iter().map(|g| (z - g) * (z - g)).sum::<f64>() / n).sqrt() / 2.0;
+            a1 += valid.iter().filter(|&&g| (z / g).max(g / z) < 1.25).count() as f64 / n / 2.0;
+        }
+        [("abs_rel", abs_rel), ("rmse", rmse), ("a1", a1)]
+    };
+    for (extra, baseline) in [(&[][..], 1.1), (&["--baseline", "0.54"][..], 0.54)] {
+        let json = metrics(extra);
+        let want = expected(baseline);
+        for (name, want) in want {
+            let got = json["metrics"][name].as_f64().unwrap();
+            assert!(
+                (got - want).abs() <= 1e-4 * want.abs().max(1.0),
+                "{extra:?} {name}: eval {got}, here {want}"
+            );
+        }
         assert!(
-            (got - want).abs() <= 1e-4 * want.abs().max(1.0),
-            "{name}: eval {got}, here {want}"
+            want[0].1 > 0.05,
+            "a constant prediction must be visibly wrong ({})",
+            want[0].1
         );
     }
-    assert!(
-        abs_rel > 0.05,
-        "a constant prediction must be visibly wrong ({abs_rel})"
-    );
 }
 
 #[test]

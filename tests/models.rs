@@ -47,7 +47,6 @@ fn sample_metrics(weights: Weights) -> Metrics {
         "/examples/data/sample"
     )))
     .unwrap();
-    let baseline = weights.baseline_m();
     let shape = weights
         .trained_size()
         .unwrap_or(Shape::new(128, 256).unwrap());
@@ -57,7 +56,7 @@ fn sample_metrics(weights: Weights) -> Metrics {
         &dataset,
         vopyd::dataset::PointsSource::Mono,
         false,
-        baseline,
+        None,
         &mut || {},
     )
     .unwrap()

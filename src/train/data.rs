@@ -67,7 +67,8 @@ pub struct Sample {
 pub struct TrainSet {
     /// The training size.
     pub shape: Shape,
-    /// The stereo baseline of the rig (metres), from the first sequence's calibration.
+    /// The baseline the trained weights record as their default (metres):
+    /// [`reference_baseline`] of the sequences.
     pub baseline_m: f32,
     /// The frames.
     pub samples: Vec<Sample>,
@@ -135,6 +136,22 @@ fn load_sample(
     })
 }
 
+/// The median of the sequences' stereo baselines (the lower middle one of an
+/// even count), in metres.
+///
+/// Every sample is rasterised and supervised with its own rig, so the
+/// network learns each rig's true disparity; the baseline a model records is
+/// only the default that `infer`, `serve` and `demo` convert with when the
+/// user gives none. On one rig that is the rig's. On `synth --variety` data
+/// most streets keep KITTI's rig, so the median is KITTI's 0.54 m, where the
+/// first sequence's could be anything the draw gave (2 m, say, which made
+/// every depth 3.7× too far).
+pub fn reference_baseline(baselines: impl Iterator<Item = f64>) -> f32 {
+    let mut all: Vec<f64> = baselines.collect();
+    all.sort_by(f64::total_cmp);
+    all.get(all.len().saturating_sub(1) / 2).copied().unwrap_or(0.0) as f32
+}
+
 impl TrainSet {
     /// Reads every frame of `dataset` at `shape`, in parallel; `progress` is called once per frame.
     pub fn load(
@@ -163,7 +180,7 @@ impl TrainSet {
             .collect::<Result<Vec<_>, _>>()?;
         Ok(TrainSet {
             shape,
-            baseline_m: dataset.sequences[0].calib.baseline as f32,
+            baseline_m: reference_baseline(dataset.sequences.iter().map(|s| s.calib.baseline)),
             samples,
         })
     }
@@ -292,5 +309,20 @@ pub fn batch(
         right: tensor4(right, [b, 3, h, w], device),
         sparse_half: tensor4(half, [b, 2, h / 2, w / 2], device),
         sparse_full: tensor4(full, [b, 2, h, w], device),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::reference_baseline;
+
+    #[test]
+    fn the_reference_baseline_is_the_median_rig_not_the_first() {
+        // A varied set whose first sequence drew a 2 m rig: KITTI's 0.54 m is the middle.
+        let drawn = [1.98, 0.54, 0.35, 0.54, 3.1];
+        assert_eq!(reference_baseline(drawn.into_iter()), 0.54);
+        // Even counts take the lower middle one: [0.3, 0.5, 0.7, 0.9] → 0.5.
+        assert_eq!(reference_baseline([0.9, 0.3, 0.7, 0.5].into_iter()), 0.5);
+        assert_eq!(reference_baseline([0.54].into_iter()), 0.54);
     }
 }

@@ -368,6 +368,11 @@ impl Trainer {
         })
     }
 
+    /// Sets the baseline the written weights record as their default (metres).
+    pub fn set_baseline_m(&mut self, baseline_m: f32) {
+        self.baseline_m = baseline_m;
+    }
+
     /// The run's settings.
     pub fn config(&self) -> &TrainConfig {
         &self.config

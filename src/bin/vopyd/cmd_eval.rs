@@ -35,6 +35,10 @@ pub struct Args {
     /// Which VO points VOPyD-Net gets (PyD-Net ignores them).
     #[arg(long, value_enum, default_value = "vo_mono")]
     pub points: PointsArg,
+    /// Stereo baseline in metres for every frame (default: each sequence's
+    /// calibrated one, which is what training rasterised its points with).
+    #[arg(long, conflicts_with = "points_only")]
+    pub baseline: Option<f32>,
     #[command(flatten)]
     pub engine: EngineArgs,
     /// Also write the metrics as JSON.
@@ -80,6 +84,8 @@ fn write_json(
     let mut json = serde_json::json!({
         "points": args.points.as_str(),
         "data": args.data,
+        // null: each sequence's calibrated baseline.
+        "baseline_m": args.baseline,
         "min_depth_m": MIN_DEPTH_M,
         "max_depth_m": MAX_DEPTH_M,
         "images": report.images,
@@ -139,7 +145,7 @@ pub fn run(args: Args) -> Result<()> {
     let run_dir = args.run.clone();
     #[cfg(not(feature = "train"))]
     let run_dir: Option<PathBuf> = None;
-    let (weights_path, mut engine, ablation, baseline) =
+    let (weights_path, mut engine, ablation) =
         match &run_dir {
             #[cfg(feature = "train")]
             Some(run) => {
@@ -150,8 +156,7 @@ pub fn run(args: Args) -> Result<()> {
                 let engine: Box<dyn vopyd::engine::Engine> = Box::new(
                     vopyd::train::BurnEngine::new(&weights, config.ablation, shape),
                 );
-                let baseline = weights.baseline_m();
-                (path, engine, Some(config.ablation.describe()), baseline)
+                (path, engine, Some(config.ablation.describe()))
             }
             _ => {
                 let path = args
@@ -159,14 +164,8 @@ pub fn run(args: Args) -> Result<()> {
                     .clone()
                     .expect("clap requires --weights without --points-only or --run");
                 let weights = common::load_weights(&path)?;
-                let baseline = weights.baseline_m();
                 let ablation: Option<String> = None;
-                (
-                    path,
-                    common::build_engine(&args.engine, weights)?,
-                    ablation,
-                    baseline,
-                )
+                (path, common::build_engine(&args.engine, weights)?, ablation)
             }
         };
     let (shape, variant) = engine.model();
@@ -187,7 +186,7 @@ pub fn run(args: Args) -> Result<()> {
         &dataset,
         args.points.into(),
         args.pp,
-        baseline,
+        args.baseline,
         &mut || bar.inc(1),
     )?;
     bar.finish_and_clear();

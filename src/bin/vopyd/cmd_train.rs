@@ -98,7 +98,7 @@ pub fn run(args: Args) -> Result<()> {
     // Data is read before a new run folder is made, so bad data leaves nothing behind.
     let (mut trainer, set) = match &args.resume {
         Some(run_dir) => {
-            let trainer = Trainer::resume_on(args.device, run_dir)?;
+            let mut trainer = Trainer::resume_on(args.device, run_dir)?;
             let s = trainer.state();
             eprintln!(
                 "resuming {} after epoch {} of {} ({} steps)",
@@ -116,6 +116,8 @@ pub fn run(args: Args) -> Result<()> {
             }
             let config = trainer.config().clone();
             let set = load_data(&config.data, trainer.shape(), config.points)?;
+            // Checkpoints before the reference baseline recorded the first sequence's.
+            trainer.set_baseline_m(set.baseline_m);
             (trainer, set)
         }
         None => {
@@ -181,12 +183,16 @@ pub fn run(args: Args) -> Result<()> {
     let remaining = (config.epochs - trainer.state().epochs_done) * steps
         - trainer.state().steps_into_epoch.min(steps);
     eprintln!(
-        "training {} at {} for {} epochs of {steps} steps (batch {}, lr {:e}); checkpoint every epoch in {}",
+        "training {} at {} for {} epochs of {steps} steps (batch {}, lr {:e}); checkpoint every {} in {}",
         config.variant,
         config.size,
         config.epochs,
         config.batch,
         config.learning_rate,
+        match config.checkpoint_every {
+            0 => "epoch".to_string(),
+            n => format!("{n} steps"),
+        },
         run_dir.display()
     );
     let bar = ProgressBar::new(remaining as u64).with_style(
