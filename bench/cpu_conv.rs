@@ -5,14 +5,17 @@
 //! one process, so their ratios hold on a loaded machine.
 //!
 //!   RAYON_NUM_THREADS=1 cargo bench --bench cpu_conv
+//!   cargo bench --bench cpu_conv -- gemm     # the GEMM alone
 use std::time::Instant;
 use vopyd::cpu::gemm::PackedA;
 use vopyd::cpu::ops::{conv2d, conv2d_with, Activation, Conv};
 use vopyd::cpu::winograd::WinogradConv;
 
 /// (in, out, height, width, kernel, stride): PyD-Net's decoder at 256×512,
-/// its encoder's strided and sparse layers, a ResNet bottleneck 1×1.
-const SHAPES: [(usize, usize, usize, usize, usize, usize); 11] = [
+/// its encoder's strided and sparse layers, ResNet50's bottleneck 1×1s
+/// (group 1's expansion, group 3's projection and reduction at 256×512) and
+/// its H/64 decoder input.
+const SHAPES: [(usize, usize, usize, usize, usize, usize); 14] = [
     (96, 64, 128, 256, 3, 1),
     (64, 32, 128, 256, 3, 1),
     (32, 8, 128, 256, 3, 1),
@@ -24,6 +27,9 @@ const SHAPES: [(usize, usize, usize, usize, usize, usize); 11] = [
     (16, 16, 128, 256, 7, 1),
     (1, 16, 128, 256, 11, 1),
     (256, 64, 32, 64, 1, 1),
+    (1024, 1024, 16, 32, 1, 1),
+    (1024, 256, 16, 32, 1, 1),
+    (2048, 512, 4, 8, 3, 1),
 ];
 
 fn median_ms(f: &mut dyn FnMut()) -> f64 {
@@ -40,6 +46,9 @@ fn median_ms(f: &mut dyn FnMut()) -> f64 {
 }
 
 fn main() {
+    if std::env::args().any(|a| a == "gemm") {
+        return gemm_rates();
+    }
     println!(
         "{:<24} {:>14} {:>14} {:>14}   (ms, GFLOP/s; Winograd's counts the direct FLOPs)",
         "layer", "reference", "packed", "winograd"
@@ -91,5 +100,35 @@ fn main() {
             cell(direct),
             winograd
         );
+    }
+}
+
+/// `-- gemm`: the GEMM alone, from a product that fits in L1 to ResNet50's
+/// largest 1×1, against the machine's FMA peak.
+fn gemm_rates() {
+    use vopyd::cpu::gemm::{gemm, pack_b};
+    println!("GEMM m×k×n, GFLOP/s, one call at a time (RAYON_NUM_THREADS does not apply)");
+    for (m, k, n) in [
+        (6, 256, 16),
+        (96, 256, 64),
+        (96, 256, 256),
+        (1024, 256, 256),
+        (1024, 1024, 256),
+    ] {
+        let a: Vec<f32> = (0..m * k).map(|i| (i % 7) as f32 * 0.01).collect();
+        let b: Vec<f32> = (0..k * n).map(|i| (i % 5) as f32 * 0.01).collect();
+        let packed = PackedA::new(&a, m, k, k, 1);
+        let mut rhs = Vec::new();
+        pack_b(&b, k, n, n, &mut rhs);
+        let mut c = vec![0.0f32; m * n];
+        let reps = (2_000_000_000 / (2 * m * k * n)).max(1);
+        let ms = median_ms(&mut || {
+            for _ in 0..reps {
+                // SAFETY: c holds m rows of n.
+                unsafe { gemm(&packed, &rhs, n, c.as_mut_ptr(), n) };
+            }
+        });
+        let gflops = 2.0 * (m * k * n * reps) as f64 / ms / 1e6;
+        println!("{:<24} {gflops:6.1}", format!("{m}×{k}×{n}"));
     }
 }

@@ -16,6 +16,11 @@ pub const MR: usize = 6;
 pub const NR: usize = 16;
 /// Depth per block: a 6×256 A panel and a 256×16 B panel stay in L1.
 const KC: usize = 256;
+/// A panels per row block: 96 rows × 256 depths of A (96 KiB) stay in L2
+/// while every B panel of the call passes them. Without the blocking each B
+/// panel swept the whole depth block of A, 1 MiB for a ResNet 1024×1024
+/// layer, from L3 every time.
+const MC_PANELS: usize = 16;
 
 /// The instruction sets the kernel is compiled for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -99,6 +104,14 @@ impl PackedA {
     pub fn depth(&self) -> usize {
         self.k
     }
+
+    /// The rows in blocks of 96 (the GEMM's L2 blocking), for splitting a
+    /// product with few columns over threads by rows: each block's weights
+    /// are then read once, not once per band of columns.
+    pub fn row_blocks(&self) -> impl Iterator<Item = std::ops::Range<usize>> + use<> {
+        let (m, block) = (self.m, MC_PANELS * MR);
+        (0..m.div_ceil(block)).map(move |b| b * block..(b * block + block).min(m))
+    }
 }
 
 /// Packs the k × n matrix `b[p][j] = b[p * rs + j]` for [`gemm`]: per depth
@@ -156,17 +169,20 @@ enum Rhs<'a> {
 pub unsafe fn gemm(a: &PackedA, b: &[f32], n: usize, c: *mut f32, rsc: usize) {
     assert_eq!(b.len(), n.div_ceil(NR) * NR * a.k, "packed B size");
     // SAFETY: forwarded.
-    unsafe { dispatch(a, Rhs::Packed(b), n, c, rsc) }
+    unsafe { dispatch(a, 0..a.m, Rhs::Packed(b), n, c, rsc) }
 }
 
 /// [`gemm`] with `b[p][j] = base[offsets[p] + j]`: a convolution's
 /// im2col matrix read in place from a zero-padded input, without building
 /// it. Reads up to `n` rounded up to [`NR`] values from each offset.
+/// Only rows `rows` of A and C are computed (a range of
+/// [`PackedA::row_blocks`], or all rows), and `c` points at row `rows.start`.
 ///
 /// # Safety
-/// As [`gemm`].
+/// As [`gemm`], for the rows in `rows`.
 pub unsafe fn gemm_rows(
     a: &PackedA,
+    rows: std::ops::Range<usize>,
     base: &[f32],
     offsets: &[usize],
     n: usize,
@@ -179,35 +195,42 @@ pub unsafe fn gemm_rows(
         offsets.iter().all(|&o| o + reach <= base.len()),
         "B rows outside their slice"
     );
+    assert!(
+        rows.start % MR == 0 && rows.start < rows.end && rows.end <= a.m,
+        "rows {rows:?} of {} (starting on a panel)",
+        a.m
+    );
     // SAFETY: forwarded; every load is inside `base` (checked).
-    unsafe { dispatch(a, Rhs::Rows { base, offsets }, n, c, rsc) }
+    unsafe { dispatch(a, rows, Rhs::Rows { base, offsets }, n, c, rsc) }
 }
 
-unsafe fn dispatch(a: &PackedA, b: Rhs<'_>, n: usize, c: *mut f32, rsc: usize) {
+type Rows = std::ops::Range<usize>;
+
+unsafe fn dispatch(a: &PackedA, rows: Rows, b: Rhs<'_>, n: usize, c: *mut f32, rsc: usize) {
     // SAFETY: forwarded; the feature checks were done by `detect`.
     unsafe {
         match a.isa {
             #[cfg(target_arch = "x86_64")]
-            Isa::Avx512 => gemm_avx512(a, b, n, c, rsc),
+            Isa::Avx512 => gemm_avx512(a, rows, b, n, c, rsc),
             #[cfg(target_arch = "x86_64")]
-            Isa::Avx2 => gemm_avx2(a, b, n, c, rsc),
-            Isa::Baseline => gemm_generic::<Portable>(a, b, n, c, rsc),
+            Isa::Avx2 => gemm_avx2(a, rows, b, n, c, rsc),
+            Isa::Baseline => gemm_generic::<Portable>(a, rows, b, n, c, rsc),
         }
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn gemm_avx2(a: &PackedA, b: Rhs<'_>, n: usize, c: *mut f32, rsc: usize) {
+unsafe fn gemm_avx2(a: &PackedA, rows: Rows, b: Rhs<'_>, n: usize, c: *mut f32, rsc: usize) {
     // SAFETY: forwarded.
-    unsafe { gemm_generic::<Avx2>(a, b, n, c, rsc) }
+    unsafe { gemm_generic::<Avx2>(a, rows, b, n, c, rsc) }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx2,fma")]
-unsafe fn gemm_avx512(a: &PackedA, b: Rhs<'_>, n: usize, c: *mut f32, rsc: usize) {
+unsafe fn gemm_avx512(a: &PackedA, rows: Rows, b: Rhs<'_>, n: usize, c: *mut f32, rsc: usize) {
     // SAFETY: forwarded.
-    unsafe { gemm_generic::<Avx512>(a, b, n, c, rsc) }
+    unsafe { gemm_generic::<Avx512>(a, rows, b, n, c, rsc) }
 }
 
 /// One MR × NR tile: Σ over `kc` depths of an A panel column times a B row.
@@ -215,12 +238,33 @@ type Tile = [[f32; NR]; MR];
 
 /// A microkernel, static so that the row closure inlines into its loop.
 trait Kernel {
+    /// Whether [`Kernel::tile_pair`] is a kernel of its own: with 32 vector
+    /// registers AVX-512 holds two tiles' accumulators, so that each
+    /// broadcast of A feeds two FMAs and twelve independent sums hide the
+    /// FMA latency that six left exposed.
+    const PAIR: bool = false;
+
     /// The tile of `kc` depths of the A panel `ap` against the rows `row(p)`.
     ///
     /// # Safety
     /// `row(p)` must point at NR readable floats for every p < kc, and the
     /// CPU must have the kernel's instruction set.
     unsafe fn tile(kc: usize, ap: &[f32], row: impl Fn(usize) -> *const f32) -> Tile;
+
+    /// The tiles of two B panels against the same A panel.
+    ///
+    /// # Safety
+    /// As [`Kernel::tile`], for both row functions.
+    #[inline(always)]
+    unsafe fn tile_pair(
+        kc: usize,
+        ap: &[f32],
+        row0: impl Fn(usize) -> *const f32,
+        row1: impl Fn(usize) -> *const f32,
+    ) -> [Tile; 2] {
+        // SAFETY: forwarded.
+        unsafe { [Self::tile(kc, ap, row0), Self::tile(kc, ap, row1)] }
+    }
 }
 
 struct Portable;
@@ -246,10 +290,23 @@ impl Kernel for Avx2 {
 struct Avx512;
 #[cfg(target_arch = "x86_64")]
 impl Kernel for Avx512 {
+    const PAIR: bool = true;
+
     #[inline(always)]
     unsafe fn tile(kc: usize, ap: &[f32], row: impl Fn(usize) -> *const f32) -> Tile {
         // SAFETY: forwarded.
         unsafe { kernel_avx512(kc, ap, row) }
+    }
+
+    #[inline(always)]
+    unsafe fn tile_pair(
+        kc: usize,
+        ap: &[f32],
+        row0: impl Fn(usize) -> *const f32,
+        row1: impl Fn(usize) -> *const f32,
+    ) -> [Tile; 2] {
+        // SAFETY: forwarded.
+        unsafe { kernel_avx512_pair(kc, ap, row0, row1) }
     }
 }
 
@@ -368,43 +425,111 @@ unsafe fn kernel_avx512(kc: usize, ap: &[f32], row: impl Fn(usize) -> *const f32
     }
 }
 
+#[cfg(target_arch = "x86_64")]
 #[inline(always)]
-unsafe fn gemm_generic<K: Kernel>(a: &PackedA, b: Rhs<'_>, n: usize, c: *mut f32, rsc: usize) {
-    let (m, k) = (a.m, a.k);
-    let (m_panels, n_panels) = (m.div_ceil(MR), n.div_ceil(NR));
+unsafe fn kernel_avx512_pair(
+    kc: usize,
+    ap: &[f32],
+    row0: impl Fn(usize) -> *const f32,
+    row1: impl Fn(usize) -> *const f32,
+) -> [Tile; 2] {
+    use std::arch::x86_64::*;
+    assert!(ap.len() >= kc * MR);
+    // SAFETY: as kernel_avx512, for both panels.
+    unsafe {
+        let mut acc = [[_mm512_setzero_ps(); MR]; 2];
+        let mut a = ap.as_ptr();
+        for p in 0..kc {
+            let (b0, b1) = (_mm512_loadu_ps(row0(p)), _mm512_loadu_ps(row1(p)));
+            for i in 0..MR {
+                let x = _mm512_set1_ps(*a.add(i));
+                acc[0][i] = _mm512_fmadd_ps(x, b0, acc[0][i]);
+                acc[1][i] = _mm512_fmadd_ps(x, b1, acc[1][i]);
+            }
+            a = a.add(MR);
+        }
+        let mut tiles = [[[0.0f32; NR]; MR]; 2];
+        for (tile, sums) in tiles.iter_mut().zip(&acc) {
+            for (out, v) in tile.iter_mut().zip(sums) {
+                _mm512_storeu_ps(out.as_mut_ptr(), *v);
+            }
+        }
+        tiles
+    }
+}
+
+#[inline(always)]
+unsafe fn gemm_generic<K: Kernel>(
+    a: &PackedA,
+    rows: Rows,
+    b: Rhs<'_>,
+    n: usize,
+    c: *mut f32,
+    rsc: usize,
+) {
+    let (m, k) = (rows.end, a.k);
+    let m_panels = a.m.div_ceil(MR);
+    let (first, last) = (rows.start / MR, rows.end.div_ceil(MR));
+    let n_panels = n.div_ceil(NR);
     for k0 in (0..k).step_by(KC) {
         let kc = KC.min(k - k0);
         let a_block = &a.data[k0 * m_panels * MR..][..kc * m_panels * MR];
-        for jp in 0..n_panels {
-            let (j0, width) = (jp * NR, NR.min(n - jp * NR));
-            for ip in 0..m_panels {
-                let ap = &a_block[ip * kc * MR..][..kc * MR];
-                let acc = match b {
-                    Rhs::Packed(b) => {
-                        let bp = &b[k0 * n_panels * NR + jp * kc * NR..][..kc * NR];
-                        // SAFETY: each depth's NR values are inside the panel.
-                        unsafe { K::tile(kc, ap, |p| bp.as_ptr().add(p * NR)) }
-                    }
-                    Rhs::Rows { base, offsets } => {
-                        let offsets = &offsets[k0..k0 + kc];
-                        // SAFETY: gemm_rows checked every row's reach.
-                        unsafe { K::tile(kc, ap, |p| base.as_ptr().add(offsets[p] + j0)) }
-                    }
-                };
-                let (i0, height) = (ip * MR, MR.min(m - ip * MR));
-                for (r, row) in acc.iter().enumerate().take(height) {
-                    // SAFETY: row i0 + r < m and columns j0.. j0 + width ≤ n of c.
-                    let dst = unsafe {
-                        std::slice::from_raw_parts_mut(c.add((i0 + r) * rsc + j0), width)
+        for ic in (first..last).step_by(MC_PANELS) {
+            let mut jp = 0;
+            while jp < n_panels {
+                let pair = K::PAIR && jp + 1 < n_panels;
+                for ip in ic..(ic + MC_PANELS).min(last) {
+                    let ap = &a_block[ip * kc * MR..][..kc * MR];
+                    let tiles = match b {
+                        Rhs::Packed(b) => {
+                            let panel = |q: usize| b[k0 * n_panels * NR + q * kc * NR..][..kc * NR].as_ptr();
+                            let p0 = panel(jp);
+                            // SAFETY: each depth's NR values are inside its panel.
+                            unsafe {
+                                if pair {
+                                    let p1 = panel(jp + 1);
+                                    K::tile_pair(kc, ap, |p| p0.add(p * NR), |p| p1.add(p * NR))
+                                } else {
+                                    [K::tile(kc, ap, |p| p0.add(p * NR)), [[0.0; NR]; MR]]
+                                }
+                            }
+                        }
+                        Rhs::Rows { base, offsets } => {
+                            let offsets = &offsets[k0..k0 + kc];
+                            let row = |p: usize| base.as_ptr().add(offsets[p] + jp * NR);
+                            // SAFETY: gemm_rows checked every row's reach, which covers
+                            // the second panel whenever there is one.
+                            unsafe {
+                                if pair {
+                                    K::tile_pair(kc, ap, row, |p| row(p).add(NR))
+                                } else {
+                                    [K::tile(kc, ap, row), [[0.0; NR]; MR]]
+                                }
+                            }
+                        }
                     };
-                    if k0 == 0 {
-                        dst.copy_from_slice(&row[..width]);
-                    } else {
-                        for (d, v) in dst.iter_mut().zip(row) {
-                            *d += v;
+                    let (i0, height) = (ip * MR, MR.min(m - ip * MR));
+                    for (q, acc) in tiles.iter().enumerate().take(1 + pair as usize) {
+                        let j0 = (jp + q) * NR;
+                        let width = NR.min(n - j0);
+                        for (r, row) in acc.iter().enumerate().take(height) {
+                            // SAFETY: row i0 + r < m and columns j0.. j0 + width ≤ n
+                            // of c, whose first row is `rows.start`.
+                            let dst = unsafe {
+                                let at = (i0 + r - rows.start) * rsc + j0;
+                                std::slice::from_raw_parts_mut(c.add(at), width)
+                            };
+                            if k0 == 0 {
+                                dst.copy_from_slice(&row[..width]);
+                            } else {
+                                for (d, v) in dst.iter_mut().zip(row) {
+                                    *d += v;
+                                }
+                            }
                         }
                     }
                 }
+                jp += 1 + pair as usize;
             }
         }
     }
@@ -460,6 +585,37 @@ mod tests {
                 }
                 assert!(c[i * rsc + n].is_nan(), "wrote past the row");
             }
+        }
+    }
+
+    /// Row blocks computed separately, from B rows read in place, give the
+    /// whole product; m = 200 ends on a partial block and a partial panel.
+    #[test]
+    fn row_blocks_of_gemm_rows_make_the_whole_product() {
+        let (m, k, n) = (200, 300, 21);
+        let a: Vec<f32> = (0..m * k).map(|i| ((i * 7) % 17) as f32 / 8.0 - 1.0).collect();
+        // B's row p starts at 3p + 5 of a longer base, with NR of slack.
+        let base: Vec<f32> = (0..3 * k + 5 + n + NR)
+            .map(|i| ((i * 5) % 13) as f32 / 6.0 - 1.0)
+            .collect();
+        let offsets: Vec<usize> = (0..k).map(|p| 3 * p + 5).collect();
+        let b: Vec<f32> = (0..k * n).map(|i| base[offsets[i / n] + i % n]).collect();
+        let packed = PackedA::new(&a, m, k, k, 1);
+        let blocks: Vec<_> = packed.row_blocks().collect();
+        assert_eq!(blocks, vec![0..96, 96..192, 192..200]);
+        let mut c = vec![f32::NAN; m * n];
+        for rows in blocks {
+            let at = rows.start * n;
+            unsafe { gemm_rows(&packed, rows, &base, &offsets, n, c[at..].as_mut_ptr(), n) };
+        }
+        let want = naive(&a, &b, m, k, n);
+        for (i, (&got, &want)) in c.iter().zip(&want).enumerate() {
+            assert!(
+                (got as f64 - want).abs() < 1e-5 * k as f64,
+                "({}, {}): {got} vs {want}",
+                i / n,
+                i % n
+            );
         }
     }
 

@@ -59,6 +59,9 @@ impl SharedMut {
 /// Column-matrix budget per band (floats): 256 Ki floats = 1 MiB, half of a
 /// 2 MiB L2; measured best of 128/256/512 Ki on a Sapphire Rapids core.
 const BAND_FLOATS: usize = 256 * 1024;
+/// Output columns per implicit-GEMM band: 16 panels, enough to keep a
+/// weight panel's reuse high, few enough that small planes still split.
+const BAND_COLUMNS: usize = 256;
 
 /// `out[out_channels, ho, wo] = act(conv(input[in_channels, h, w]) + bias)`.
 pub fn conv2d(
@@ -157,7 +160,14 @@ pub fn conv2d_with(
 /// A stride-1 convolution as an implicit GEMM: the input is zero-padded once,
 /// and the GEMM reads each im2col row straight from it (depth (ci, ky, kx)
 /// of output row oy starts at `padded[ci][oy + ky][kx]`), so no column
-/// matrix is built or packed. One output row per GEMM, rows in parallel.
+/// matrix is built or packed.
+///
+/// Output rows are computed on the padded width, so that a band of rows is
+/// one GEMM of rows × wp columns read in place; the wp − wo columns past each
+/// row (which read across the padding into the next row) are dropped. On a
+/// small plane, such as ResNet's 8×16 decoder input with 18 MiB of weights,
+/// the work is also split by blocks of output channels: a split by rows
+/// alone made every row's GEMM read all the weights from memory again.
 fn conv2d_implicit(
     input: &[f32],
     h: usize,
@@ -170,8 +180,8 @@ fn conv2d_implicit(
     let (k, p) = (conv.kernel, conv.pad);
     let (ho, wo) = conv.output_size(h, w);
     let (hp, wp) = (h + 2 * p, w + 2 * p);
-    // The GEMM reads whole panels of 16: slack past the last row.
-    let mut padded = vec![0.0f32; conv.in_channels * hp * wp + super::gemm::NR];
+    // The last band reads up to k + NR values past the padded planes.
+    let mut padded = vec![0.0f32; conv.in_channels * hp * wp + k + super::gemm::NR];
     for (src, dst) in input
         .chunks_exact(h * w)
         .zip(padded.chunks_exact_mut(hp * wp))
@@ -183,24 +193,52 @@ fn conv2d_implicit(
     let depth: Vec<usize> = (0..conv.in_channels)
         .flat_map(|ci| (0..k).flat_map(move |ky| (0..k).map(move |kx| (ci * hp + ky) * wp + kx)))
         .collect();
+    let rows_per_band = (BAND_COLUMNS / wp).clamp(1, ho);
+    let bands = ho.div_ceil(rows_per_band);
+    let row_blocks: Vec<std::ops::Range<usize>> = if bands >= 2 * rayon::current_num_threads() {
+        vec![0..conv.out_channels]
+    } else {
+        weights.row_blocks().collect()
+    };
+    let tasks: Vec<(usize, std::ops::Range<usize>)> = (0..bands)
+        .flat_map(|band| row_blocks.iter().map(move |rows| (band, rows.clone())))
+        .collect();
     let plane = ho * wo;
     let out_ptr = SharedMut(out.as_mut_ptr());
     let padded = &padded;
-    (0..ho)
-        .into_par_iter()
-        .for_each_init(Vec::new, |offsets: &mut Vec<usize>, oy| {
+    tasks.into_par_iter().for_each_init(
+        || (Vec::new(), Vec::new()),
+        |(offsets, wide): &mut (Vec<usize>, Vec<f32>), (band, channels)| {
+            let oy0 = band * rows_per_band;
+            let rows = rows_per_band.min(ho - oy0);
+            let n = rows * wp;
             offsets.clear();
-            offsets.extend(depth.iter().map(|d| d + oy * wp));
-            // SAFETY: this task alone writes row oy of every output channel.
+            offsets.extend(depth.iter().map(|d| d + oy0 * wp));
+            wide.resize(channels.len() * n, 0.0);
+            // SAFETY: `wide` holds channels.len() rows of n; this task alone
+            // writes rows oy0.. oy0 + rows of output channels `channels`.
             unsafe {
-                let dst = out_ptr.ptr().add(oy * wo);
-                super::gemm::gemm_rows(weights, padded, offsets, wo, dst, plane);
-                for c in 0..conv.out_channels {
-                    let row = std::slice::from_raw_parts_mut(dst.add(c * plane), wo);
-                    bias_activate_with(row, conv.bias.map_or(0.0, |b| b[c]), act, true);
+                super::gemm::gemm_rows(
+                    weights,
+                    channels.clone(),
+                    padded,
+                    offsets,
+                    n,
+                    wide.as_mut_ptr(),
+                    n,
+                );
+                for (c, computed) in channels.zip(wide.chunks_exact(n)) {
+                    let bias = conv.bias.map_or(0.0, |b| b[c]);
+                    for (y, src) in computed.chunks_exact(wp).enumerate() {
+                        let at = c * plane + (oy0 + y) * wo;
+                        let row = std::slice::from_raw_parts_mut(out_ptr.ptr().add(at), wo);
+                        row.copy_from_slice(&src[..wo]);
+                        bias_activate_with(row, bias, act, true);
+                    }
                 }
             }
-        });
+        },
+    );
 }
 
 /// `v = act(v + bias)` over a row, the activation chosen once, not per value.
