@@ -600,13 +600,15 @@ fn per_op(precision: Precision, tol: f64) {
             stride: 1,
             pad: 0,
         };
-        let corr = ops::skip_tail(
+        let mut corr = vec![0.0; dd.len()];
+        ops::skip_tail(
             &item(&mixed, b),
             dd,
             &conv,
             None,
             (sh.weight, sh.bias),
             (po.weight, po.bias),
+            &mut corr,
         );
         let g = &acc[(2 + b) * hw..(3 + b) * hw];
         let cpu: Vec<f32> = acc[b * hw..(b + 1) * hw]

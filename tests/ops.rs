@@ -350,7 +350,16 @@ fn skip_tail_matches_unfused_layers() {
     };
     let packed = vopyd::cpu::gemm::PackedA::new(&we, m, k, k, 1);
     for weights in [None, Some(&packed)] {
-        let out = ops::skip_tail(&mixed, &dd, &expand, weights, (&ws, &bs), (&wo, &bo));
+        let mut out = vec![f32::NAN; plane];
+        ops::skip_tail(
+            &mixed,
+            &dd,
+            &expand,
+            weights,
+            (&ws, &bs),
+            (&wo, &bo),
+            &mut out,
+        );
         for p in 0..plane {
             let mut acc = bo[0] as f64;
             for c in 0..m {

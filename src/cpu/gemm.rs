@@ -196,7 +196,7 @@ pub unsafe fn gemm_rows(
         "B rows outside their slice"
     );
     assert!(
-        rows.start % MR == 0 && rows.start < rows.end && rows.end <= a.m,
+        rows.start.is_multiple_of(MR) && rows.start < rows.end && rows.end <= a.m,
         "rows {rows:?} of {} (starting on a panel)",
         a.m
     );
@@ -441,6 +441,7 @@ unsafe fn kernel_avx512_pair(
         let mut a = ap.as_ptr();
         for p in 0..kc {
             let (b0, b1) = (_mm512_loadu_ps(row0(p)), _mm512_loadu_ps(row1(p)));
+            #[allow(clippy::needless_range_loop)] // i indexes A and both tiles
             for i in 0..MR {
                 let x = _mm512_set1_ps(*a.add(i));
                 acc[0][i] = _mm512_fmadd_ps(x, b0, acc[0][i]);
@@ -482,7 +483,9 @@ unsafe fn gemm_generic<K: Kernel>(
                     let ap = &a_block[ip * kc * MR..][..kc * MR];
                     let tiles = match b {
                         Rhs::Packed(b) => {
-                            let panel = |q: usize| b[k0 * n_panels * NR + q * kc * NR..][..kc * NR].as_ptr();
+                            let panel = |q: usize| {
+                                b[k0 * n_panels * NR + q * kc * NR..][..kc * NR].as_ptr()
+                            };
                             let p0 = panel(jp);
                             // SAFETY: each depth's NR values are inside its panel.
                             unsafe {
@@ -593,7 +596,9 @@ mod tests {
     #[test]
     fn row_blocks_of_gemm_rows_make_the_whole_product() {
         let (m, k, n) = (200, 300, 21);
-        let a: Vec<f32> = (0..m * k).map(|i| ((i * 7) % 17) as f32 / 8.0 - 1.0).collect();
+        let a: Vec<f32> = (0..m * k)
+            .map(|i| ((i * 7) % 17) as f32 / 8.0 - 1.0)
+            .collect();
         // B's row p starts at 3p + 5 of a longer base, with NR of slack.
         let base: Vec<f32> = (0..3 * k + 5 + n + NR)
             .map(|i| ((i * 5) % 13) as f32 / 6.0 - 1.0)

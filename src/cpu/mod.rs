@@ -50,6 +50,12 @@ pub struct CpuNet {
     /// By convolution node: how the fast path computes it (all `None` in
     /// the reference, which multiplies with matrixmultiply).
     fast: Vec<Option<FastConv>>,
+    /// The plan's buffers between passes: allocated by the first, reused by
+    /// every later one, so that a frame does not page-fault and zero
+    /// hundreds of MiB of fresh activations (ResNet50's are 600 MiB).
+    pool: std::sync::Mutex<Vec<Vec<f32>>>,
+    /// The nodes [`ForwardOutputs`] reads after a pass.
+    kept: Vec<NodeId>,
 }
 
 /// A convolution's weights prepared at load for the fast path.
@@ -152,14 +158,17 @@ impl CpuNet {
     /// spec's: what the fast path and the other engines' tests compare with.
     pub fn reference(weights: Weights, shape: Shape) -> CpuNet {
         let graph = Graph::new(weights.variant(), shape);
-        let plan = Plan::new(&graph, &kept_outputs(&graph));
+        let kept = kept_outputs(&graph);
+        let plan = Plan::new(&graph, &kept);
         let nodes = graph.nodes().len();
         CpuNet {
+            kept,
             weights,
             shape,
             graph,
             plan,
             fast: (0..nodes).map(|_| None).collect(),
+            pool: Default::default(),
         }
     }
 
@@ -249,26 +258,8 @@ impl CpuNet {
         trace: &mut dyn FnMut(&str, &mut [f32]),
         times: Option<&mut Vec<LayerTime>>,
     ) -> ForwardOutputs {
-        let g = &self.graph;
-        let mut seeds = Vec::new();
-        if let Some(id) = g.input(Input::Image) {
-            let want = g.node(id).shape;
-            assert_eq!(image.len(), want.len(), "image must be {want}");
-            seeds.push((id, image.to_vec()));
-        }
-        if let Some(id) = g.input(Input::Sparse) {
-            let want = g.node(id).shape;
-            let sd = match sparse {
-                Some(sd) => {
-                    assert_eq!(sd.len(), want.len(), "sparse disparity must be {want}");
-                    sd.to_vec()
-                }
-                None => vec![0.0; want.len()],
-            };
-            seeds.push((id, sd));
-        }
-        let outputs = g.outputs();
-        let arena = self.run(seeds, &kept_outputs(g), trace, times);
+        let outputs = self.graph.outputs();
+        let arena = self.pass(image, sparse, trace, times);
         let value = |id: NodeId| arena.read(self.plan.slot(id)).to_vec();
         ForwardOutputs {
             disparity: value(outputs.disparity),
@@ -279,12 +270,40 @@ impl CpuNet {
         }
     }
 
+    /// One pass from the network's inputs; returns its buffers.
+    fn pass(
+        &self,
+        image: &[f32],
+        sparse: Option<&[f32]>,
+        trace: &mut dyn FnMut(&str, &mut [f32]),
+        times: Option<&mut Vec<LayerTime>>,
+    ) -> Arena<'_> {
+        let g = &self.graph;
+        let image_seed = g.input(Input::Image).map(|id| {
+            let want = g.node(id).shape;
+            assert_eq!(image.len(), want.len(), "image must be {want}");
+            (id, Some(image))
+        });
+        let sparse_seed = g.input(Input::Sparse).map(|id| {
+            let want = g.node(id).shape;
+            if let Some(sd) = sparse {
+                assert_eq!(sd.len(), want.len(), "sparse disparity must be {want}");
+            }
+            (id, sparse)
+        });
+        match (image_seed, sparse_seed) {
+            (Some(a), Some(b)) => self.run(&[a, b], trace, times),
+            (Some(a), None) | (None, Some(a)) => self.run(&[a], trace, times),
+            (None, None) => self.run(&[], trace, times),
+        }
+    }
+
     /// The sparsity-invariant autoencoder alone on a sparse disparity map:
     /// DD_half. Empty for a variant without VO input.
     pub fn sparse_autoencoder(&self, sparse: &[f32]) -> Vec<f32> {
         let g = &self.graph;
         match (g.input(Input::Sparse), g.outputs().densified_half) {
-            (Some(input), Some(half)) => self.part(vec![(input, sparse.to_vec())], half),
+            (Some(input), Some(half)) => self.part(&[(input, Some(sparse))], half),
             _ => Vec::new(),
         }
     }
@@ -294,35 +313,43 @@ impl CpuNet {
     pub fn skip_module(&self, dd: &[f32]) -> Vec<f32> {
         let o = self.graph.outputs();
         match (o.densified, o.skip_correction) {
-            (Some(dd_node), Some(correction)) => {
-                self.part(vec![(dd_node, dd.to_vec())], correction)
-            }
+            (Some(dd_node), Some(correction)) => self.part(&[(dd_node, Some(dd))], correction),
             _ => Vec::new(),
         }
     }
 
     /// The value of node `want` computed from the `seeds` alone.
-    fn part(&self, seeds: Vec<(NodeId, Vec<f32>)>, want: NodeId) -> Vec<f32> {
-        for (id, data) in &seeds {
-            let shape = self.graph.node(*id).shape;
+    fn part(&self, seeds: &[(NodeId, Option<&[f32]>)], want: NodeId) -> Vec<f32> {
+        for &(id, data) in seeds {
+            let shape = self.graph.node(id).shape;
             assert_eq!(
-                data.len(),
+                data.map_or(shape.len(), <[f32]>::len),
                 shape.len(),
                 "{} must be {shape}",
-                self.graph.node(*id).name
+                self.graph.node(id).name
             );
         }
-        let arena = self.run(seeds, &[want], &mut |_, _| {}, None);
+        let arena = self.run_for(seeds, &[want], &mut |_, _| {}, None);
         arena.read(self.plan.slot(want)).to_vec()
     }
 
-    /// Runs the steps that `wanted` needs, with the `seeds` nodes given
-    /// (their ancestors are not computed); returns the buffers, the wanted
-    /// nodes' still held. With `times`, adds each step's wall time to the
-    /// entry of its name there (appending entries the first time).
+    /// [`CpuNet::run_for`] of the whole pass's outputs.
     fn run(
         &self,
-        seeds: Vec<(NodeId, Vec<f32>)>,
+        seeds: &[(NodeId, Option<&[f32]>)],
+        trace: &mut dyn FnMut(&str, &mut [f32]),
+        times: Option<&mut Vec<LayerTime>>,
+    ) -> Arena<'_> {
+        self.run_for(seeds, &self.kept, trace, times)
+    }
+
+    /// Runs the steps that `wanted` needs, with the `seeds` nodes given
+    /// (zeros for `None`; their ancestors are not computed); returns the
+    /// buffers. With `times`, adds each step's wall time to the entry of its
+    /// name there (appending entries the first time).
+    fn run_for(
+        &self,
+        seeds: &[(NodeId, Option<&[f32]>)],
         wanted: &[NodeId],
         trace: &mut dyn FnMut(&str, &mut [f32]),
         mut times: Option<&mut Vec<LayerTime>>,
@@ -333,7 +360,7 @@ impl CpuNet {
         for &id in wanted {
             needed[id.index()] = true;
         }
-        for (id, _) in &seeds {
+        for (id, _) in seeds {
             seeded[id.index()] = true;
         }
         for (id, node) in g.iter().rev() {
@@ -343,19 +370,21 @@ impl CpuNet {
                 }
             }
         }
-        let held: Vec<usize> = wanted.iter().map(|&id| self.plan.slot(id).buffer).collect();
-        let mut arena = Arena::new(&self.plan);
-        for (id, data) in seeds {
-            arena.put(self.plan.slot(id), data);
+        let mut arena = Arena::new(&self.plan, &self.pool);
+        for &(id, data) in seeds {
+            let slot = arena.slice_mut(self.plan.slot(id));
+            match data {
+                Some(data) => slot.copy_from_slice(data),
+                None => slot.fill(0.0),
+            }
         }
         // Next masks of sparse convolutions, by (mask node, kernel): the
         // count a sparse convolution divides by is the one its MaskDilate needs.
         let mut masks: HashMap<(NodeId, usize), Vec<f32>> = HashMap::new();
         let mut timed = 0;
-        for (s, step) in self.plan.steps.iter().enumerate() {
-            let nodes = step.nodes();
-            let runs = nodes
-                .iter()
+        for step in &self.plan.steps {
+            let runs = step
+                .nodes()
                 .any(|id| needed[id.index()] && !seeded[id.index()]);
             if runs {
                 let start = times.is_some().then(Instant::now);
@@ -376,7 +405,6 @@ impl CpuNet {
                     timed += 1;
                 }
             }
-            arena.release_after(s, &held);
         }
         arena
     }
@@ -430,8 +458,7 @@ impl CpuNet {
                         ..slot
                     };
                     if from != to {
-                        let data = arena.read(from).to_vec();
-                        arena.put(to, data);
+                        arena.copy(from, to);
                     }
                 }
             }
@@ -443,25 +470,29 @@ impl CpuNet {
             } => {
                 let sc = self.conv(shortcut);
                 let project = self.conv(out);
-                let mixed = arena.read(self.plan.slot(g.node(expand).inputs[0]));
-                let dd = arena.read(self.plan.slot(g.node(shortcut).inputs[0]));
                 let expand_packed = match &self.fast[expand.index()] {
                     Some(FastConv::Packed(p)) => Some(p),
                     _ => None,
                 };
-                let y = ops::skip_tail(
-                    mixed,
-                    dd,
-                    &self.conv(expand),
-                    expand_packed,
-                    (sc.weight, sc.bias.expect("convolutions have a bias")),
-                    (
-                        project.weight,
-                        project.bias.expect("convolutions have a bias"),
-                    ),
-                );
                 let slot = self.plan.slot(out);
-                arena.put(slot, y);
+                let inputs = [
+                    self.plan.slot(g.node(expand).inputs[0]),
+                    self.plan.slot(g.node(shortcut).inputs[0]),
+                ];
+                arena.compute(slot, &inputs, |ins, y| {
+                    ops::skip_tail(
+                        ins[0],
+                        ins[1],
+                        &self.conv(expand),
+                        expand_packed,
+                        (sc.weight, sc.bias.expect("convolutions have a bias")),
+                        (
+                            project.weight,
+                            project.bias.expect("convolutions have a bias"),
+                        ),
+                        y,
+                    )
+                });
                 self.trace(out, arena.slice_mut(slot), trace);
             }
         }
@@ -488,14 +519,11 @@ impl CpuNet {
         let act = node.op.activation();
         match node.op {
             Op::Input(_) => unreachable!("inputs are seeded, never computed"),
-            Op::SparseMask => {
-                let mask = arena
-                    .read(input(0))
-                    .iter()
-                    .map(|&v| if v > 0.0 { 1.0 } else { 0.0 })
-                    .collect();
-                arena.put(slot, mask);
-            }
+            Op::SparseMask => arena.compute(slot, &[input(0)], |ins, mask| {
+                for (m, &v) in mask.iter_mut().zip(ins[0]) {
+                    *m = if v > 0.0 { 1.0 } else { 0.0 };
+                }
+            }),
             Op::SparseConv { kernel, .. } => {
                 let conv = self.conv(id);
                 let x = input(0);
@@ -536,17 +564,17 @@ impl CpuNet {
                 // A 1×1 convolution of one channel is a scale and shift per
                 // output channel; no GEMM worth the name.
                 let conv = self.conv(id);
-                let x = arena.read(input(0));
                 let bias = conv.bias.expect("convolutions have a bias");
-                let mut y = vec![0.0f32; slot.len];
-                y.par_chunks_mut(x.len())
-                    .enumerate()
-                    .for_each(|(c, plane)| {
-                        let wc = conv.weight[c];
-                        plane.iter_mut().zip(x).for_each(|(r, &v)| *r = wc * v);
-                        ops::bias_activate(plane, bias[c], act);
-                    });
-                arena.put(slot, y);
+                arena.compute(slot, &[input(0)], |ins, y| {
+                    let x = ins[0];
+                    y.par_chunks_mut(x.len())
+                        .enumerate()
+                        .for_each(|(c, plane)| {
+                            let wc = conv.weight[c];
+                            plane.iter_mut().zip(x).for_each(|(r, &v)| *r = wc * v);
+                            ops::bias_activate(plane, bias[c], act);
+                        });
+                });
                 self.trace(id, arena.slice_mut(slot), trace);
             }
             Op::Conv { .. } => {
@@ -570,14 +598,14 @@ impl CpuNet {
             }
             Op::Upsample2x(mode) => {
                 let s = shape_of(0);
-                let x = arena.read(input(0));
-                let y = match mode {
-                    Interpolation::Bilinear => ops::upsample2x(x, s.channels, s.height, s.width),
-                    Interpolation::Nearest => {
-                        ops::upsample2x_nearest(x, s.channels, s.height, s.width)
+                arena.compute(slot, &[input(0)], |ins, y| match mode {
+                    Interpolation::Bilinear => {
+                        ops::upsample2x_into(ins[0], s.channels, s.height, s.width, y)
                     }
-                };
-                arena.put(slot, y);
+                    Interpolation::Nearest => {
+                        ops::upsample2x_nearest_into(ins[0], s.channels, s.height, s.width, y)
+                    }
+                });
             }
             Op::MaxPool {
                 kernel,
@@ -585,39 +613,42 @@ impl CpuNet {
                 pad,
             } => {
                 let s = shape_of(0);
-                let y = ops::max_pool(
-                    arena.read(input(0)),
-                    s.channels,
-                    s.height,
-                    s.width,
-                    kernel,
-                    stride,
-                    pad,
-                );
-                arena.put(slot, y);
+                arena.compute(slot, &[input(0)], |ins, y| {
+                    ops::max_pool_into(
+                        ins[0],
+                        s.channels,
+                        s.height,
+                        s.width,
+                        (kernel, stride, pad),
+                        y,
+                    )
+                });
             }
             Op::Concat => unreachable!("concatenations are Concat or InPlace steps"),
             Op::Add { .. } => {
-                let (a, b) = (arena.read(input(0)), arena.read(input(1)));
-                let mut y = a.to_vec();
                 let fast = !self.is_reference();
-                y.par_chunks_mut(ADD_CHUNK)
-                    .zip(b.par_chunks(ADD_CHUNK))
-                    .for_each(|(y, b)| {
-                        y.iter_mut().zip(b).for_each(|(v, &w)| *v += w);
-                        ops::bias_activate_with(y, 0.0, act, fast);
-                    });
-                arena.put(slot, y);
+                arena.compute(slot, &[input(0), input(1)], |ins, y| {
+                    y.par_chunks_mut(ADD_CHUNK)
+                        .zip(ins[0].par_chunks(ADD_CHUNK))
+                        .zip(ins[1].par_chunks(ADD_CHUNK))
+                        .for_each(|((y, a), b)| {
+                            for ((v, &p), &q) in y.iter_mut().zip(a).zip(b) {
+                                *v = p + q;
+                            }
+                            ops::bias_activate_with(y, 0.0, act, fast);
+                        });
+                });
             }
-            Op::Activate(_) => {
-                let y = arena.read(input(0)).iter().map(|&v| act.apply(v)).collect();
-                arena.put(slot, y);
-            }
+            Op::Activate(_) => arena.compute(slot, &[input(0)], |ins, y| {
+                for (v, &x) in y.iter_mut().zip(ins[0]) {
+                    *v = act.apply(x);
+                }
+            }),
             Op::SliceChannels { start, len } => {
-                let from = input(0);
                 let plane = shape_of(0).plane();
-                let y = arena.read(from)[start * plane..(start + len) * plane].to_vec();
-                arena.put(slot, y);
+                arena.compute(slot, &[input(0)], |ins, y| {
+                    y.copy_from_slice(&ins[0][start * plane..(start + len) * plane])
+                });
             }
         }
     }
@@ -634,27 +665,43 @@ impl CpuNet {
         image: &[f32],
         sparse: Option<&[f32]>,
         post_process: bool,
-        mut times: Option<&mut Vec<LayerTime>>,
+        times: Option<&mut Vec<LayerTime>>,
     ) -> Vec<f32> {
-        let d0 = self
-            .forward_with(image, sparse, &mut |_, _| {}, times.as_deref_mut())
-            .disparity;
+        let mut out = Vec::new();
+        self.disparity_into(image, sparse, post_process, times, &mut out);
+        out
+    }
+
+    /// [`disparity_timed`](Self::disparity_timed) into `out`, whose
+    /// allocation a stream of frames reuses.
+    pub fn disparity_into(
+        &self,
+        image: &[f32],
+        sparse: Option<&[f32]>,
+        post_process: bool,
+        mut times: Option<&mut Vec<LayerTime>>,
+        out: &mut Vec<f32>,
+    ) {
+        let slot = self.plan.slot(self.graph.outputs().disparity);
+        out.clear();
+        out.extend_from_slice(
+            self.pass(image, sparse, &mut |_, _| {}, times.as_deref_mut())
+                .read(slot),
+        );
         if !post_process {
-            return d0;
+            return;
         }
         let w = self.shape.width();
         let flipped_image = ops::flip_horizontal(image, w);
         let sparse_width = self.shape.sparse(self.graph.variant()).1;
         let flipped_sparse = sparse.map(|sd| ops::flip_horizontal(sd, sparse_width));
-        let d1 = self
-            .forward_with(
-                &flipped_image,
-                flipped_sparse.as_deref(),
-                &mut |_, _| {},
-                times,
-            )
-            .disparity;
-        post::flip_average(&d0, &d1, w)
+        let pass = self.pass(
+            &flipped_image,
+            flipped_sparse.as_deref(),
+            &mut |_, _| {},
+            times,
+        );
+        *out = post::flip_average(out, pass.read(slot), w);
     }
 }
 
@@ -668,17 +715,26 @@ fn kept_outputs(graph: &Graph) -> Vec<NodeId> {
     keep
 }
 
-/// The buffers of one pass, allocated when first written and dropped after their last reader.
+/// The buffers of one pass, taken from the net's pool (allocated when first
+/// written, the first time) and given back when the pass is done.
 struct Arena<'p> {
     plan: &'p Plan,
     buffers: Vec<Vec<f32>>,
+    pool: &'p std::sync::Mutex<Vec<Vec<f32>>>,
 }
 
 impl<'p> Arena<'p> {
-    fn new(plan: &'p Plan) -> Arena<'p> {
+    fn new(plan: &'p Plan, pool: &'p std::sync::Mutex<Vec<Vec<f32>>>) -> Arena<'p> {
+        // A pass running beside another on the same net finds the pool
+        // taken and allocates its own.
+        let mut buffers = std::mem::take(&mut *pool.lock().unwrap_or_else(|e| e.into_inner()));
+        if buffers.len() != plan.buffers.len() {
+            buffers = vec![Vec::new(); plan.buffers.len()];
+        }
         Arena {
             plan,
-            buffers: vec![Vec::new(); plan.buffers.len()],
+            buffers,
+            pool,
         }
     }
 
@@ -697,13 +753,22 @@ impl<'p> Arena<'p> {
         &mut self.buffers[slot.buffer][slot.offset..slot.offset + slot.len]
     }
 
-    /// Stores a node's output: moved when it fills its buffer, else copied in.
+    /// Stores a node's output computed elsewhere (the sparse branch's).
     fn put(&mut self, slot: Slot, data: Vec<f32>) {
         debug_assert_eq!(data.len(), slot.len);
-        if slot.offset == 0 && slot.len == self.plan.buffers[slot.buffer] {
-            self.buffers[slot.buffer] = data;
+        self.slice_mut(slot).copy_from_slice(&data);
+    }
+
+    /// Copies slot `from` into slot `to` of the same length.
+    fn copy(&mut self, from: Slot, to: Slot) {
+        debug_assert_eq!(from.len, to.len);
+        self.allocate(to.buffer);
+        if from.buffer == to.buffer {
+            self.buffers[to.buffer].copy_within(from.offset..from.offset + from.len, to.offset);
         } else {
-            self.slice_mut(slot).copy_from_slice(&data);
+            let mut dst = std::mem::take(&mut self.buffers[to.buffer]);
+            dst[to.offset..to.offset + to.len].copy_from_slice(self.read(from));
+            self.buffers[to.buffer] = dst;
         }
     }
 
@@ -711,26 +776,32 @@ impl<'p> Arena<'p> {
     /// unless an input shares the output's buffer.
     fn compute(&mut self, slot: Slot, inputs: &[Slot], f: impl FnOnce(&[&[f32]], &mut [f32])) {
         self.allocate(slot.buffer);
+        let mut ins: [&[f32]; 2] = [&[], &[]];
+        assert!(inputs.len() <= ins.len(), "at most two inputs");
         if inputs.iter().any(|i| i.buffer == slot.buffer) {
             let mut out = vec![0.0; slot.len];
-            let ins: Vec<&[f32]> = inputs.iter().map(|&i| self.read(i)).collect();
-            f(&ins, &mut out);
+            for (dst, &i) in ins.iter_mut().zip(inputs) {
+                *dst = self.read(i);
+            }
+            f(&ins[..inputs.len()], &mut out);
             self.put(slot, out);
             return;
         }
         let mut out = std::mem::take(&mut self.buffers[slot.buffer]);
-        let ins: Vec<&[f32]> = inputs.iter().map(|&i| self.read(i)).collect();
-        f(&ins, &mut out[slot.offset..slot.offset + slot.len]);
+        for (dst, &i) in ins.iter_mut().zip(inputs) {
+            *dst = self.read(i);
+        }
+        f(
+            &ins[..inputs.len()],
+            &mut out[slot.offset..slot.offset + slot.len],
+        );
         self.buffers[slot.buffer] = out;
     }
+}
 
-    /// Drops the buffers nothing reads after step `step`, but those `held`.
-    fn release_after(&mut self, step: usize, held: &[usize]) {
-        for (b, (buffer, &last)) in self.buffers.iter_mut().zip(&self.plan.last_use).enumerate() {
-            if last == step && !held.contains(&b) {
-                *buffer = Vec::new();
-            }
-        }
+impl Drop for Arena<'_> {
+    fn drop(&mut self) {
+        *self.pool.lock().unwrap_or_else(|e| e.into_inner()) = std::mem::take(&mut self.buffers);
     }
 }
 
@@ -743,6 +814,10 @@ pub struct CpuEngine {
     profile: bool,
     /// The last frame's step times, when profiling.
     times: Vec<LayerTime>,
+    /// The frame's resize, kept between frames.
+    resizer: prep::FrameResizer,
+    /// The network input of the last frame.
+    image: Vec<f32>,
 }
 
 impl CpuEngine {
@@ -757,6 +832,8 @@ impl CpuEngine {
             device: format!("{} ({} threads)", cpu_name(), rayon::current_num_threads()),
             profile: false,
             times: Vec::new(),
+            resizer: prep::FrameResizer::default(),
+            image: Vec::new(),
         }
     }
 
@@ -803,13 +880,18 @@ impl Engine for CpuEngine {
         if let Some(want) = sparse_input {
             check_sparse_len(request.sparse.len(), want)?;
         }
-        let image = prep::frame_to_tensor(frame, self.net.shape);
+        self.resizer.run(frame, self.net.shape, &mut self.image);
         let sparse = sparse_input.map(|_| request.sparse);
         self.times.clear();
         let times = self.profile.then_some(&mut self.times);
-        let disparity = self
-            .net
-            .disparity_timed(&image, sparse, request.post_process, times);
+        let mut disparity = std::mem::take(&mut out.disparity);
+        self.net.disparity_into(
+            &self.image,
+            sparse,
+            request.post_process,
+            times,
+            &mut disparity,
+        );
         post::fill_prediction(disparity, &request.depth, out);
         Ok(())
     }

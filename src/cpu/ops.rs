@@ -63,6 +63,34 @@ const BAND_FLOATS: usize = 256 * 1024;
 /// weight panel's reuse high, few enough that small planes still split.
 const BAND_COLUMNS: usize = 256;
 
+/// Runs `f` on this thread's buffer `key`, kept from call to call, so that a
+/// frame after the first allocates no scratch: a fresh `Vec` per call (or
+/// per rayon job, as `for_each_init` makes them) of a few MiB costs page
+/// faults and zeroing on every frame. A nested use on the same thread (a
+/// rayon task stolen while this one waits) gets a fresh one.
+pub(super) fn with_scratch<T: Default, R>(
+    key: &'static std::thread::LocalKey<std::cell::RefCell<T>>,
+    f: impl FnOnce(&mut T) -> R,
+) -> R {
+    key.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut scratch) => f(&mut scratch),
+        Err(_) => f(&mut T::default()),
+    })
+}
+
+thread_local! {
+    /// im2col band and packed B of [`conv2d_with`]'s bands, per worker.
+    static BAND: std::cell::RefCell<(Vec<f32>, Vec<f32>)> = Default::default();
+    /// Offsets and the wide output block of [`conv2d_implicit`]'s tasks, per worker.
+    static IMPLICIT_TASK: std::cell::RefCell<(Vec<usize>, Vec<f32>)> = Default::default();
+    /// The padded input and depth offsets of [`conv2d_implicit`], on the calling thread.
+    static IMPLICIT_INPUT: std::cell::RefCell<(Vec<f32>, Vec<usize>)> = Default::default();
+    /// The product of [`conv_transpose2x2`], on the calling thread.
+    static TRANSPOSED: std::cell::RefCell<Vec<f32>> = Default::default();
+    /// The GEMM tile and packed B of [`skip_tail`]'s bands, per worker.
+    static TAIL: std::cell::RefCell<(Vec<f32>, Vec<f32>)> = Default::default();
+}
+
 /// `out[out_channels, ho, wo] = act(conv(input[in_channels, h, w]) + bias)`.
 pub fn conv2d(
     input: &[f32],
@@ -112,9 +140,8 @@ pub fn conv2d_with(
     let out_ptr = SharedMut(out.as_mut_ptr());
     let plane = ho * wo;
 
-    (0..bands).into_par_iter().for_each_init(
-        || (Vec::new(), Vec::new()),
-        |(col, packed_rhs): &mut (Vec<f32>, Vec<f32>), band| {
+    (0..bands).into_par_iter().for_each(|band| {
+        with_scratch(&BAND, |(col, packed_rhs)| {
             let r0 = band * rows_per_band;
             let r1 = (r0 + rows_per_band).min(ho);
             let n = (r1 - r0) * wo;
@@ -153,8 +180,8 @@ pub fn conv2d_with(
                     bias_activate_with(row, bias, act, packed.is_some());
                 }
             }
-        },
-    );
+        })
+    });
 }
 
 /// A stride-1 convolution as an implicit GEMM: the input is zero-padded once,
@@ -180,65 +207,72 @@ fn conv2d_implicit(
     let (k, p) = (conv.kernel, conv.pad);
     let (ho, wo) = conv.output_size(h, w);
     let (hp, wp) = (h + 2 * p, w + 2 * p);
-    // The last band reads up to k + NR values past the padded planes.
-    let mut padded = vec![0.0f32; conv.in_channels * hp * wp + k + super::gemm::NR];
-    for (src, dst) in input
-        .chunks_exact(h * w)
-        .zip(padded.chunks_exact_mut(hp * wp))
-    {
-        for (row, dst_row) in src.chunks_exact(w).zip(dst[p * wp..].chunks_exact_mut(wp)) {
-            dst_row[p..p + w].copy_from_slice(row);
-        }
-    }
-    let depth: Vec<usize> = (0..conv.in_channels)
-        .flat_map(|ci| (0..k).flat_map(move |ky| (0..k).map(move |kx| (ci * hp + ky) * wp + kx)))
-        .collect();
     let rows_per_band = (BAND_COLUMNS / wp).clamp(1, ho);
     let bands = ho.div_ceil(rows_per_band);
-    let row_blocks: Vec<std::ops::Range<usize>> = if bands >= 2 * rayon::current_num_threads() {
-        vec![0..conv.out_channels]
+    // Blocks of output channels: all in one on a plane with bands enough.
+    let block_rows = if bands >= 2 * rayon::current_num_threads() {
+        conv.out_channels
     } else {
-        weights.row_blocks().collect()
+        weights
+            .row_blocks()
+            .next()
+            .map_or(conv.out_channels, |b| b.len())
     };
-    let tasks: Vec<(usize, std::ops::Range<usize>)> = (0..bands)
-        .flat_map(|band| row_blocks.iter().map(move |rows| (band, rows.clone())))
-        .collect();
+    let blocks = conv.out_channels.div_ceil(block_rows);
     let plane = ho * wo;
     let out_ptr = SharedMut(out.as_mut_ptr());
-    let padded = &padded;
-    tasks.into_par_iter().for_each_init(
-        || (Vec::new(), Vec::new()),
-        |(offsets, wide): &mut (Vec<usize>, Vec<f32>), (band, channels)| {
-            let oy0 = band * rows_per_band;
-            let rows = rows_per_band.min(ho - oy0);
-            let n = rows * wp;
-            offsets.clear();
-            offsets.extend(depth.iter().map(|d| d + oy0 * wp));
-            wide.resize(channels.len() * n, 0.0);
-            // SAFETY: `wide` holds channels.len() rows of n; this task alone
-            // writes rows oy0.. oy0 + rows of output channels `channels`.
-            unsafe {
-                super::gemm::gemm_rows(
-                    weights,
-                    channels.clone(),
-                    padded,
-                    offsets,
-                    n,
-                    wide.as_mut_ptr(),
-                    n,
-                );
-                for (c, computed) in channels.zip(wide.chunks_exact(n)) {
-                    let bias = conv.bias.map_or(0.0, |b| b[c]);
-                    for (y, src) in computed.chunks_exact(wp).enumerate() {
-                        let at = c * plane + (oy0 + y) * wo;
-                        let row = std::slice::from_raw_parts_mut(out_ptr.ptr().add(at), wo);
-                        row.copy_from_slice(&src[..wo]);
-                        bias_activate_with(row, bias, act, true);
+    with_scratch(&IMPLICIT_INPUT, |(padded, depth)| {
+        // The last band reads up to k + NR values past the padded planes.
+        padded.clear();
+        padded.resize(conv.in_channels * hp * wp + k + super::gemm::NR, 0.0);
+        for (src, dst) in input
+            .chunks_exact(h * w)
+            .zip(padded.chunks_exact_mut(hp * wp))
+        {
+            for (row, dst_row) in src.chunks_exact(w).zip(dst[p * wp..].chunks_exact_mut(wp)) {
+                dst_row[p..p + w].copy_from_slice(row);
+            }
+        }
+        depth.clear();
+        depth.extend((0..conv.in_channels).flat_map(|ci| {
+            (0..k).flat_map(move |ky| (0..k).map(move |kx| (ci * hp + ky) * wp + kx))
+        }));
+        let (padded, depth) = (&*padded, &*depth);
+        (0..bands * blocks).into_par_iter().for_each(|task| {
+            let (band, block) = (task / blocks, task % blocks);
+            let channels = block * block_rows..((block + 1) * block_rows).min(conv.out_channels);
+            with_scratch(&IMPLICIT_TASK, |(offsets, wide)| {
+                let oy0 = band * rows_per_band;
+                let rows = rows_per_band.min(ho - oy0);
+                let n = rows * wp;
+                offsets.clear();
+                offsets.extend(depth.iter().map(|d| d + oy0 * wp));
+                wide.resize(channels.len() * n, 0.0);
+                // SAFETY: `wide` holds channels.len() rows of n; this task alone
+                // writes rows oy0.. oy0 + rows of output channels `channels`.
+                unsafe {
+                    super::gemm::gemm_rows(
+                        weights,
+                        channels.clone(),
+                        padded,
+                        offsets,
+                        n,
+                        wide.as_mut_ptr(),
+                        n,
+                    );
+                    for (c, computed) in channels.zip(wide.chunks_exact(n)) {
+                        let bias = conv.bias.map_or(0.0, |b| b[c]);
+                        for (y, src) in computed.chunks_exact(wp).enumerate() {
+                            let at = c * plane + (oy0 + y) * wo;
+                            let row = std::slice::from_raw_parts_mut(out_ptr.ptr().add(at), wo);
+                            row.copy_from_slice(&src[..wo]);
+                            bias_activate_with(row, bias, act, true);
+                        }
                     }
                 }
-            }
-        },
-    );
+            })
+        });
+    });
 }
 
 /// `v = act(v + bias)` over a row, the activation chosen once, not per value.
@@ -518,7 +552,37 @@ pub fn conv_transpose2x2(
         "transposed conv output size"
     );
     let taps = out_channels * 4;
-    let mut tmp = vec![0.0f32; taps * h * w];
+    with_scratch(&TRANSPOSED, |tmp| {
+        tmp.resize(taps * h * w, 0.0);
+        conv_transpose2x2_with(
+            input,
+            h,
+            w,
+            weight,
+            bias,
+            in_channels,
+            out_channels,
+            act,
+            out,
+            tmp,
+        )
+    })
+}
+
+#[allow(clippy::too_many_arguments)]
+fn conv_transpose2x2_with(
+    input: &[f32],
+    h: usize,
+    w: usize,
+    weight: &[f32],
+    bias: &[f32],
+    in_channels: usize,
+    out_channels: usize,
+    act: Activation,
+    out: &mut [f32],
+    tmp: &mut [f32],
+) {
+    let taps = out_channels * 4;
     // Row r = (co·2 + dy)·2 + dx of the product is weight[ci][r] against input[ci]:
     // the weight read transposed, through strides.
     // SAFETY: tmp is taps × hw; weight is [in][taps] read transposed; input is in × hw.
@@ -564,10 +628,17 @@ fn upsample_taps(n: usize) -> Vec<(usize, usize, f32)> {
 
 /// Bilinear ×2 upsampling of `channels` planes of `h × w`.
 pub fn upsample2x(input: &[f32], channels: usize, h: usize, w: usize) -> Vec<f32> {
+    let mut out = vec![0.0f32; channels * 4 * h * w];
+    upsample2x_into(input, channels, h, w, &mut out);
+    out
+}
+
+/// [`upsample2x`] into `out` (`channels × 2h × 2w`).
+pub fn upsample2x_into(input: &[f32], channels: usize, h: usize, w: usize, out: &mut [f32]) {
     let ty = upsample_taps(h);
     let tx = upsample_taps(w);
     let (ho, wo) = (2 * h, 2 * w);
-    let mut out = vec![0.0f32; channels * ho * wo];
+    assert_eq!(out.len(), channels * ho * wo, "upsampled size");
     out.par_chunks_mut(wo).enumerate().for_each(|(row, dst)| {
         let c = row / ho;
         let (y0, y1, fy) = ty[row % ho];
@@ -579,13 +650,25 @@ pub fn upsample2x(input: &[f32], channels: usize, h: usize, w: usize) -> Vec<f32
             *d = top + (bottom - top) * fy;
         }
     });
-    out
 }
 
 /// Nearest ×2 upsampling of `channels` planes of `h × w`: each pixel repeated 2×2.
 pub fn upsample2x_nearest(input: &[f32], channels: usize, h: usize, w: usize) -> Vec<f32> {
+    let mut out = vec![0.0f32; channels * 4 * h * w];
+    upsample2x_nearest_into(input, channels, h, w, &mut out);
+    out
+}
+
+/// [`upsample2x_nearest`] into `out` (`channels × 2h × 2w`).
+pub fn upsample2x_nearest_into(
+    input: &[f32],
+    channels: usize,
+    h: usize,
+    w: usize,
+    out: &mut [f32],
+) {
     let (ho, wo) = (2 * h, 2 * w);
-    let mut out = vec![0.0f32; channels * ho * wo];
+    assert_eq!(out.len(), channels * ho * wo, "upsampled size");
     out.par_chunks_mut(wo).enumerate().for_each(|(row, dst)| {
         let (c, y) = (row / ho, (row % ho) / 2);
         let src = &input[(c * h + y) * w..][..w];
@@ -593,7 +676,6 @@ pub fn upsample2x_nearest(input: &[f32], channels: usize, h: usize, w: usize) ->
             pair.fill(v);
         }
     });
-    out
 }
 
 /// k×k max pooling with stride `stride` over each plane zero-padded by
@@ -610,6 +692,22 @@ pub fn max_pool(
     let ho = (h + 2 * pad - kernel) / stride + 1;
     let wo = (w + 2 * pad - kernel) / stride + 1;
     let mut out = vec![0.0f32; channels * ho * wo];
+    max_pool_into(input, channels, h, w, (kernel, stride, pad), &mut out);
+    out
+}
+
+/// [`max_pool`] into `out`, with `(kernel, stride, pad)`.
+pub fn max_pool_into(
+    input: &[f32],
+    channels: usize,
+    h: usize,
+    w: usize,
+    (kernel, stride, pad): (usize, usize, usize),
+    out: &mut [f32],
+) {
+    let ho = (h + 2 * pad - kernel) / stride + 1;
+    let wo = (w + 2 * pad - kernel) / stride + 1;
+    assert_eq!(out.len(), channels * ho * wo, "pooled size");
     out.par_chunks_mut(wo).enumerate().for_each(|(row, dst)| {
         let (c, oy) = (row / ho, row % ho);
         let plane = &input[c * h * w..(c + 1) * h * w];
@@ -631,7 +729,6 @@ pub fn max_pool(
             *d = best;
         }
     });
-    out
 }
 
 /// Logistic sigmoid.
@@ -660,50 +757,51 @@ pub fn skip_tail(
     expand_packed: Option<&PackedA>,
     shortcut: (&[f32], &[f32]),
     project: (&[f32], &[f32]),
-) -> Vec<f32> {
+    out: &mut [f32],
+) {
     let plane = dd.len();
     let (m, k) = (expand.out_channels, expand.in_channels);
     assert_eq!(mixed.len(), k * plane, "skip tail input size");
-    let mut out = vec![0.0f32; plane];
-    out.par_chunks_mut(TAIL_BAND).enumerate().for_each_init(
-        || (Vec::new(), Vec::new()),
-        |(tile, packed_rhs): &mut (Vec<f32>, Vec<f32>), (band, dst)| {
-            let start = band * TAIL_BAND;
-            let n = dst.len();
-            tile.resize(m * n, 0.0);
-            // SAFETY: `tile` is m × n, `mixed` rows are `plane` apart and
-            // columns start..start+n exist in every row.
-            unsafe {
-                match expand_packed {
-                    Some(weights) => {
-                        super::gemm::pack_b(&mixed[start..], k, n, plane, packed_rhs);
-                        super::gemm::gemm(weights, packed_rhs, n, tile.as_mut_ptr(), n);
+    assert_eq!(out.len(), plane, "skip tail output size");
+    out.par_chunks_mut(TAIL_BAND)
+        .enumerate()
+        .for_each(|(band, dst)| {
+            with_scratch(&TAIL, |(tile, packed_rhs)| {
+                let start = band * TAIL_BAND;
+                let n = dst.len();
+                tile.resize(m * n, 0.0);
+                // SAFETY: `tile` is m × n, `mixed` rows are `plane` apart and
+                // columns start..start+n exist in every row.
+                unsafe {
+                    match expand_packed {
+                        Some(weights) => {
+                            super::gemm::pack_b(&mixed[start..], k, n, plane, packed_rhs);
+                            super::gemm::gemm(weights, packed_rhs, n, tile.as_mut_ptr(), n);
+                        }
+                        None => gemm_into(
+                            m,
+                            n,
+                            k,
+                            expand.weight.as_ptr(),
+                            mixed[start..].as_ptr(),
+                            plane as isize,
+                            tile.as_mut_ptr(),
+                            n as isize,
+                            0.0,
+                        ),
                     }
-                    None => gemm_into(
-                        m,
-                        n,
-                        k,
-                        expand.weight.as_ptr(),
-                        mixed[start..].as_ptr(),
-                        plane as isize,
-                        tile.as_mut_ptr(),
-                        n as isize,
-                        0.0,
-                    ),
                 }
-            }
-            let dd = &dd[start..start + n];
-            dst.fill(project.1[0]);
-            for c in 0..m {
-                let eb = expand.bias.map_or(0.0, |b| b[c]);
-                let (ws, bs, wo) = (shortcut.0[c], shortcut.1[c] + eb, project.0[c]);
-                for ((d, &t), &x) in dst.iter_mut().zip(&tile[c * n..(c + 1) * n]).zip(dd) {
-                    *d += wo * (t + ws * x + bs).max(0.0);
+                let dd = &dd[start..start + n];
+                dst.fill(project.1[0]);
+                for c in 0..m {
+                    let eb = expand.bias.map_or(0.0, |b| b[c]);
+                    let (ws, bs, wo) = (shortcut.0[c], shortcut.1[c] + eb, project.0[c]);
+                    for ((d, &t), &x) in dst.iter_mut().zip(&tile[c * n..(c + 1) * n]).zip(dd) {
+                        *d += wo * (t + ws * x + bs).max(0.0);
+                    }
                 }
-            }
-        },
-    );
-    out
+            })
+        });
 }
 
 #[cfg(test)]

@@ -49,17 +49,19 @@ pub enum Step {
 }
 
 impl Step {
-    /// The graph nodes this step computes.
-    pub fn nodes(&self) -> Vec<NodeId> {
-        match *self {
-            Step::Node(id) | Step::InPlace(id) | Step::Concat(id) => vec![id],
+    /// The graph nodes this step computes (no allocation: it is asked
+    /// for every step of every frame).
+    pub fn nodes(&self) -> impl Iterator<Item = NodeId> {
+        let (all, n) = match *self {
+            Step::Node(id) | Step::InPlace(id) | Step::Concat(id) => ([id; 4], 1),
             Step::ResidualTail {
                 expand,
                 shortcut,
                 sum,
                 out,
-            } => vec![expand, shortcut, sum, out],
-        }
+            } => ([expand, shortcut, sum, out], 4),
+        };
+        all.into_iter().take(n)
     }
 }
 

@@ -100,9 +100,8 @@ impl WinogradConv {
             .min(tw);
         let chunks_per_row = tw.div_ceil(chunk);
         let out_ptr = SharedMut(out.as_mut_ptr());
-        (0..th * chunks_per_row).into_par_iter().for_each_init(
-            Scratch::default,
-            |scratch, item| {
+        (0..th * chunks_per_row).into_par_iter().for_each(|item| {
+            super::ops::with_scratch(&SCRATCH, |scratch| {
                 let ty = item / chunks_per_row;
                 let tx0 = (item % chunks_per_row) * chunk;
                 let n = chunk.min(tw - tx0);
@@ -117,8 +116,8 @@ impl WinogradConv {
                     out: out_ptr,
                 };
                 self.chunk(job, scratch);
-            },
-        );
+            })
+        });
     }
 
     /// One chunk, compiled for the widest vector unit the CPU has.
@@ -335,6 +334,11 @@ struct Chunk<'a> {
     n: usize,
     act: Activation,
     out: SharedMut,
+}
+
+thread_local! {
+    /// Each worker's [`Scratch`], kept from frame to frame.
+    static SCRATCH: std::cell::RefCell<Scratch> = Default::default();
 }
 
 /// A worker's buffers, reused by every chunk it runs.

@@ -65,36 +65,66 @@ pub fn resample_taps(input: usize, output: usize) -> Vec<Taps> {
 /// Converts a frame to the network's `3 × H × W` RGB tensor in [0, 1]:
 /// separable resampling ([`resample_taps`]) horizontally, then vertically.
 pub fn frame_to_tensor(frame: &FrameView<'_>, shape: Shape) -> Vec<f32> {
-    let (h, w) = (shape.height(), shape.width());
-    let tx = resample_taps(frame.width(), w);
-    let ty = resample_taps(frame.height(), h);
-    // Horizontal pass per input row: [row][channel][x].
-    let mut rows = vec![0.0f32; frame.height() * 3 * w];
-    rows.par_chunks_mut(3 * w).enumerate().for_each(|(y, dst)| {
-        for (x, taps) in tx.iter().enumerate() {
-            let mut acc = [0.0f32; 3];
+    let mut out = Vec::new();
+    FrameResizer::default().run(frame, shape, &mut out);
+    out
+}
+
+/// [`frame_to_tensor`] with its taps and row buffer kept between frames of
+/// one size, so that a stream of frames resizes without allocating (the
+/// taps alone are a `Vec` per output row and column).
+#[derive(Debug, Default)]
+pub struct FrameResizer {
+    /// (frame width, frame height, shape) the taps are for.
+    key: Option<(usize, usize, Shape)>,
+    tx: Vec<Taps>,
+    ty: Vec<Taps>,
+    rows: Vec<f32>,
+}
+
+impl FrameResizer {
+    /// Writes [`frame_to_tensor`] of `frame` into `out` (resized to fit).
+    pub fn run(&mut self, frame: &FrameView<'_>, shape: Shape, out: &mut Vec<f32>) {
+        let (h, w) = (shape.height(), shape.width());
+        let key = (frame.width(), frame.height(), shape);
+        if self.key != Some(key) {
+            self.tx = resample_taps(frame.width(), w);
+            self.ty = resample_taps(frame.height(), h);
+            self.key = Some(key);
+        }
+        let (tx, ty) = (&self.tx, &self.ty);
+        // Horizontal pass per input row: [row][channel][x].
+        self.rows.resize(frame.height() * 3 * w, 0.0);
+        self.rows
+            .par_chunks_mut(3 * w)
+            .enumerate()
+            .for_each(|(y, dst)| {
+                for (x, taps) in tx.iter().enumerate() {
+                    let mut acc = [0.0f32; 3];
+                    for (i, &wt) in taps.weights.iter().enumerate() {
+                        let px = frame.rgb(taps.start + i, y);
+                        for c in 0..3 {
+                            acc[c] += wt * px[c] as f32;
+                        }
+                    }
+                    for c in 0..3 {
+                        dst[c * w + x] = acc[c];
+                    }
+                }
+            });
+        let rows = &self.rows;
+        out.clear();
+        out.resize(3 * h * w, 0.0);
+        // Output rows in channel-major order: row r is channel r / h, line r % h.
+        out.par_chunks_mut(w).enumerate().for_each(|(r, dst)| {
+            let (c, taps) = (r / h, &ty[r % h]);
             for (i, &wt) in taps.weights.iter().enumerate() {
-                let px = frame.rgb(taps.start + i, y);
-                for c in 0..3 {
-                    acc[c] += wt * px[c] as f32;
+                let src = &rows[(taps.start + i) * 3 * w + c * w..][..w];
+                for (d, s) in dst.iter_mut().zip(src) {
+                    *d += wt * s;
                 }
             }
-            for c in 0..3 {
-                dst[c * w + x] = acc[c];
-            }
-        }
-    });
-    let mut out = vec![0.0f32; 3 * h * w];
-    // Output rows in channel-major order: row r is channel r / h, line r % h.
-    out.par_chunks_mut(w).enumerate().for_each(|(r, dst)| {
-        let (c, taps) = (r / h, &ty[r % h]);
-        for (i, &wt) in taps.weights.iter().enumerate() {
-            let src = &rows[(taps.start + i) * 3 * w + c * w..][..w];
-            for (d, s) in dst.iter_mut().zip(src) {
-                *d += wt * s;
-            }
-        }
-        dst.iter_mut().for_each(|v| *v /= 255.0);
-    });
-    out
+            dst.iter_mut().for_each(|v| *v /= 255.0);
+        });
+    }
 }

@@ -149,7 +149,9 @@ fn load_sample(
 pub fn reference_baseline(baselines: impl Iterator<Item = f64>) -> f32 {
     let mut all: Vec<f64> = baselines.collect();
     all.sort_by(f64::total_cmp);
-    all.get(all.len().saturating_sub(1) / 2).copied().unwrap_or(0.0) as f32
+    all.get(all.len().saturating_sub(1) / 2)
+        .copied()
+        .unwrap_or(0.0) as f32
 }
 
 impl TrainSet {
