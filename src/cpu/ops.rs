@@ -554,63 +554,35 @@ pub fn conv_transpose2x2(
     let taps = out_channels * 4;
     with_scratch(&TRANSPOSED, |tmp| {
         tmp.resize(taps * h * w, 0.0);
-        conv_transpose2x2_with(
-            input,
-            h,
-            w,
-            weight,
-            bias,
-            in_channels,
-            out_channels,
-            act,
-            out,
-            tmp,
-        )
-    })
-}
-
-#[allow(clippy::too_many_arguments)]
-fn conv_transpose2x2_with(
-    input: &[f32],
-    h: usize,
-    w: usize,
-    weight: &[f32],
-    bias: &[f32],
-    in_channels: usize,
-    out_channels: usize,
-    act: Activation,
-    out: &mut [f32],
-    tmp: &mut [f32],
-) {
-    let taps = out_channels * 4;
-    // Row r = (co·2 + dy)·2 + dx of the product is weight[ci][r] against input[ci]:
-    // the weight read transposed, through strides.
-    // SAFETY: tmp is taps × hw; weight is [in][taps] read transposed; input is in × hw.
-    unsafe {
-        sgemm(
-            taps,
-            in_channels,
-            h * w,
-            (weight.as_ptr(), 1, taps as isize),
-            (input.as_ptr(), (h * w) as isize, 1),
-            (tmp.as_mut_ptr(), (h * w) as isize),
-            0.0,
-        );
-    }
-    let (ho, wo) = (2 * h, 2 * w);
-    for co in 0..out_channels {
-        for dy in 0..2 {
-            for dx in 0..2 {
-                let src = &tmp[((co * 2 + dy) * 2 + dx) * h * w..][..h * w];
-                for y in 0..h {
-                    let dst_row = &mut out[co * ho * wo + (2 * y + dy) * wo..][..wo];
-                    for x in 0..w {
-                        dst_row[2 * x + dx] = act.apply(src[y * w + x] + bias[co]);
+        // Row r = (co·2 + dy)·2 + dx of the product is weight[ci][r] against input[ci]:
+        // the weight read transposed, through strides.
+        // SAFETY: tmp is taps × hw; weight is [in][taps] read transposed; input is in × hw.
+        unsafe {
+            sgemm(
+                taps,
+                in_channels,
+                h * w,
+                (weight.as_ptr(), 1, taps as isize),
+                (input.as_ptr(), (h * w) as isize, 1),
+                (tmp.as_mut_ptr(), (h * w) as isize),
+                0.0,
+            );
+        }
+        let (ho, wo) = (2 * h, 2 * w);
+        for co in 0..out_channels {
+            for dy in 0..2 {
+                for dx in 0..2 {
+                    let src = &tmp[((co * 2 + dy) * 2 + dx) * h * w..][..h * w];
+                    for y in 0..h {
+                        let dst_row = &mut out[co * ho * wo + (2 * y + dy) * wo..][..wo];
+                        for x in 0..w {
+                            dst_row[2 * x + dx] = act.apply(src[y * w + x] + bias[co]);
+                        }
                     }
                 }
             }
         }
-    }
+    })
 }
 
 /// Source index pairs and weights for bilinear ×2 upsampling of one axis
