@@ -16,8 +16,17 @@ pub fn left_ramp(j: usize, w: usize) -> f32 {
 /// (as the network produced it, still mirrored), row-major with width `w`:
 /// `rm·d0 + lm·flip(d1) + (1 − lm − rm)·(d0 + flip(d1))/2`.
 pub fn flip_average(d0: &[f32], d1: &[f32], w: usize) -> Vec<f32> {
-    let lm: Vec<f32> = (0..w).map(|j| left_ramp(j, w)).collect();
     let mut out = vec![0.0; d0.len()];
+    flip_average_into(d0, d1, w, &mut out);
+    out
+}
+
+/// [`flip_average`] into `out` (of `d0`'s length), allocating nothing.
+pub fn flip_average_into(d0: &[f32], d1: &[f32], w: usize, out: &mut [f32]) {
+    assert!(
+        d0.len() == d1.len() && d0.len() == out.len(),
+        "flip average sizes"
+    );
     for ((dst, r0), r1) in out
         .chunks_exact_mut(w)
         .zip(d0.chunks_exact(w))
@@ -26,11 +35,10 @@ pub fn flip_average(d0: &[f32], d1: &[f32], w: usize) -> Vec<f32> {
         for j in 0..w {
             let a = r0[j];
             let b = r1[w - 1 - j];
-            let (l, r) = (lm[j], lm[w - 1 - j]);
+            let (l, r) = (left_ramp(j, w), left_ramp(w - 1 - j, w));
             dst[j] = r * a + l * b + (1.0 - l - r) * 0.5 * (a + b);
         }
     }
-    out
 }
 
 /// Depth in metres of one disparity: `scale / d`, capped at `max_depth_m`

@@ -67,9 +67,9 @@ fn steady_frame(
 /// - PyD-Net and Monodepth without PP: under 2% of the activations, in a
 ///   handful of calls (the pass's bookkeeping, the bilinear taps, one plane
 ///   computed beside its input's buffer);
-/// - with PP: the flipped inputs and the blend, under 15% (12% measured);
+/// - with PP, the same twice: under 5% (PyD-Net 2.2%, Monodepth 0.0%);
 /// - VOPyD-Net: the sparse branch's masks and counts, whose ops still
-///   return fresh `Vec`s: 38% of the activations without PP and 82% with
+///   return fresh `Vec`s: 38% of the activations without PP and 76% with
 ///   it. The zero the GPU engine holds is not reached here.
 #[test]
 fn a_frame_after_the_first_reuses_its_activations() {
@@ -109,7 +109,7 @@ fn a_frame_after_the_first_reuses_its_activations() {
             let share = bytes as f64 / activations as f64;
             let (most_share, most_calls) = match (variant.uses_points(), pp) {
                 (false, false) => (0.02, 16),
-                (false, true) => (0.15, 64),
+                (false, true) => (0.05, 32),
                 (true, _) => (1.0, 256),
             };
             eprintln!(

@@ -56,6 +56,9 @@ pub struct CpuNet {
     pool: std::sync::Mutex<Vec<Vec<f32>>>,
     /// The nodes [`ForwardOutputs`] reads after a pass.
     kept: Vec<NodeId>,
+    /// PP's mirrored image and sparse map and the direct pass's disparity,
+    /// kept between frames like the pool.
+    flips: std::sync::Mutex<[Vec<f32>; 3]>,
 }
 
 /// A convolution's weights prepared at load for the fast path.
@@ -169,6 +172,7 @@ impl CpuNet {
             plan,
             fast: (0..nodes).map(|_| None).collect(),
             pool: Default::default(),
+            flips: Default::default(),
         }
     }
 
@@ -692,16 +696,26 @@ impl CpuNet {
             return;
         }
         let w = self.shape.width();
-        let flipped_image = ops::flip_horizontal(image, w);
         let sparse_width = self.shape.sparse(self.graph.variant()).1;
-        let flipped_sparse = sparse.map(|sd| ops::flip_horizontal(sd, sparse_width));
+        // A pass beside another on the same net finds them taken and allocates its own.
+        let mut flips = std::mem::take(&mut *self.flips.lock().unwrap_or_else(|e| e.into_inner()));
+        let [flipped_image, flipped_sparse, direct] = &mut flips;
+        ops::flip_horizontal_into(image, w, flipped_image);
+        if let Some(sd) = sparse {
+            ops::flip_horizontal_into(sd, sparse_width, flipped_sparse);
+        }
+        std::mem::swap(out, direct);
         let pass = self.pass(
-            &flipped_image,
-            flipped_sparse.as_deref(),
+            flipped_image,
+            sparse.map(|_| flipped_sparse.as_slice()),
             &mut |_, _| {},
             times,
         );
-        *out = post::flip_average(out, pass.read(slot), w);
+        out.clear();
+        out.resize(direct.len(), 0.0);
+        post::flip_average_into(direct, pass.read(slot), w, out);
+        drop(pass);
+        *self.flips.lock().unwrap_or_else(|e| e.into_inner()) = flips;
     }
 }
 

@@ -708,9 +708,18 @@ pub use crate::model::graph::sigmoid;
 
 /// Mirrors each row of `channels` planes of `h × w` (horizontal flip).
 pub fn flip_horizontal(data: &[f32], w: usize) -> Vec<f32> {
-    data.chunks_exact(w)
-        .flat_map(|row| row.iter().rev().copied())
-        .collect()
+    let mut out = Vec::new();
+    flip_horizontal_into(data, w, &mut out);
+    out
+}
+
+/// [`flip_horizontal`] into `out`, whose allocation is reused.
+pub fn flip_horizontal_into(data: &[f32], w: usize, out: &mut Vec<f32>) {
+    out.clear();
+    out.extend(
+        data.chunks_exact(w)
+            .flat_map(|row| row.iter().rev().copied()),
+    );
 }
 
 /// Pixels per band of the fused skip tail: a 64 × 1024 f32 tile is 256 KiB.
