@@ -21,6 +21,10 @@ const KC: usize = 256;
 /// panel swept the whole depth block of A, 1 MiB for a ResNet 1024×1024
 /// layer, from L3 every time.
 const MC_PANELS: usize = 16;
+/// Rows of A per L2 block. A product with few columns splits over threads
+/// by ranges of this many rows (see [`gemm_rows`]): each block's weights are
+/// then read once, not once per band of columns.
+pub const ROW_BLOCK: usize = MC_PANELS * MR;
 
 /// The instruction sets the kernel is compiled for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -104,14 +108,6 @@ impl PackedA {
     pub fn depth(&self) -> usize {
         self.k
     }
-
-    /// The rows in blocks of 96 (the GEMM's L2 blocking), for splitting a
-    /// product with few columns over threads by rows: each block's weights
-    /// are then read once, not once per band of columns.
-    pub fn row_blocks(&self) -> impl Iterator<Item = std::ops::Range<usize>> + use<> {
-        let (m, block) = (self.m, MC_PANELS * MR);
-        (0..m.div_ceil(block)).map(move |b| b * block..(b * block + block).min(m))
-    }
 }
 
 /// Packs the k × n matrix `b[p][j] = b[p * rs + j]` for [`gemm`]: per depth
@@ -175,8 +171,9 @@ pub unsafe fn gemm(a: &PackedA, b: &[f32], n: usize, c: *mut f32, rsc: usize) {
 /// [`gemm`] with `b[p][j] = base[offsets[p] + j]`: a convolution's
 /// im2col matrix read in place from a zero-padded input, without building
 /// it. Reads up to `n` rounded up to [`NR`] values from each offset.
-/// Only rows `rows` of A and C are computed (a range of
-/// [`PackedA::row_blocks`], or all rows), and `c` points at row `rows.start`.
+/// Only rows `rows` of A and C are computed (a block of [`ROW_BLOCK`] rows,
+/// or all rows: the start on a panel of [`MR`]), and `c` points at row
+/// `rows.start`.
 ///
 /// # Safety
 /// As [`gemm`], for the rows in `rows`.
@@ -606,10 +603,9 @@ mod tests {
         let offsets: Vec<usize> = (0..k).map(|p| 3 * p + 5).collect();
         let b: Vec<f32> = (0..k * n).map(|i| base[offsets[i / n] + i % n]).collect();
         let packed = PackedA::new(&a, m, k, k, 1);
-        let blocks: Vec<_> = packed.row_blocks().collect();
-        assert_eq!(blocks, vec![0..96, 96..192, 192..200]);
+        assert_eq!(ROW_BLOCK, 96);
         let mut c = vec![f32::NAN; m * n];
-        for rows in blocks {
+        for rows in [0..96, 96..192, 192..200] {
             let at = rows.start * n;
             unsafe { gemm_rows(&packed, rows, &base, &offsets, n, c[at..].as_mut_ptr(), n) };
         }

@@ -213,10 +213,7 @@ fn conv2d_implicit(
     let block_rows = if bands >= 2 * rayon::current_num_threads() {
         conv.out_channels
     } else {
-        weights
-            .row_blocks()
-            .next()
-            .map_or(conv.out_channels, |b| b.len())
+        super::gemm::ROW_BLOCK.min(conv.out_channels)
     };
     let blocks = conv.out_channels.div_ceil(block_rows);
     let plane = ho * wo;
