@@ -17,12 +17,19 @@ pub fn left_ramp(j: usize, w: usize) -> f32 {
 /// `rm·d0 + lm·flip(d1) + (1 − lm − rm)·(d0 + flip(d1))/2`.
 pub fn flip_average(d0: &[f32], d1: &[f32], w: usize) -> Vec<f32> {
     let mut out = vec![0.0; d0.len()];
-    flip_average_into(d0, d1, w, &mut out);
+    flip_average_into(d0, d1, &flip_ramp(w), &mut out);
     out
 }
 
-/// [`flip_average`] into `out` (of `d0`'s length), allocating nothing.
-pub fn flip_average_into(d0: &[f32], d1: &[f32], w: usize, out: &mut [f32]) {
+/// [`left_ramp`] of every column of a row `w` wide, for [`flip_average_into`].
+pub fn flip_ramp(w: usize) -> Vec<f32> {
+    (0..w).map(|j| left_ramp(j, w)).collect()
+}
+
+/// [`flip_average`] into `out` (of `d0`'s length) with the row's
+/// [`flip_ramp`] made once by the caller, allocating nothing.
+pub fn flip_average_into(d0: &[f32], d1: &[f32], ramp: &[f32], out: &mut [f32]) {
+    let w = ramp.len();
     assert!(
         d0.len() == d1.len() && d0.len() == out.len(),
         "flip average sizes"
@@ -35,7 +42,7 @@ pub fn flip_average_into(d0: &[f32], d1: &[f32], w: usize, out: &mut [f32]) {
         for j in 0..w {
             let a = r0[j];
             let b = r1[w - 1 - j];
-            let (l, r) = (left_ramp(j, w), left_ramp(w - 1 - j, w));
+            let (l, r) = (ramp[j], ramp[w - 1 - j]);
             dst[j] = r * a + l * b + (1.0 - l - r) * 0.5 * (a + b);
         }
     }

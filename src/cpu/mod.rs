@@ -59,6 +59,8 @@ pub struct CpuNet {
     /// PP's mirrored image and sparse map and the direct pass's disparity,
     /// kept between frames like the pool.
     flips: std::sync::Mutex<[Vec<f32>; 3]>,
+    /// PP's blend weights across a row ([`post::flip_ramp`] of the width).
+    ramp: Vec<f32>,
 }
 
 /// A convolution's weights prepared at load for the fast path.
@@ -173,6 +175,7 @@ impl CpuNet {
             fast: (0..nodes).map(|_| None).collect(),
             pool: Default::default(),
             flips: Default::default(),
+            ramp: post::flip_ramp(shape.width()),
         }
     }
 
@@ -713,7 +716,7 @@ impl CpuNet {
         );
         out.clear();
         out.resize(direct.len(), 0.0);
-        post::flip_average_into(direct, pass.read(slot), w, out);
+        post::flip_average_into(direct, pass.read(slot), &self.ramp, out);
         drop(pass);
         *self.flips.lock().unwrap_or_else(|e| e.into_inner()) = flips;
     }
