@@ -6,8 +6,10 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use vopyd::cpu::CpuEngine;
 use vopyd::engine::{DepthParams, Engine, InferRequest, Prediction};
 use vopyd::model::{Shape, Variant};
-use vopyd::prep::{self, FrameView, PixelFormat, PointsFrame};
+use vopyd::prep::FrameView;
 use vopyd::sample;
+
+mod common;
 
 struct Counting;
 
@@ -73,32 +75,15 @@ fn steady_frame(
 ///   it. The zero the GPU engine holds is not reached here.
 #[test]
 fn a_frame_after_the_first_reuses_its_activations() {
-    let img = image::load_from_memory(sample::FRAME_PNG)
-        .unwrap()
-        .to_rgb8();
-    let (width, height) = (img.width() as usize, img.height() as usize);
-    let frame = FrameView::new(img.as_raw(), width, height, 3 * width, PixelFormat::Rgb8).unwrap();
-    let points = prep::parse_points(sample::POINTS_TXT, sample::ORIGIN).unwrap();
     let shape = Shape::new(64, 128).unwrap();
     for variant in [Variant::PydNet, Variant::VopydNet, Variant::Monodepth] {
-        let (gh, gw) = shape.sparse(variant);
-        let mut sparse = Vec::new();
-        prep::rasterize(
-            &points,
-            PointsFrame::Camera,
-            &sample::INTRINSICS,
-            width,
-            height,
-            gh,
-            gw,
-            0.54,
-            &mut sparse,
-        );
+        let sample = common::Sample::for_variant(shape, variant);
+        let (frame, sparse) = (sample.frame(), &sample.sparse);
         let mut engine = CpuEngine::new(sample::seeded_weights(variant, shape), shape);
         let activations = engine.net().plan().buffers.iter().sum::<usize>() * 4;
         for pp in [false, true] {
             let request = InferRequest {
-                sparse: &sparse,
+                sparse,
                 post_process: pp,
                 depth: DepthParams {
                     scale: 0.3,

@@ -12,9 +12,11 @@ use vopyd::gpu::{
 };
 use vopyd::model::{calibrate::calibrate, spec, Shape, Variant, Weights};
 use vopyd::post;
-use vopyd::prep::{self, FrameView, PixelFormat, PointsFrame};
-use vopyd::sample;
+use vopyd::prep::{self, FrameView, PixelFormat};
 use vopyd::tensor::mean_std;
+
+mod common;
+use common::Sample;
 
 /// Counts this thread's heap allocations, so a test can show that a frame
 /// allocates nothing (the engine's own Rust code; the Vulkan driver's C
@@ -99,58 +101,6 @@ fn assert_clean(engine: &GpuEngine) {
         "validation messages:\n{}",
         messages.join("\n")
     );
-}
-
-struct Sample {
-    rgb: Vec<u8>,
-    width: usize,
-    height: usize,
-    sparse: Vec<f32>,
-}
-
-impl Sample {
-    fn new(shape: Shape) -> Sample {
-        Sample::for_variant(shape, Variant::VopydNet)
-    }
-
-    /// The sample with its points rasterised at `variant`'s sparse resolution.
-    fn for_variant(shape: Shape, variant: Variant) -> Sample {
-        let img = image::load_from_memory(sample::FRAME_PNG)
-            .unwrap()
-            .to_rgb8();
-        let (width, height) = (img.width() as usize, img.height() as usize);
-        let points = prep::parse_points(sample::POINTS_TXT, sample::ORIGIN).unwrap();
-        let (gh, gw) = shape.sparse(variant);
-        let mut sparse = Vec::new();
-        prep::rasterize(
-            &points,
-            PointsFrame::Camera,
-            &sample::INTRINSICS,
-            width,
-            height,
-            gh,
-            gw,
-            0.54,
-            &mut sparse,
-        );
-        Sample {
-            rgb: img.into_raw(),
-            width,
-            height,
-            sparse,
-        }
-    }
-
-    fn frame(&self) -> FrameView<'_> {
-        FrameView::new(
-            &self.rgb,
-            self.width,
-            self.height,
-            self.width * 3,
-            PixelFormat::Rgb8,
-        )
-        .unwrap()
-    }
 }
 
 const DEPTH: DepthParams = DepthParams {

@@ -133,3 +133,60 @@ pub fn python_with(modules: &[&str], test: &str) -> Option<String> {
     );
     None
 }
+
+/// The embedded sample frame, with its VO points rasterised for one variant.
+pub struct Sample {
+    pub rgb: Vec<u8>,
+    pub width: usize,
+    pub height: usize,
+    /// The points' disparity on `variant`'s sparse grid (baseline 0.54 m).
+    pub sparse: Vec<f32>,
+}
+
+impl Sample {
+    /// The sample rasterised for VOPyD-Net.
+    pub fn new(shape: vopyd::model::Shape) -> Sample {
+        Sample::for_variant(shape, vopyd::model::Variant::VopydNet)
+    }
+
+    /// The sample with its points rasterised at `variant`'s sparse resolution.
+    pub fn for_variant(shape: vopyd::model::Shape, variant: vopyd::model::Variant) -> Sample {
+        use vopyd::{prep, sample};
+        let img = image::load_from_memory(sample::FRAME_PNG)
+            .unwrap()
+            .to_rgb8();
+        let (width, height) = (img.width() as usize, img.height() as usize);
+        let points = prep::parse_points(sample::POINTS_TXT, sample::ORIGIN).unwrap();
+        let (gh, gw) = shape.sparse(variant);
+        let mut sparse = Vec::new();
+        prep::rasterize(
+            &points,
+            prep::PointsFrame::Camera,
+            &sample::INTRINSICS,
+            width,
+            height,
+            gh,
+            gw,
+            0.54,
+            &mut sparse,
+        );
+        Sample {
+            rgb: img.into_raw(),
+            width,
+            height,
+            sparse,
+        }
+    }
+
+    /// The frame as the engines take it.
+    pub fn frame(&self) -> vopyd::prep::FrameView<'_> {
+        vopyd::prep::FrameView::new(
+            &self.rgb,
+            self.width,
+            self.height,
+            self.width * 3,
+            vopyd::prep::PixelFormat::Rgb8,
+        )
+        .unwrap()
+    }
+}
