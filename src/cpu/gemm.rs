@@ -513,12 +513,26 @@ unsafe fn gemm_generic<K: Kernel>(
                         let j0 = (jp + q) * NR;
                         let width = NR.min(n - j0);
                         for (r, row) in acc.iter().enumerate().take(height) {
+                            let at = (i0 + r - rows.start) * rsc + j0;
+                            if width == NR {
+                                // A whole row of the tile, fixed-size so that it is
+                                // vector moves, not a call to memcpy per row: on
+                                // short depths (Winograd's, 16 channels) those calls
+                                // took a tenth of a frame.
+                                // SAFETY: as below, with width = NR.
+                                let dst = unsafe { &mut *(c.add(at) as *mut [f32; NR]) };
+                                if k0 == 0 {
+                                    *dst = *row;
+                                } else {
+                                    for (d, v) in dst.iter_mut().zip(row) {
+                                        *d += v;
+                                    }
+                                }
+                                continue;
+                            }
                             // SAFETY: row i0 + r < m and columns j0.. j0 + width ≤ n
                             // of c, whose first row is `rows.start`.
-                            let dst = unsafe {
-                                let at = (i0 + r - rows.start) * rsc + j0;
-                                std::slice::from_raw_parts_mut(c.add(at), width)
-                            };
+                            let dst = unsafe { std::slice::from_raw_parts_mut(c.add(at), width) };
                             if k0 == 0 {
                                 dst.copy_from_slice(&row[..width]);
                             } else {
