@@ -6,16 +6,18 @@
 //!
 //!   RAYON_NUM_THREADS=1 cargo bench --bench cpu_conv
 //!   cargo bench --bench cpu_conv -- gemm     # the GEMM alone
+//!   cargo bench --bench cpu_conv -- tail     # VOPyD-Net's fused skip tail
 use std::time::Instant;
 use vopyd::cpu::gemm::PackedA;
 use vopyd::cpu::ops::{conv2d, conv2d_with, Activation, Conv};
 use vopyd::cpu::winograd::WinogradConv;
 
-/// (in, out, height, width, kernel, stride): PyD-Net's decoder at 256×512,
-/// its encoder's strided and sparse layers, ResNet50's bottleneck 1×1s
-/// (group 1's expansion, group 3's projection and reduction at 256×512) and
-/// its H/64 decoder input.
-const SHAPES: [(usize, usize, usize, usize, usize, usize); 14] = [
+/// (in, out, height, width, kernel, stride) of input planes: PyD-Net's
+/// decoder at 256×512, its encoder's strided layers (the first and the
+/// second), the sparse autoencoder's 9×9, 5×5 and 3×3, ResNet50's first
+/// convolution, its strided 1×1 projection, its bottleneck 1×1s (group 1's
+/// expansion, group 3's projection and reduction) and its H/64 decoder input.
+const SHAPES: [(usize, usize, usize, usize, usize, usize); 17] = [
     (96, 64, 128, 256, 3, 1),
     (64, 32, 128, 256, 3, 1),
     (32, 8, 128, 256, 3, 1),
@@ -23,9 +25,12 @@ const SHAPES: [(usize, usize, usize, usize, usize, usize); 14] = [
     (8, 16, 256, 512, 3, 1),
     (128, 96, 32, 64, 3, 1),
     (192, 192, 8, 16, 3, 1),
+    (4, 16, 256, 512, 3, 2),
     (16, 32, 128, 256, 3, 2),
-    (16, 16, 128, 256, 7, 1),
-    (1, 16, 128, 256, 11, 1),
+    (16, 16, 128, 256, 5, 1),
+    (1, 16, 128, 256, 9, 1),
+    (3, 64, 256, 512, 7, 2),
+    (512, 1024, 32, 64, 1, 2),
     (256, 64, 32, 64, 1, 1),
     (1024, 1024, 16, 32, 1, 1),
     (1024, 256, 16, 32, 1, 1),
@@ -48,6 +53,9 @@ fn median_ms(f: &mut dyn FnMut()) -> f64 {
 fn main() {
     if std::env::args().any(|a| a == "gemm") {
         return gemm_rates();
+    }
+    if std::env::args().any(|a| a == "tail") {
+        return skip_tail();
     }
     println!(
         "{:<24} {:>14} {:>14} {:>14}   (ms, GFLOP/s; Winograd's counts the direct FLOPs)",
@@ -130,5 +138,55 @@ fn gemm_rates() {
         });
         let gflops = 2.0 * (m * k * n * reps) as f64 / ms / 1e6;
         println!("{:<24} {gflops:6.1}", format!("{m}×{k}×{n}"));
+    }
+}
+
+/// `-- tail`: VOPyD-Net's fused skip tail at 256×512 (16 → 64 channels,
+/// ReLU with the shortcut, 64 → 1), on matrixmultiply (the reference) and
+/// on the GEMM with weights packed at load (the fast path).
+fn skip_tail() {
+    use vopyd::cpu::ops::skip_tail;
+    let (plane, k, m) = (256 * 512, 16, 64);
+    let values = |n: usize, seed: usize| -> Vec<f32> {
+        (0..n)
+            .map(|i| ((i * 31 + seed) % 97) as f32 / 97.0 - 0.5)
+            .collect()
+    };
+    let (mixed, dd) = (values(k * plane, 1), values(plane, 2));
+    let (we, be, ws, bs, wo) = (
+        values(m * k, 3),
+        values(m, 4),
+        values(m, 5),
+        values(m, 6),
+        values(m, 7),
+    );
+    let expand = Conv {
+        weight: &we,
+        bias: Some(&be),
+        in_channels: k,
+        out_channels: m,
+        kernel: 1,
+        stride: 1,
+        pad: 0,
+    };
+    let gflop = 2.0 * (plane * m * (k + 2)) as f64 / 1e6;
+    let mut out = vec![0.0f32; plane];
+    let packed = PackedA::new(&we, m, k, k, 1);
+    for (name, weights) in [("reference", None), ("packed", Some(&packed))] {
+        let ms = median_ms(&mut || {
+            skip_tail(
+                &mixed,
+                &dd,
+                &expand,
+                weights,
+                (&ws, &bs),
+                (&wo, &[0.1]),
+                &mut out,
+            )
+        });
+        println!(
+            "skip tail 16→64→1 at 256×512, {name:<9}: {ms:7.2} ms {:6.1} GFLOP/s",
+            gflop / ms
+        );
     }
 }

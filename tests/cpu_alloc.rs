@@ -66,13 +66,12 @@ fn steady_frame(
 /// convolutions' scratch, the resize's taps and the output. What a later
 /// frame still allocates is small and bounded, measured at 64×128:
 ///
-/// - PyD-Net and Monodepth without PP: under 2% of the activations, in a
-///   handful of calls (the pass's bookkeeping, the bilinear taps, one plane
-///   computed beside its input's buffer);
-/// - with PP, the same twice: under 5% (PyD-Net 2.2%, Monodepth 0.0%);
-/// - VOPyD-Net: the sparse branch's masks and counts, whose ops still
-///   return fresh `Vec`s: 38% of the activations without PP and 76% with
-///   it. The zero the GPU engine holds is not reached here.
+/// - without PP: under 2% of the activations, in a handful of calls (the
+///   pass's bookkeeping, the bilinear taps, one plane computed beside its
+///   input's buffer): PyD-Net 1.2%, VOPyD-Net 0.8%, Monodepth 0.0%;
+/// - with PP, the same twice: under 5% (2.3%, 1.6%, 0.0%).
+///
+/// The zero the GPU engine holds is not reached here.
 #[test]
 fn a_frame_after_the_first_reuses_its_activations() {
     let shape = Shape::new(64, 128).unwrap();
@@ -92,11 +91,7 @@ fn a_frame_after_the_first_reuses_its_activations() {
             };
             let (bytes, calls) = steady_frame(&mut engine, &frame, &request);
             let share = bytes as f64 / activations as f64;
-            let (most_share, most_calls) = match (variant.uses_points(), pp) {
-                (false, false) => (0.02, 16),
-                (false, true) => (0.05, 32),
-                (true, _) => (1.0, 256),
-            };
+            let (most_share, most_calls) = if pp { (0.05, 32) } else { (0.02, 16) };
             eprintln!(
                 "{variant} pp {pp}: {bytes} bytes ({:.1}%) in {calls} allocations",
                 100.0 * share

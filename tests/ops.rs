@@ -11,6 +11,11 @@ fn conv2d_matches_direct_loops_for_every_kernel_stride_and_band_split() {
     // widths that are not multiples of any SIMD width.
     for &(cin, cout, h, w, k, stride) in &[
         (3, 16, 18, 22, 3, 2),
+        (4, 16, 16, 20, 3, 2),
+        (16, 32, 13, 19, 3, 2),
+        (3, 64, 21, 27, 7, 2),
+        (24, 48, 9, 11, 1, 2),
+        (8, 8, 12, 17, 5, 3),
         (4, 5, 9, 13, 3, 1),
         (24, 96, 40, 37, 3, 1),
         (1, 16, 17, 21, 9, 1),
@@ -43,8 +48,8 @@ fn conv2d_matches_direct_loops_for_every_kernel_stride_and_band_split() {
             err < 1e-4,
             "conv {cin}->{cout} k{k} s{stride} {h}x{w}: max error {err}"
         );
-        // The fast path: packed weights, an implicit GEMM at stride 1, im2col
-        // and packing otherwise.
+        // The fast path: packed weights and an implicit GEMM, over the
+        // phase-split input at strides above 1.
         let depth = cin * k * k;
         let packed = vopyd::cpu::gemm::PackedA::new(&weight, cout, depth, depth, 1);
         let mut fast = vec![f32::NAN; cout * ho * wo];
@@ -175,7 +180,20 @@ fn sparse_conv_divides_by_the_number_of_valid_inputs() {
 
 #[test]
 fn sparse_conv_multichannel_matches_direct_formula() {
-    let (h, w, cin, cout, k) = (9, 11, 3, 4, 5);
+    for (h, w, cin, cout, k) in [
+        (9, 11, 3, 4, 5),
+        (13, 37, 16, 16, 3),
+        (12, 19, 1, 16, 9),
+        (7, 23, 16, 1, 1),
+    ] {
+        sparse_layer_matches_direct_formula(h, w, cin, cout, k);
+    }
+}
+
+/// The reference and the fast path's fused sparse convolution (the mask
+/// applied while padding, the normalisation in the GEMM's epilogue) against
+/// the formula on direct loops, at widths that cross the GEMM's panels.
+fn sparse_layer_matches_direct_formula(h: usize, w: usize, cin: usize, cout: usize, k: usize) {
     let x = random_values(cin * h * w, 7);
     let mask: Vec<f32> = random_values(h * w, 8)
         .iter()
@@ -209,14 +227,38 @@ fn sparse_conv_multichannel_matches_direct_formula() {
         k / 2,
     );
     let (cnt, _, _) = naive_conv(&mask, 1, h, w, &vec![1.0; k * k], &[0.0], 1, k, 1, k / 2);
+    let conv = Conv {
+        weight: &weight,
+        bias: Some(&bias),
+        in_channels: cin,
+        out_channels: cout,
+        kernel: k,
+        stride: 1,
+        pad: k / 2,
+    };
+    let depth = cin * k * k;
+    let packed = vopyd::cpu::gemm::PackedA::new(&weight, cout, depth, depth, 1);
+    let mut fast = vec![f32::NAN; cout * h * w];
+    ops::sparse_conv_packed(&x, &mask, h, w, &conv, &packed, Activation::Relu, &mut fast);
     for c in 0..cout {
         for i in 0..h * w {
             let want = (num[c * h * w + i] / cnt[i].max(1.0) + bias[c]).max(0.0);
-            assert!((y[c * h * w + i] - want).abs() < 1e-5);
+            // Sums of up to 144 products of magnitude ≤ 1, in f32.
+            assert!(
+                (y[c * h * w + i] - want).abs() < 1e-5,
+                "reference {h}x{w} k{k}"
+            );
+            assert!(
+                (fast[c * h * w + i] - want).abs() < 1e-5,
+                "fast {h}x{w} k{k}"
+            );
         }
     }
+    let mut dilated = vec![f32::NAN; h * w];
+    ops::mask_dilate_into(&mask, h, w, k, &mut dilated);
     for i in 0..h * w {
         assert_eq!(next[i], cnt[i].min(1.0));
+        assert_eq!(dilated[i], next[i]);
     }
 }
 

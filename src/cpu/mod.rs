@@ -22,7 +22,6 @@ use gemm::PackedA;
 use ops::Conv;
 use plan::{Plan, Slot, Step};
 use rayon::prelude::*;
-use std::collections::HashMap;
 use std::time::Instant;
 use winograd::WinogradConv;
 
@@ -127,32 +126,34 @@ impl CpuNet {
                 };
                 let conv = net.conv(id);
                 let in_channels = net.graph.node(node.inputs[0]).shape.channels;
-                Some(
-                    if FastConv::winograd_pays(conv.kernel, stride, in_channels, node.shape.plane())
-                    {
-                        let zeros = vec![0.0; conv.out_channels];
-                        let bias = if sparse {
-                            &zeros
-                        } else {
-                            conv.bias.expect("convolutions have a bias")
-                        };
-                        FastConv::Winograd(WinogradConv::new(
-                            conv.weight,
-                            bias,
-                            conv.in_channels,
-                            conv.out_channels,
-                        ))
-                    } else {
-                        let depth = conv.in_channels * conv.kernel * conv.kernel;
-                        FastConv::Packed(PackedA::new(
-                            conv.weight,
-                            conv.out_channels,
-                            depth,
-                            depth,
-                            1,
-                        ))
-                    },
-                )
+                // A sparse convolution stays direct, where the implicit GEMM
+                // fuses its mask and normalisation: at the autoencoder's 16
+                // channels Winograd saves too little to pay for the passes
+                // over the masked input and the output that it needs.
+                let winograd = !sparse
+                    && FastConv::winograd_pays(
+                        conv.kernel,
+                        stride,
+                        in_channels,
+                        node.shape.plane(),
+                    );
+                Some(if winograd {
+                    FastConv::Winograd(WinogradConv::new(
+                        conv.weight,
+                        conv.bias.expect("convolutions have a bias"),
+                        conv.in_channels,
+                        conv.out_channels,
+                    ))
+                } else {
+                    let depth = conv.in_channels * conv.kernel * conv.kernel;
+                    FastConv::Packed(PackedA::new(
+                        conv.weight,
+                        conv.out_channels,
+                        depth,
+                        depth,
+                        1,
+                    ))
+                })
             })
             .collect();
         net
@@ -385,9 +386,6 @@ impl CpuNet {
                 None => slot.fill(0.0),
             }
         }
-        // Next masks of sparse convolutions, by (mask node, kernel): the
-        // count a sparse convolution divides by is the one its MaskDilate needs.
-        let mut masks: HashMap<(NodeId, usize), Vec<f32>> = HashMap::new();
         let mut timed = 0;
         for step in &self.plan.steps {
             let runs = step
@@ -395,7 +393,7 @@ impl CpuNet {
                 .any(|id| needed[id.index()] && !seeded[id.index()]);
             if runs {
                 let start = times.is_some().then(Instant::now);
-                self.run_step(*step, &mut arena, &mut masks, trace);
+                self.run_step(*step, &mut arena, trace);
                 if let (Some(times), Some(start)) = (times.as_deref_mut(), start) {
                     let ms = start.elapsed().as_secs_f64() * 1e3;
                     let name = self.step_name(*step);
@@ -444,16 +442,10 @@ impl CpuNet {
         &self.graph.node(id).name
     }
 
-    fn run_step(
-        &self,
-        step: Step,
-        arena: &mut Arena,
-        masks: &mut HashMap<(NodeId, usize), Vec<f32>>,
-        trace: &mut dyn FnMut(&str, &mut [f32]),
-    ) {
+    fn run_step(&self, step: Step, arena: &mut Arena, trace: &mut dyn FnMut(&str, &mut [f32])) {
         let g = &self.graph;
         match step {
-            Step::Node(id) => self.run_node(id, arena, masks, trace),
+            Step::Node(id) => self.run_node(id, arena, trace),
             Step::InPlace(_) => {}
             Step::Concat(id) => {
                 for (input, offset) in plan::concat_offsets(g, id) {
@@ -512,13 +504,7 @@ impl CpuNet {
         }
     }
 
-    fn run_node(
-        &self,
-        id: NodeId,
-        arena: &mut Arena,
-        masks: &mut HashMap<(NodeId, usize), Vec<f32>>,
-        trace: &mut dyn FnMut(&str, &mut [f32]),
-    ) {
+    fn run_node(&self, id: NodeId, arena: &mut Arena, trace: &mut dyn FnMut(&str, &mut [f32])) {
         let node = self.graph.node(id);
         let slot = self.plan.slot(id);
         let input = |i: usize| self.plan.slot(node.inputs[i]);
@@ -531,36 +517,33 @@ impl CpuNet {
                     *m = if v > 0.0 { 1.0 } else { 0.0 };
                 }
             }),
-            Op::SparseConv { kernel, .. } => {
+            Op::SparseConv { .. } => {
                 let conv = self.conv(id);
-                let x = input(0);
                 let (h, w) = (shape_of(0).height, shape_of(0).width);
-                let product = Conv { bias: None, ..conv };
-                let (y, next) = ops::sparse_conv(
-                    arena.read(x),
-                    arena.read(input(1)),
-                    h,
-                    w,
-                    &product,
-                    conv.bias.expect("convolutions have a bias"),
-                    &|masked: &[f32], out: &mut [f32]| {
-                        self.convolve(id, masked, h, w, &product, ops::Activation::Linear, out)
-                    },
-                    act,
-                );
-                masks.insert((node.inputs[1], kernel), next);
-                arena.put(slot, y);
+                arena.compute(slot, &[input(0), input(1)], |ins, out| {
+                    let (x, mask) = (ins[0], ins[1]);
+                    match &self.fast[id.index()] {
+                        Some(FastConv::Packed(packed)) => {
+                            ops::sparse_conv_packed(x, mask, h, w, &conv, packed, act, out)
+                        }
+                        Some(FastConv::Winograd(_)) => unreachable!("sparse layers stay direct"),
+                        None => {
+                            let product = Conv { bias: None, ..conv };
+                            let bias = conv.bias.expect("convolutions have a bias");
+                            let convolve = |masked: &[f32], out: &mut [f32]| {
+                                ops::conv2d(masked, h, w, &product, ops::Activation::Linear, out)
+                            };
+                            ops::sparse_conv(x, mask, h, w, &product, bias, &convolve, act, out)
+                        }
+                    }
+                });
                 self.trace(id, arena.slice_mut(slot), trace);
             }
             Op::MaskDilate { kernel } => {
-                let next = masks.remove(&(node.inputs[0], kernel)).unwrap_or_else(|| {
-                    let s = shape_of(0);
-                    ops::box_sum(arena.read(input(0)), s.height, s.width, kernel)
-                        .into_iter()
-                        .map(|c| c.min(1.0))
-                        .collect()
+                let s = shape_of(0);
+                arena.compute(slot, &[input(0)], |ins, out| {
+                    ops::mask_dilate_into(ins[0], s.height, s.width, kernel, out)
                 });
-                arena.put(slot, next);
             }
             Op::Conv {
                 kernel: 1,

@@ -1,9 +1,11 @@
 //! The network's operations on single CHW images, f32.
 //!
-//! Convolutions are im2col over bands of output rows, each band small enough
-//! for its column matrix to stay in L2, multiplied by matrixmultiply; the
-//! bands run in parallel on rayon's pool. Stride-1 3×3 convolutions have a
-//! faster path in [`super::winograd`]. Everything else is elementwise or
+//! The reference convolution is im2col over bands of output rows, each band
+//! small enough for its column matrix to stay in L2, multiplied by
+//! matrixmultiply; the bands run in parallel on rayon's pool. The fast path
+//! multiplies weights packed at load with [`super::gemm`], reading the
+//! padded (at stride 2, phase-split) input in place, and stride-1 3×3
+//! convolutions have Winograd in [`super::winograd`]. Everything else is elementwise or
 //! separable and cheap next to the convolutions.
 
 use super::gemm::PackedA;
@@ -85,6 +87,9 @@ thread_local! {
     static IMPLICIT_TASK: std::cell::RefCell<(Vec<usize>, Vec<f32>)> = Default::default();
     /// The padded input and depth offsets of [`conv2d_implicit`], on the calling thread.
     static IMPLICIT_INPUT: std::cell::RefCell<(Vec<f32>, Vec<usize>)> = Default::default();
+    /// Row sums and the masked input or inverse counts of a sparse
+    /// convolution, on the calling thread.
+    static SPARSE: std::cell::RefCell<(Vec<f32>, Vec<f32>)> = Default::default();
     /// The product of [`conv_transpose2x2`], on the calling thread.
     static TRANSPOSED: std::cell::RefCell<Vec<f32>> = Default::default();
     /// The GEMM tile and packed B of [`skip_tail`]'s bands, per worker.
@@ -132,8 +137,8 @@ pub fn conv2d_with(
         );
     }
     let pointwise = conv.kernel == 1 && conv.stride == 1 && conv.pad == 0;
-    if let (Some(weights), false, 1) = (packed, pointwise, conv.stride) {
-        return conv2d_implicit(input, h, w, conv, weights, act, out);
+    if let (Some(weights), false) = (packed, pointwise) {
+        return conv2d_implicit(input, h, w, conv, weights, None, act, out);
     }
     let rows_per_band = (BAND_FLOATS / (k_dim * wo)).clamp(1, ho);
     let bands = ho.div_ceil(rows_per_band);
@@ -184,30 +189,39 @@ pub fn conv2d_with(
     });
 }
 
-/// A stride-1 convolution as an implicit GEMM: the input is zero-padded once,
-/// and the GEMM reads each im2col row straight from it (depth (ci, ky, kx)
-/// of output row oy starts at `padded[ci][oy + ky][kx]`), so no column
-/// matrix is built or packed.
+/// A convolution as an implicit GEMM: the input is zero-padded once, and the
+/// GEMM reads each im2col row straight from it, so no column matrix is
+/// built or packed. At stride 1, depth (ci, ky, kx) of output row oy starts
+/// at `padded[ci][oy + ky][kx]`.
+///
+/// A stride-s convolution is first split by phase: input pixel
+/// (s·i + a, s·j + b) goes to plane (a, b) at (i, j), so that every tap of
+/// the kernel reads one phase plane at stride 1, and the product is the same
+/// implicit GEMM over the taps' offsets into those planes ([`PhaseSplit`]).
+/// The split is one pass over the input, where im2col wrote k²/s² times the
+/// input and packing copied it again.
 ///
 /// Output rows are computed on the padded width, so that a band of rows is
-/// one GEMM of rows × wp columns read in place; the wp − wo columns past each
+/// one GEMM of rows × wq columns read in place; the wq − wo columns past each
 /// row (which read across the padding into the next row) are dropped. On a
 /// small plane, such as ResNet's 8×16 decoder input with 18 MiB of weights,
 /// the work is also split by blocks of output channels: a split by rows
 /// alone made every row's GEMM read all the weights from memory again.
+#[allow(clippy::too_many_arguments)]
 fn conv2d_implicit(
     input: &[f32],
     h: usize,
     w: usize,
     conv: &Conv<'_>,
     weights: &PackedA,
+    sparsity: Option<Sparsity<'_>>,
     act: Activation,
     out: &mut [f32],
 ) {
-    let (k, p) = (conv.kernel, conv.pad);
     let (ho, wo) = conv.output_size(h, w);
-    let (hp, wp) = (h + 2 * p, w + 2 * p);
-    let rows_per_band = (BAND_COLUMNS / wp).clamp(1, ho);
+    let split = PhaseSplit::new(conv, ho, wo);
+    let (hq, wq) = (split.height, split.width);
+    let rows_per_band = (BAND_COLUMNS / wq).clamp(1, ho);
     let bands = ho.div_ceil(rows_per_band);
     // Blocks of output channels: all in one on a plane with bands enough.
     let block_rows = if bands >= 2 * rayon::current_num_threads() {
@@ -220,20 +234,13 @@ fn conv2d_implicit(
     let out_ptr = SharedMut(out.as_mut_ptr());
     with_scratch(&IMPLICIT_INPUT, |(padded, depth)| {
         // The last band reads up to k + NR values past the padded planes.
-        padded.clear();
-        padded.resize(conv.in_channels * hp * wp + k + super::gemm::NR, 0.0);
-        for (src, dst) in input
-            .chunks_exact(h * w)
-            .zip(padded.chunks_exact_mut(hp * wp))
-        {
-            for (row, dst_row) in src.chunks_exact(w).zip(dst[p * wp..].chunks_exact_mut(wp)) {
-                dst_row[p..p + w].copy_from_slice(row);
-            }
-        }
+        let planes = conv.in_channels * split.phase_count() * split.phase_count();
+        let filled = planes * hq * wq;
+        padded.resize(filled + conv.kernel + super::gemm::NR, 0.0);
+        padded[filled..].fill(0.0);
+        split.fill(input, h, w, sparsity.map(|s| s.mask), &mut padded[..filled]);
         depth.clear();
-        depth.extend((0..conv.in_channels).flat_map(|ci| {
-            (0..k).flat_map(move |ky| (0..k).map(move |kx| (ci * hp + ky) * wp + kx))
-        }));
+        depth.extend(split.offsets(conv.in_channels));
         let (padded, depth) = (&*padded, &*depth);
         (0..bands * blocks).into_par_iter().for_each(|task| {
             let (band, block) = (task / blocks, task % blocks);
@@ -241,9 +248,9 @@ fn conv2d_implicit(
             with_scratch(&IMPLICIT_TASK, |(offsets, wide)| {
                 let oy0 = band * rows_per_band;
                 let rows = rows_per_band.min(ho - oy0);
-                let n = rows * wp;
+                let n = rows * wq;
                 offsets.clear();
-                offsets.extend(depth.iter().map(|d| d + oy0 * wp));
+                offsets.extend(depth.iter().map(|d| d + oy0 * wq));
                 wide.resize(channels.len() * n, 0.0);
                 // SAFETY: `wide` holds channels.len() rows of n; this task alone
                 // writes rows oy0.. oy0 + rows of output channels `channels`.
@@ -259,10 +266,16 @@ fn conv2d_implicit(
                     );
                     for (c, computed) in channels.zip(wide.chunks_exact(n)) {
                         let bias = conv.bias.map_or(0.0, |b| b[c]);
-                        for (y, src) in computed.chunks_exact(wp).enumerate() {
+                        for (y, src) in computed.chunks_exact(wq).enumerate() {
                             let at = c * plane + (oy0 + y) * wo;
                             let row = std::slice::from_raw_parts_mut(out_ptr.ptr().add(at), wo);
                             row.copy_from_slice(&src[..wo]);
+                            if let Some(sparsity) = sparsity {
+                                let inverse = &sparsity.inverse[(oy0 + y) * wo..][..wo];
+                                for (v, r) in row.iter_mut().zip(inverse) {
+                                    *v *= r;
+                                }
+                            }
                             bias_activate_with(row, bias, act, true);
                         }
                     }
@@ -270,6 +283,147 @@ fn conv2d_implicit(
             })
         });
     });
+}
+
+/// What turns [`conv2d_implicit`] into a sparsity-invariant convolution.
+#[derive(Clone, Copy)]
+struct Sparsity<'a> {
+    /// The input's validity mask, one plane: multiplies every channel.
+    mask: &'a [f32],
+    /// `1 / max(window count, 1)` per output pixel, before the bias.
+    inverse: &'a [f32],
+}
+
+/// How [`conv2d_implicit`] lays out a stride-s input so that each kernel tap
+/// reads it at stride 1: per input channel, one zero-padded `height × width`
+/// plane for each pair of phases (a, b) that some tap reads (all s² of them
+/// for k ≥ s; one for a 1×1 stride-2 projection). At stride 1 this is the
+/// plain padded input.
+///
+/// Tap ky reads input row s·oy + ky − p, which is row oy + ⌊(ky − p)/s⌋ of
+/// phase (ky − p) mod s; the planes start at the lowest such shift, so that
+/// every offset is non-negative.
+struct PhaseSplit {
+    stride: usize,
+    kernel: usize,
+    pad: usize,
+    /// The lowest shift ⌊−p/s⌋ (≤ 0): plane row 0 is phase row `lowest`.
+    lowest: isize,
+    /// The phases some tap reads along either axis, as a bit set (so that a
+    /// call allocates nothing; strides stay far below 64).
+    phases: u64,
+    height: usize,
+    width: usize,
+}
+
+impl PhaseSplit {
+    fn new(conv: &Conv<'_>, ho: usize, wo: usize) -> PhaseSplit {
+        let (s, k, p) = (
+            conv.stride as isize,
+            conv.kernel as isize,
+            conv.pad as isize,
+        );
+        let taps = -p..k - p;
+        let lowest = (-p).div_euclid(s);
+        let span = ((k - 1 - p).div_euclid(s) - lowest) as usize;
+        assert!(conv.stride <= 64, "stride {} above 64", conv.stride);
+        let phases = taps.fold(0u64, |set, t| set | 1 << t.rem_euclid(s));
+        PhaseSplit {
+            stride: conv.stride,
+            kernel: conv.kernel,
+            pad: conv.pad,
+            lowest,
+            phases,
+            height: ho + span,
+            width: wo + span,
+        }
+    }
+
+    /// How many phases some tap reads, along either axis.
+    fn phase_count(&self) -> usize {
+        self.phases.count_ones() as usize
+    }
+
+    /// The phases some tap reads, in order.
+    fn phases(&self) -> impl Iterator<Item = usize> + Clone + '_ {
+        (0..self.stride).filter(|&a| self.phases >> a & 1 == 1)
+    }
+
+    /// Writes the planes of `input` (`[channels, h, w]`, times `mask` per
+    /// pixel when given) into `padded`, which holds exactly all of them;
+    /// channels in parallel, each zeroing its own planes' borders.
+    fn fill(&self, input: &[f32], h: usize, w: usize, mask: Option<&[f32]>, padded: &mut [f32]) {
+        let (s, plane) = (self.stride, self.height * self.width);
+        let source = |phase: usize, index: usize| {
+            let at = s as isize * (index as isize + self.lowest) + phase as isize;
+            usize::try_from(at).ok()
+        };
+        let per_channel = plane * self.phase_count() * self.phase_count();
+        padded
+            .par_chunks_exact_mut(per_channel)
+            .zip(input.par_chunks_exact(h * w))
+            .for_each(|(planes, channel)| {
+                planes.fill(0.0);
+                let mut planes = planes.chunks_exact_mut(plane);
+                for a in self.phases() {
+                    for b in self.phases() {
+                        let dst = planes.next().expect("a plane per pair of phases");
+                        // The columns of phase b that fall inside the image.
+                        let inside = |j: &usize| source(b, *j).is_some_and(|x| x < w);
+                        let Some(first) = (0..self.width).find(inside) else {
+                            continue;
+                        };
+                        let x0 = source(b, first).expect("found above");
+                        let count = (self.width - first).min((w - x0).div_ceil(s));
+                        for (i, dst_row) in dst.chunks_exact_mut(self.width).enumerate() {
+                            let Some(y) = source(a, i).filter(|&y| y < h) else {
+                                continue;
+                            };
+                            let dst = &mut dst_row[first..first + count];
+                            let src = channel[y * w + x0..(y + 1) * w].iter().step_by(s);
+                            match mask {
+                                Some(mask) => {
+                                    let m = mask[y * w + x0..(y + 1) * w].iter().step_by(s);
+                                    for ((d, v), m) in dst.iter_mut().zip(src).zip(m) {
+                                        *d = v * m;
+                                    }
+                                }
+                                None if s == 1 => {
+                                    dst.copy_from_slice(&channel[y * w + x0..][..count])
+                                }
+                                None => {
+                                    for (d, v) in dst.iter_mut().zip(src) {
+                                        *d = *v;
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+            });
+    }
+
+    /// The offset into the planes of each GEMM depth (ci, ky, kx), in the
+    /// packed weights' order, for output row 0.
+    fn offsets(&self, in_channels: usize) -> impl Iterator<Item = usize> + '_ {
+        let (s, k, p) = (self.stride as isize, self.kernel, self.pad as isize);
+        let np = self.phase_count();
+        let plane = self.height * self.width;
+        let tap = move |t: usize| {
+            let t = t as isize - p;
+            // The phase's rank among those with planes.
+            let phase = (self.phases & ((1 << t.rem_euclid(s)) - 1)).count_ones() as usize;
+            (phase, (t.div_euclid(s) - self.lowest) as usize)
+        };
+        (0..in_channels).flat_map(move |ci| {
+            (0..k).flat_map(move |ky| {
+                (0..k).map(move |kx| {
+                    let ((a, dy), (b, dx)) = (tap(ky), tap(kx));
+                    ((ci * np + a) * np + b) * plane + dy * self.width + dx
+                })
+            })
+        })
+    }
 }
 
 /// `v = act(v + bias)` over a row, the activation chosen once, not per value.
@@ -437,37 +591,73 @@ fn im2col_band(
 
 /// Sum of a one-channel map over the k×k window around each pixel (zero outside).
 pub fn box_sum(map: &[f32], h: usize, w: usize, k: usize) -> Vec<f32> {
+    let mut out = vec![0.0f32; h * w];
+    box_sum_into(map, h, w, k, &mut Vec::new(), &mut out);
+    out
+}
+
+/// [`box_sum`] into `out`, with `rows` (the horizontal sums) as scratch.
+pub fn box_sum_into(
+    map: &[f32],
+    h: usize,
+    w: usize,
+    k: usize,
+    rows: &mut Vec<f32>,
+    out: &mut [f32],
+) {
     let r = k / 2;
-    let mut rows = vec![0.0f32; h * w];
-    for y in 0..h {
-        let src = &map[y * w..(y + 1) * w];
-        let dst = &mut rows[y * w..(y + 1) * w];
+    rows.resize(h * w, 0.0);
+    for (src, dst) in map.chunks_exact(w).zip(rows.chunks_exact_mut(w)) {
         for (x, d) in dst.iter_mut().enumerate() {
             let lo = x.saturating_sub(r);
             let hi = (x + r + 1).min(w);
             *d = src[lo..hi].iter().sum();
         }
     }
-    let mut out = vec![0.0f32; h * w];
-    for y in 0..h {
+    for (y, dst) in out.chunks_exact_mut(w).enumerate() {
         let lo = y.saturating_sub(r);
         let hi = (y + r + 1).min(h);
-        let dst = &mut out[y * w..(y + 1) * w];
+        dst.fill(0.0);
         for yy in lo..hi {
             for (d, s) in dst.iter_mut().zip(&rows[yy * w..(yy + 1) * w]) {
                 *d += s;
             }
         }
     }
-    out
+}
+
+/// The mask after a k×k sparse convolution: `min(box_sum(mask), 1)`, into `out`.
+pub fn mask_dilate_into(mask: &[f32], h: usize, w: usize, k: usize, out: &mut [f32]) {
+    with_scratch(&SPARSE, |(rows, _)| box_sum_into(mask, h, w, k, rows, out));
+    for m in out {
+        *m = m.min(1.0);
+    }
+}
+
+/// `1 / max(cnt, 1)` per pixel, for `cnt` the window count of `mask`: one
+/// reciprocal per pixel, shared by a sparse convolution's channels.
+fn inverse_counts(
+    mask: &[f32],
+    h: usize,
+    w: usize,
+    k: usize,
+    rows: &mut Vec<f32>,
+    out: &mut Vec<f32>,
+) {
+    out.resize(h * w, 0.0);
+    box_sum_into(mask, h, w, k, rows, out);
+    for c in out.iter_mut() {
+        *c = 1.0 / c.max(1.0);
+    }
 }
 
 /// One sparsity-invariant convolution (Uhrig et al. 2017), stride 1, padding k/2.
 ///
 /// `y_c = Σ W[c,ci]·x[ci]·m / max(cnt, 1) + b_c` with `cnt` the mask's window
-/// sum; returns `(y, m')` with `m' = min(cnt, 1)`. `product(masked, out)`
-/// computes the bias-free convolution `conv` of the masked input (the
-/// engine passes its fast or reference path; [`conv2d`] is the plain one).
+/// sum, written into `out`; the next mask is [`mask_dilate_into`]'s.
+/// `product(masked, out)` computes the bias-free convolution `conv` of the
+/// masked input (the engine passes Winograd or the reference path; [`conv2d`]
+/// is the plain one, and [`sparse_conv_packed`] fuses the whole layer).
 #[allow(clippy::too_many_arguments)]
 pub fn sparse_conv(
     input: &[f32],
@@ -478,29 +668,65 @@ pub fn sparse_conv(
     bias: &[f32],
     product: &dyn Fn(&[f32], &mut [f32]),
     act: Activation,
-) -> (Vec<f32>, Vec<f32>) {
+    out: &mut [f32],
+) {
     let plane = h * w;
     assert!(conv.bias.is_none() && conv.stride == 1 && conv.pad == conv.kernel / 2);
-    let masked: Vec<f32> = input
-        .chunks_exact(plane)
-        .flat_map(|ch| ch.iter().zip(mask).map(|(x, m)| x * m))
-        .collect();
-    let count = box_sum(mask, h, w, conv.kernel);
-    let mut out = vec![0.0; conv.out_channels * plane];
-    product(&masked, &mut out);
-    // One reciprocal per pixel, shared by the channels.
-    let inverse: Vec<f32> = count.iter().map(|&c| 1.0 / c.max(1.0)).collect();
-    out.par_chunks_mut(plane).zip(bias).for_each(|(ch, &b)| {
-        for (v, &r) in ch.iter_mut().zip(&inverse) {
-            *v *= r;
-        }
-        bias_activate(ch, b, act);
+    with_scratch(&SPARSE, |(rows, masked)| {
+        masked.resize(input.len(), 0.0);
+        masked
+            .par_chunks_mut(plane)
+            .zip(input.par_chunks(plane))
+            .for_each(|(dst, src)| {
+                for ((d, x), m) in dst.iter_mut().zip(src).zip(mask) {
+                    *d = x * m;
+                }
+            });
+        product(masked, out);
+        inverse_counts(mask, h, w, conv.kernel, rows, masked);
+        let inverse = &*masked;
+        out.par_chunks_mut(plane).zip(bias).for_each(|(ch, &b)| {
+            for (v, &r) in ch.iter_mut().zip(inverse) {
+                *v *= r;
+            }
+            bias_activate(ch, b, act);
+        });
     });
-    let next_mask = count.iter().map(|&c| c.min(1.0)).collect();
-    (out, next_mask)
 }
 
-/// [`sparse_conv`] with the plain [`conv2d`] product, from raw weights.
+/// [`sparse_conv`] in one pass on the fast path, `conv` carrying the bias:
+/// the mask is applied as the implicit GEMM pads the input, and the division
+/// by the window count joins the bias and activation in its epilogue, so
+/// the masked input is never written out and the output is read once.
+pub fn sparse_conv_packed(
+    input: &[f32],
+    mask: &[f32],
+    h: usize,
+    w: usize,
+    conv: &Conv<'_>,
+    weights: &PackedA,
+    act: Activation,
+    out: &mut [f32],
+) {
+    assert!(conv.stride == 1 && conv.pad == conv.kernel / 2);
+    assert_eq!(mask.len(), h * w, "sparse mask size");
+    with_scratch(&SPARSE, |(rows, inverse)| {
+        inverse_counts(mask, h, w, conv.kernel, rows, inverse);
+        conv2d_implicit(
+            input,
+            h,
+            w,
+            conv,
+            weights,
+            Some(Sparsity { mask, inverse }),
+            act,
+            out,
+        )
+    });
+}
+
+/// [`sparse_conv`] with the plain [`conv2d`] product, from raw weights:
+/// the layer's output and the next mask.
 #[allow(clippy::too_many_arguments)]
 pub fn sparse_conv_reference(
     input: &[f32],
@@ -525,7 +751,11 @@ pub fn sparse_conv_reference(
     };
     let product =
         |masked: &[f32], out: &mut [f32]| conv2d(masked, h, w, &conv, Activation::Linear, out);
-    sparse_conv(input, mask, h, w, &conv, bias, &product, act)
+    let mut out = vec![0.0; out_channels * h * w];
+    sparse_conv(input, mask, h, w, &conv, bias, &product, act, &mut out);
+    let mut next = vec![0.0; h * w];
+    mask_dilate_into(mask, h, w, kernel, &mut next);
+    (out, next)
 }
 
 /// 2×2 stride-2 transposed convolution (PyTorch ConvTranspose2d), weight `[in, out, 2, 2]`.
