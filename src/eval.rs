@@ -158,6 +158,9 @@ pub enum EvalError {
 pub struct EvalReport {
     /// Mean metrics over the evaluated images.
     pub metrics: Metrics,
+    /// The median over images of each image's median d/d* (pixels in
+    /// range): the scale of the prediction, 1 when it is right on average.
+    pub median_ratio: f64,
     /// Images with ground truth.
     pub images: usize,
     /// Images without ground truth, skipped.
@@ -172,6 +175,7 @@ fn evaluate_frames(
     depth_of: &mut dyn FnMut(&Sequence, usize, &DepthMap) -> Result<Vec<f32>, EvalError>,
 ) -> Result<EvalReport, EvalError> {
     let mut per_image = Vec::new();
+    let mut ratios = Vec::new();
     let mut skipped = 0;
     for seq in &dataset.sequences {
         for i in 0..seq.len() {
@@ -183,6 +187,7 @@ fn evaluate_frames(
             let depth = depth_of(seq, i, &gt)?;
             if let Some(m) = Metrics::of_image(&depth, &gt.data) {
                 per_image.push(m);
+                ratios.extend(median_ratio(&depth, &gt.data));
             } else {
                 skipped += 1;
             }
@@ -195,9 +200,39 @@ fn evaluate_frames(
     }
     Ok(EvalReport {
         metrics: Metrics::mean(&per_image),
+        median_ratio: median(&mut ratios).unwrap_or(f64::NAN),
         images: per_image.len(),
         skipped,
     })
+}
+
+/// The median of `values`, reordering them; `None` if there are none.
+fn median(values: &mut [f64]) -> Option<f64> {
+    if values.is_empty() {
+        return None;
+    }
+    let mid = values.len() / 2;
+    let (_, m, _) = values.select_nth_unstable_by(mid, f64::total_cmp);
+    Some(*m)
+}
+
+/// The median of d/d* over the pixels whose ground truth is in range, with
+/// `pred` clamped as [`Metrics::of_image`] clamps it.
+fn median_ratio(pred: &[f32], gt: &[f32]) -> Option<f64> {
+    let mut ratios: Vec<f64> = pred
+        .iter()
+        .zip(gt)
+        .filter(|&(_, &g)| g > MIN_DEPTH_M && g < MAX_DEPTH_M)
+        .map(|(&p, &g)| {
+            let p = if p.is_finite() {
+                p.clamp(MIN_DEPTH_M, MAX_DEPTH_M)
+            } else {
+                MAX_DEPTH_M
+            };
+            p as f64 / g as f64
+        })
+        .collect();
+    median(&mut ratios)
 }
 
 fn frame_points(seq: &Sequence, i: usize, points: PointsSource) -> Result<Vec<Vec3>, EvalError> {
@@ -219,12 +254,19 @@ fn frame_points(seq: &Sequence, i: usize, points: PointsSource) -> Result<Vec<Ve
 /// is the only honest choice: one baseline for all would rescale every
 /// sequence whose rig differs. `Some` overrides it for every frame, as
 /// `vopyd infer --baseline` does.
+///
+/// `point_scale` s multiplies every VO point (so its depth) by s, and the
+/// prediction is divided by s before it is scored: a network that reads
+/// scale from its points scores as at s = 1 (median ratio 1), one that
+/// ignores them has a median ratio near 1/s.
+#[allow(clippy::too_many_arguments)]
 pub fn evaluate(
     engine: &mut dyn Engine,
     dataset: &Dataset,
     points: PointsSource,
     post_process: bool,
     baseline_m: Option<f32>,
+    point_scale: f32,
     progress: &mut dyn FnMut(),
 ) -> Result<EvalReport, EvalError> {
     let (shape, variant) = engine.model();
@@ -236,14 +278,15 @@ pub fn evaluate(
         let frame = FrameView::new(image.as_raw(), w, h, 3 * w, PixelFormat::Rgb8)
             .expect("decoded RGB rows fill the buffer");
         let pts = if variant.uses_points() {
-            frame_points(seq, i, points)?
+            let pts = frame_points(seq, i, points)?;
+            pts.into_iter().map(|p| p * point_scale).collect()
         } else {
             Vec::new()
         };
         let baseline_m = baseline_m.unwrap_or(seq.calib.baseline as f32);
         let options = FrameOptions {
             baseline_m,
-            max_depth_m: MAX_DEPTH_M,
+            max_depth_m: MAX_DEPTH_M * point_scale,
             post_process,
         };
         let prediction = runner
@@ -263,7 +306,7 @@ pub fn evaluate(
         let fx = k.fx * gt.width as f32 / w as f32;
         Ok(disparity
             .iter()
-            .map(|&d| disparity_to_depth(d, baseline_m, fx, gt.width))
+            .map(|&d| disparity_to_depth(d, baseline_m, fx, gt.width) / point_scale)
             .collect())
     })
 }

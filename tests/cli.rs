@@ -574,6 +574,17 @@ fn eval_matches_metrics_computed_here_from_the_ground_truth() {
 }
 
 #[test]
+fn eval_rejects_a_point_scale_that_is_not_positive() {
+    for scale in ["0", "-2", "NaN", "inf"] {
+        let flag = format!("--point-scale={scale}");
+        fails_with(
+            &["eval", "--data", "nowhere", "--weights", "w", &flag],
+            "--point-scale must be a positive number",
+        );
+    }
+}
+
+#[test]
 fn eval_without_ground_truth_says_where_it_looked() {
     let f = Fixture::new();
     let data = f.s("data");

@@ -42,6 +42,10 @@ fn shipped_models_are_f16_and_record_their_training_size() {
 }
 
 fn sample_metrics(weights: Weights) -> Metrics {
+    sample_report(weights, 1.0).metrics
+}
+
+fn sample_report(weights: Weights, point_scale: f32) -> eval::EvalReport {
     let dataset = Dataset::open(Path::new(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/examples/data/sample"
@@ -57,10 +61,24 @@ fn sample_metrics(weights: Weights) -> Metrics {
         vopyd::dataset::PointsSource::Mono,
         false,
         None,
+        point_scale,
         &mut || {},
     )
     .unwrap()
-    .metrics
+}
+
+#[test]
+fn point_scale_rescales_the_score_of_a_network_that_ignores_points() {
+    // PyD-Net never sees the points: scaling them by 2 leaves its depth as
+    // it was, and the score divides it by 2, so its median ratio halves.
+    let pydnet = || Weights::load(model("pydnet.safetensors")).unwrap();
+    let at_one = sample_report(pydnet(), 1.0).median_ratio;
+    let at_two = sample_report(pydnet(), 2.0).median_ratio;
+    assert!(at_one.is_finite() && at_one > 0.0, "median ratio {at_one}");
+    assert!(
+        (at_two * 2.0 / at_one - 1.0).abs() < 1e-6,
+        "median ratio {at_one} at 1, {at_two} at 2"
+    );
 }
 
 #[test]

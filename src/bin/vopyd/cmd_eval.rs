@@ -14,7 +14,13 @@ pub struct Args {
     #[arg(long)]
     pub data: PathBuf,
     /// Weights file to evaluate.
-    #[arg(long, required_unless_present_any = ["points_only", "run"])]
+    // `--run` exists only with the train feature, and clap panics on a
+    // requirement that names a missing argument.
+    #[cfg_attr(feature = "train", arg(long, required_unless_present_any = ["points_only", "run"]))]
+    #[cfg_attr(
+        not(feature = "train"),
+        arg(long, required_unless_present = "points_only")
+    )]
     pub weights: Option<PathBuf>,
     /// A training run folder: evaluate its last checkpoint with the burn model
     /// it was trained as, ablations included (built with --features train).
@@ -39,6 +45,17 @@ pub struct Args {
     /// calibrated one, which is what training rasterised its points with).
     #[arg(long, conflicts_with = "points_only")]
     pub baseline: Option<f32>,
+    /// Multiply every VO point's position (so its depth) by S, and score the
+    /// prediction divided by S: a network that reads scale from its points
+    /// scores as at 1 and keeps a median ratio near 1; one that ignores them
+    /// has a median ratio near 1/S.
+    #[arg(
+        long,
+        value_name = "S",
+        default_value_t = 1.0,
+        conflicts_with = "points_only"
+    )]
+    pub point_scale: f32,
     #[command(flatten)]
     pub engine: EngineArgs,
     /// Also write the metrics as JSON.
@@ -88,9 +105,11 @@ fn write_json(
         "baseline_m": args.baseline,
         "min_depth_m": MIN_DEPTH_M,
         "max_depth_m": MAX_DEPTH_M,
+        "point_scale": args.point_scale,
         "images": report.images,
         "skipped": report.skipped,
         "metrics": report.metrics,
+        "median_ratio": report.median_ratio,
     });
     if let (Some(all), serde_json::Value::Object(fields)) = (json.as_object_mut(), method) {
         all.extend(fields);
@@ -138,6 +157,12 @@ fn run_points_only(args: &Args, mode: eval::PointsOnly) -> Result<()> {
 
 /// Runs `vopyd eval`.
 pub fn run(args: Args) -> Result<()> {
+    if !(args.point_scale.is_finite() && args.point_scale > 0.0) {
+        anyhow::bail!(
+            "--point-scale must be a positive number, got {}",
+            args.point_scale
+        );
+    }
     if let Some(mode) = args.points_only {
         return run_points_only(&args, mode);
     }
@@ -187,6 +212,7 @@ pub fn run(args: Args) -> Result<()> {
         args.points.into(),
         args.pp,
         args.baseline,
+        args.point_scale,
         &mut || bar.inc(1),
     )?;
     bar.finish_and_clear();
@@ -197,8 +223,15 @@ pub fn run(args: Args) -> Result<()> {
     };
     println!("{}", table_row(&method, args.pp, &report));
     eprintln!(
-        "{} images evaluated, {} without ground truth skipped",
-        report.images, report.skipped
+        "{} images evaluated, {} without ground truth skipped; median depth ratio {:.3}{}",
+        report.images,
+        report.skipped,
+        report.median_ratio,
+        if args.point_scale == 1.0 {
+            String::new()
+        } else {
+            format!(" with the points scaled by {}", args.point_scale)
+        }
     );
     if let Some(path) = &args.json {
         let method = serde_json::json!({
