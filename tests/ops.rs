@@ -153,6 +153,36 @@ fn sparse_conv_isolated_point_normalisation_and_mask_growth() {
 /// Two neighbouring points 2 and 4 with unit weights: where both are in the
 /// window the output is their mean, where one is, that one's value.
 #[test]
+fn box_sum_counts_every_window_exactly() {
+    // Masks of 0 and 1 against the window sum written out, at kernels from
+    // 1 to wider than the map, on a map thin enough for windows to clip.
+    let (h, w) = (7, 12);
+    let mask: Vec<f32> = random_values(h * w, 31)
+        .iter()
+        .map(|&v| if v > 0.2 { 1.0 } else { 0.0 })
+        .collect();
+    for k in [1, 3, 5, 9, 15, 27] {
+        let sums = ops::box_sum(&mask, h, w, k);
+        let r = (k / 2) as isize;
+        for y in 0..h as isize {
+            for x in 0..w as isize {
+                let mut want = 0.0;
+                for yy in (y - r).max(0)..(y + r + 1).min(h as isize) {
+                    for xx in (x - r).max(0)..(x + r + 1).min(w as isize) {
+                        want += mask[yy as usize * w + xx as usize];
+                    }
+                }
+                assert_eq!(
+                    sums[y as usize * w + x as usize],
+                    want,
+                    "k {k} at ({y}, {x})"
+                );
+            }
+        }
+    }
+}
+
+#[test]
 fn sparse_conv_divides_by_the_number_of_valid_inputs() {
     let (h, w) = (7, 7);
     let mut x = vec![0.0f32; h * w];

@@ -597,6 +597,11 @@ pub fn box_sum(map: &[f32], h: usize, w: usize, k: usize) -> Vec<f32> {
 }
 
 /// [`box_sum`] into `out`, with `rows` (the horizontal sums) as scratch.
+///
+/// Both passes are running sums, one add and one subtract per pixel at any
+/// k (a sum per window cost k per pixel, and the 9×9 layer's two counts were
+/// a millisecond of a frame). On the masks it serves, values of 0 and 1,
+/// every partial sum is a small integer, so the result is exact.
 pub fn box_sum_into(
     map: &[f32],
     h: usize,
@@ -606,23 +611,45 @@ pub fn box_sum_into(
     out: &mut [f32],
 ) {
     let r = k / 2;
+    assert_eq!(map.len(), h * w, "box sum input size");
+    assert_eq!(out.len(), h * w, "box sum output size");
     rows.resize(h * w, 0.0);
+    // Along each row: the window of x is [x − r, x + r] inside the row.
     for (src, dst) in map.chunks_exact(w).zip(rows.chunks_exact_mut(w)) {
+        let mut sum: f32 = src[..r.min(w)].iter().sum();
         for (x, d) in dst.iter_mut().enumerate() {
-            let lo = x.saturating_sub(r);
-            let hi = (x + r + 1).min(w);
-            *d = src[lo..hi].iter().sum();
+            if let Some(v) = src.get(x + r) {
+                sum += v;
+            }
+            if x > r {
+                sum -= src[x - r - 1];
+            }
+            *d = sum;
         }
     }
-    for (y, dst) in out.chunks_exact_mut(w).enumerate() {
-        let lo = y.saturating_sub(r);
-        let hi = (y + r + 1).min(h);
-        dst.fill(0.0);
-        for yy in lo..hi {
-            for (d, s) in dst.iter_mut().zip(&rows[yy * w..(yy + 1) * w]) {
-                *d += s;
+    // Down the columns, a row at a time: out[y] = out[y − 1] + rows[y + r] − rows[y − r − 1].
+    let (first, rest) = out.split_at_mut(w.min(h * w));
+    first.fill(0.0);
+    for row in rows.chunks_exact(w).take(r + 1) {
+        for (d, v) in first.iter_mut().zip(row) {
+            *d += v;
+        }
+    }
+    let mut previous: &[f32] = first;
+    for (i, dst) in rest.chunks_exact_mut(w).enumerate() {
+        let y = i + 1;
+        dst.copy_from_slice(previous);
+        if y + r < h {
+            for (d, v) in dst.iter_mut().zip(&rows[(y + r) * w..][..w]) {
+                *d += v;
             }
         }
+        if y > r {
+            for (d, v) in dst.iter_mut().zip(&rows[(y - r - 1) * w..][..w]) {
+                *d -= v;
+            }
+        }
+        previous = dst;
     }
 }
 
