@@ -429,8 +429,9 @@ fn resume_keeps_finished_sequences_and_renders_the_rest() {
     std::fs::write(&marker, b"kept, not rendered again").unwrap();
     c.resume = true;
     let mut frames = 0;
-    generate(&c, part.path(), &mut || frames += 1).unwrap();
+    let kept = generate(&c, part.path(), &mut || frames += 1).unwrap();
     assert_eq!(frames, 4, "progress counts kept frames too");
+    assert_eq!(kept, 1, "sequence 0 was complete, sequence 1 was not");
     assert_eq!(std::fs::read(&marker).unwrap(), b"kept, not rendered again");
     let (fw, fp) = (files(whole.path()), files(part.path()));
     assert_eq!(fw.len(), fp.len());

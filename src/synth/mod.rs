@@ -448,22 +448,25 @@ pub fn write_frame(dir: &Path, frame_no: u64, fr: &Frame, seq: u64) -> Result<()
 }
 
 /// Renders and writes the whole dataset under `out`, calling `on_frame`
-/// after each frame (for a progress bar).
+/// after each frame (for a progress bar). Returns how many sequences were
+/// already complete and kept (`config.resume`); the rest were rendered.
 pub fn generate(
     config: &SynthConfig,
     out: &Path,
     on_frame: &mut dyn FnMut(),
-) -> Result<(), SynthError> {
+) -> Result<u64, SynthError> {
     config.check()?;
     let json =
         serde_json::to_string_pretty(config).map_err(|e| SynthError::Config(e.to_string()))?;
     writer::write_file(&out.join("synth_config.json"), json.as_bytes())?;
+    let mut kept = 0;
     for seq in 0..config.sequences {
         let dir = out.join(sequence_name(seq));
         // Frames are written in order and a frame's monocular points last.
         let last = format!("{:010}.txt", config.frames - 1);
         if config.resume && dir.join("vo_mono").join(last).is_file() {
             (0..config.frames).for_each(|_| on_frame());
+            kept += 1;
             continue;
         }
         let r = SequenceRenderer::new(config, seq);
@@ -481,5 +484,5 @@ pub fn generate(
             on_frame();
         }
     }
-    Ok(())
+    Ok(kept)
 }

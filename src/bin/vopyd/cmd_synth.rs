@@ -103,15 +103,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .expect("static template is valid"),
     );
     let start = std::time::Instant::now();
-    synth::generate(&cfg, &args.out, &mut || bar.inc(1))?;
+    let kept = synth::generate(&cfg, &args.out, &mut || bar.inc(1))?;
     bar.finish_and_clear();
     let secs = start.elapsed().as_secs_f64();
+    let rendered = (cfg.sequences - kept) * cfg.frames;
+    let kept_note = if kept > 0 {
+        format!(", keeping {kept} complete sequence(s) from an earlier run")
+    } else {
+        String::new()
+    };
     eprintln!(
-        "wrote {total} frames ({} sequence(s), {w}x{h}, {} samples) to {} in {secs:.1} s ({:.2} frames/s)",
-        cfg.sequences,
+        "wrote {rendered} frames ({} sequence(s), {w}x{h}, {} samples) to {} in {secs:.1} s ({:.2} frames/s){kept_note}",
+        cfg.sequences - kept,
         cfg.samples,
         args.out.display(),
-        total as f64 / secs
+        rendered as f64 / secs.max(1e-9)
     );
     Ok(())
 }
