@@ -11,8 +11,11 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${DATA:-/work/data}
 R=${RUNS:-/work/runs/ablation}
+# The train feature is needed; cargo does nothing when the build is fresh.
+if [ -z "${VOPYD:-}" ]; then
+    cargo build --locked --features train
+fi
 B=${VOPYD:-target/debug/vopyd}
-[ -x "$B" ] || cargo build --locked --features train
 mkdir -p "$R"
 nice -n 10 "$B" synth --out "$DATA/ablation" --sequences 24 --frames 10 --seed 3 --size 414x125 \
     --samples 1 --variety --resume
