@@ -725,6 +725,7 @@ pub fn sparse_conv(
 /// the mask is applied as the implicit GEMM pads the input, and the division
 /// by the window count joins the bias and activation in its epilogue, so
 /// the masked input is never written out and the output is read once.
+#[allow(clippy::too_many_arguments)]
 pub fn sparse_conv_packed(
     input: &[f32],
     mask: &[f32],
