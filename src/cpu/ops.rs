@@ -5,8 +5,8 @@
 //! matrixmultiply; the bands run in parallel on rayon's pool. The fast path
 //! multiplies weights packed at load with [`super::gemm`], reading the
 //! padded (at stride 2, phase-split) input in place, and stride-1 3×3
-//! convolutions have Winograd in [`super::winograd`]. Everything else is elementwise or
-//! separable and cheap next to the convolutions.
+//! convolutions have Winograd in [`super::winograd`]. Everything else is
+//! elementwise or separable and cheap next to the convolutions.
 
 use super::gemm::PackedA;
 use rayon::prelude::*;
