@@ -68,8 +68,8 @@ fn steady_frame(
 ///
 /// - without PP: under 2% of the activations, in a handful of calls (the
 ///   pass's bookkeeping, the bilinear taps, one plane computed beside its
-///   input's buffer): PyD-Net 1.2%, VOPyD-Net 0.8%, Monodepth 0.0%;
-/// - with PP, the same twice: under 5% (2.3%, 1.6%, 0.0%).
+///   input's buffer): PyD-Net and VOPyD-Net 0.2%, Monodepth 0.0%;
+/// - with PP, the same twice: under 5% (0.4%, 0.5%, 0.0%).
 ///
 /// The zero the GPU engine holds is not reached here.
 #[test]

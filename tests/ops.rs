@@ -336,7 +336,15 @@ fn transposed_conv_by_hand() {
 
 #[test]
 fn transposed_conv_multichannel_matches_direct_formula() {
-    let (cin, cout, h, w) = (8, 8, 3, 5);
+    // The second shape splits into several bands of rows on the fast path.
+    for (cin, cout, h, w) in [(8, 8, 3, 5), (12, 3, 13, 19)] {
+        transposed_conv_matches_direct_formula(cin, cout, h, w);
+    }
+}
+
+/// The reference and the fast path (weights packed as the (out · 4) × in
+/// matrix) against the formula on direct loops.
+fn transposed_conv_matches_direct_formula(cin: usize, cout: usize, h: usize, w: usize) {
     let input = random_values(cin * h * w, 11);
     let weight = random_values(cin * cout * 4, 12); // [in, out, 2, 2]
     let bias = random_values(cout, 13);
@@ -352,6 +360,21 @@ fn transposed_conv_multichannel_matches_direct_formula() {
         Activation::Linear,
         &mut out,
     );
+    let packed = vopyd::cpu::gemm::PackedA::new(&weight, cout * 4, cin, 1, cout * 4);
+    let mut fast = vec![f32::NAN; out.len()];
+    ops::conv_transpose2x2_packed(
+        &input,
+        h,
+        w,
+        &packed,
+        &bias,
+        cout,
+        Activation::Linear,
+        &mut fast,
+    );
+    for (f, r) in fast.iter().zip(&out) {
+        assert!((f - r).abs() < 1e-5, "fast {f} against reference {r}");
+    }
     for co in 0..cout {
         for y in 0..2 * h {
             for x in 0..2 * w {

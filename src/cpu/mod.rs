@@ -122,6 +122,14 @@ impl CpuNet {
                 let (stride, sparse) = match node.op {
                     Op::Conv { stride, .. } => (stride, false),
                     Op::SparseConv { .. } => (1, true),
+                    Op::ConvTranspose2x2 { param, .. } => {
+                        // A = the (out · 4) × in matrix of weight [in][out][2][2], read transposed.
+                        let p = net.weights.param(net.graph.param(param));
+                        let (inputs, taps) = (p.shape[0], p.shape[1] * 4);
+                        return Some(FastConv::Packed(PackedA::new(
+                            p.weight, taps, inputs, 1, taps,
+                        )));
+                    }
                     _ => return None,
                 };
                 let conv = net.conv(id);
@@ -578,11 +586,14 @@ impl CpuNet {
             Op::ConvTranspose2x2 { param, .. } => {
                 let p = self.weights.param(self.graph.param(param));
                 let s = shape_of(0);
-                arena.compute(slot, &[input(0)], |ins, out| {
-                    ops::conv_transpose2x2(
+                arena.compute(slot, &[input(0)], |ins, out| match &self.fast[id.index()] {
+                    Some(FastConv::Packed(packed)) => ops::conv_transpose2x2_packed(
+                        ins[0], s.height, s.width, packed, p.bias, p.shape[1], act, out,
+                    ),
+                    _ => ops::conv_transpose2x2(
                         ins[0], s.height, s.width, p.weight, p.bias, p.shape[0], p.shape[1], act,
                         out,
-                    )
+                    ),
                 });
                 self.trace(id, arena.slice_mut(slot), trace);
             }

@@ -786,6 +786,69 @@ pub fn sparse_conv_reference(
     (out, next)
 }
 
+/// [`conv_transpose2x2`] on the fast path: `weights` is the weight packed
+/// at load as the `(out · 4) × in` matrix A[(co·2 + dy)·2 + dx][ci]. Bands of
+/// input rows, a few per thread, each multiply their own pixels and write
+/// their own output rows, so both the product and the scatter run in
+/// parallel (the reference's single matrixmultiply call and serial scatter
+/// took 2–3× onnxruntime's time on PyD-Net's decoder).
+#[allow(clippy::too_many_arguments)]
+pub fn conv_transpose2x2_packed(
+    input: &[f32],
+    h: usize,
+    w: usize,
+    weights: &PackedA,
+    bias: &[f32],
+    out_channels: usize,
+    act: Activation,
+    out: &mut [f32],
+) {
+    let (taps, plane) = (out_channels * 4, h * w);
+    assert_eq!(weights.rows(), taps, "packed transposed weight rows");
+    assert_eq!(
+        input.len(),
+        weights.depth() * plane,
+        "transposed conv input size"
+    );
+    assert_eq!(out.len(), taps * plane, "transposed conv output size");
+    let rows_per_band = h.div_ceil(4 * rayon::current_num_threads()).max(1);
+    let (ho, wo) = (2 * h, 2 * w);
+    let out_ptr = SharedMut(out.as_mut_ptr());
+    (0..h.div_ceil(rows_per_band))
+        .into_par_iter()
+        .for_each(|band| {
+            with_scratch(&BAND, |(product, packed_rhs)| {
+                let (y0, y1) = (band * rows_per_band, ((band + 1) * rows_per_band).min(h));
+                let n = (y1 - y0) * w;
+                product.resize(taps * n, 0.0);
+                super::gemm::pack_b(&input[y0 * w..], weights.depth(), n, plane, packed_rhs);
+                // SAFETY: `product` holds taps rows of n.
+                unsafe { super::gemm::gemm(weights, packed_rhs, n, product.as_mut_ptr(), n) };
+                for co in 0..out_channels {
+                    for dy in 0..2 {
+                        for dx in 0..2 {
+                            let r = (co * 2 + dy) * 2 + dx;
+                            for (y, src) in
+                                (y0..y1).zip(product[r * n..(r + 1) * n].chunks_exact(w))
+                            {
+                                // SAFETY: output row 2y + dy of channel co belongs to this band alone.
+                                let dst_row = unsafe {
+                                    std::slice::from_raw_parts_mut(
+                                        out_ptr.ptr().add(co * ho * wo + (2 * y + dy) * wo),
+                                        wo,
+                                    )
+                                };
+                                for (d, &v) in dst_row[dx..].iter_mut().step_by(2).zip(src) {
+                                    *d = act.apply(v + bias[co]);
+                                }
+                            }
+                        }
+                    }
+                }
+            })
+        });
+}
+
 /// 2×2 stride-2 transposed convolution (PyTorch ConvTranspose2d), weight `[in, out, 2, 2]`.
 ///
 /// Writes `act(y)` of shape `[out, 2h, 2w]` into `out`.
