@@ -824,7 +824,7 @@ pub fn conv_transpose2x2_packed(
                 super::gemm::pack_b(&input[y0 * w..], weights.depth(), n, plane, packed_rhs);
                 // SAFETY: `product` holds taps rows of n.
                 unsafe { super::gemm::gemm(weights, packed_rhs, n, product.as_mut_ptr(), n) };
-                for co in 0..out_channels {
+                for (co, &b) in bias.iter().enumerate().take(out_channels) {
                     for dy in 0..2 {
                         for dx in 0..2 {
                             let r = (co * 2 + dy) * 2 + dx;
@@ -839,7 +839,7 @@ pub fn conv_transpose2x2_packed(
                                     )
                                 };
                                 for (d, &v) in dst_row[dx..].iter_mut().step_by(2).zip(src) {
-                                    *d = act.apply(v + bias[co]);
+                                    *d = act.apply(v + b);
                                 }
                             }
                         }
