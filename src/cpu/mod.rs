@@ -538,10 +538,7 @@ impl CpuNet {
                         None => {
                             let product = Conv { bias: None, ..conv };
                             let bias = conv.bias.expect("convolutions have a bias");
-                            let convolve = |masked: &[f32], out: &mut [f32]| {
-                                ops::conv2d(masked, h, w, &product, ops::Activation::Linear, out)
-                            };
-                            ops::sparse_conv(x, mask, h, w, &product, bias, &convolve, act, out)
+                            ops::sparse_conv(x, mask, h, w, &product, bias, act, out)
                         }
                     }
                 });

@@ -681,10 +681,10 @@ fn inverse_counts(
 /// One sparsity-invariant convolution (Uhrig et al. 2017), stride 1, padding k/2.
 ///
 /// `y_c = Σ W[c,ci]·x[ci]·m / max(cnt, 1) + b_c` with `cnt` the mask's window
-/// sum, written into `out`; the next mask is [`mask_dilate_into`]'s.
-/// `product(masked, out)` computes the bias-free convolution `conv` of the
-/// masked input (the engine passes Winograd or the reference path; [`conv2d`]
-/// is the plain one, and [`sparse_conv_packed`] fuses the whole layer).
+/// sum, written into `out`; the next mask is [`mask_dilate_into`]'s. The
+/// reference path: the masked input is written out and multiplied by the
+/// plain [`conv2d`] (`conv` without its bias, which comes as `bias`), then
+/// divided; [`sparse_conv_packed`] fuses the whole layer.
 #[allow(clippy::too_many_arguments)]
 pub fn sparse_conv(
     input: &[f32],
@@ -693,7 +693,6 @@ pub fn sparse_conv(
     w: usize,
     conv: &Conv<'_>,
     bias: &[f32],
-    product: &dyn Fn(&[f32], &mut [f32]),
     act: Activation,
     out: &mut [f32],
 ) {
@@ -709,7 +708,7 @@ pub fn sparse_conv(
                     *d = x * m;
                 }
             });
-        product(masked, out);
+        conv2d(masked, h, w, conv, Activation::Linear, out);
         inverse_counts(mask, h, w, conv.kernel, rows, masked);
         let inverse = &*masked;
         out.par_chunks_mut(plane).zip(bias).for_each(|(ch, &b)| {
@@ -753,8 +752,7 @@ pub fn sparse_conv_packed(
     });
 }
 
-/// [`sparse_conv`] with the plain [`conv2d`] product, from raw weights:
-/// the layer's output and the next mask.
+/// [`sparse_conv`] from raw weights: the layer's output and the next mask.
 #[allow(clippy::too_many_arguments)]
 pub fn sparse_conv_reference(
     input: &[f32],
@@ -777,10 +775,8 @@ pub fn sparse_conv_reference(
         stride: 1,
         pad: kernel / 2,
     };
-    let product =
-        |masked: &[f32], out: &mut [f32]| conv2d(masked, h, w, &conv, Activation::Linear, out);
     let mut out = vec![0.0; out_channels * h * w];
-    sparse_conv(input, mask, h, w, &conv, bias, &product, act, &mut out);
+    sparse_conv(input, mask, h, w, &conv, bias, act, &mut out);
     let mut next = vec![0.0; h * w];
     mask_dilate_into(mask, h, w, kernel, &mut next);
     (out, next)
@@ -812,7 +808,6 @@ pub fn conv_transpose2x2_packed(
     );
     assert_eq!(out.len(), taps * plane, "transposed conv output size");
     let rows_per_band = h.div_ceil(4 * rayon::current_num_threads()).max(1);
-    let (ho, wo) = (2 * h, 2 * w);
     let out_ptr = SharedMut(out.as_mut_ptr());
     (0..h.div_ceil(rows_per_band))
         .into_par_iter()
@@ -824,27 +819,18 @@ pub fn conv_transpose2x2_packed(
                 super::gemm::pack_b(&input[y0 * w..], weights.depth(), n, plane, packed_rhs);
                 // SAFETY: `product` holds taps rows of n.
                 unsafe { super::gemm::gemm(weights, packed_rhs, n, product.as_mut_ptr(), n) };
-                for (co, &b) in bias.iter().enumerate().take(out_channels) {
-                    for dy in 0..2 {
-                        for dx in 0..2 {
-                            let r = (co * 2 + dy) * 2 + dx;
-                            for (y, src) in
-                                (y0..y1).zip(product[r * n..(r + 1) * n].chunks_exact(w))
-                            {
-                                // SAFETY: output row 2y + dy of channel co belongs to this band alone.
-                                let dst_row = unsafe {
-                                    std::slice::from_raw_parts_mut(
-                                        out_ptr.ptr().add(co * ho * wo + (2 * y + dy) * wo),
-                                        wo,
-                                    )
-                                };
-                                for (d, &v) in dst_row[dx..].iter_mut().step_by(2).zip(src) {
-                                    *d = act.apply(v + b);
-                                }
-                            }
-                        }
-                    }
-                }
+                // SAFETY: output rows 2·y0.. 2·y1 of every channel belong to this band alone.
+                unsafe {
+                    scatter_taps(
+                        product,
+                        y0..y1,
+                        h,
+                        w,
+                        &bias[..out_channels],
+                        act,
+                        out_ptr.ptr(),
+                    )
+                };
             })
         });
 }
@@ -886,21 +872,66 @@ pub fn conv_transpose2x2(
                 0.0,
             );
         }
-        let (ho, wo) = (2 * h, 2 * w);
-        for co in 0..out_channels {
-            for dy in 0..2 {
-                for dx in 0..2 {
-                    let src = &tmp[((co * 2 + dy) * 2 + dx) * h * w..][..h * w];
-                    for y in 0..h {
-                        let dst_row = &mut out[co * ho * wo + (2 * y + dy) * wo..][..wo];
-                        for x in 0..w {
-                            dst_row[2 * x + dx] = act.apply(src[y * w + x] + bias[co]);
-                        }
+        // SAFETY: `out` is the whole output (checked above), written here alone.
+        unsafe {
+            scatter_taps(
+                tmp,
+                0..h,
+                h,
+                w,
+                &bias[..out_channels],
+                act,
+                out.as_mut_ptr(),
+            )
+        };
+    })
+}
+
+/// The output of a 2×2 stride-2 transposed convolution from its product:
+/// `product` holds, for the input rows `rows`, one row of `rows.len() · w`
+/// values per tap r = (co·2 + dy)·2 + dx, and input pixel (y, x) of tap r
+/// becomes `act(value + bias[co])` at output pixel (2y + dy, 2x + dx) of
+/// channel co.
+///
+/// # Safety
+/// `out` must point at the whole `[bias.len(), 2h, 2w]` output, and nothing
+/// else may access output rows 2·rows.start.. 2·rows.end of any channel
+/// meanwhile.
+unsafe fn scatter_taps(
+    product: &[f32],
+    rows: std::ops::Range<usize>,
+    h: usize,
+    w: usize,
+    bias: &[f32],
+    act: Activation,
+    out: *mut f32,
+) {
+    let (n, wo) = (rows.len() * w, 2 * w);
+    assert_eq!(
+        product.len(),
+        bias.len() * 4 * n,
+        "transposed conv product size"
+    );
+    for (co, &b) in bias.iter().enumerate() {
+        for dy in 0..2 {
+            for dx in 0..2 {
+                let r = (co * 2 + dy) * 2 + dx;
+                for (y, src) in rows
+                    .clone()
+                    .zip(product[r * n..(r + 1) * n].chunks_exact(w))
+                {
+                    // SAFETY: row 2y + dy of channel co is inside the output, and
+                    // the caller gives this call those rows alone.
+                    let dst_row = unsafe {
+                        std::slice::from_raw_parts_mut(out.add((co * 2 * h + 2 * y + dy) * wo), wo)
+                    };
+                    for (d, &v) in dst_row[dx..].iter_mut().step_by(2).zip(src) {
+                        *d = act.apply(v + b);
                     }
                 }
             }
         }
-    })
+    }
 }
 
 /// Source index pairs and weights for bilinear ×2 upsampling of one axis
