@@ -18,6 +18,16 @@ pub const MIN_DEPTH_M: f32 = 1e-3;
 /// Farthest depth evaluated, metres (KITTI's usual cap).
 pub const MAX_DEPTH_M: f32 = 80.0;
 
+/// A predicted depth as it is scored: clamped to the evaluated range, and a
+/// non-finite one (a zero disparity) taken as the farthest.
+fn scored_depth(p: f32) -> f32 {
+    if p.is_finite() {
+        p.clamp(MIN_DEPTH_M, MAX_DEPTH_M)
+    } else {
+        MAX_DEPTH_M
+    }
+}
+
 /// The seven Eigen metrics.
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct Metrics {
@@ -47,11 +57,7 @@ impl Metrics {
             if !(g > MIN_DEPTH_M && g < MAX_DEPTH_M) {
                 continue;
             }
-            let p = if p.is_finite() {
-                p.clamp(MIN_DEPTH_M, MAX_DEPTH_M)
-            } else {
-                MAX_DEPTH_M
-            } as f64;
+            let p = scored_depth(p) as f64;
             let g = g as f64;
             let ratio = (p / g).max(g / p);
             m.a1 += (ratio < 1.25) as u8 as f64;
@@ -217,20 +223,13 @@ fn median(values: &mut [f64]) -> Option<f64> {
 }
 
 /// The median of d/d* over the pixels whose ground truth is in range, with
-/// `pred` clamped as [`Metrics::of_image`] clamps it.
+/// `pred` clamped as [`Metrics::of_image`] scores it.
 fn median_ratio(pred: &[f32], gt: &[f32]) -> Option<f64> {
     let mut ratios: Vec<f64> = pred
         .iter()
         .zip(gt)
         .filter(|&(_, &g)| g > MIN_DEPTH_M && g < MAX_DEPTH_M)
-        .map(|(&p, &g)| {
-            let p = if p.is_finite() {
-                p.clamp(MIN_DEPTH_M, MAX_DEPTH_M)
-            } else {
-                MAX_DEPTH_M
-            };
-            p as f64 / g as f64
-        })
+        .map(|(&p, &g)| scored_depth(p) as f64 / g as f64)
         .collect();
     median(&mut ratios)
 }
