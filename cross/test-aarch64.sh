@@ -23,10 +23,23 @@ suites=("$@")
 # is bit-identical on aarch64, as `vopyd synth` promises.
 [ ${#suites[@]} -gt 0 ] || suites=(vopyd weights prep ops network dataset synth cli service power)
 
+# Only the suites that run here: every test binary is a thin-LTO link of the
+# whole crate graph, and building all of them (most of which need a GPU,
+# onnxruntime or the trainer) cost CI minutes for nothing. "vopyd" is the
+# library's own unit tests.
+targets=()
+for suite in "${suites[@]}"; do
+    if [ "$suite" = vopyd ]; then
+        targets+=(--lib)
+    else
+        targets+=(--test "$suite")
+    fi
+done
+
 list=$(mktemp)
 # The board's features plus the renderer (for the synth suite): charts and
 # ONNX are workstation tools, and building them for aarch64 costs CI minutes.
-cargo zigbuild --locked --release --tests --no-default-features --features synth \
+cargo zigbuild --locked --release "${targets[@]}" --no-default-features --features synth \
     --target "$ZIG_TARGET" --message-format=json-render-diagnostics \
     | python3 -c '
 import json, sys
