@@ -888,25 +888,40 @@ impl Engine for CpuEngine {
         if let Some(want) = sparse_input {
             check_sparse_len(request.sparse.len(), want)?;
         }
-        self.resizer.run(frame, self.net.shape, &mut self.image);
-        let sparse = sparse_input.map(|_| request.sparse);
-        self.times.clear();
-        let times = self.profile.then_some(&mut self.times);
-        let mut disparity = std::mem::take(&mut out.disparity);
-        self.net.disparity_into(
-            &self.image,
-            sparse,
-            request.post_process,
-            times,
-            &mut disparity,
-        );
-        post::fill_prediction(disparity, &request.depth, out);
+        on_pool(|| {
+            self.resizer.run(frame, self.net.shape, &mut self.image);
+            let sparse = sparse_input.map(|_| request.sparse);
+            self.times.clear();
+            let times = self.profile.then_some(&mut self.times);
+            let mut disparity = std::mem::take(&mut out.disparity);
+            self.net.disparity_into(
+                &self.image,
+                sparse,
+                request.post_process,
+                times,
+                &mut disparity,
+            );
+            post::fill_prediction(disparity, &request.depth, out);
+        });
         Ok(())
     }
 
     fn layer_times(&self) -> &[LayerTime] {
         &self.times
     }
+}
+
+/// Runs `f` on a thread of rayon's global pool, and every parallel loop in
+/// it from there. Called from another thread (the service's, the CLI's),
+/// each of a frame's hundred-odd parallel loops was injected into the pool
+/// and waited for across threads: a wake-up of the workers and a sleep and
+/// wake-up of the caller per loop, while the caller's core sat idle. From a
+/// worker, a loop starts on the spot and the others steal its halves.
+fn on_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    if rayon::current_thread_index().is_some() {
+        return f();
+    }
+    rayon::scope(|_| f())
 }
 
 /// The CPU's model name from /proc/cpuinfo, or the architecture.
