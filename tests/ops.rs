@@ -425,7 +425,16 @@ fn flip_reverses_every_row() {
 
 #[test]
 fn skip_tail_matches_unfused_layers() {
-    let (plane, k, m) = (2500, 16, 64);
+    // 2500 pixels end bands of 1024 on a partial vector block; 7 is less
+    // than one block of any width. 60 expansion channels are not whole
+    // groups of the register-blocked path's sums: the GEMM path runs.
+    for (plane, m) in [(2500, 64), (7, 64), (2500, 60)] {
+        skip_tail_case(plane, m);
+    }
+}
+
+fn skip_tail_case(plane: usize, m: usize) {
+    let k = 16;
     let mixed = random_values(k * plane, 20);
     let dd = random_values(plane, 21);
     let we = random_values(m * k, 22);
@@ -466,7 +475,7 @@ fn skip_tail_matches_unfused_layers() {
             }
             assert!(
                 (out[p] as f64 - acc).abs() < 1e-4,
-                "pixel {p}, packed {}",
+                "pixel {p} of {plane}, {m} channels, packed {}",
                 weights.is_some()
             );
         }

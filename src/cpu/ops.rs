@@ -1074,6 +1074,126 @@ pub fn flip_horizontal_into(data: &[f32], w: usize, out: &mut Vec<f32>) {
 /// Pixels per band of the fused skip tail: a 64 × 1024 f32 tile is 256 KiB.
 const TAIL_BAND: usize = 1024;
 
+/// Input channels of the register-blocked tail: the skip module's 16.
+const TAIL_INPUTS: usize = 16;
+/// Expansion channels summed at once: eight independent chains of FMAs hide
+/// their latency. One at a time, each of the 16 steps waited on the last.
+const TAIL_SUMS: usize = 8;
+
+/// The skip tail with every input channel of a block of pixels held in
+/// registers: per block, each of the 64 expansion channels is 16 FMAs, its
+/// shortcut, ReLU and projection, and nothing of the 64-channel tensor is
+/// stored. The GEMM path wrote a 64 × band tile and read it back, a product
+/// of depth 16 that is mostly loads and stores.
+#[derive(Clone, Copy)]
+struct RegisterTail<'a> {
+    mixed: &'a [f32],
+    dd: &'a [f32],
+    /// The expansion's `[m][16]` weight and its bias.
+    expand: (&'a [f32], Option<&'a [f32]>),
+    shortcut: (&'a [f32], &'a [f32]),
+    project: (&'a [f32], &'a [f32]),
+    plane: usize,
+}
+
+impl RegisterTail<'_> {
+    /// Whether this CPU has fused multiply-adds for [`Self::band`]: on
+    /// x86-64, AVX2 and FMA (`mul_add` without them is a libm call); on
+    /// aarch64, always.
+    fn available() -> bool {
+        #[cfg(target_arch = "x86_64")]
+        {
+            super::gemm::has_avx2_fma()
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            cfg!(target_arch = "aarch64")
+        }
+    }
+
+    /// Pixels `start..start + dst.len()`, in blocks of the widest vector
+    /// the CPU has. Only where [`Self::available`].
+    fn band(&self, start: usize, dst: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU has AVX-512F (checked).
+                return unsafe { self.band_avx512(start, dst) };
+            }
+            // SAFETY: callers check `available`: the CPU has AVX2 and FMA.
+            unsafe { self.band_avx2(start, dst) }
+        }
+        // NEON's 32 registers of 4 hold 16 inputs of 4 pixels.
+        #[cfg(not(target_arch = "x86_64"))]
+        self.blocks::<4>(start, dst)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    unsafe fn band_avx512(&self, start: usize, dst: &mut [f32]) {
+        self.blocks::<16>(start, dst)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn band_avx2(&self, start: usize, dst: &mut [f32]) {
+        // 16 inputs of 8 pixels fill AVX2's 16 registers; the sums spill
+        // a little, which costs less than half-width blocks.
+        self.blocks::<8>(start, dst)
+    }
+
+    #[inline(always)]
+    fn blocks<const L: usize>(&self, start: usize, dst: &mut [f32]) {
+        let mut at = 0;
+        while at < dst.len() {
+            let width = L.min(dst.len() - at);
+            let pixel = start + at;
+            let load = |from: &[f32]| -> [f32; L] {
+                let mut v = [0.0; L];
+                v[..width].copy_from_slice(&from[pixel..pixel + width]);
+                v
+            };
+            let x: [[f32; L]; TAIL_INPUTS] =
+                std::array::from_fn(|i| load(&self.mixed[i * self.plane..]));
+            let d = load(self.dd);
+            let y = self.block(&x, &d);
+            dst[at..at + width].copy_from_slice(&y[..width]);
+            at += width;
+        }
+    }
+
+    /// `b_o + Σ_c w_o[c] · relu(w_e[c] · x + w_s[c]·d + b[c])` for L pixels.
+    #[inline(always)]
+    fn block<const L: usize>(&self, x: &[[f32; L]; TAIL_INPUTS], d: &[f32; L]) -> [f32; L] {
+        let ((ws, bs), wo) = (self.shortcut, self.project.0);
+        let (we, be) = self.expand;
+        let mut y = [self.project.1[0]; L];
+        for c0 in (0..bs.len()).step_by(TAIL_SUMS) {
+            let mut sums: [[f32; L]; TAIL_SUMS] = std::array::from_fn(|j| {
+                let c = c0 + j;
+                let (w, b) = (ws[c], bs[c] + be.map_or(0.0, |be| be[c]));
+                std::array::from_fn(|l| w * d[l] + b)
+            });
+            let weights = &we[c0 * TAIL_INPUTS..][..TAIL_SUMS * TAIL_INPUTS];
+            for (i, xi) in x.iter().enumerate() {
+                for (j, sum) in sums.iter_mut().enumerate() {
+                    let w = weights[j * TAIL_INPUTS + i];
+                    for (s, &v) in sum.iter_mut().zip(xi) {
+                        *s = w.mul_add(v, *s);
+                    }
+                }
+            }
+            for (j, sum) in sums.iter().enumerate() {
+                let w = wo[c0 + j];
+                for (o, &s) in y.iter_mut().zip(sum) {
+                    *o = w.mul_add(s.max(0.0), *o);
+                }
+            }
+        }
+        y
+    }
+}
+
 /// The skip module's tail, fused per band of pixels so that its 64-channel
 /// full-resolution tensor never leaves cache:
 /// `out = b_o + Σ_c w_o[c] · relu(expand(mixed)[c] + w_s[c]·dd + b_s[c])`.
@@ -1093,6 +1213,25 @@ pub fn skip_tail(
     let (m, k) = (expand.out_channels, expand.in_channels);
     assert_eq!(mixed.len(), k * plane, "skip tail input size");
     assert_eq!(out.len(), plane, "skip tail output size");
+    // `expand_packed` marks the fast path: the reference keeps the GEMM tail.
+    if expand_packed.is_some()
+        && RegisterTail::available()
+        && k == TAIL_INPUTS
+        && m.is_multiple_of(TAIL_SUMS)
+    {
+        let tail = RegisterTail {
+            mixed,
+            dd,
+            expand: (expand.weight, expand.bias),
+            shortcut,
+            project,
+            plane,
+        };
+        out.par_chunks_mut(TAIL_BAND)
+            .enumerate()
+            .for_each(|(band, dst)| tail.band(band * TAIL_BAND, dst));
+        return;
+    }
     out.par_chunks_mut(TAIL_BAND)
         .enumerate()
         .for_each(|(band, dst)| {
