@@ -7,6 +7,8 @@
 //!   RAYON_NUM_THREADS=1 cargo bench --bench cpu_conv
 //!   cargo bench --bench cpu_conv -- gemm     # the GEMM alone
 //!   cargo bench --bench cpu_conv -- tail     # VOPyD-Net's fused skip tail
+//!   cargo bench --bench cpu_conv -- winograd # the 3×3 layers at 256×512 and 128×256
+//!   cargo bench --bench cpu_conv -- 128,192,4,8,3,2  # one layer: in,out,h,w,k,stride
 use std::time::Instant;
 use vopyd::cpu::gemm::PackedA;
 use vopyd::cpu::ops::{conv2d, conv2d_with, Activation, Conv};
@@ -37,13 +39,20 @@ const SHAPES: [(usize, usize, usize, usize, usize, usize); 17] = [
     (2048, 512, 4, 8, 3, 1),
 ];
 
+/// Median of 5 timings of `f`, each over enough calls to take ~20 ms, so
+/// that a layer of a tenth of a millisecond is not timed by one call.
 fn median_ms(f: &mut dyn FnMut()) -> f64 {
+    let start = Instant::now();
     f();
+    let once = start.elapsed().as_secs_f64();
+    let reps = ((0.02 / once) as usize).clamp(1, 1000);
     let mut times: Vec<f64> = (0..5)
         .map(|_| {
             let start = Instant::now();
-            f();
-            start.elapsed().as_secs_f64() * 1e3
+            for _ in 0..reps {
+                f();
+            }
+            start.elapsed().as_secs_f64() * 1e3 / reps as f64
         })
         .collect();
     times.sort_by(f64::total_cmp);
@@ -51,6 +60,11 @@ fn median_ms(f: &mut dyn FnMut()) -> f64 {
 }
 
 fn main() {
+    let one: Option<Vec<usize>> = std::env::args().skip(1).find(|a| a.contains(',')).map(|a| {
+        a.split(',')
+            .map(|v| v.parse().expect("in,out,h,w,k,stride"))
+            .collect()
+    });
     if std::env::args().any(|a| a == "gemm") {
         return gemm_rates();
     }
@@ -61,7 +75,22 @@ fn main() {
         "{:<24} {:>14} {:>14} {:>14}   (ms, GFLOP/s; Winograd's counts the direct FLOPs)",
         "layer", "reference", "packed", "winograd"
     );
-    for (cin, cout, h, w, k, stride) in SHAPES {
+    let shapes = match one.as_deref() {
+        Some(&[cin, cout, h, w, k, stride]) => vec![(cin, cout, h, w, k, stride)],
+        Some(_) => panic!("a layer is in,out,h,w,k,stride"),
+        // The stride-1 3×3 layers, then the same layers of a 128×256
+        // network (half the plane each way), where tile rows are short
+        // and every Winograd product narrow.
+        None if std::env::args().any(|a| a == "winograd") => {
+            let stride1 = SHAPES.iter().filter(|s| s.4 == 3 && s.5 == 1);
+            let halved = stride1
+                .clone()
+                .map(|&(i, o, h, w, k, s)| (i, o, h / 2, w / 2, k, s));
+            stride1.copied().chain(halved).collect()
+        }
+        None => SHAPES.to_vec(),
+    };
+    for (cin, cout, h, w, k, stride) in shapes {
         let input: Vec<f32> = (0..cin * h * w).map(|i| (i % 97) as f32 / 97.0).collect();
         let weight: Vec<f32> = (0..cout * cin * k * k)
             .map(|i| (i % 13) as f32 / 130.0 - 0.05)
