@@ -7,13 +7,17 @@
 //! it once per thread count, side by side with nothing else, or say what else ran.
 //! Environment: STEPS (timed steps, default 5), BATCH (default 4), VARIANTS
 //! (comma-separated, default `pydnet,vopydnet`; the ResNet ones are
-//! `monodepth,vomonodepth`).
+//! `monodepth,vomonodepth`), DEVICES (comma-separated `vopyd train --device`
+//! values, default `cpu`; `libtorch` needs `--features train-tch`), each
+//! device's rows side by side in one run.
 
 use std::path::PathBuf;
 use vopyd::dataset::{Dataset, PointsSource};
 use vopyd::model::{Shape, Variant};
 use vopyd::train::data::Augment;
+use clap::ValueEnum;
 use vopyd::train::trainer::StepTimes;
+use vopyd::train::TrainDevice;
 use vopyd::train::{TrainConfig, TrainSet, Trainer};
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -43,14 +47,22 @@ fn main() -> anyhow::Result<()> {
         .split(',')
         .map(|v| v.parse().map_err(anyhow::Error::msg))
         .collect::<anyhow::Result<_>>()?;
+    let devices: Vec<TrainDevice> = std::env::var("DEVICES")
+        .unwrap_or_else(|_| "cpu".into())
+        .split(',')
+        .map(|d| TrainDevice::from_str(d, true).map_err(anyhow::Error::msg))
+        .collect::<anyhow::Result<_>>()?;
     let threads = rayon::current_num_threads();
     let dataset = Dataset::open(&data)?;
-    println!("| variant | size | batch | threads | data | forward | loss | backward | optimiser | step s | images/s |");
-    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("| variant | device | size | batch | threads | data | forward | loss | backward | optimiser | step s | images/s |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     for shape in sizes {
         let set = TrainSet::load(&dataset, shape, PointsSource::Stereo, &|| {})?;
         anyhow::ensure!(set.samples.len() >= batch, "need at least {batch} frames");
-        for &variant in &variants {
+        for (&variant, &device) in variants
+            .iter()
+            .flat_map(|v| devices.iter().map(move |d| (v, d)))
+        {
             let tmp = tempfile::tempdir()?;
             let config = TrainConfig {
                 variant: variant.name().into(),
@@ -67,7 +79,13 @@ fn main() -> anyhow::Result<()> {
                 ablation: Default::default(),
             };
             let init = vopyd::train::initial_weights(variant, shape);
-            let mut trainer = Trainer::new(config, &init, set.baseline_m, &tmp.path().join("run"))?;
+            let mut trainer = Trainer::new_on(
+                device,
+                config,
+                &init,
+                set.baseline_m,
+                &tmp.path().join("run"),
+            )?;
             let augments = vec![Augment::NONE; batch];
             let mut times: Vec<StepTimes> = Vec::new();
             for step in 0..steps + 1 {
@@ -82,7 +100,7 @@ fn main() -> anyhow::Result<()> {
             let m = |f: fn(&StepTimes) -> f64| median(times.iter().map(f).collect());
             let total = m(StepTimes::total);
             println!(
-                "| {variant} | {shape} | {batch} | {threads} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {total:.3} | {:.2} |",
+                "| {variant} | {device:?} | {shape} | {batch} | {threads} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {total:.3} | {:.2} |",
                 m(|t| t.data),
                 m(|t| t.forward),
                 m(|t| t.loss),

@@ -1,21 +1,28 @@
 #!/usr/bin/env bash
-# `vopyd train --device wgpu|cuda` end to end at a tiny size: builds vopyd with
-# the GPU backend, trains VOPyD-Net for two epochs of two steps on a rendered
+# `vopyd train --device wgpu|cuda|libtorch` end to end at a tiny size: builds
+# vopyd with that backend, trains VOPyD-Net for two epochs of two steps on a rendered
 # sequence on the GPU and, from the same start, on the CPU, then checks that
 # - the first step's loss on the GPU equals the CPU's (same data, same
 #   weights: the two backends compute one loss) within 1e-3 relative;
 # - every loss is finite and the GPU run wrote a model that the CPU engine
 #   runs (vopyd infer).
 # Without a GPU, wgpu runs on lavapipe (mesa-vulkan-drivers), slowly.
+# libtorch runs on the CPU and needs LIBTORCH and LD_LIBRARY_PATH (docs/training.md).
 #
-#   bash models/train-gpu-smoke.sh [wgpu|cuda]      # default wgpu
+#   bash models/train-gpu-smoke.sh [wgpu|cuda|libtorch]   # default wgpu
+#   PROFILE=dev bash models/train-gpu-smoke.sh libtorch    # reuse a debug build
 set -euo pipefail
 cd "$(dirname "$0")/.."
 device=${1:-wgpu}
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp/xdg-runtime-$(id -u)}"
 mkdir -p "$XDG_RUNTIME_DIR" && chmod 700 "$XDG_RUNTIME_DIR"
-cargo build --locked --release --features "train-$device"
-bin=${CARGO_TARGET_DIR:-target}/release/vopyd
+feature=train-$device
+[ "$device" = libtorch ] && feature=train-tch
+profile=${PROFILE:-release}
+cargo build --locked --profile "$profile" --features "$feature"
+dir=$profile
+[ "$profile" = dev ] && dir=debug
+bin=${CARGO_TARGET_DIR:-target}/$dir/vopyd
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 "$bin" synth --out "$work/data" --sequences 1 --frames 4 --size 256x96 --samples 1 --seed 9 >/dev/null

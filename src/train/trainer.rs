@@ -214,6 +214,9 @@ pub enum TrainDevice {
     Wgpu,
     /// burn's CUDA backend on GPU 0 (feature `train-cuda`).
     Cuda,
+    /// burn's LibTorch backend on the CPU (feature `train-tch`): PyTorch's
+    /// own kernels under burn's autodiff, several times flex's speed.
+    Libtorch,
 }
 
 impl TrainDevice {
@@ -236,6 +239,13 @@ impl TrainDevice {
             TrainDevice::Cuda => Ok(Device::cuda(0).autodiff()),
             #[cfg(not(feature = "train-cuda"))]
             TrainDevice::Cuda => Err(missing("train-cuda")),
+            // Deprecated in burn 0.22 in favour of CubeCL's CPU backend, which
+            // needs an LLVM download at build time; LibTorch is what runs here.
+            #[cfg(feature = "train-tch")]
+            #[allow(deprecated)]
+            TrainDevice::Libtorch => Ok(Device::libtorch().autodiff()),
+            #[cfg(not(feature = "train-tch"))]
+            TrainDevice::Libtorch => Err(missing("train-tch")),
         }
     }
 }

@@ -58,8 +58,9 @@ pub struct Args {
     /// Seeds the epoch orders and the augmentation.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Where the training runs: cpu, or a GPU through burn's wgpu or CUDA backend
-    /// (vopyd built with --features train-wgpu or train-cuda). A run may resume on another.
+    /// Where the training runs: cpu (burn's own kernels), libtorch (PyTorch's CPU
+    /// kernels, --features train-tch), or a GPU through burn's wgpu or CUDA
+    /// backend (--features train-wgpu or train-cuda). A run may resume on another.
     #[arg(long, value_enum, default_value = "cpu")]
     pub device: vopyd::train::TrainDevice,
     /// Ablation (VOPyD-Net): the estimator reads SD itself, with no autoencoder
