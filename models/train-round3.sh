@@ -19,10 +19,28 @@ fi
 DATA=${DATA:-/work/data}
 RUNS=${RUNS:-/work/runs}
 mkdir -p "$DATA" "$RUNS"
+# A fresh machine has no RUNS. Seed each run from the copy a session carried
+# in models/round3/ (models/carry-round3.sh): its weights, progress and loss
+# log. Adam's moments are not carried and start afresh.
+for carried in models/round3/*/; do
+    run=$(basename "$carried")
+    if [ -f "$carried/config.json" ] && [ ! -f "$RUNS/$run/config.json" ]; then
+        echo "seeding $RUNS/$run from $carried (step $(grep -o '"steps_done": *[0-9]*' "$carried/checkpoint/state.json" | grep -o '[0-9]*$'))"
+        mkdir -p "$RUNS/$run/checkpoint"
+        cp "$carried"/config.json "$carried"/losses.csv "$RUNS/$run/"
+        cp "$carried"/checkpoint/* "$RUNS/$run/checkpoint/"
+    fi
+done
 # A copy of the binary, so that rebuilding the work tree does not touch a running job.
+# DEVICE=libtorch trains on PyTorch's CPU kernels, several times faster than
+# burn's own (docs/training.md, "LibTorch"); it needs LIBTORCH (a libtorch
+# 2.9 folder) to build and its lib/ on LD_LIBRARY_PATH to run.
+DEVICE=${DEVICE:-cpu}
+features=train
+[ "$DEVICE" = libtorch ] && features=train-tch
 bin="$RUNS/vopyd"
 if [ ! -x "$bin" ]; then
-    cargo build --locked --features train
+    cargo build --locked --features "$features"
     cp target/debug/vopyd "$bin"
 fi
 
@@ -39,10 +57,16 @@ nice -n 10 "$bin" synth --out "$DATA/test2" --sequences 8 --frames 4 --seed 2000
 train() {
     local run=$1
     shift
+    # One thread each, burn's (rayon) and libtorch's (OpenMP): the two runs side by side fill two cores.
+    # A run stopped before its first checkpoint has nothing to resume: start it again.
+    if [ -f "$RUNS/$run/config.json" ] && [ ! -f "$RUNS/$run/checkpoint/state.json" ]; then
+        rm -r "${RUNS:?}/$run"
+    fi
     if [ -f "$RUNS/$run/config.json" ]; then
-        RAYON_NUM_THREADS=1 nice -n 19 "$bin" train --resume "$RUNS/$run"
+        RAYON_NUM_THREADS=1 OMP_NUM_THREADS=1 nice -n 19 "$bin" train --resume "$RUNS/$run" --device "$DEVICE"
     else
-        RAYON_NUM_THREADS=1 nice -n 19 "$bin" train --out "$RUNS/$run" --checkpoint-every 50 "$@"
+        RAYON_NUM_THREADS=1 OMP_NUM_THREADS=1 nice -n 19 "$bin" train --out "$RUNS/$run" --checkpoint-every 50 \
+            --device "$DEVICE" "$@"
     fi
 }
 

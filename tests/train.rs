@@ -734,7 +734,11 @@ fn a_checkpoint_inside_an_epoch_resumes_at_the_next_step() {
     let init = vopyd::sample::seeded_weights(Variant::PydNet, shape);
     let mut cfg = config(Variant::PydNet, &data_dir, 1);
     cfg.checkpoint_every = 1;
-    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    let (a, b, c) = (
+        tmp.path().join("a"),
+        tmp.path().join("b"),
+        tmp.path().join("c"),
+    );
     let mut run_a = Trainer::new(cfg, &init, 0.54, &a).unwrap();
     assert_eq!(run_a.steps_per_epoch(&set), 3);
     // Copy the run folder as it is after step 1 of 3, as a stopped run leaves it.
@@ -744,9 +748,23 @@ fn a_checkpoint_inside_an_epoch_resumes_at_the_next_step() {
             losses.push(r.terms.total);
             if r.step == 0 {
                 copy_dir(&a, &b);
+                copy_dir(&a, &c);
             }
         })
         .unwrap();
+    // A run carried without Adam's moments (models/round3/) resumes at the same
+    // step from the same weights, so its next loss is the stopped run's.
+    std::fs::remove_file(c.join("checkpoint/optimizer.bpk")).unwrap();
+    let mut run_c = Trainer::resume(&c).unwrap();
+    assert_eq!(run_c.state().steps_done, 1);
+    let mut carried = Vec::new();
+    run_c
+        .run_epoch(&set, &mut |r| carried.push((r.step, r.terms.total)))
+        .unwrap();
+    assert_eq!(carried.iter().map(|r| r.0).collect::<Vec<_>>(), vec![1, 2]);
+    let rel = (carried[0].1 - losses[1]).abs() / losses[1].abs();
+    assert!(rel < 1e-5, "step 1: {} carried vs {}", carried[0].1, losses[1]);
+    assert!(run_c.finished());
     let mut run_b = Trainer::resume(&b).unwrap();
     assert_eq!(run_b.state().steps_done, 1);
     assert_eq!(run_b.state().epochs_done, 0);

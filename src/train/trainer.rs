@@ -357,12 +357,25 @@ impl Trainer {
         }
         let net = TrainNet::from_weights(&weights, &device);
         let optimizer_path = checkpoint.join("optimizer.bpk");
-        let optimizer = adam()
-            .load(&optimizer_path)
-            .map_err(|e| TrainError::Checkpoint {
-                path: optimizer_path.clone(),
-                reason: format!("{e:?}"),
-            })?;
+        // A run carried from machine to machine (models/round3/) keeps its
+        // weights and progress but not Adam's moments, which are twice the
+        // weights' size: Adam starts them afresh, and its bias correction
+        // makes the first steps as cautious as a new run's.
+        let optimizer = if optimizer_path.exists() {
+            adam()
+                .load(&optimizer_path)
+                .map_err(|e| TrainError::Checkpoint {
+                    path: optimizer_path.clone(),
+                    reason: format!("{e:?}"),
+                })?
+        } else {
+            eprintln!(
+                "note: {} is missing; Adam's moments start afresh from step {}",
+                optimizer_path.display(),
+                state.steps_done
+            );
+            adam()
+        };
         truncate_log(&run_dir.join("losses.csv"), state.steps_done)?;
         Ok(Trainer {
             baseline_m: weights.baseline_m(),

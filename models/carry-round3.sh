@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# Copies each round-3 run's last checkpoint into models/round3/RUN, to commit
+# before a session ends: a session may start on a fresh machine whose /work/runs
+# is gone, and models/train-round3.sh seeds its runs from these copies.
+# It carries the weights (F32), config.json, state.json and losses.csv; not
+# Adam's moments, which are twice the weights and which a resumed run rebuilds.
+#
+#   bash models/carry-round3.sh && git add models/round3 && git commit -m "..."
+set -euo pipefail
+cd "$(dirname "$0")/.."
+RUNS=${RUNS:-/work/runs}
+for run_dir in "$RUNS"/*/; do
+    run=$(basename "$run_dir")
+    [ -f "$run_dir/checkpoint/state.json" ] || continue
+    out=models/round3/$run
+    mkdir -p "$out/checkpoint"
+    cp "$run_dir"/config.json "$run_dir"/losses.csv "$out/"
+    cp "$run_dir"/checkpoint/state.json "$run_dir"/checkpoint/model.safetensors "$out/checkpoint/"
+    echo "$out: $(cat "$out/checkpoint/state.json")"
+done
