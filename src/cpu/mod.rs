@@ -921,7 +921,36 @@ fn on_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     if rayon::current_thread_index().is_some() {
         return f();
     }
-    rayon::scope(|_| f())
+    let done = std::sync::atomic::AtomicBool::new(false);
+    rayon::scope(|scope| {
+        for _ in 1..rayon::current_num_threads() {
+            scope.spawn(|_| keep_stealing(&done));
+        }
+        let result = f();
+        done.store(true, std::sync::atomic::Ordering::Release);
+        result
+    })
+}
+
+/// How long a worker keeps looking for a frame's next parallel loop before
+/// it goes back to sleep.
+const STEAL_SPIN: std::time::Duration = std::time::Duration::from_micros(500);
+
+/// Keeps a worker awake through a frame, stealing each parallel loop's
+/// halves as they appear. Between two loops rayon's idle workers sleep, and
+/// on a virtual machine waking a sleeping core costs tens of microseconds
+/// per loop, a hundred loops a frame. Bounded: it returns after
+/// [`STEAL_SPIN`] without work, so that the frame's own thread, should it
+/// pick this job up while it waits, is held no longer than that.
+fn keep_stealing(done: &std::sync::atomic::AtomicBool) {
+    let mut last_work = std::time::Instant::now();
+    while !done.load(std::sync::atomic::Ordering::Acquire) {
+        match rayon::yield_now() {
+            Some(rayon::Yield::Executed) => last_work = std::time::Instant::now(),
+            _ if last_work.elapsed() > STEAL_SPIN => return,
+            _ => std::hint::spin_loop(),
+        }
+    }
 }
 
 /// The CPU's model name from /proc/cpuinfo, or the architecture.
