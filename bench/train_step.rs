@@ -11,11 +11,11 @@
 //! values, default `cpu`; `libtorch` needs `--features train-tch`), each
 //! device's rows side by side in one run.
 
+use clap::ValueEnum;
 use std::path::PathBuf;
 use vopyd::dataset::{Dataset, PointsSource};
 use vopyd::model::{Shape, Variant};
 use vopyd::train::data::Augment;
-use clap::ValueEnum;
 use vopyd::train::trainer::StepTimes;
 use vopyd::train::TrainDevice;
 use vopyd::train::{TrainConfig, TrainSet, Trainer};

@@ -763,7 +763,12 @@ fn a_checkpoint_inside_an_epoch_resumes_at_the_next_step() {
         .unwrap();
     assert_eq!(carried.iter().map(|r| r.0).collect::<Vec<_>>(), vec![1, 2]);
     let rel = (carried[0].1 - losses[1]).abs() / losses[1].abs();
-    assert!(rel < 1e-5, "step 1: {} carried vs {}", carried[0].1, losses[1]);
+    assert!(
+        rel < 1e-5,
+        "step 1: {} carried vs {}",
+        carried[0].1,
+        losses[1]
+    );
     assert!(run_c.finished());
     let mut run_b = Trainer::resume(&b).unwrap();
     assert_eq!(run_b.state().steps_done, 1);
