@@ -948,7 +948,9 @@ fn keep_stealing(done: &std::sync::atomic::AtomicBool) {
         match rayon::yield_now() {
             Some(rayon::Yield::Executed) => last_work = std::time::Instant::now(),
             _ if last_work.elapsed() > STEAL_SPIN => return,
-            _ => std::hint::spin_loop(),
+            // Yield, not spin: where the frame's own thread shares this
+            // core (a loaded machine, qemu), it gets the core back at once.
+            _ => std::thread::yield_now(),
         }
     }
 }
