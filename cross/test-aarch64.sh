@@ -21,7 +21,7 @@ export VOPYD_TEST_SLOWDOWN=20
 suites=("$@")
 # synth holds the golden render fingerprint: passing here proves the renderer
 # is bit-identical on aarch64, as `vopyd synth` promises.
-[ ${#suites[@]} -gt 0 ] || suites=(vopyd weights prep ops network dataset synth cli service power)
+[ ${#suites[@]} -gt 0 ] || suites=(vopyd weights prep ops network cpu_alloc dataset synth cli service power)
 
 # Only the suites that run here: every test binary is a thin-LTO link of the
 # whole crate graph, and building all of them (most of which need a GPU,

@@ -75,7 +75,15 @@ fn steady_frame(
 #[test]
 fn a_frame_after_the_first_reuses_its_activations() {
     let shape = Shape::new(64, 128).unwrap();
-    for variant in [Variant::PydNet, Variant::VopydNet, Variant::Monodepth] {
+    // Emulated (qemu, cross/test-aarch64.sh), Monodepth-ResNet50's 58M
+    // seeded weights cost minutes before its first frame; the two shipped
+    // variants cover the same engine code there, and x86_64 runs all three.
+    let variants: &[Variant] = if common::slowdown() > 1 {
+        &[Variant::PydNet, Variant::VopydNet]
+    } else {
+        &[Variant::PydNet, Variant::VopydNet, Variant::Monodepth]
+    };
+    for &variant in variants {
         let sample = common::Sample::for_variant(shape, variant);
         let (frame, sparse) = (sample.frame(), &sample.sparse);
         let mut engine = CpuEngine::new(sample::seeded_weights(variant, shape), shape);
