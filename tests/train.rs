@@ -755,30 +755,16 @@ fn a_checkpoint_inside_an_epoch_resumes_at_the_next_step() {
     // A run carried without Adam's moments (models/round3/) resumes at the same
     // step from the same weights, so its next loss is the stopped run's.
     std::fs::remove_file(c.join("checkpoint/optimizer.bpk")).unwrap();
-    let mut run_c = Trainer::resume(&c).unwrap();
-    assert_eq!(run_c.state().steps_done, 1);
-    let mut carried = Vec::new();
-    run_c
-        .run_epoch(&set, &mut |r| carried.push((r.step, r.terms.total)))
-        .unwrap();
-    assert_eq!(carried.iter().map(|r| r.0).collect::<Vec<_>>(), vec![1, 2]);
-    let rel = (carried[0].1 - losses[1]).abs() / losses[1].abs();
+    let carried = finish_resumed_epoch(&c, &set);
+    let rel = (carried[0] - losses[1]).abs() / losses[1].abs();
     assert!(
         rel < 1e-5,
         "step 1: {} carried vs {}",
-        carried[0].1,
+        carried[0],
         losses[1]
     );
-    assert!(run_c.finished());
-    let mut run_b = Trainer::resume(&b).unwrap();
-    assert_eq!(run_b.state().steps_done, 1);
-    assert_eq!(run_b.state().epochs_done, 0);
-    let mut resumed = Vec::new();
-    run_b
-        .run_epoch(&set, &mut |r| resumed.push((r.step, r.terms.total)))
-        .unwrap();
-    assert_eq!(resumed.iter().map(|r| r.0).collect::<Vec<_>>(), vec![1, 2]);
-    for (i, (_, loss)) in resumed.iter().enumerate() {
+    let resumed = finish_resumed_epoch(&b, &set);
+    for (i, loss) in resumed.iter().enumerate() {
         let rel = (loss - losses[i + 1]).abs() / losses[i + 1].abs();
         assert!(
             rel < 1e-5,
@@ -787,9 +773,23 @@ fn a_checkpoint_inside_an_epoch_resumes_at_the_next_step() {
             losses[i + 1]
         );
     }
-    assert!(run_b.finished());
     let rows = vopyd::train::trainer::read_log(&b.join("losses.csv")).unwrap();
     assert_eq!(rows.len(), 3, "every step logged once");
+}
+
+/// Resumes the run stopped after step 1 of 3 in `run_dir`, checks that it
+/// continues at step 1 and finishes the epoch, and returns the losses of
+/// steps 1 and 2.
+fn finish_resumed_epoch(run_dir: &Path, set: &TrainSet) -> Vec<f32> {
+    let mut run = Trainer::resume(run_dir).unwrap();
+    assert_eq!(run.state().steps_done, 1);
+    assert_eq!(run.state().epochs_done, 0);
+    let mut steps = Vec::new();
+    run.run_epoch(set, &mut |r| steps.push((r.step, r.terms.total)))
+        .unwrap();
+    assert_eq!(steps.iter().map(|r| r.0).collect::<Vec<_>>(), vec![1, 2]);
+    assert!(run.finished());
+    steps.into_iter().map(|r| r.1).collect()
 }
 
 /// The parameters of the layers whose names start with `prefix`, flattened.
