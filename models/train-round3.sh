@@ -31,13 +31,13 @@ for carried in models/round3/*/; do
         cp "$carried"/checkpoint/* "$RUNS/$run/checkpoint/"
     fi
 done
-# A copy of the binary, so that rebuilding the work tree does not touch a running job.
 # DEVICE=libtorch trains on PyTorch's CPU kernels, several times faster than
 # burn's own (docs/training.md, "LibTorch"); it needs LIBTORCH (a libtorch
 # 2.9 folder) to build and its lib/ on LD_LIBRARY_PATH to run.
 DEVICE=${DEVICE:-cpu}
 features=train
 [ "$DEVICE" = libtorch ] && features=train-tch
+# A copy of the binary, so that rebuilding the work tree does not touch a running job.
 bin="$RUNS/vopyd"
 if [ ! -x "$bin" ]; then
     cargo build --locked --features "$features"
@@ -57,11 +57,11 @@ nice -n 10 "$bin" synth --out "$DATA/test2" --sequences 8 --frames 4 --seed 2000
 train() {
     local run=$1
     shift
-    # One thread each, burn's (rayon) and libtorch's (OpenMP): the two runs side by side fill two cores.
     # A run stopped before its first checkpoint has nothing to resume: start it again.
     if [ -f "$RUNS/$run/config.json" ] && [ ! -f "$RUNS/$run/checkpoint/state.json" ]; then
         rm -r "${RUNS:?}/$run"
     fi
+    # One thread each, burn's (rayon) and libtorch's (OpenMP): the two runs side by side fill two cores.
     if [ -f "$RUNS/$run/config.json" ]; then
         RAYON_NUM_THREADS=1 OMP_NUM_THREADS=1 nice -n 19 "$bin" train --resume "$RUNS/$run" --device "$DEVICE"
     else
