@@ -39,7 +39,9 @@ done
 list=$(mktemp)
 # The board's features plus the renderer (for the synth suite): charts and
 # ONNX are workstation tools, and building them for aarch64 costs CI minutes.
-cargo zigbuild --locked --release "${targets[@]}" --no-default-features --features synth \
+# `test --no-run`, not a build: a build of --lib makes the library, not its
+# unit-test binary.
+cargo-zigbuild test --no-run --locked --release "${targets[@]}" --no-default-features --features synth \
     --target "$ZIG_TARGET" --message-format=json-render-diagnostics \
     | python3 -c '
 import json, sys
