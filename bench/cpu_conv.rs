@@ -1,17 +1,20 @@
-//! The CPU engine's three convolution paths side by side, on the layer shapes
-//! of the networks: the reference (im2col and matrixmultiply), the fast
-//! direct path (im2col and the GEMM with weights packed at load) and
-//! Winograd F(4×4, 3×3) for stride-1 3×3 layers. Median of 5 runs each, in
+//! The CPU engine's convolution paths side by side, on the layer shapes of
+//! the networks: the reference (im2col and matrixmultiply), im2col with the
+//! GEMM on weights packed at load, the implicit GEMM (no column matrix) and
+//! Winograd F(4×4, 3×3) for stride-1 3×3 layers. The engine takes Winograd
+//! where it pays (src/cpu/mod.rs), the implicit GEMM for the other layers and
+//! im2col for 1×1 stride-1 layers. Median of 5 runs each, in
 //! one process, so their ratios hold on a loaded machine.
 //!
 //!   RAYON_NUM_THREADS=1 cargo bench --bench cpu_conv
 //!   cargo bench --bench cpu_conv -- gemm     # the GEMM alone
 //!   cargo bench --bench cpu_conv -- tail     # VOPyD-Net's fused skip tail
 //!   cargo bench --bench cpu_conv -- winograd # the 3×3 layers at 256×512 and 128×256
+//!   cargo bench --bench cpu_conv -- encoder  # PyD-Net's encoder levels at both sizes
 //!   cargo bench --bench cpu_conv -- 128,192,4,8,3,2  # one layer: in,out,h,w,k,stride
 use std::time::Instant;
 use vopyd::cpu::gemm::PackedA;
-use vopyd::cpu::ops::{conv2d, conv2d_with, Activation, Conv};
+use vopyd::cpu::ops::{conv2d, conv2d_im2col, conv2d_implicit_gemm, Activation, Conv};
 use vopyd::cpu::winograd::WinogradConv;
 
 /// (in, out, height, width, kernel, stride) of input planes: PyD-Net's
@@ -72,8 +75,8 @@ fn main() {
         return skip_tail();
     }
     println!(
-        "{:<24} {:>14} {:>14} {:>14}   (ms, GFLOP/s; Winograd's counts the direct FLOPs)",
-        "layer", "reference", "packed", "winograd"
+        "{:<24} {:>14} {:>14} {:>14} {:>14}   (ms, GFLOP/s; Winograd's counts the direct FLOPs)",
+        "layer", "reference", "im2col", "implicit", "winograd"
     );
     let shapes = match one.as_deref() {
         Some(&[cin, cout, h, w, k, stride]) => vec![(cin, cout, h, w, k, stride)],
@@ -87,6 +90,21 @@ fn main() {
                 .clone()
                 .map(|&(i, o, h, w, k, s)| (i, o, h / 2, w / 2, k, s));
             stride1.copied().chain(halved).collect()
+        }
+        // PyD-Net's encoder at 256×512 and 128×256: each level's stride-2
+        // 3×3 and the stride-1 3×3 after it, down to planes of 2×4.
+        None if std::env::args().any(|a| a == "encoder") => {
+            let mut shapes = Vec::new();
+            for (h, w) in [(256, 512), (128, 256)] {
+                let mut cin = 4;
+                for (level, &cout) in vopyd::model::spec::ENCODER_CHANNELS.iter().enumerate() {
+                    let (hl, wl) = (h >> level, w >> level);
+                    shapes.push((cin, cout, hl, wl, 3, 2));
+                    shapes.push((cout, cout, hl / 2, wl / 2, 3, 1));
+                    cin = cout;
+                }
+            }
+            shapes
         }
         None => SHAPES.to_vec(),
     };
@@ -111,8 +129,8 @@ fn main() {
         let cell = |ms: f64| format!("{ms:7.2} {:5.1}", gflop / ms);
         let reference = median_ms(&mut || conv2d(&input, h, w, &conv, Activation::Relu, &mut out));
         let packed = PackedA::new(&weight, cout, cin * k * k, cin * k * k, 1);
-        let direct = median_ms(&mut || {
-            conv2d_with(
+        let im2col = median_ms(&mut || {
+            conv2d_im2col(
                 &input,
                 h,
                 w,
@@ -121,6 +139,9 @@ fn main() {
                 Activation::Relu,
                 &mut out,
             )
+        });
+        let implicit = median_ms(&mut || {
+            conv2d_implicit_gemm(&input, h, w, &conv, &packed, Activation::Relu, &mut out)
         });
         let winograd = if k == 3 && stride == 1 {
             let fast = WinogradConv::new(&weight, &bias, cin, cout);
@@ -131,10 +152,11 @@ fn main() {
             "-".into()
         };
         println!(
-            "{:<24} {:>14} {:>14} {:>14}",
+            "{:<24} {:>14} {:>14} {:>14} {:>14}",
             format!("{cin}→{cout} {k}×{k}/{stride} {h}×{w}"),
             cell(reference),
-            cell(direct),
+            cell(im2col),
+            cell(implicit),
             winograd
         );
     }

@@ -18,6 +18,7 @@ fn conv2d_matches_direct_loops_for_every_kernel_stride_and_band_split() {
         (8, 8, 12, 17, 5, 3),
         (4, 5, 9, 13, 3, 1),
         (24, 96, 40, 37, 3, 1),
+        (8, 16, 40, 52, 3, 2),
         (1, 16, 17, 21, 9, 1),
         (16, 16, 11, 15, 5, 1),
         (16, 16, 20, 35, 7, 1),
@@ -48,25 +49,47 @@ fn conv2d_matches_direct_loops_for_every_kernel_stride_and_band_split() {
             err < 1e-4,
             "conv {cin}->{cout} k{k} s{stride} {h}x{w}: max error {err}"
         );
-        // The fast path: packed weights and an implicit GEMM, over the
-        // phase-split input at strides above 1.
+        // The fast paths: packed weights, by im2col and as an implicit GEMM
+        // over the phase-split input at strides above 1. Both feed the same
+        // microkernel the same depths in the same order, so they agree bit
+        // for bit.
         let depth = cin * k * k;
         let packed = vopyd::cpu::gemm::PackedA::new(&weight, cout, depth, depth, 1);
-        let mut fast = vec![f32::NAN; cout * ho * wo];
-        ops::conv2d_with(
-            &input,
-            h,
-            w,
-            &conv,
-            Some(&packed),
-            Activation::Linear,
-            &mut fast,
-        );
-        let err = max_abs_diff(&fast, &expected);
-        assert!(
-            err < 1e-4,
-            "packed conv {cin}->{cout} k{k} s{stride} {h}x{w}: max error {err}"
-        );
+        let run = |path: &dyn Fn(&mut [f32])| {
+            let mut fast = vec![f32::NAN; cout * ho * wo];
+            path(&mut fast);
+            let err = max_abs_diff(&fast, &expected);
+            assert!(
+                err < 1e-4,
+                "packed conv {cin}->{cout} k{k} s{stride} {h}x{w}: max error {err}"
+            );
+            fast
+        };
+        let by_im2col = run(&|out| {
+            ops::conv2d_im2col(&input, h, w, &conv, Some(&packed), Activation::Linear, out)
+        });
+        let pointwise = k == 1 && stride == 1;
+        if !pointwise {
+            let implicit = run(&|out| {
+                ops::conv2d_implicit_gemm(&input, h, w, &conv, &packed, Activation::Linear, out)
+            });
+            let differ = by_im2col
+                .iter()
+                .zip(&implicit)
+                .filter(|(a, b)| a.to_bits() != b.to_bits());
+            assert_eq!(
+                differ.count(),
+                0,
+                "im2col and implicit differ: {cin}->{cout} k{k} s{stride} {h}x{w}"
+            );
+        }
+        let chosen = run(&|out| {
+            ops::conv2d_with(&input, h, w, &conv, Some(&packed), Activation::Linear, out)
+        });
+        assert!(chosen
+            .iter()
+            .zip(&by_im2col)
+            .all(|(a, b)| a.to_bits() == b.to_bits()));
 
         let mut leaky = vec![0.0; out.len()];
         ops::conv2d(&input, h, w, &conv, Activation::LeakyRelu, &mut leaky);

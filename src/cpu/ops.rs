@@ -137,9 +137,59 @@ pub fn conv2d_with(
         );
     }
     let pointwise = conv.kernel == 1 && conv.stride == 1 && conv.pad == 0;
+    // On small planes (below 16×32 outputs) im2col is 1.2–2.3× faster in
+    // isolation (`cpu_conv -- encoder`, Zen 3), but taking it there made
+    // whole frames no faster on 1 thread and 5–10% slower on 2: its one band
+    // runs on one worker, where the implicit GEMM splits by channel blocks.
     if let (Some(weights), false) = (packed, pointwise) {
         return conv2d_implicit(input, h, w, conv, weights, None, act, out);
     }
+    conv2d_im2col(input, h, w, conv, packed, act, out)
+}
+
+/// [`conv2d_with`]'s path for packed weights: the convolution as an
+/// implicit GEMM ([`conv2d_implicit`]), for benchmarks and tests of the path.
+pub fn conv2d_implicit_gemm(
+    input: &[f32],
+    h: usize,
+    w: usize,
+    conv: &Conv<'_>,
+    weights: &PackedA,
+    act: Activation,
+    out: &mut [f32],
+) {
+    let (ho, wo) = conv.output_size(h, w);
+    assert_eq!(input.len(), conv.in_channels * h * w, "conv input size");
+    assert_eq!(out.len(), conv.out_channels * ho * wo, "conv output size");
+    assert_eq!(
+        (weights.rows(), weights.depth()),
+        (
+            conv.out_channels,
+            conv.in_channels * conv.kernel * conv.kernel
+        ),
+        "packed weight shape"
+    );
+    conv2d_implicit(input, h, w, conv, weights, None, act, out)
+}
+
+/// [`conv2d_with`] by im2col: per band of output rows, the column matrix is
+/// built (or, for a 1×1 stride-1 layer, read in place), then multiplied by
+/// the packed weights when given (packing B per band), else by
+/// matrixmultiply (the reference path). With packed weights it agrees with
+/// [`conv2d_implicit_gemm`] bit for bit: the same microkernel sums the same
+/// depths in the same order.
+pub fn conv2d_im2col(
+    input: &[f32],
+    h: usize,
+    w: usize,
+    conv: &Conv<'_>,
+    packed: Option<&PackedA>,
+    act: Activation,
+    out: &mut [f32],
+) {
+    let (ho, wo) = conv.output_size(h, w);
+    let k_dim = conv.in_channels * conv.kernel * conv.kernel;
+    let pointwise = conv.kernel == 1 && conv.stride == 1 && conv.pad == 0;
     let rows_per_band = (BAND_FLOATS / (k_dim * wo)).clamp(1, ho);
     let bands = ho.div_ceil(rows_per_band);
     let out_ptr = SharedMut(out.as_mut_ptr());
