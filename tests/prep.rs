@@ -424,3 +424,41 @@ fn intrinsics_are_parsed_and_validated() {
         .unwrap_err()
         .contains("positive and finite"));
 }
+
+/// A KITTI-sized colour frame (1242×375, BGRA with row padding) shrunk to
+/// 256×128: each sampled output is the separable area mean, summed here in
+/// f64 from [`resample_taps`] (checked by hand above), per channel.
+#[test]
+fn kitti_sized_colour_resize_against_separable_means_in_f64() {
+    let (w, h, pad) = (1242usize, 375usize, 8usize);
+    let stride = w * 4 + pad;
+    let value = |x: usize, y: usize, c: usize| ((x * 13 + y * 29 + c * 71) % 256) as u8;
+    let mut data = vec![0xCDu8; stride * h];
+    for y in 0..h {
+        for x in 0..w {
+            let px = [value(x, y, 2), value(x, y, 1), value(x, y, 0), 9];
+            data[y * stride + x * 4..][..4].copy_from_slice(&px);
+        }
+    }
+    let frame = FrameView::new(&data, w, h, stride, PixelFormat::Bgra8).unwrap();
+    let shape = Shape::new(128, 256).unwrap();
+    let out = frame_to_tensor(&frame, shape);
+    let (tx, ty) = (resample_taps(w, 256), resample_taps(h, 128));
+    for &(oy, ox) in &[(0usize, 0usize), (5, 200), (64, 128), (127, 255), (100, 3)] {
+        for c in 0..3 {
+            let mut mean = 0.0f64;
+            for (i, wy) in ty[oy].weights.iter().enumerate() {
+                for (j, wx) in tx[ox].weights.iter().enumerate() {
+                    let px = value(tx[ox].start + j, ty[oy].start + i, c) as f64;
+                    mean += *wy as f64 * *wx as f64 * px;
+                }
+            }
+            let got = out[(c * 128 + oy) * 256 + ox] as f64;
+            assert!(
+                (got - mean / 255.0).abs() < 1e-5,
+                "({oy},{ox}) channel {c}: {got} vs {}",
+                mean / 255.0
+            );
+        }
+    }
+}

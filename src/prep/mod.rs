@@ -70,6 +70,90 @@ pub fn frame_to_tensor(frame: &FrameView<'_>, shape: Shape) -> Vec<f32> {
     out
 }
 
+thread_local! {
+    /// The resize's resampled input rows, per worker.
+    static CACHE: std::cell::RefCell<RowCache> = std::cell::RefCell::default();
+}
+
+/// Output rows per parallel task of the resize: few enough that a 128-row
+/// output still splits across workers, enough that rows shared between
+/// neighbouring outputs are mostly resampled once.
+const ROWS_PER_TASK: usize = 8;
+
+/// Horizontal resampling of one frame's rows ([`resample_line`] per channel).
+struct LineResampler<'a> {
+    frame: &'a FrameView<'a>,
+    taps: usize,
+    starts: &'a [usize],
+    weights: &'a [f32],
+    /// 1 for gray (its three channels are equal), else 3.
+    channels: usize,
+    line_len: usize,
+    w: usize,
+}
+
+impl LineResampler<'_> {
+    /// Input row `y`, resampled: `channels` lines of `w` into `out`.
+    fn run(&self, y: usize, lines: &mut [f32], out: &mut [f32]) {
+        let (frame, fw, line_len) = (self.frame, self.frame.width(), self.line_len);
+        for line in lines.chunks_exact_mut(line_len) {
+            line[fw..].fill(0.0);
+        }
+        let format = frame.format();
+        let row = &frame.data()[y * frame.stride()..][..fw * format.bytes_per_pixel()];
+        match format {
+            PixelFormat::Rgb8 => split_channels::<3>(row, [0, 1, 2], line_len, lines),
+            PixelFormat::Bgr8 => split_channels::<3>(row, [2, 1, 0], line_len, lines),
+            PixelFormat::Rgba8 => split_channels::<4>(row, [0, 1, 2], line_len, lines),
+            PixelFormat::Bgra8 => split_channels::<4>(row, [2, 1, 0], line_len, lines),
+            PixelFormat::Gray8 => {
+                for (v, &p) in lines.iter_mut().zip(row) {
+                    *v = p as f32;
+                }
+            }
+        }
+        for (line, dst) in lines
+            .chunks_exact(line_len)
+            .zip(out.chunks_exact_mut(self.w))
+        {
+            resample_line(line, self.starts, self.weights, self.taps, dst);
+        }
+    }
+}
+
+/// A worker's resampled input rows: row y in slot y mod slots, with as many
+/// slots as an output row has taps, so that one output row's rows never
+/// evict each other and the next output row finds the rows it shares.
+#[derive(Default)]
+struct RowCache {
+    slots: Vec<Option<usize>>,
+    rows: Vec<f32>,
+    row_len: usize,
+    lines: Vec<f32>,
+}
+
+impl RowCache {
+    /// Empties the cache for a task of another frame or band.
+    fn reset(&mut self, slots: usize, row_len: usize, lines_len: usize) {
+        self.slots.clear();
+        self.slots.resize(slots, None);
+        self.row_len = row_len;
+        self.rows.resize(slots * row_len, 0.0);
+        self.lines.resize(lines_len, 0.0);
+    }
+
+    /// Input row `y`, resampled (once per task).
+    fn row(&mut self, y: usize, line: &LineResampler<'_>) -> &[f32] {
+        let slot = y % self.slots.len();
+        let out = &mut self.rows[slot * self.row_len..][..self.row_len];
+        if self.slots[slot] != Some(y) {
+            line.run(y, &mut self.lines, out);
+            self.slots[slot] = Some(y);
+        }
+        out
+    }
+}
+
 /// [`frame_to_tensor`] with its taps and row buffer kept between frames of
 /// one size, so that a stream of frames resizes without allocating (the
 /// taps alone are a `Vec` per output row and column).
@@ -77,9 +161,56 @@ pub fn frame_to_tensor(frame: &FrameView<'_>, shape: Shape) -> Vec<f32> {
 pub struct FrameResizer {
     /// (frame width, frame height, shape) the taps are for.
     key: Option<(usize, usize, Shape)>,
-    tx: Vec<Taps>,
     ty: Vec<Taps>,
-    rows: Vec<f32>,
+    /// The horizontal taps, padded with zero weights to `taps_x` each:
+    /// output x reads `line[starts_x[x] + t]` with weight `weights_x[t * w + x]`.
+    taps_x: usize,
+    starts_x: Vec<usize>,
+    weights_x: Vec<f32>,
+}
+
+/// Outputs per group of [`resample_line`]: a wide vector register's floats.
+/// Shapes are multiples of 64 wide, so groups never straddle the row's end.
+const LANES: usize = 8;
+
+/// `out[x] = Σ_t weights[t · w + x] · line[starts[x] + t]` for t < taps,
+/// summed in tap order from zero. Outputs go in groups of [`LANES`], each
+/// with its sums in registers: summed one output at a time, the chain of
+/// dependent adds made the horizontal pass latency-bound (2–3 ms of a
+/// KITTI frame, a tenth of a 128×256 frame on the CPU engine).
+fn resample_line(line: &[f32], starts: &[usize], weights: &[f32], taps: usize, out: &mut [f32]) {
+    let w = out.len();
+    for (x0, group) in (0..w).step_by(LANES).zip(out.chunks_exact_mut(LANES)) {
+        let at: &[usize; LANES] = starts[x0..x0 + LANES].try_into().expect("LANES starts");
+        let mut acc = [0.0f32; LANES];
+        for t in 0..taps {
+            let wt: &[f32; LANES] = weights[t * w + x0..][..LANES]
+                .try_into()
+                .expect("LANES weights");
+            let shifted = &line[t..];
+            for k in 0..LANES {
+                acc[k] += wt[k] * shifted[at[k]];
+            }
+        }
+        group.copy_from_slice(&acc);
+    }
+}
+
+/// Splits a row of `BPP`-byte pixels into three f32 lines of `line_len`,
+/// line c from byte `offsets[c]` of each pixel (the tail past the row stays
+/// as it is: zeros).
+fn split_channels<const BPP: usize>(
+    row: &[u8],
+    offsets: [usize; 3],
+    line_len: usize,
+    lines: &mut [f32],
+) {
+    let pixels = row.as_chunks::<BPP>().0;
+    for (line, at) in lines.chunks_exact_mut(line_len).zip(offsets) {
+        for (v, px) in line.iter_mut().zip(pixels) {
+            *v = px[at] as f32;
+        }
+    }
 }
 
 impl FrameResizer {
@@ -88,43 +219,75 @@ impl FrameResizer {
         let (h, w) = (shape.height(), shape.width());
         let key = (frame.width(), frame.height(), shape);
         if self.key != Some(key) {
-            self.tx = resample_taps(frame.width(), w);
+            let tx = resample_taps(frame.width(), w);
+            self.taps_x = tx.iter().map(|t| t.weights.len()).max().unwrap_or(1);
+            self.starts_x = tx.iter().map(|t| t.start).collect();
+            self.weights_x = (0..self.taps_x)
+                .flat_map(|t| {
+                    tx.iter()
+                        .map(move |x| x.weights.get(t).copied().unwrap_or(0.0))
+                })
+                .collect();
             self.ty = resample_taps(frame.height(), h);
             self.key = Some(key);
         }
-        let (tx, ty) = (&self.tx, &self.ty);
-        // Horizontal pass per input row: [row][channel][x].
-        self.rows.resize(frame.height() * 3 * w, 0.0);
-        self.rows
-            .par_chunks_mut(3 * w)
-            .enumerate()
-            .for_each(|(y, dst)| {
-                for (x, taps) in tx.iter().enumerate() {
-                    let mut acc = [0.0f32; 3];
-                    for (i, &wt) in taps.weights.iter().enumerate() {
-                        let px = frame.rgb(taps.start + i, y);
-                        for c in 0..3 {
-                            acc[c] += wt * px[c] as f32;
-                        }
-                    }
-                    for c in 0..3 {
-                        dst[c * w + x] = acc[c];
-                    }
-                }
-            });
-        let rows = &self.rows;
+        let ty = &self.ty;
+        let taps_y = ty.iter().map(|t| t.weights.len()).max().unwrap_or(1);
+        let (format, fw) = (frame.format(), frame.width());
+        let line = LineResampler {
+            frame,
+            taps: self.taps_x,
+            starts: &self.starts_x,
+            weights: &self.weights_x,
+            channels: if format == PixelFormat::Gray8 { 1 } else { 3 },
+            // Each line gets `taps` zeros past its end, read with weight zero.
+            line_len: fw + self.taps_x,
+            w,
+        };
         out.clear();
         out.resize(3 * h * w, 0.0);
-        // Output rows in channel-major order: row r is channel r / h, line r % h.
-        out.par_chunks_mut(w).enumerate().for_each(|(r, dst)| {
-            let (c, taps) = (r / h, &ty[r % h]);
-            for (i, &wt) in taps.weights.iter().enumerate() {
-                let src = &rows[(taps.start + i) * 3 * w + c * w..][..w];
-                for (d, s) in dst.iter_mut().zip(src) {
-                    *d += wt * s;
-                }
-            }
-            dst.iter_mut().for_each(|v| *v /= 255.0);
-        });
+        let (red, rest) = out.split_at_mut(h * w);
+        let (green, blue) = rest.split_at_mut(h * w);
+        // One pass, by bands of output rows: each output row sums its input
+        // rows, resampled horizontally on the way. A first pass over the
+        // whole frame wrote 375 resampled rows (2.3 MB at 512 wide, more
+        // than L2) that the second read back from memory, and that traffic
+        // was three quarters of the time. Within a band, input rows shared
+        // by neighbouring output rows are resampled once ([`RowCache`]).
+        let band = ROWS_PER_TASK * w;
+        red.par_chunks_mut(band)
+            .zip(green.par_chunks_mut(band))
+            .zip(blue.par_chunks_mut(band))
+            .enumerate()
+            .for_each(|(task, ((red, green), blue))| {
+                CACHE.with_borrow_mut(|cache| {
+                    cache.reset(taps_y, line.channels * w, line.channels * line.line_len);
+                    let rows = red
+                        .chunks_exact_mut(w)
+                        .zip(green.chunks_exact_mut(w))
+                        .zip(blue.chunks_exact_mut(w));
+                    for (y, ((r, g), b)) in (task * ROWS_PER_TASK..).zip(rows) {
+                        let mut planes = [r, g, b];
+                        // Taps in order, from zero, as the horizontal pass sums them.
+                        for (i, &wt) in ty[y].weights.iter().enumerate() {
+                            let resampled = cache.row(ty[y].start + i, &line);
+                            for (dst, src) in planes.iter_mut().zip(resampled.chunks_exact(w)) {
+                                for (d, s) in dst.iter_mut().zip(src) {
+                                    *d += wt * s;
+                                }
+                            }
+                        }
+                        for dst in &mut planes[..line.channels] {
+                            dst.iter_mut().for_each(|v| *v /= 255.0);
+                        }
+                        // Gray: the other two channels are the same plane.
+                        if line.channels == 1 {
+                            let [r, g, b] = planes;
+                            g.copy_from_slice(r);
+                            b.copy_from_slice(r);
+                        }
+                    }
+                })
+            });
     }
 }
