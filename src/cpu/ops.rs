@@ -273,11 +273,24 @@ fn conv2d_implicit(
     let (hq, wq) = (split.height, split.width);
     let rows_per_band = (BAND_COLUMNS / wq).clamp(1, ho);
     let bands = ho.div_ceil(rows_per_band);
-    // Blocks of output channels: all in one on a plane with bands enough.
-    let block_rows = if bands >= 2 * rayon::current_num_threads() {
+    // Blocks of output channels: all in one on a plane with bands enough,
+    // else L2 blocks, and with several workers enough blocks for two tasks
+    // each (whole panels of MR rows). One block of up to 96 channels left a
+    // small plane's layer to one worker: at 2 threads PyD-Net's 8×16 layers
+    // were slower than at 1. One worker gains nothing from more blocks, and
+    // each reads the input again.
+    let threads = rayon::current_num_threads();
+    let tasks = 2 * threads;
+    let block_rows = if bands >= tasks {
         conv.out_channels
-    } else {
+    } else if threads == 1 {
         super::gemm::ROW_BLOCK.min(conv.out_channels)
+    } else {
+        let blocks = tasks.div_ceil(bands);
+        conv.out_channels
+            .div_ceil(blocks)
+            .next_multiple_of(super::gemm::MR)
+            .min(super::gemm::ROW_BLOCK)
     };
     let blocks = conv.out_channels.div_ceil(block_rows);
     let plane = ho * wo;
