@@ -120,6 +120,27 @@ pub fn conv2d_with(
     act: Activation,
     out: &mut [f32],
 ) {
+    let pointwise = conv.kernel == 1 && conv.stride == 1 && conv.pad == 0;
+    // On small planes (below 16×32 outputs) im2col is 1.2–2.3× faster in
+    // isolation (`cpu_conv -- encoder`, Zen 3), but taking it there made
+    // whole frames no faster on 1 thread and 5–10% slower on 2: its one band
+    // runs on one worker, where the implicit GEMM splits by channel blocks.
+    match (packed, pointwise) {
+        (Some(weights), false) => conv2d_implicit_gemm(input, h, w, conv, weights, act, out),
+        _ => conv2d_im2col(input, h, w, conv, packed, act, out),
+    }
+}
+
+/// Panics, naming the operand, unless the slices and packed weights have
+/// the sizes `conv` gives them for an `h × w` input.
+fn check_conv_sizes(
+    input: &[f32],
+    h: usize,
+    w: usize,
+    conv: &Conv<'_>,
+    packed: Option<&PackedA>,
+    out: &[f32],
+) {
     let (ho, wo) = conv.output_size(h, w);
     let k_dim = conv.in_channels * conv.kernel * conv.kernel;
     assert_eq!(input.len(), conv.in_channels * h * w, "conv input size");
@@ -136,15 +157,6 @@ pub fn conv2d_with(
             "packed weight shape"
         );
     }
-    let pointwise = conv.kernel == 1 && conv.stride == 1 && conv.pad == 0;
-    // On small planes (below 16×32 outputs) im2col is 1.2–2.3× faster in
-    // isolation (`cpu_conv -- encoder`, Zen 3), but taking it there made
-    // whole frames no faster on 1 thread and 5–10% slower on 2: its one band
-    // runs on one worker, where the implicit GEMM splits by channel blocks.
-    if let (Some(weights), false) = (packed, pointwise) {
-        return conv2d_implicit(input, h, w, conv, weights, None, act, out);
-    }
-    conv2d_im2col(input, h, w, conv, packed, act, out)
 }
 
 /// [`conv2d_with`]'s path for packed weights: the convolution as an
@@ -158,17 +170,7 @@ pub fn conv2d_implicit_gemm(
     act: Activation,
     out: &mut [f32],
 ) {
-    let (ho, wo) = conv.output_size(h, w);
-    assert_eq!(input.len(), conv.in_channels * h * w, "conv input size");
-    assert_eq!(out.len(), conv.out_channels * ho * wo, "conv output size");
-    assert_eq!(
-        (weights.rows(), weights.depth()),
-        (
-            conv.out_channels,
-            conv.in_channels * conv.kernel * conv.kernel
-        ),
-        "packed weight shape"
-    );
+    check_conv_sizes(input, h, w, conv, Some(weights), out);
     conv2d_implicit(input, h, w, conv, weights, None, act, out)
 }
 
@@ -187,6 +189,7 @@ pub fn conv2d_im2col(
     act: Activation,
     out: &mut [f32],
 ) {
+    check_conv_sizes(input, h, w, conv, packed, out);
     let (ho, wo) = conv.output_size(h, w);
     let k_dim = conv.in_channels * conv.kernel * conv.kernel;
     let pointwise = conv.kernel == 1 && conv.stride == 1 && conv.pad == 0;
