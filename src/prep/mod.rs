@@ -180,6 +180,12 @@ const LANES: usize = 8;
 /// KITTI frame, a tenth of a 128×256 frame on the CPU engine).
 fn resample_line(line: &[f32], starts: &[usize], weights: &[f32], taps: usize, out: &mut [f32]) {
     let w = out.len();
+    // A remainder would be left unwritten by the groups below.
+    assert_eq!(
+        w % LANES,
+        0,
+        "resize width {w} is not a multiple of {LANES}"
+    );
     for (x0, group) in (0..w).step_by(LANES).zip(out.chunks_exact_mut(LANES)) {
         let at: &[usize; LANES] = starts[x0..x0 + LANES].try_into().expect("LANES starts");
         let mut acc = [0.0f32; LANES];
