@@ -41,6 +41,12 @@ impl Conv<'_> {
             (w + 2 * self.pad - self.kernel) / self.stride + 1,
         )
     }
+
+    /// Whether this is a 1×1 stride-1 unpadded convolution: a plain matrix
+    /// product with the input as B, read in place.
+    pub fn is_pointwise(&self) -> bool {
+        self.kernel == 1 && self.stride == 1 && self.pad == 0
+    }
 }
 
 /// A raw pointer that rayon tasks share; each task writes a disjoint region.
@@ -120,12 +126,11 @@ pub fn conv2d_with(
     act: Activation,
     out: &mut [f32],
 ) {
-    let pointwise = conv.kernel == 1 && conv.stride == 1 && conv.pad == 0;
     // On small planes (below 16×32 outputs) im2col is 1.2–2.3× faster in
     // isolation (`cpu_conv -- encoder`, Zen 3), but taking it there made
     // whole frames no faster on 1 thread and 5–10% slower on 2: its one band
     // runs on one worker, where the implicit GEMM splits by channel blocks.
-    match (packed, pointwise) {
+    match (packed, conv.is_pointwise()) {
         (Some(weights), false) => conv2d_implicit_gemm(input, h, w, conv, weights, act, out),
         _ => conv2d_im2col(input, h, w, conv, packed, act, out),
     }
@@ -192,7 +197,7 @@ pub fn conv2d_im2col(
     check_conv_sizes(input, h, w, conv, packed, out);
     let (ho, wo) = conv.output_size(h, w);
     let k_dim = conv.in_channels * conv.kernel * conv.kernel;
-    let pointwise = conv.kernel == 1 && conv.stride == 1 && conv.pad == 0;
+    let pointwise = conv.is_pointwise();
     let rows_per_band = (BAND_FLOATS / (k_dim * wo)).clamp(1, ho);
     let bands = ho.div_ceil(rows_per_band);
     let out_ptr = SharedMut(out.as_mut_ptr());
