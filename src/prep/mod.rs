@@ -101,15 +101,15 @@ impl LineResampler<'_> {
         }
         let format = frame.format();
         let row = &frame.data()[y * frame.stride()..][..fw * format.bytes_per_pixel()];
+        let offsets = format.rgb_offsets();
+        // By pixel size, so that each split is a loop over fixed-size pixels.
         match format {
-            PixelFormat::Rgb8 => split_channels::<3>(row, [0, 1, 2], line_len, lines),
-            PixelFormat::Bgr8 => split_channels::<3>(row, [2, 1, 0], line_len, lines),
-            PixelFormat::Rgba8 => split_channels::<4>(row, [0, 1, 2], line_len, lines),
-            PixelFormat::Bgra8 => split_channels::<4>(row, [2, 1, 0], line_len, lines),
-            PixelFormat::Gray8 => {
-                for (v, &p) in lines.iter_mut().zip(row) {
-                    *v = p as f32;
-                }
+            PixelFormat::Gray8 => split_channels::<1>(row, offsets, line_len, lines),
+            PixelFormat::Rgb8 | PixelFormat::Bgr8 => {
+                split_channels::<3>(row, offsets, line_len, lines)
+            }
+            PixelFormat::Rgba8 | PixelFormat::Bgra8 => {
+                split_channels::<4>(row, offsets, line_len, lines)
             }
         }
         for (line, dst) in lines
@@ -202,9 +202,11 @@ fn resample_line(line: &[f32], starts: &[usize], weights: &[f32], taps: usize, o
     }
 }
 
-/// Splits a row of `BPP`-byte pixels into three f32 lines of `line_len`,
-/// line c from byte `offsets[c]` of each pixel (the tail past the row stays
-/// as it is: zeros).
+/// Splits a row of `BPP`-byte pixels into f32 lines of `line_len`, as many
+/// as `lines` holds (one for gray, whose channels are equal; else three),
+/// line c from byte `offsets[c]` of each pixel
+/// ([`PixelFormat::rgb_offsets`]). The tail past the row stays as it is:
+/// zeros.
 fn split_channels<const BPP: usize>(
     row: &[u8],
     offsets: [usize; 3],
