@@ -79,26 +79,40 @@ evaluate() {
     done
 }
 
+# Each network runs its own chain, stage 1 then stage 2, so that the faster
+# one (PyD-Net, about 3x cheaper a step) goes on to 256x512 without waiting
+# for the other. Name networks to run only those: `train-round3.sh pydnet`.
 # Stage 1: 128x256, stereo VO points, 6 epochs = 18,000 images per network,
 # from the round-2 models (VOPyD-Net's VO branch restarted at the new scale).
-train vopydnet-s1 --data "$DATA/train" --variant vopydnet --size 128x256 --epochs 6 --batch 4 \
-    --lr 2e-4 --points vo_stereo --init models/vopydnet.safetensors --reinit-vo \
-    > "$RUNS/vopydnet-s1.log" 2>&1 &
-train pydnet-s1 --data "$DATA/train" --variant pydnet --size 128x256 --epochs 6 --batch 4 \
-    --lr 2e-4 --points vo_stereo --init models/pydnet.safetensors \
-    > "$RUNS/pydnet-s1.log" 2>&1 &
+# Stage 2: 256x512, the paper's and the service's shape, fine-tuned on
+# monocular VO ("+ft").
+chain_vopydnet() {
+    train vopydnet-s1 --data "$DATA/train" --variant vopydnet --size 128x256 --epochs 6 --batch 4 \
+        --lr 2e-4 --points vo_stereo --init models/vopydnet.safetensors --reinit-vo \
+        > "$RUNS/vopydnet-s1.log" 2>&1
+    evaluate vopydnet-s1 vopydnet
+    train vopydnet-s2 --data "$DATA/train" --variant vopydnet --size 256x512 --epochs 1 --batch 4 \
+        --lr 1e-4 --points vo_mono --init "$RUNS/vopydnet-s1/model.safetensors" \
+        > "$RUNS/vopydnet-s2.log" 2>&1
+    evaluate vopydnet-s2 vopydnet
+}
+chain_pydnet() {
+    train pydnet-s1 --data "$DATA/train" --variant pydnet --size 128x256 --epochs 6 --batch 4 \
+        --lr 2e-4 --points vo_stereo --init models/pydnet.safetensors \
+        > "$RUNS/pydnet-s1.log" 2>&1
+    evaluate pydnet-s1 pydnet
+    train pydnet-s2 --data "$DATA/train" --variant pydnet --size 256x512 --epochs 1 --batch 4 \
+        --lr 1e-4 --points vo_mono --init "$RUNS/pydnet-s1/model.safetensors" \
+        > "$RUNS/pydnet-s2.log" 2>&1
+    evaluate pydnet-s2 pydnet
+}
+networks=("$@")
+[ ${#networks[@]} -gt 0 ] || networks=(vopydnet pydnet)
+for network in "${networks[@]}"; do
+    case $network in
+        vopydnet | pydnet) "chain_$network" & ;;
+        *) echo "train-round3.sh: unknown network '$network' (pydnet or vopydnet)" >&2; exit 2 ;;
+    esac
+done
 wait
-evaluate vopydnet-s1 vopydnet
-evaluate pydnet-s1 pydnet
-
-# Stage 2: 256x512, the paper's and the service's shape, fine-tuned on monocular VO ("+ft").
-train vopydnet-s2 --data "$DATA/train" --variant vopydnet --size 256x512 --epochs 1 --batch 4 \
-    --lr 1e-4 --points vo_mono --init "$RUNS/vopydnet-s1/model.safetensors" \
-    > "$RUNS/vopydnet-s2.log" 2>&1 &
-train pydnet-s2 --data "$DATA/train" --variant pydnet --size 256x512 --epochs 1 --batch 4 \
-    --lr 1e-4 --points vo_mono --init "$RUNS/pydnet-s1/model.safetensors" \
-    > "$RUNS/pydnet-s2.log" 2>&1 &
-wait
-evaluate vopydnet-s2 vopydnet
-evaluate pydnet-s2 pydnet
 echo "round 3 done: compare $RUNS/*/eval-*.json with docs/training.md before shipping"
