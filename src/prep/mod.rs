@@ -63,7 +63,7 @@ pub fn resample_taps(input: usize, output: usize) -> Vec<Taps> {
 }
 
 /// Converts a frame to the network's `3 × H × W` RGB tensor in [0, 1]:
-/// separable resampling ([`resample_taps`]) horizontally, then vertically.
+/// separable resampling ([`resample_taps`]), vertically, then horizontally.
 pub fn frame_to_tensor(frame: &FrameView<'_>, shape: Shape) -> Vec<f32> {
     let mut out = Vec::new();
     FrameResizer::default().run(frame, shape, &mut out);
@@ -71,102 +71,21 @@ pub fn frame_to_tensor(frame: &FrameView<'_>, shape: Shape) -> Vec<f32> {
 }
 
 thread_local! {
-    /// The resize's resampled input rows, per worker.
-    static CACHE: std::cell::RefCell<RowCache> = std::cell::RefCell::default();
+    /// The resize's scratch, per worker.
+    static SCRATCH: std::cell::RefCell<ResizeScratch> = std::cell::RefCell::default();
 }
 
 /// Output rows per parallel task of the resize: few enough that a 128-row
-/// output still splits across workers, enough that rows shared between
-/// neighbouring outputs are mostly resampled once.
+/// output still splits across workers.
 const ROWS_PER_TASK: usize = 8;
 
-/// Horizontal resampling of one frame's rows ([`resample_line`] per channel).
-struct LineResampler<'a> {
-    frame: &'a FrameView<'a>,
-    taps: usize,
-    starts: &'a [usize],
-    weights: &'a [f32],
-    /// 1 for gray (its three channels are equal), else 3.
-    channels: usize,
-    line_len: usize,
-    w: usize,
-}
-
-impl LineResampler<'_> {
-    /// Input row `y`, resampled: `channels` lines of `w` into `out`.
-    fn run(&self, y: usize, lines: &mut [f32], out: &mut [f32]) {
-        let (frame, fw, line_len) = (self.frame, self.frame.width(), self.line_len);
-        for line in lines.chunks_exact_mut(line_len) {
-            line[fw..].fill(0.0);
-        }
-        let format = frame.format();
-        let row = &frame.data()[y * frame.stride()..][..fw * format.bytes_per_pixel()];
-        let offsets = format.rgb_offsets();
-        // By pixel size, so that each split is a loop over fixed-size pixels.
-        match format {
-            PixelFormat::Gray8 => split_channels::<1>(row, offsets, line_len, lines),
-            PixelFormat::Rgb8 | PixelFormat::Bgr8 => {
-                split_channels::<3>(row, offsets, line_len, lines)
-            }
-            PixelFormat::Rgba8 | PixelFormat::Bgra8 => {
-                split_channels::<4>(row, offsets, line_len, lines)
-            }
-        }
-        for (line, dst) in lines
-            .chunks_exact(line_len)
-            .zip(out.chunks_exact_mut(self.w))
-        {
-            resample_line(line, self.starts, self.weights, self.taps, dst);
-        }
-    }
-}
-
-/// A worker's resampled input rows: row y in slot y mod slots, with as many
-/// slots as an output row has taps, so that one output row's rows never
-/// evict each other and the next output row finds the rows it shares.
+/// One worker's rows in flight: the vertical sum of an output row's input
+/// rows (still interleaved, one value per byte of a pixel) and its channels
+/// split into lines for the horizontal pass.
 #[derive(Default)]
-struct RowCache {
-    slots: Vec<Option<usize>>,
-    rows: Vec<f32>,
-    row_len: usize,
+struct ResizeScratch {
+    sums: Vec<f32>,
     lines: Vec<f32>,
-}
-
-impl RowCache {
-    /// Empties the cache for a task of another frame or band.
-    fn reset(&mut self, slots: usize, row_len: usize, lines_len: usize) {
-        self.slots.clear();
-        self.slots.resize(slots, None);
-        self.row_len = row_len;
-        self.rows.resize(slots * row_len, 0.0);
-        self.lines.resize(lines_len, 0.0);
-    }
-
-    /// Input row `y`, resampled (once per task).
-    fn row(&mut self, y: usize, line: &LineResampler<'_>) -> &[f32] {
-        let slot = y % self.slots.len();
-        let out = &mut self.rows[slot * self.row_len..][..self.row_len];
-        if self.slots[slot] != Some(y) {
-            line.run(y, &mut self.lines, out);
-            self.slots[slot] = Some(y);
-        }
-        out
-    }
-}
-
-/// [`frame_to_tensor`] with its taps and row buffer kept between frames of
-/// one size, so that a stream of frames resizes without allocating (the
-/// taps alone are a `Vec` per output row and column).
-#[derive(Debug, Default)]
-pub struct FrameResizer {
-    /// (frame width, frame height, shape) the taps are for.
-    key: Option<(usize, usize, Shape)>,
-    ty: Vec<Taps>,
-    /// The horizontal taps, padded with zero weights to `taps_x` each:
-    /// output x reads `line[starts_x[x] + t]` with weight `weights_x[t * w + x]`.
-    taps_x: usize,
-    starts_x: Vec<usize>,
-    weights_x: Vec<f32>,
 }
 
 /// Outputs per group of [`resample_line`]: a wide vector register's floats.
@@ -188,27 +107,37 @@ fn resample_line(line: &[f32], starts: &[usize], weights: &[f32], taps: usize, o
     );
     for (x0, group) in (0..w).step_by(LANES).zip(out.chunks_exact_mut(LANES)) {
         let at: &[usize; LANES] = starts[x0..x0 + LANES].try_into().expect("LANES starts");
+        // Each output's input window, bounds-checked once here rather than per tap.
+        let windows: [&[f32]; LANES] = std::array::from_fn(|k| &line[at[k]..][..taps]);
         let mut acc = [0.0f32; LANES];
         for t in 0..taps {
             let wt: &[f32; LANES] = weights[t * w + x0..][..LANES]
                 .try_into()
                 .expect("LANES weights");
-            let shifted = &line[t..];
             for k in 0..LANES {
-                acc[k] += wt[k] * shifted[at[k]];
+                acc[k] += wt[k] * windows[k][t];
             }
         }
         group.copy_from_slice(&acc);
     }
 }
 
-/// Splits a row of `BPP`-byte pixels into f32 lines of `line_len`, as many
+/// `sums[i] += weight · row[i]`: one input row's share of an output row, on
+/// the frame's bytes as they are (interleaved), so that it runs on whole
+/// vectors whatever the pixel format.
+fn accumulate_row(sums: &mut [f32], row: &[u8], weight: f32) {
+    for (s, &b) in sums.iter_mut().zip(row) {
+        *s += weight * f32::from(b);
+    }
+}
+
+/// Splits a row of `BPP`-value pixels into f32 lines of `line_len`, as many
 /// as `lines` holds (one for gray, whose channels are equal; else three),
-/// line c from byte `offsets[c]` of each pixel
+/// line c from value `offsets[c]` of each pixel
 /// ([`PixelFormat::rgb_offsets`]). The tail past the row stays as it is:
 /// zeros.
 fn split_channels<const BPP: usize>(
-    row: &[u8],
+    row: &[f32],
     offsets: [usize; 3],
     line_len: usize,
     lines: &mut [f32],
@@ -216,9 +145,24 @@ fn split_channels<const BPP: usize>(
     let pixels = row.as_chunks::<BPP>().0;
     for (line, at) in lines.chunks_exact_mut(line_len).zip(offsets) {
         for (v, px) in line.iter_mut().zip(pixels) {
-            *v = px[at] as f32;
+            *v = px[at];
         }
     }
+}
+
+/// [`frame_to_tensor`] with its taps and row buffer kept between frames of
+/// one size, so that a stream of frames resizes without allocating (the
+/// taps alone are a `Vec` per output row and column).
+#[derive(Debug, Default)]
+pub struct FrameResizer {
+    /// (frame width, frame height, shape) the taps are for.
+    key: Option<(usize, usize, Shape)>,
+    ty: Vec<Taps>,
+    /// The horizontal taps, padded with zero weights to `taps_x` each:
+    /// output x reads `line[starts_x[x] + t]` with weight `weights_x[t * w + x]`.
+    taps_x: usize,
+    starts_x: Vec<usize>,
+    weights_x: Vec<f32>,
 }
 
 impl FrameResizer {
@@ -239,57 +183,63 @@ impl FrameResizer {
             self.ty = resample_taps(frame.height(), h);
             self.key = Some(key);
         }
-        let ty = &self.ty;
-        let taps_y = ty.iter().map(|t| t.weights.len()).max().unwrap_or(1);
+        let (ty, taps_x) = (&self.ty, self.taps_x);
+        let (starts_x, weights_x) = (&self.starts_x, &self.weights_x);
         let (format, fw) = (frame.format(), frame.width());
-        let line = LineResampler {
-            frame,
-            taps: self.taps_x,
-            starts: &self.starts_x,
-            weights: &self.weights_x,
-            channels: if format == PixelFormat::Gray8 { 1 } else { 3 },
-            // Each line gets `taps` zeros past its end, read with weight zero.
-            line_len: fw + self.taps_x,
-            w,
-        };
+        let row_values = fw * format.bytes_per_pixel();
+        let channels = if format == PixelFormat::Gray8 { 1 } else { 3 };
+        // Each line gets `taps_x` zeros past its end, read with weight zero.
+        let line_len = fw + taps_x;
+        let offsets = format.rgb_offsets();
         out.clear();
         out.resize(3 * h * w, 0.0);
         let (red, rest) = out.split_at_mut(h * w);
         let (green, blue) = rest.split_at_mut(h * w);
-        // One pass, by bands of output rows: each output row sums its input
-        // rows, resampled horizontally on the way. A first pass over the
-        // whole frame wrote 375 resampled rows (2.3 MB at 512 wide, more
-        // than L2) that the second read back from memory, and that traffic
-        // was three quarters of the time. Within a band, input rows shared
-        // by neighbouring output rows are resampled once ([`RowCache`]).
+        // Vertical first, on the frame's bytes, then horizontal on the one
+        // summed row: the horizontal pass (a gather per tap and output) then
+        // runs once per output row, not once per input row, and the vertical
+        // one is a plain multiply-add over contiguous bytes. Resampling every
+        // input row horizontally first cost 4× the time of a KITTI frame
+        // to 128×256 (docs/cpu.md). The 1/255 rides on the vertical weights.
         let band = ROWS_PER_TASK * w;
         red.par_chunks_mut(band)
             .zip(green.par_chunks_mut(band))
             .zip(blue.par_chunks_mut(band))
             .enumerate()
             .for_each(|(task, ((red, green), blue))| {
-                CACHE.with_borrow_mut(|cache| {
-                    cache.reset(taps_y, line.channels * w, line.channels * line.line_len);
+                SCRATCH.with_borrow_mut(|scratch| {
+                    let ResizeScratch { sums, lines } = scratch;
+                    sums.resize(row_values, 0.0);
+                    lines.resize(channels * line_len, 0.0);
                     let rows = red
                         .chunks_exact_mut(w)
                         .zip(green.chunks_exact_mut(w))
                         .zip(blue.chunks_exact_mut(w));
                     for (y, ((r, g), b)) in (task * ROWS_PER_TASK..).zip(rows) {
-                        let mut planes = [r, g, b];
-                        // Taps in order, from zero, as the horizontal pass sums them.
+                        sums.fill(0.0);
                         for (i, &wt) in ty[y].weights.iter().enumerate() {
-                            let resampled = cache.row(ty[y].start + i, &line);
-                            for (dst, src) in planes.iter_mut().zip(resampled.chunks_exact(w)) {
-                                for (d, s) in dst.iter_mut().zip(src) {
-                                    *d += wt * s;
-                                }
+                            let at = (ty[y].start + i) * frame.stride();
+                            accumulate_row(sums, &frame.data()[at..][..row_values], wt / 255.0);
+                        }
+                        for line in lines.chunks_exact_mut(line_len) {
+                            line[fw..].fill(0.0);
+                        }
+                        // By pixel size, so that each split is a loop over fixed-size pixels.
+                        match format {
+                            PixelFormat::Gray8 => split_channels::<1>(sums, offsets, line_len, lines),
+                            PixelFormat::Rgb8 | PixelFormat::Bgr8 => {
+                                split_channels::<3>(sums, offsets, line_len, lines)
+                            }
+                            PixelFormat::Rgba8 | PixelFormat::Bgra8 => {
+                                split_channels::<4>(sums, offsets, line_len, lines)
                             }
                         }
-                        for dst in &mut planes[..line.channels] {
-                            dst.iter_mut().for_each(|v| *v /= 255.0);
+                        let mut planes = [r, g, b];
+                        for (line, dst) in lines.chunks_exact(line_len).zip(&mut planes) {
+                            resample_line(line, starts_x, weights_x, taps_x, dst);
                         }
                         // Gray: the other two channels are the same plane.
-                        if line.channels == 1 {
+                        if channels == 1 {
                             let [r, g, b] = planes;
                             g.copy_from_slice(r);
                             b.copy_from_slice(r);
