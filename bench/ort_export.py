@@ -16,9 +16,11 @@
 vopyd's time is the whole frame (converting and resizing the 1242x375 camera
 frame, rasterising the VO points, the network, depth); onnxruntime's is the
 network alone on ready tensors, so the ratio is conservative for vopyd. The
-script also prints the network's own share of vopyd's frame (the sum of the
-CPU steps of `bench --layers` over the mean frame time) and the ratio of the
-networks alone.
+script also prints the ratio of the networks alone: vopyd's frame less what
+is not the network (the mean frame of a `bench --layers` run less the sum of
+its steps), measured in a run of its own after the timed rounds, because
+timing every step runs PP's two passes one after the other where the timed
+frames run them at once.
 
 Needs: pip install onnxruntime numpy (bash .ci/setup puts both in .venv), and
 a built vopyd (nice -n 5 cargo build --release).
@@ -57,6 +59,16 @@ def cpu_name():
     except OSError:
         pass
     return platform.machine()
+
+
+def vopyd_bench(args, weights, jpath, env, frames, layers=False):
+    """One `vopyd bench --json` run of the exported weights; its configuration record."""
+    run([args.vopyd, "bench", "--weights", weights, "--size", args.size,
+         "--frames", str(frames), "--warmup", str(args.warmup), "--json", jpath,
+         "--pp", "on" if args.pp else "off", "--power", "off"] + (["--layers"] if layers else []),
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    with open(jpath) as f:
+        return json.load(f)["configurations"][0]
 
 
 def main():
@@ -104,7 +116,7 @@ def main():
         if not diff.max() <= args.tolerance:
             sys.exit(f"error: onnxruntime and vopyd differ by {diff.max():.2e} > {args.tolerance:.0e}")
 
-        ort_ms, ours_ms, net_share = [], [], []
+        ort_ms, ours_ms, other_ms = [], [], []
         jpath = os.path.join(tmp, "bench.json")
         env = dict(os.environ, RAYON_NUM_THREADS=str(args.threads))
         for _ in range(args.rounds):
@@ -116,18 +128,13 @@ def main():
                 sess.run(None, feeds)
                 times.append((time.perf_counter() - t) * 1e3)
             ort_ms.append(float(np.median(times)))
-            run([args.vopyd, "bench", "--weights", weights, "--size", args.size,
-                 "--frames", str(args.frames), "--warmup", str(args.warmup), "--json", jpath,
-                 "--pp", "on" if args.pp else "off", "--power", "off", "--layers"],
-                env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-            with open(jpath) as f:
-                report = json.load(f)
-            record = report["configurations"][0]
-            ours_ms.append(record["latency_ms"]["p50"])
-            # The network's own steps in the last frame: the rest of a frame
-            # is preprocessing (resize, rasterise) and depth.
+            ours_ms.append(vopyd_bench(args, weights, jpath, env, args.frames)["latency_ms"]["p50"])
+        # What is not the network: preprocessing (resize, rasterise) and
+        # depth, the mean frame less the steps of its last frame.
+        for _ in range(args.rounds):
+            record = vopyd_bench(args, weights, jpath, env, args.frames, layers=True)
             steps = sum(ms for _, ms in record.get("layers_ms", []))
-            net_share.append(steps / record["latency_ms"]["mean"])
+            other_ms.append(max(record["latency_ms"]["mean"] - steps, 0.0))
 
     ort_median = float(np.median(ort_ms))
     ours_median = float(np.median(ours_ms))
@@ -138,10 +145,12 @@ def main():
     print(f"  onnxruntime {ort.__version__} (network only): {ort_median:8.1f} ms   (rounds: {rounds(ort_ms)})")
     print(f"  vopyd cpu (whole frame)          : {ours_median:8.1f} ms   (rounds: {rounds(ours_ms)})")
     print(f"  ratio vopyd / onnxruntime        : {ours_median / ort_median:8.2f}")
-    share = float(np.median(net_share))
-    print(f"  vopyd network steps (est.)       : {ours_median * share:8.1f} ms   "
-          f"({100 * (1 - share):.0f}% of a frame is preprocessing and depth)")
-    print(f"  ratio of the networks alone      : {ours_median * share / ort_median:8.2f}")
+    other = float(np.median(other_ms))
+    network = max(ours_median - other, 0.0)
+    share = network / ours_median
+    print(f"  vopyd network (est.)             : {network:8.1f} ms   "
+          f"({other:.1f} ms of a frame is preprocessing and depth)")
+    print(f"  ratio of the networks alone      : {network / ort_median:8.2f}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"variant": args.variant, "size": args.size, "pp": args.pp, "threads": args.threads,
@@ -150,7 +159,7 @@ def main():
                        "ort_ms_median": ort_median, "vopyd_ms_median": ours_median,
                        "ort_ms_rounds": ort_ms, "vopyd_ms_rounds": ours_ms,
                        "ratio": ours_median / ort_median, "network_share": share,
-                       "network_ratio": ours_median * share / ort_median}, f, indent=2)
+                       "other_ms": other, "network_ratio": network / ort_median}, f, indent=2)
             f.write("\n")
 
 

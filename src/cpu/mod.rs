@@ -49,10 +49,11 @@ pub struct CpuNet {
     /// By convolution node: how the fast path computes it (all `None` in
     /// the reference, which multiplies with matrixmultiply).
     fast: Vec<Option<FastConv>>,
-    /// The plan's buffers between passes: allocated by the first, reused by
-    /// every later one, so that a frame does not page-fault and zero
-    /// hundreds of MiB of fresh activations (ResNet50's are 600 MiB).
-    pool: std::sync::Mutex<Vec<Vec<f32>>>,
+    /// The plan's buffers between passes, one set per pass that ran at
+    /// once (two with PP on several threads): allocated by the first,
+    /// reused by every later one, so that a frame does not page-fault and
+    /// zero hundreds of MiB of fresh activations (ResNet50's are 600 MiB).
+    pool: BufferPool,
     /// The nodes [`ForwardOutputs`] reads after a pass.
     kept: Vec<NodeId>,
     /// PP's mirrored image and sparse map and the direct pass's disparity,
@@ -681,12 +682,12 @@ impl CpuNet {
         out: &mut Vec<f32>,
     ) {
         let slot = self.plan.slot(self.graph.outputs().disparity);
-        out.clear();
-        out.extend_from_slice(
-            self.pass(image, sparse, &mut |_, _| {}, times.as_deref_mut())
-                .read(slot),
-        );
         if !post_process {
+            out.clear();
+            out.extend_from_slice(
+                self.pass(image, sparse, &mut |_, _| {}, times.as_deref_mut())
+                    .read(slot),
+            );
             return;
         }
         let w = self.shape.width();
@@ -698,13 +699,31 @@ impl CpuNet {
         if let Some(sd) = sparse {
             ops::flip_horizontal_into(sd, sparse_width, flipped_sparse);
         }
-        std::mem::swap(out, direct);
-        let pass = self.pass(
-            flipped_image,
-            sparse.map(|_| flipped_sparse.as_slice()),
-            &mut |_, _| {},
-            times,
+        let flipped_sparse = sparse.map(|_| flipped_sparse.as_slice());
+        // On several threads the two passes run at once, each one's
+        // parallel loops stolen by the workers the other leaves idle: one
+        // after the other, a small plane's layer (one or two tasks) left a
+        // worker waiting, 8×16 planes twelve times a pass. Timed steps
+        // (`bench --layers`) stay one pass after the other, so that each
+        // step's time is its own.
+        if times.is_none() && rayon::current_num_threads() > 1 {
+            let (direct, mirrored) = rayon::join(
+                || self.pass(image, sparse, &mut |_, _| {}, None),
+                || self.pass(flipped_image, flipped_sparse, &mut |_, _| {}, None),
+            );
+            out.clear();
+            out.resize(slot.len, 0.0);
+            post::flip_average_into(direct.read(slot), mirrored.read(slot), &self.ramp, out);
+            drop((direct, mirrored));
+            *self.flips.lock().unwrap_or_else(|e| e.into_inner()) = flips;
+            return;
+        }
+        direct.clear();
+        direct.extend_from_slice(
+            self.pass(image, sparse, &mut |_, _| {}, times.as_deref_mut())
+                .read(slot),
         );
+        let pass = self.pass(flipped_image, flipped_sparse, &mut |_, _| {}, times);
         out.clear();
         out.resize(direct.len(), 0.0);
         post::flip_average_into(direct, pass.read(slot), &self.ramp, out);
@@ -728,14 +747,18 @@ fn kept_outputs(graph: &Graph) -> Vec<NodeId> {
 struct Arena<'p> {
     plan: &'p Plan,
     buffers: Vec<Vec<f32>>,
-    pool: &'p std::sync::Mutex<Vec<Vec<f32>>>,
+    pool: &'p BufferPool,
 }
 
+/// Sets of a plan's buffers, each taken by one pass at a time.
+type BufferPool = std::sync::Mutex<Vec<Vec<Vec<f32>>>>;
+
 impl<'p> Arena<'p> {
-    fn new(plan: &'p Plan, pool: &'p std::sync::Mutex<Vec<Vec<f32>>>) -> Arena<'p> {
-        // A pass running beside another on the same net finds the pool
-        // taken and allocates its own.
-        let mut buffers = std::mem::take(&mut *pool.lock().unwrap_or_else(|e| e.into_inner()));
+    fn new(plan: &'p Plan, pool: &'p BufferPool) -> Arena<'p> {
+        // A pass running beside another on the same net takes the next set,
+        // or starts one of its own.
+        let taken = pool.lock().unwrap_or_else(|e| e.into_inner()).pop();
+        let mut buffers = taken.unwrap_or_default();
         if buffers.len() != plan.buffers.len() {
             buffers = vec![Vec::new(); plan.buffers.len()];
         }
@@ -809,7 +832,11 @@ impl<'p> Arena<'p> {
 
 impl Drop for Arena<'_> {
     fn drop(&mut self) {
-        *self.pool.lock().unwrap_or_else(|e| e.into_inner()) = std::mem::take(&mut self.buffers);
+        let buffers = std::mem::take(&mut self.buffers);
+        self.pool
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .push(buffers);
     }
 }
 

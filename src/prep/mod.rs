@@ -226,7 +226,9 @@ impl FrameResizer {
                         }
                         // By pixel size, so that each split is a loop over fixed-size pixels.
                         match format {
-                            PixelFormat::Gray8 => split_channels::<1>(sums, offsets, line_len, lines),
+                            PixelFormat::Gray8 => {
+                                split_channels::<1>(sums, offsets, line_len, lines)
+                            }
                             PixelFormat::Rgb8 | PixelFormat::Bgr8 => {
                                 split_channels::<3>(sums, offsets, line_len, lines)
                             }
