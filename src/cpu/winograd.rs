@@ -180,11 +180,18 @@ impl WinogradConv {
                     continue;
                 }
                 let src = &plane[y as usize * w..][..w];
-                let line = &mut s.line[..block];
-                line[..lo].fill(0.0);
                 let start = (x0 + lo as isize) as usize;
-                line[lo..hi].copy_from_slice(&src[start..start + (hi - lo)]);
-                line[hi..].fill(0.0);
+                // A chunk inside the image splits its rows straight from the
+                // input; one at an edge first copies them between zeros.
+                let line: &[f32] = if lo == 0 && hi == block {
+                    &src[start..start + block]
+                } else {
+                    let line = &mut s.line[..block];
+                    line[..lo].fill(0.0);
+                    line[lo..hi].copy_from_slice(&src[start..start + (hi - lo)]);
+                    line[hi..].fill(0.0);
+                    line
+                };
                 let (p0, rest) = row.split_at_mut(stride);
                 let (p1, rest) = rest.split_at_mut(stride);
                 let (p2, p3) = rest.split_at_mut(stride);
@@ -376,6 +383,9 @@ mod tests {
             (8, 16, 16, 16, Activation::LeakyRelu),
             (5, 7, 13, 130, Activation::Elu),
             (32, 24, 6, 300, Activation::Relu),
+            // Chunks of 34 tiles, three a tile row: the middle one lies
+            // inside the image and splits its rows straight from the input.
+            (160, 160, 4, 280, Activation::Relu),
         ] {
             let input = values(cin * h * w, 1);
             let weight: Vec<f32> = values(cout * cin * 9, 2).iter().map(|v| v * 0.3).collect();
