@@ -163,43 +163,47 @@ impl WinogradConv {
         s.m.resize(36 * cout * n, 0.0);
         s.q.resize(24 * n, 0.0);
         s.tile_rows.resize(16 * n, 0.0);
-        s.line.resize(block, 0.0);
         let x0 = 4 * tx0 as isize - 1;
         for ci in 0..cin {
             let plane = &input[ci * h * w..(ci + 1) * h * w];
-            // The six input rows of the tile row, zero outside the image:
-            // copied whole, then split into phases by a fixed stride.
-            let (lo, hi) = (
-                (-x0).clamp(0, block as isize) as usize,
-                (w as isize - x0).clamp(0, block as isize) as usize,
-            );
+            // The six input rows of the tile row, zero outside the image,
+            // split into phases straight from the input: quad t holds
+            // columns x0 + 4t .. x0 + 4t + 3. The quads wholly inside the
+            // image go by a fixed stride; the few at either edge (x0 is −1
+            // in a row's first chunk) read column by column.
+            let inside = |t: usize| {
+                let x = x0 + 4 * t as isize;
+                x >= 0 && x + 4 <= w as isize
+            };
+            let first = (0..stride).find(|&t| inside(t)).unwrap_or(stride);
+            let last = (first..stride).find(|&t| !inside(t)).unwrap_or(stride);
             for (j, row) in s.rows.chunks_exact_mut(block).enumerate() {
                 let y = (4 * ty + j) as isize - 1;
-                if y < 0 || y >= h as isize || hi <= lo {
+                if y < 0 || y >= h as isize {
                     row.fill(0.0);
                     continue;
                 }
                 let src = &plane[y as usize * w..][..w];
-                let start = (x0 + lo as isize) as usize;
-                // A chunk inside the image splits its rows straight from the
-                // input; one at an edge first copies them between zeros.
-                let line: &[f32] = if lo == 0 && hi == block {
-                    &src[start..start + block]
-                } else {
-                    let line = &mut s.line[..block];
-                    line[..lo].fill(0.0);
-                    line[lo..hi].copy_from_slice(&src[start..start + (hi - lo)]);
-                    line[hi..].fill(0.0);
-                    line
-                };
                 let (p0, rest) = row.split_at_mut(stride);
                 let (p1, rest) = rest.split_at_mut(stride);
                 let (p2, p3) = rest.split_at_mut(stride);
-                for (t, quad) in line.chunks_exact(4).enumerate() {
-                    p0[t] = quad[0];
-                    p1[t] = quad[1];
-                    p2[t] = quad[2];
-                    p3[t] = quad[3];
+                let mut phases = [p0, p1, p2, p3];
+                let column = |x: isize| usize::try_from(x).ok().and_then(|x| src.get(x).copied());
+                for t in (0..first).chain(last..stride) {
+                    for (r, phase) in phases.iter_mut().enumerate() {
+                        phase[t] = column(x0 + (4 * t + r) as isize).unwrap_or(0.0);
+                    }
+                }
+                if first < last {
+                    let start = (x0 + 4 * first as isize) as usize;
+                    let quads = src[start..start + 4 * (last - first)].chunks_exact(4);
+                    let [p0, p1, p2, p3] = &mut phases;
+                    for (t, quad) in (first..last).zip(quads) {
+                        p0[t] = quad[0];
+                        p1[t] = quad[1];
+                        p2[t] = quad[2];
+                        p3[t] = quad[3];
+                    }
                 }
             }
             // Vertical half: Bᵀ down each column.
@@ -357,7 +361,6 @@ struct Scratch {
     m: Vec<f32>,
     q: Vec<f32>,
     tile_rows: Vec<f32>,
-    line: Vec<f32>,
     packed: Vec<f32>,
 }
 
