@@ -83,34 +83,29 @@ evaluate() {
 # one (PyD-Net, about 3x cheaper a step) goes on to 256x512 without waiting
 # for the other. Name networks to run only those: `train-round3.sh pydnet`.
 # Stage 1: 128x256, stereo VO points, 6 epochs = 18,000 images per network,
-# from the round-2 models (VOPyD-Net's VO branch restarted at the new scale).
+# from the round-2 models.
 # Stage 2: 256x512, the paper's and the service's shape, fine-tuned on
 # monocular VO ("+ft").
-chain_vopydnet() {
-    train vopydnet-s1 --data "$DATA/train" --variant vopydnet --size 128x256 --epochs 6 --batch 4 \
-        --lr 2e-4 --points vo_stereo --init models/vopydnet.safetensors --reinit-vo \
-        > "$RUNS/vopydnet-s1.log" 2>&1
-    evaluate vopydnet-s1 vopydnet
-    train vopydnet-s2 --data "$DATA/train" --variant vopydnet --size 256x512 --epochs 1 --batch 4 \
-        --lr 1e-4 --points vo_mono --init "$RUNS/vopydnet-s1/model.safetensors" \
-        > "$RUNS/vopydnet-s2.log" 2>&1
-    evaluate vopydnet-s2 vopydnet
-}
-chain_pydnet() {
-    train pydnet-s1 --data "$DATA/train" --variant pydnet --size 128x256 --epochs 6 --batch 4 \
-        --lr 2e-4 --points vo_stereo --init models/pydnet.safetensors \
-        > "$RUNS/pydnet-s1.log" 2>&1
-    evaluate pydnet-s1 pydnet
-    train pydnet-s2 --data "$DATA/train" --variant pydnet --size 256x512 --epochs 1 --batch 4 \
-        --lr 1e-4 --points vo_mono --init "$RUNS/pydnet-s1/model.safetensors" \
-        > "$RUNS/pydnet-s2.log" 2>&1
-    evaluate pydnet-s2 pydnet
+# chain NETWORK [stage-1 flags...]: both stages of one network, each evaluated.
+chain() {
+    local network=$1
+    shift
+    train "$network-s1" --data "$DATA/train" --variant "$network" --size 128x256 --epochs 6 --batch 4 \
+        --lr 2e-4 --points vo_stereo --init "models/$network.safetensors" "$@" \
+        > "$RUNS/$network-s1.log" 2>&1
+    evaluate "$network-s1" "$network"
+    train "$network-s2" --data "$DATA/train" --variant "$network" --size 256x512 --epochs 1 --batch 4 \
+        --lr 1e-4 --points vo_mono --init "$RUNS/$network-s1/model.safetensors" \
+        > "$RUNS/$network-s2.log" 2>&1
+    evaluate "$network-s2" "$network"
 }
 networks=("$@")
 [ ${#networks[@]} -gt 0 ] || networks=(vopydnet pydnet)
 for network in "${networks[@]}"; do
     case $network in
-        vopydnet | pydnet) "chain_$network" & ;;
+        # VOPyD-Net's VO branch restarts at the new SD scale.
+        vopydnet) chain vopydnet --reinit-vo & ;;
+        pydnet) chain pydnet & ;;
         *) echo "train-round3.sh: unknown network '$network' (pydnet or vopydnet)" >&2; exit 2 ;;
     esac
 done
