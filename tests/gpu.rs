@@ -586,7 +586,12 @@ fn each_op_matches_the_cpu_fp32() {
 #[test]
 fn each_op_matches_the_cpu_fp16() {
     let _serial = serial();
-    per_op(Precision::Fp16, 4e-3);
+    // fp16 storage of a layer's input and of Winograd's transformed input V
+    // costs up to ~4e-3 of the layer's range: the worst op reached 3.5e-3
+    // and 4.0e-3 on two calibrations that differ only by the f32 rounding
+    // of the resized sample frame (docs/gpu.md). A wrong kernel is off by
+    // far more than 5e-3.
+    per_op(Precision::Fp16, 5e-3);
 }
 
 #[test]
