@@ -328,7 +328,23 @@ fn post_processing_is_the_formula_applied_to_the_two_passes() {
         .forward(&mirror(&image, w), Some(&mirror(&sd, w / 2)))
         .disparity;
     let d1f = mirror(&d1, w);
-    let pp = net.disparity(&image, Some(&sd), true);
+    // On one thread the passes run one after the other, on two at once
+    // (docs/cpu.md, "Flip post-processing"): both must give the formula.
+    for threads in [1, 2] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("a thread pool");
+        let pp = pool.install(|| net.disparity(&image, Some(&sd), true));
+        check_post_processing(&pp, &d0, &d1f, h, w, threads);
+    }
+    // Without PP it is the first pass alone.
+    assert_eq!(net.disparity(&image, Some(&sd), false), d0);
+}
+
+/// `pp` against the PP formula on the direct pass `d0` and the mirrored
+/// pass mirrored back, `d1f`.
+fn check_post_processing(pp: &[f32], d0: &[f32], d1f: &[f32], h: usize, w: usize, threads: usize) {
     for y in 0..h {
         for j in 0..w {
             let l = j as f32 / (w - 1) as f32;
@@ -337,11 +353,12 @@ fn post_processing_is_the_formula_applied_to_the_two_passes() {
             let rm = 1.0 - (20.0 * (lr - 0.05)).clamp(0.0, 1.0);
             let (a, b) = (d0[y * w + j], d1f[y * w + j]);
             let want = rm * a + lm * b + (1.0 - lm - rm) * (a + b) / 2.0;
-            assert!((pp[y * w + j] - want).abs() < 1e-6, "({y},{j})");
+            assert!(
+                (pp[y * w + j] - want).abs() < 1e-6,
+                "({y},{j}) on {threads} threads"
+            );
         }
     }
-    // Without PP it is the first pass alone.
-    assert_eq!(net.disparity(&image, Some(&sd), false), d0);
 }
 
 #[test]
