@@ -702,8 +702,8 @@ impl CpuNet {
         let flipped_sparse = sparse.map(|_| flipped_sparse.as_slice());
         // On several threads the two passes run at once, each one's
         // parallel loops stolen by the workers the other leaves idle: one
-        // after the other, a small plane's layer (one or two tasks) left a
-        // worker waiting, 8×16 planes twelve times a pass. Timed steps
+        // after the other, each layer on the smallest planes (one or two
+        // tasks) left a worker waiting, a dozen or more a pass. Timed steps
         // (`bench --layers`) stay one pass after the other, so that each
         // step's time is its own.
         if times.is_none() && rayon::current_num_threads() > 1 {
