@@ -61,10 +61,10 @@ def cpu_name():
     return platform.machine()
 
 
-def vopyd_bench(args, weights, jpath, env, frames, layers=False):
+def vopyd_bench(args, weights, jpath, env, layers=False):
     """One `vopyd bench --json` run of the exported weights; its configuration record."""
     run([args.vopyd, "bench", "--weights", weights, "--size", args.size,
-         "--frames", str(frames), "--warmup", str(args.warmup), "--json", jpath,
+         "--frames", str(args.frames), "--warmup", str(args.warmup), "--json", jpath,
          "--pp", "on" if args.pp else "off", "--power", "off"] + (["--layers"] if layers else []),
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     with open(jpath) as f:
@@ -128,11 +128,11 @@ def main():
                 sess.run(None, feeds)
                 times.append((time.perf_counter() - t) * 1e3)
             ort_ms.append(float(np.median(times)))
-            ours_ms.append(vopyd_bench(args, weights, jpath, env, args.frames)["latency_ms"]["p50"])
+            ours_ms.append(vopyd_bench(args, weights, jpath, env)["latency_ms"]["p50"])
         # What is not the network: preprocessing (resize, rasterise) and
         # depth, the mean frame less the steps of its last frame.
         for _ in range(args.rounds):
-            record = vopyd_bench(args, weights, jpath, env, args.frames, layers=True)
+            record = vopyd_bench(args, weights, jpath, env, layers=True)
             steps = sum(ms for _, ms in record.get("layers_ms", []))
             other_ms.append(max(record["latency_ms"]["mean"] - steps, 0.0))
 

@@ -706,28 +706,25 @@ impl CpuNet {
         // tasks) left a worker waiting, a dozen or more a pass. Timed steps
         // (`bench --layers`) stay one pass after the other, so that each
         // step's time is its own.
+        out.clear();
+        out.resize(slot.len, 0.0);
         if times.is_none() && rayon::current_num_threads() > 1 {
             let (direct, mirrored) = rayon::join(
                 || self.pass(image, sparse, &mut |_, _| {}, None),
                 || self.pass(flipped_image, flipped_sparse, &mut |_, _| {}, None),
             );
-            out.clear();
-            out.resize(slot.len, 0.0);
             post::flip_average_into(direct.read(slot), mirrored.read(slot), &self.ramp, out);
-            drop((direct, mirrored));
-            *self.flips.lock().unwrap_or_else(|e| e.into_inner()) = flips;
-            return;
+        } else {
+            // One set of buffers serves both passes, so the direct
+            // disparity is copied out before the mirrored pass overwrites it.
+            direct.clear();
+            direct.extend_from_slice(
+                self.pass(image, sparse, &mut |_, _| {}, times.as_deref_mut())
+                    .read(slot),
+            );
+            let mirrored = self.pass(flipped_image, flipped_sparse, &mut |_, _| {}, times);
+            post::flip_average_into(direct, mirrored.read(slot), &self.ramp, out);
         }
-        direct.clear();
-        direct.extend_from_slice(
-            self.pass(image, sparse, &mut |_, _| {}, times.as_deref_mut())
-                .read(slot),
-        );
-        let pass = self.pass(flipped_image, flipped_sparse, &mut |_, _| {}, times);
-        out.clear();
-        out.resize(direct.len(), 0.0);
-        post::flip_average_into(direct, pass.read(slot), &self.ramp, out);
-        drop(pass);
         *self.flips.lock().unwrap_or_else(|e| e.into_inner()) = flips;
     }
 }

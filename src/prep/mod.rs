@@ -199,8 +199,8 @@ impl FrameResizer {
         // summed row: the horizontal pass (a gather per tap and output) then
         // runs once per output row, not once per input row, and the vertical
         // one is a plain multiply-add over contiguous bytes. Resampling every
-        // input row horizontally first cost 4× the time of a KITTI frame
-        // to 128×256 (docs/cpu.md). The 1/255 rides on the vertical weights.
+        // input row horizontally first took 1.9–3× as long for a KITTI
+        // frame to 128×256 (docs/cpu.md). The 1/255 rides on the vertical weights.
         let band = ROWS_PER_TASK * w;
         red.par_chunks_mut(band)
             .zip(green.par_chunks_mut(band))
@@ -211,6 +211,10 @@ impl FrameResizer {
                     let ResizeScratch { sums, lines } = scratch;
                     sums.resize(row_values, 0.0);
                     lines.resize(channels * line_len, 0.0);
+                    // The splits below write only the first `fw` of each line.
+                    for line in lines.chunks_exact_mut(line_len) {
+                        line[fw..].fill(0.0);
+                    }
                     let rows = red
                         .chunks_exact_mut(w)
                         .zip(green.chunks_exact_mut(w))
@@ -220,9 +224,6 @@ impl FrameResizer {
                         for (i, &wt) in ty[y].weights.iter().enumerate() {
                             let at = (ty[y].start + i) * frame.stride();
                             accumulate_row(sums, &frame.data()[at..][..row_values], wt / 255.0);
-                        }
-                        for line in lines.chunks_exact_mut(line_len) {
-                            line[fw..].fill(0.0);
                         }
                         // By pixel size, so that each split is a loop over fixed-size pixels.
                         match format {
