@@ -76,6 +76,7 @@ fn main() -> anyhow::Result<()> {
                 init: None,
                 reinit_vo: false,
                 checkpoint_every: 0,
+                max_steps: None,
                 ablation: Default::default(),
             };
             let init = vopyd::train::initial_weights(variant, shape);

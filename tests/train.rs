@@ -289,6 +289,7 @@ fn config(variant: Variant, data: &Path, epochs: usize) -> TrainConfig {
         init: None,
         reinit_vo: false,
         checkpoint_every: 0,
+        max_steps: None,
         ablation: Default::default(),
     }
 }
@@ -775,6 +776,74 @@ fn a_checkpoint_inside_an_epoch_resumes_at_the_next_step() {
     }
     let rows = vopyd::train::trainer::read_log(&b.join("losses.csv")).unwrap();
     assert_eq!(rows.len(), 3, "every step logged once");
+}
+
+#[test]
+fn a_step_budget_stops_inside_an_epoch_and_a_larger_one_resumes_there() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data_dir = tmp.path().join("data");
+    let dataset = tiny_dataset(&data_dir);
+    let shape = Shape::new(64, 128).unwrap();
+    let set = TrainSet::load(&dataset, shape, PointsSource::Stereo, &|| {}).unwrap();
+    let init = vopyd::sample::seeded_weights(Variant::PydNet, shape);
+    let cfg = config(Variant::PydNet, &data_dir, 1);
+    let (whole, budgeted) = (tmp.path().join("whole"), tmp.path().join("budgeted"));
+    let mut uninterrupted = Vec::new();
+    Trainer::new(cfg.clone(), &init, 0.54, &whole)
+        .unwrap()
+        .run_epoch(&set, &mut |r| uninterrupted.push(r.terms.total))
+        .unwrap();
+    assert_eq!(uninterrupted.len(), 3);
+
+    let mut run = Trainer::new(
+        TrainConfig {
+            max_steps: Some(2),
+            ..cfg
+        },
+        &init,
+        0.54,
+        &budgeted,
+    )
+    .unwrap();
+    assert_eq!(run.remaining_steps(&set), 2);
+    let mut steps = Vec::new();
+    run.run_epoch(&set, &mut |r| steps.push(r.step)).unwrap();
+    assert_eq!(
+        steps,
+        vec![0, 1],
+        "the budget ends the epoch after 2 of its 3 steps"
+    );
+    assert!(run.finished());
+    assert_eq!(run.state().epochs_done, 0, "the epoch is not done");
+    assert!(
+        budgeted.join("model.safetensors").exists(),
+        "the budget's end is checkpointed"
+    );
+
+    // Raising the budget (`train --resume --max-steps`) goes on at step 2,
+    // from the checkpoint, as the run without a budget did.
+    let mut resumed = Trainer::resume(&budgeted).unwrap();
+    assert!(resumed.finished(), "config.json keeps the budget");
+    resumed.set_max_steps(None).unwrap();
+    assert!(
+        !Trainer::resume(&budgeted).unwrap().finished(),
+        "config.json records the new budget"
+    );
+    let mut rest = Vec::new();
+    resumed
+        .run_epoch(&set, &mut |r| rest.push((r.step, r.terms.total)))
+        .unwrap();
+    assert_eq!(rest.len(), 1);
+    assert_eq!(rest[0].0, 2);
+    let rel = (rest[0].1 - uninterrupted[2]).abs() / uninterrupted[2].abs();
+    assert!(
+        rel < 1e-5,
+        "step 2: {} resumed vs {}",
+        rest[0].1,
+        uninterrupted[2]
+    );
+    assert!(resumed.finished());
+    assert_eq!(resumed.state().epochs_done, 1);
 }
 
 /// Resumes the run stopped after step 1 of 3 in `run_dir`, checks that it

@@ -52,6 +52,11 @@ pub struct TrainConfig {
     /// Parts of VOPyD-Net's VO branch switched off (the paper's ablations).
     #[serde(default)]
     pub ablation: Ablation,
+    /// Stop after this many steps in all, inside an epoch if need be (a
+    /// budget in images rather than passes). The learning rate still
+    /// follows `epochs`.
+    #[serde(default)]
+    pub max_steps: Option<usize>,
 }
 
 impl TrainConfig {
@@ -411,9 +416,34 @@ impl Trainer {
         self.shape
     }
 
-    /// Whether every epoch has run.
+    /// Whether every epoch has run, or the step budget (`max_steps`) is spent.
     pub fn finished(&self) -> bool {
         self.state.epochs_done >= self.config.epochs
+            || self
+                .config
+                .max_steps
+                .is_some_and(|budget| self.state.steps_done >= budget)
+    }
+
+    /// Sets the run's step budget (`None`: all its epochs) and records it in
+    /// `config.json`, so that a resumed run can be stopped earlier or later
+    /// than it was started with.
+    pub fn set_max_steps(&mut self, max_steps: Option<usize>) -> Result<(), TrainError> {
+        self.config.max_steps = max_steps;
+        let config_path = self.run_dir.join("config.json");
+        let json = serde_json::to_string_pretty(&self.config).expect("the config serialises");
+        write_atomic(&config_path, json.as_bytes())
+    }
+
+    /// Steps left to train: the rest of the epochs, or of the step budget if it ends first.
+    pub fn remaining_steps(&self, set: &TrainSet) -> usize {
+        let steps = self.steps_per_epoch(set);
+        let by_epochs = self.config.epochs.saturating_sub(self.state.epochs_done) * steps
+            - self.state.steps_into_epoch.min(steps);
+        match self.config.max_steps {
+            Some(budget) => by_epochs.min(budget.saturating_sub(self.state.steps_done)),
+            None => by_epochs,
+        }
     }
 
     /// Steps in one epoch over `set` (incomplete last batches are dropped).
@@ -482,6 +512,8 @@ impl Trainer {
 
     /// Trains the rest of the current epoch, logging every step and
     /// checkpointing at its end and every `checkpoint_every` steps inside it.
+    /// A step budget (`max_steps`) that runs out inside the epoch ends it
+    /// there, with a checkpoint.
     pub fn run_epoch(
         &mut self,
         set: &TrainSet,
@@ -505,7 +537,11 @@ impl Trainer {
             .map_err(io_error(&csv_path))?;
         let mut sum = LossTerms::default();
         let first = self.state.steps_into_epoch.min(steps);
-        for step in first..steps {
+        let last = match self.config.max_steps {
+            Some(budget) => steps.min(first + budget.saturating_sub(self.state.steps_done)),
+            None => steps,
+        };
+        for step in first..last {
             let indices = &order[step * batch_size..(step + 1) * batch_size];
             let mut rng = ChaCha8Rng::seed_from_u64(
                 self.config.seed.wrapping_add(1)
@@ -538,10 +574,12 @@ impl Trainer {
             });
         }
         csv.flush().map_err(io_error(&csv_path))?;
-        self.state.epochs_done += 1;
-        self.state.steps_into_epoch = 0;
+        if last == steps {
+            self.state.epochs_done += 1;
+            self.state.steps_into_epoch = 0;
+        }
         self.checkpoint()?;
-        Ok(sum.scaled((steps - first).max(1) as f32))
+        Ok(sum.scaled((last - first).max(1) as f32))
     }
 
     /// The current weights in the contract's form.

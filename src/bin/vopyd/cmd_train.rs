@@ -58,6 +58,11 @@ pub struct Args {
     /// Seeds the epoch orders and the augmentation.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Stop after N steps in all (N × batch images), even inside an epoch; the
+    /// learning rate still follows --epochs. With --resume it replaces the
+    /// run's budget.
+    #[arg(long)]
+    pub max_steps: Option<usize>,
     /// Where the training runs: cpu (burn's own kernels), libtorch (PyTorch's CPU
     /// kernels, --features train-tch), or a GPU through burn's wgpu or CUDA
     /// backend (--features train-wgpu or train-cuda). A run may resume on another.
@@ -100,6 +105,9 @@ pub fn run(args: Args) -> Result<()> {
     let (mut trainer, set) = match &args.resume {
         Some(run_dir) => {
             let mut trainer = Trainer::resume_on(args.device, run_dir)?;
+            if args.max_steps.is_some() {
+                trainer.set_max_steps(args.max_steps)?;
+            }
             let s = trainer.state();
             eprintln!(
                 "resuming {} after epoch {} of {} ({} steps)",
@@ -110,8 +118,9 @@ pub fn run(args: Args) -> Result<()> {
             );
             if trainer.finished() {
                 eprintln!(
-                    "{} has finished all its epochs; nothing to do",
-                    run_dir.display()
+                    "{} has finished (step {} of its budget); nothing to do",
+                    run_dir.display(),
+                    s.steps_done
                 );
                 return write_outputs(&trainer, run_dir);
             }
@@ -152,6 +161,7 @@ pub fn run(args: Args) -> Result<()> {
                 init: args.init.clone(),
                 reinit_vo: args.reinit_vo,
                 checkpoint_every: args.checkpoint_every,
+                max_steps: args.max_steps,
                 ablation: vopyd::train::Ablation {
                     autoencoder: !args.no_autoencoder,
                     skip: !args.no_skip,
@@ -181,13 +191,16 @@ pub fn run(args: Args) -> Result<()> {
         .expect("one of them is set");
     let config = trainer.config().clone();
     let steps = trainer.steps_per_epoch(&set);
-    let remaining = (config.epochs - trainer.state().epochs_done) * steps
-        - trainer.state().steps_into_epoch.min(steps);
+    let remaining = trainer.remaining_steps(&set);
     eprintln!(
-        "training {} at {} for {} epochs of {steps} steps (batch {}, lr {:e}); checkpoint every {} in {}",
+        "training {} at {} for {} epochs of {steps} steps{} (batch {}, lr {:e}); checkpoint every {} in {}",
         config.variant,
         config.size,
         config.epochs,
+        match config.max_steps {
+            Some(budget) => format!(", stopping at step {budget}"),
+            None => String::new(),
+        },
         config.batch,
         config.learning_rate,
         match config.checkpoint_every {
@@ -228,10 +241,19 @@ pub fn run(args: Args) -> Result<()> {
             bar.set_message(message);
             bar.inc(1);
         })?;
-        let done = trainer.state().epochs_done;
+        let state = trainer.state();
+        let done = match state.steps_into_epoch {
+            // The step budget ended this epoch early.
+            0 => format!("epoch {}/{}", state.epochs_done, config.epochs),
+            into => format!(
+                "step {} (--max-steps), {into} steps into epoch {}/{}",
+                state.steps_done,
+                state.epochs_done + 1,
+                config.epochs
+            ),
+        };
         let summary = format!(
-            "epoch {done}/{}: mean loss {:.4} (appearance {:.4}, lr {:.4}, inner {:.4}, outer {:.4}), {:.0} s so far; checkpoint saved",
-            config.epochs,
+            "{done}: mean loss {:.4} (appearance {:.4}, lr {:.4}, inner {:.4}, outer {:.4}), {:.0} s so far; checkpoint saved",
             mean.total,
             mean.appearance,
             mean.lr,
