@@ -82,11 +82,17 @@ evaluate() {
 # Each network runs its own chain, stage 1 then stage 2, so that the faster
 # one (PyD-Net, about 3x cheaper a step) goes on to 256x512 without waiting
 # for the other. Name networks to run only those: `train-round3.sh pydnet`.
-# Stage 1: 128x256, stereo VO points, 6 epochs = 18,000 images per network,
-# from the round-2 models.
+# Stage 1: 128x256, stereo VO points, from the round-2 models. PyD-Net runs
+# 6 epochs = 18,000 images. VOPyD-Net stops at 1,800 steps (7,200 images):
+# from step 1,000 on its held-out abs rel with monocular points rose while
+# its loss stayed flat (docs/training.md), so it goes on to
+# Stage 1m (VOPyD-Net): 128x256 with monocular VO points, to 18,000 images
+# in all (2,700 steps). Here it ran as two runs: exp-mono-ft (750 steps,
+# from stage 1's step 1,800, not carried) and vopydnet-s1m from its end,
+# whose budget is the remaining 1,950 steps.
 # Stage 2: 256x512, the paper's and the service's shape, fine-tuned on
 # monocular VO ("+ft").
-# chain NETWORK [stage-1 flags...]: both stages of one network, each evaluated.
+# chain NETWORK [stage-1 flags...]: the stages of one network, each evaluated.
 chain() {
     local network=$1
     shift
@@ -94,8 +100,16 @@ chain() {
         --lr 2e-4 --points vo_stereo --init "models/$network.safetensors" "$@" \
         > "$RUNS/$network-s1.log" 2>&1
     evaluate "$network-s1" "$network"
+    local last=$network-s1
+    if [ "$network" = vopydnet ]; then
+        train vopydnet-s1m --data "$DATA/train" --variant vopydnet --size 128x256 --epochs 4 --batch 4 \
+            --lr 1e-4 --points vo_mono --max-steps 2700 --init "$RUNS/vopydnet-s1/model.safetensors" \
+            >> "$RUNS/vopydnet-s1m.log" 2>&1
+        evaluate vopydnet-s1m vopydnet
+        last=vopydnet-s1m
+    fi
     train "$network-s2" --data "$DATA/train" --variant "$network" --size 256x512 --epochs 1 --batch 4 \
-        --lr 1e-4 --points vo_mono --init "$RUNS/$network-s1/model.safetensors" \
+        --lr 1e-4 --points vo_mono --init "$RUNS/$last/model.safetensors" \
         > "$RUNS/$network-s2.log" 2>&1
     evaluate "$network-s2" "$network"
 }
@@ -104,7 +118,7 @@ networks=("$@")
 for network in "${networks[@]}"; do
     case $network in
         # VOPyD-Net's VO branch restarts at the new SD scale.
-        vopydnet) chain vopydnet --reinit-vo & ;;
+        vopydnet) chain vopydnet --reinit-vo --max-steps 1800 & ;;
         pydnet) chain pydnet & ;;
         *) echo "train-round3.sh: unknown network '$network' (pydnet or vopydnet)" >&2; exit 2 ;;
     esac
