@@ -61,11 +61,14 @@ train() {
     if [ -f "$RUNS/$run/config.json" ] && [ ! -f "$RUNS/$run/checkpoint/state.json" ]; then
         rm -r "${RUNS:?}/$run"
     fi
-    # One thread each, burn's (rayon) and libtorch's (OpenMP): the two runs side by side fill two cores.
+    # THREADS each, burn's (rayon) and libtorch's (OpenMP): by default one, so
+    # that the two chains side by side fill two cores; give a chain that runs
+    # alone both (`THREADS=2 train-round3.sh vopydnet`).
+    local threads=${THREADS:-1}
     if [ -f "$RUNS/$run/config.json" ]; then
-        RAYON_NUM_THREADS=1 OMP_NUM_THREADS=1 nice -n 19 "$bin" train --resume "$RUNS/$run" --device "$DEVICE"
+        RAYON_NUM_THREADS=$threads OMP_NUM_THREADS=$threads nice -n 19 "$bin" train --resume "$RUNS/$run" --device "$DEVICE"
     else
-        RAYON_NUM_THREADS=1 OMP_NUM_THREADS=1 nice -n 19 "$bin" train --out "$RUNS/$run" --checkpoint-every 50 \
+        RAYON_NUM_THREADS=$threads OMP_NUM_THREADS=$threads nice -n 19 "$bin" train --out "$RUNS/$run" --checkpoint-every 50 \
             --device "$DEVICE" "$@"
     fi
 }
