@@ -75,8 +75,10 @@ fn point_scale_rescales_the_score_of_a_network_that_ignores_points() {
     let at_one = sample_report(pydnet(), 1.0).median_ratio;
     let at_two = sample_report(pydnet(), 2.0).median_ratio;
     assert!(at_one.is_finite() && at_one > 0.0, "median ratio {at_one}");
+    // Not exactly: the score caps depth at 80 m before the ratio, so the few
+    // pixels predicted beyond it at S = 1 and not at S = 2 change rank.
     assert!(
-        (at_two * 2.0 / at_one - 1.0).abs() < 1e-6,
+        (at_two * 2.0 / at_one - 1.0).abs() < 1e-3,
         "median ratio {at_one} at 1, {at_two} at 2"
     );
 }
