@@ -93,7 +93,7 @@ fn main() -> anyhow::Result<()> {
             .collect();
         let spec = LineChart {
             title: format!("{title}: abs rel, vo_mono points"),
-            x_label: "images seen in round 3, stage 1 (128×256)".into(),
+            x_label: "images seen in round 3 at 128×256 (stages 1 and 1m)".into(),
             y_label: "abs rel (lower is better)".into(),
             ..LineChart::default()
         };
