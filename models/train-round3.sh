@@ -94,7 +94,8 @@ evaluate() {
 # from stage 1's step 1,800, not carried) and vopydnet-s1m from its end,
 # whose budget is the remaining 1,950 steps.
 # Stage 2: 256x512, the paper's and the service's shape, fine-tuned on
-# monocular VO ("+ft").
+# monocular VO ("+ft"). PyD-Net's ran as `--epochs 1`, which is the same
+# 750 steps at the same learning rate.
 # chain NETWORK [stage-1 flags...]: the stages of one network, each evaluated.
 chain() {
     local network=$1
@@ -111,8 +112,12 @@ chain() {
         evaluate vopydnet-s1m vopydnet
         last=vopydnet-s1m
     fi
-    train "$network-s2" --data "$DATA/train" --variant "$network" --size 256x512 --epochs 1 --batch 4 \
-        --lr 1e-4 --points vo_mono --init "$RUNS/$last/model.safetensors" \
+    # Planned as 3 epochs (the learning rate halves for the third), budgeted
+    # to 1 (750 steps) as PyD-Net's stage 2 ran: `train --resume RUN
+    # --max-steps 2250` (and removing its eval-*.json) extends it if the
+    # held-out sets are still improving.
+    train "$network-s2" --data "$DATA/train" --variant "$network" --size 256x512 --epochs 3 --max-steps 750 \
+        --batch 4 --lr 1e-4 --points vo_mono --init "$RUNS/$last/model.safetensors" \
         > "$RUNS/$network-s2.log" 2>&1
     evaluate "$network-s2" "$network"
 }
