@@ -3,7 +3,7 @@
 //! errors for bad data.
 
 use burn::prelude::*;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use vopyd::cpu::CpuNet;
 use vopyd::dataset::{Dataset, PointsSource};
 use vopyd::model::{Shape, Variant};
@@ -233,11 +233,12 @@ fn burn_network_matches_the_cpu_engine_for_the_resnet_variants_at_two_sizes() {
 
 #[test]
 fn vomonodepth_steps_lower_the_loss() {
-    let tmp = tempfile::tempdir().unwrap();
-    let data_dir = tmp.path().join("data");
-    let dataset = tiny_dataset(&data_dir);
-    let shape = Shape::new(64, 128).unwrap();
-    let set = TrainSet::load(&dataset, shape, PointsSource::Stereo, &|| {}).unwrap();
+    let TinySet {
+        tmp,
+        data_dir,
+        shape,
+        set,
+    } = tiny_set();
     let init = vopyd::train::initial_weights(Variant::VoMonodepth, shape);
     let mut cfg = config(Variant::VoMonodepth, &data_dir, 1);
     cfg.batch = 1;
@@ -276,6 +277,28 @@ fn tiny_dataset(dir: &Path) -> Dataset {
     Dataset::open(dir).unwrap()
 }
 
+/// [`tiny_dataset`] in a temporary folder, loaded at 64×128 with stereo points.
+struct TinySet {
+    tmp: tempfile::TempDir,
+    data_dir: PathBuf,
+    shape: Shape,
+    set: TrainSet,
+}
+
+fn tiny_set() -> TinySet {
+    let tmp = tempfile::tempdir().unwrap();
+    let data_dir = tmp.path().join("data");
+    let dataset = tiny_dataset(&data_dir);
+    let shape = Shape::new(64, 128).unwrap();
+    let set = TrainSet::load(&dataset, shape, PointsSource::Stereo, &|| {}).unwrap();
+    TinySet {
+        tmp,
+        data_dir,
+        shape,
+        set,
+    }
+}
+
 fn config(variant: Variant, data: &Path, epochs: usize) -> TrainConfig {
     TrainConfig {
         variant: variant.name().into(),
@@ -296,11 +319,12 @@ fn config(variant: Variant, data: &Path, epochs: usize) -> TrainConfig {
 
 #[test]
 fn a_few_steps_lower_the_loss_and_the_checkpoint_resumes_exactly() {
-    let tmp = tempfile::tempdir().unwrap();
-    let data_dir = tmp.path().join("data");
-    let dataset = tiny_dataset(&data_dir);
-    let shape = Shape::new(64, 128).unwrap();
-    let set = TrainSet::load(&dataset, shape, PointsSource::Stereo, &|| {}).unwrap();
+    let TinySet {
+        tmp,
+        data_dir,
+        shape,
+        set,
+    } = tiny_set();
     assert_eq!(set.samples.len(), 6);
     let init = vopyd::sample::seeded_weights(Variant::VopydNet, shape);
 
@@ -655,11 +679,12 @@ fn relative_error_at_points(map: &[f32], sparse: &[f32]) -> f32 {
 
 #[test]
 fn the_vo_branch_starts_as_an_average_of_the_points_and_its_residual_grows() {
-    let tmp = tempfile::tempdir().unwrap();
-    let data_dir = tmp.path().join("data");
-    let dataset = tiny_dataset(&data_dir);
-    let shape = Shape::new(64, 128).unwrap();
-    let set = TrainSet::load(&dataset, shape, PointsSource::Stereo, &|| {}).unwrap();
+    let TinySet {
+        tmp,
+        data_dir,
+        shape,
+        set,
+    } = tiny_set();
     let init = vopyd::train::initial_weights(Variant::VopydNet, shape);
     // The exported start, run by the CPU engine: DD follows the points and
     // stays a disparity everywhere, where round 2's start gave DD in ±10.
@@ -727,11 +752,12 @@ fn the_vo_branch_starts_as_an_average_of_the_points_and_its_residual_grows() {
 
 #[test]
 fn a_checkpoint_inside_an_epoch_resumes_at_the_next_step() {
-    let tmp = tempfile::tempdir().unwrap();
-    let data_dir = tmp.path().join("data");
-    let dataset = tiny_dataset(&data_dir);
-    let shape = Shape::new(64, 128).unwrap();
-    let set = TrainSet::load(&dataset, shape, PointsSource::Stereo, &|| {}).unwrap();
+    let TinySet {
+        tmp,
+        data_dir,
+        shape,
+        set,
+    } = tiny_set();
     let init = vopyd::sample::seeded_weights(Variant::PydNet, shape);
     let mut cfg = config(Variant::PydNet, &data_dir, 1);
     cfg.checkpoint_every = 1;
@@ -780,11 +806,12 @@ fn a_checkpoint_inside_an_epoch_resumes_at_the_next_step() {
 
 #[test]
 fn a_step_budget_stops_inside_an_epoch_and_a_larger_one_resumes_there() {
-    let tmp = tempfile::tempdir().unwrap();
-    let data_dir = tmp.path().join("data");
-    let dataset = tiny_dataset(&data_dir);
-    let shape = Shape::new(64, 128).unwrap();
-    let set = TrainSet::load(&dataset, shape, PointsSource::Stereo, &|| {}).unwrap();
+    let TinySet {
+        tmp,
+        data_dir,
+        shape,
+        set,
+    } = tiny_set();
     let init = vopyd::sample::seeded_weights(Variant::PydNet, shape);
     let cfg = config(Variant::PydNet, &data_dir, 1);
     let (whole, budgeted) = (tmp.path().join("whole"), tmp.path().join("budgeted"));
@@ -880,11 +907,12 @@ fn ablated(data_dir: &Path, run: &Path, ablation: vopyd::train::Ablation, shape:
 #[test]
 fn ablations_switch_off_what_they_name_and_nothing_else() {
     use vopyd::train::Ablation;
-    let tmp = tempfile::tempdir().unwrap();
-    let data_dir = tmp.path().join("data");
-    let dataset = tiny_dataset(&data_dir);
-    let shape = Shape::new(64, 128).unwrap();
-    let set = TrainSet::load(&dataset, shape, PointsSource::Stereo, &|| {}).unwrap();
+    let TinySet {
+        tmp,
+        data_dir,
+        shape,
+        set,
+    } = tiny_set();
     let init = vopyd::train::initial_weights(Variant::VopydNet, shape);
     let steps = |t: &mut Trainer| {
         for step in 0..3 {
