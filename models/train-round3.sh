@@ -29,6 +29,8 @@ for carried in models/round3/*/; do
         mkdir -p "$RUNS/$run/checkpoint"
         cp "$carried"/config.json "$carried"/losses.csv "$RUNS/$run/"
         cp "$carried"/checkpoint/* "$RUNS/$run/checkpoint/"
+        # A run's latest weights, which the next stage starts from and eval reads.
+        cp "$carried"/checkpoint/model.safetensors "$RUNS/$run/model.safetensors"
     fi
 done
 # DEVICE=libtorch trains on PyTorch's CPU kernels, several times faster than
