@@ -98,3 +98,125 @@ fn the_shipped_models_are_trained_not_seeded() {
     );
     assert!(pydnet.abs_rel < 0.4, "PyD-Net: {pydnet:?}");
 }
+
+/// What the VO branch of `weights` makes of each frame of the sample
+/// sequence (a seed that training never saw), with its monocular points:
+/// the relative error of DD against SD at the points, DD's range, and the
+/// relative error of the final disparity at the points.
+fn vo_branch_on_the_sample(weights: Weights) -> Vec<(f32, (f32, f32), f32)> {
+    use vopyd::prep::{self, FrameView, PixelFormat, PointsFrame};
+    let dataset = Dataset::open(Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/examples/data/sample"
+    )))
+    .unwrap();
+    let shape = weights.trained_size().unwrap();
+    let net = vopyd::cpu::CpuNet::new(weights, shape);
+    let seq = &dataset.sequences[0];
+    let (h, w) = (shape.height(), shape.width());
+    (0..seq.len())
+        .map(|i| {
+            let left = seq.left(i).unwrap();
+            let (cw, ch) = (left.width() as usize, left.height() as usize);
+            let view = FrameView::new(left.as_raw(), cw, ch, 3 * cw, PixelFormat::Rgb8).unwrap();
+            let image = prep::frame_to_tensor(&view, shape);
+            let (_, points) = seq.points(i, vopyd::dataset::PointsSource::Mono).unwrap();
+            let points: Vec<glam::Vec3> = points
+                .unwrap()
+                .into_iter()
+                .map(glam::Vec3::from_array)
+                .collect();
+            let raster = |gh: usize, gw: usize| {
+                let mut grid = Vec::new();
+                prep::rasterize(
+                    &points,
+                    PointsFrame::Camera,
+                    &seq.calib.intrinsics(),
+                    cw,
+                    ch,
+                    gh,
+                    gw,
+                    seq.calib.baseline as f32,
+                    &mut grid,
+                );
+                grid
+            };
+            let (sd_half, sd_full) = (raster(h / 2, w / 2), raster(h, w));
+            let dd = net.sparse_autoencoder(&sd_half);
+            let range = dd
+                .iter()
+                .fold((f32::MAX, f32::MIN), |(l, h), &v| (l.min(v), h.max(v)));
+            let out = net.forward(&image, Some(&sd_half));
+            (
+                relative_error_at_points(&dd, &sd_half),
+                range,
+                relative_error_at_points(&out.disparity, &sd_full),
+            )
+        })
+        .collect()
+}
+
+/// The median over the pixels where SD has a point of |x − SD| / SD.
+///
+/// The median, because the branch is meant to smooth: monocular VO points
+/// carry 5% depth noise and a scale drift, and where a near point sits
+/// beside a far one at a depth edge the densified map lies between them.
+/// The mean of the same errors is about twice the median on the sample.
+fn relative_error_at_points(map: &[f32], sparse: &[f32]) -> f32 {
+    let mut errors: Vec<f32> = map
+        .iter()
+        .zip(sparse)
+        .filter(|(_, &s)| s > 0.0)
+        .map(|(&m, &s)| (m - s).abs() / s)
+        .collect();
+    assert!(!errors.is_empty(), "no point in the frame");
+    let mid = errors.len() / 2;
+    *errors.select_nth_unstable_by(mid, f32::total_cmp).1
+}
+
+/// Round 3's best VOPyD-Net so far (its stage 1m, carried in models/round3/),
+/// whose VO branch trained from the fixed start of issue 12. The shipped
+/// model is still round 2's, whose branch predates that fix (DD in ±10).
+/// When a round-3 model replaces it, the two tests below move to
+/// `model("vopydnet.safetensors")`.
+fn round3_vopydnet() -> Weights {
+    Weights::load(model("round3/vopydnet-s1m/checkpoint/model.safetensors")).unwrap()
+}
+
+#[test]
+fn the_trained_vo_branch_follows_its_points_and_stays_a_disparity() {
+    // Issue 12's contract for the VO branch, on a trained model: DD within
+    // 10% of SD at the points (the median point) and inside [0, 0.3] of the
+    // width everywhere, and the final disparity within 10% of SD at the points.
+    let frames = vo_branch_on_the_sample(round3_vopydnet());
+    for (i, &(dd_error, (lo, hi), disparity_error)) in frames.iter().enumerate() {
+        eprintln!("frame {i}: DD {dd_error:.4} off SD at the points, DD in [{lo:.4}, {hi:.4}], d {disparity_error:.4} off SD");
+        assert!(
+            dd_error < 0.10,
+            "frame {i}: DD is {dd_error:.3} off SD at the points"
+        );
+        assert!(lo >= 0.0 && hi <= 0.3, "frame {i}: DD spans [{lo}, {hi}]");
+        assert!(
+            disparity_error < 0.10,
+            "frame {i}: the disparity is {disparity_error:.3} off SD at the points"
+        );
+    }
+}
+
+#[test]
+fn the_trained_vopydnet_reads_its_scale_from_the_points() {
+    // Scaling every VO point's depth by s must move the predicted depth by
+    // about s (issue 12: within 25% of it, over s = 0.25 to 4). The score
+    // divides the prediction by s, so a network that follows its points
+    // keeps its median ratio d/d* as at s = 1; one that ignores them (the
+    // PyD-Net test above) has it times 1/s.
+    let at_one = sample_report(round3_vopydnet(), 1.0).median_ratio;
+    for s in [0.25, 0.5, 2.0, 4.0] {
+        let moved = s * sample_report(round3_vopydnet(), s as f32).median_ratio / at_one;
+        eprintln!("points ×{s}: median depth ×{moved:.3}");
+        assert!(
+            (moved / s - 1.0).abs() <= 0.25,
+            "points ×{s} moved the median depth ×{moved:.3}"
+        );
+    }
+}
