@@ -421,6 +421,54 @@ pub fn save_png(image: &RgbImage, path: &Path) -> Result<(), ChartError> {
     })
 }
 
+/// A vertical colour bar `width × height`: `colour_at(t)` from t = 1 at the
+/// top to t = 0 at the bottom, with each tick (t, label) drawn as a short
+/// line and its label to the right of the bar.
+pub fn colour_bar(
+    title: &str,
+    width: u32,
+    height: u32,
+    ticks: &[(f64, String)],
+    colour_at: impl Fn(f64) -> [u8; 3],
+) -> Result<RgbImage, ChartError> {
+    let bar = (width / 3).max(8) as i32;
+    let margin = 10i32;
+    render(title, width, height, |root| {
+        let span = (height as i32 - 2 * margin).max(1);
+        let y_of = |t: f64| margin + ((1.0 - t) * span as f64).round() as i32;
+        for y in margin..margin + span {
+            let t = 1.0 - (y - margin) as f64 / span as f64;
+            let [r, g, b] = colour_at(t);
+            root.draw(&Rectangle::new(
+                [(4, y), (4 + bar, y + 1)],
+                RGBColor(r, g, b).filled(),
+            ))
+            .map_err(|x| x.to_string())?;
+        }
+        for (t, label) in ticks {
+            let y = y_of(*t);
+            root.draw(&PathElement::new(
+                vec![(4 + bar, y), (8 + bar, y)],
+                BLACK.stroke_width(1),
+            ))
+            .map_err(|x| x.to_string())?;
+            root.draw(&Text::new(
+                label.clone(),
+                (11 + bar, y),
+                (FAMILY, 14)
+                    .into_font()
+                    .color(&BLACK)
+                    .pos(plotters::style::text_anchor::Pos::new(
+                        plotters::style::text_anchor::HPos::Left,
+                        plotters::style::text_anchor::VPos::Center,
+                    )),
+            ))
+            .map_err(|x| x.to_string())?;
+        }
+        Ok(())
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -503,52 +551,4 @@ mod tests {
         let s = stack(&[m.clone(), RgbImage::new(300, 50)]);
         assert_eq!(s.dimensions(), (400, 170));
     }
-}
-
-/// A vertical colour bar `width × height`: `colour_at(t)` from t = 1 at the
-/// top to t = 0 at the bottom, with each tick (t, label) drawn as a short
-/// line and its label to the right of the bar.
-pub fn colour_bar(
-    title: &str,
-    width: u32,
-    height: u32,
-    ticks: &[(f64, String)],
-    colour_at: impl Fn(f64) -> [u8; 3],
-) -> Result<RgbImage, ChartError> {
-    let bar = (width / 3).max(8) as i32;
-    let margin = 10i32;
-    render(title, width, height, |root| {
-        let span = (height as i32 - 2 * margin).max(1);
-        let y_of = |t: f64| margin + ((1.0 - t) * span as f64).round() as i32;
-        for y in margin..margin + span {
-            let t = 1.0 - (y - margin) as f64 / span as f64;
-            let [r, g, b] = colour_at(t);
-            root.draw(&Rectangle::new(
-                [(4, y), (4 + bar, y + 1)],
-                RGBColor(r, g, b).filled(),
-            ))
-            .map_err(|x| x.to_string())?;
-        }
-        for (t, label) in ticks {
-            let y = y_of(*t);
-            root.draw(&PathElement::new(
-                vec![(4 + bar, y), (8 + bar, y)],
-                BLACK.stroke_width(1),
-            ))
-            .map_err(|x| x.to_string())?;
-            root.draw(&Text::new(
-                label.clone(),
-                (11 + bar, y),
-                (FAMILY, 14)
-                    .into_font()
-                    .color(&BLACK)
-                    .pos(plotters::style::text_anchor::Pos::new(
-                        plotters::style::text_anchor::HPos::Left,
-                        plotters::style::text_anchor::VPos::Center,
-                    )),
-            ))
-            .map_err(|x| x.to_string())?;
-        }
-        Ok(())
-    })
 }

@@ -185,7 +185,10 @@ pub struct Shape {
 impl Shape {
     /// Validates that both dimensions are positive multiples of 64, at most [`MAX_SIDE`].
     pub fn new(height: usize, width: usize) -> Result<Shape, ShapeError> {
-        if height == 0 || width == 0 || height % SHAPE_MULTIPLE != 0 || width % SHAPE_MULTIPLE != 0
+        if height == 0
+            || width == 0
+            || !height.is_multiple_of(SHAPE_MULTIPLE)
+            || !width.is_multiple_of(SHAPE_MULTIPLE)
         {
             return Err(ShapeError::NotMultiple { height, width });
         }

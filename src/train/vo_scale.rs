@@ -124,7 +124,7 @@ pub fn reinit_vo_branch(weights: &mut Weights, seed: u64) {
         return;
     }
     let variant = weights.variant();
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5EED_0F_DD);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5EED_0FDD);
     for i in 0..spec::SPARSE_KERNELS.len() {
         let name = format!("sparse.{i}.weight");
         let t = weights
