@@ -100,6 +100,97 @@ impl Metrics {
     }
 }
 
+/// The ground-truth depth bands of [`EvalReport::by_depth`], metres, each
+/// `[from, to)`: near field, the street, and far, where a few VO points and
+/// the 80 m cap decide most of the RMSE.
+pub const DEPTH_BANDS_M: [(f32, f32); 4] = [
+    (MIN_DEPTH_M, 10.0),
+    (10.0, 20.0),
+    (20.0, 40.0),
+    (40.0, MAX_DEPTH_M),
+];
+
+/// Metrics of the ground-truth pixels in one depth band, pooled over every
+/// pixel of every image (a band may be empty in one image and full in the next).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct BandMetrics {
+    /// The band's nearest ground-truth depth, metres.
+    pub from_m: f32,
+    /// The band's farthest ground-truth depth (excluded), metres.
+    pub to_m: f32,
+    /// Ground-truth pixels in the band.
+    pub pixels: usize,
+    /// mean |d − d*| / d*.
+    pub abs_rel: f64,
+    /// mean (d − d*) / d*: positive when the prediction is too far.
+    pub bias: f64,
+    /// sqrt(mean (d − d*)²), metres.
+    pub rmse: f64,
+    /// Share of pixels with max(d/d*, d*/d) < 1.25.
+    pub a1: f64,
+}
+
+/// Running sums behind [`BandMetrics`], one per band of [`DEPTH_BANDS_M`].
+#[derive(Clone, Copy, Debug, Default)]
+struct BandSums {
+    pixels: usize,
+    abs_rel: f64,
+    bias: f64,
+    squared: f64,
+    a1: usize,
+}
+
+/// [`BandMetrics`] of depth maps, added one image at a time.
+#[derive(Clone, Debug, Default)]
+pub struct DepthBands {
+    sums: [BandSums; DEPTH_BANDS_M.len()],
+}
+
+impl DepthBands {
+    /// Adds the pixels of one image: `pred` and `gt` are depths of the same
+    /// pixels, scored as [`Metrics::of_image`] scores them.
+    pub fn add(&mut self, pred: &[f32], gt: &[f32]) {
+        for (&p, &g) in pred.iter().zip(gt) {
+            if !(g > MIN_DEPTH_M && g < MAX_DEPTH_M) {
+                continue;
+            }
+            let Some(band) = DEPTH_BANDS_M
+                .iter()
+                .position(|&(from, to)| g >= from && g < to)
+            else {
+                continue;
+            };
+            let (p, g) = (scored_depth(p) as f64, g as f64);
+            let s = &mut self.sums[band];
+            s.pixels += 1;
+            s.abs_rel += (p - g).abs() / g;
+            s.bias += (p - g) / g;
+            s.squared += (p - g) * (p - g);
+            s.a1 += ((p / g).max(g / p) < 1.25) as usize;
+        }
+    }
+
+    /// The metrics of each band, near to far.
+    pub fn metrics(&self) -> Vec<BandMetrics> {
+        DEPTH_BANDS_M
+            .iter()
+            .zip(&self.sums)
+            .map(|(&(from_m, to_m), s)| {
+                let n = s.pixels.max(1) as f64;
+                BandMetrics {
+                    from_m,
+                    to_m,
+                    pixels: s.pixels,
+                    abs_rel: s.abs_rel / n,
+                    bias: s.bias / n,
+                    rmse: (s.squared / n).sqrt(),
+                    a1: s.a1 as f64 / n,
+                }
+            })
+            .collect()
+    }
+}
+
 /// Bilinear resize of a row-major `sw × sh` map to `dw × dh`, half-pixel
 /// centres and edge clamp (OpenCV INTER_LINEAR, which Monodepth's evaluation uses).
 pub fn resize_bilinear(src: &[f32], sw: usize, sh: usize, dw: usize, dh: usize) -> Vec<f32> {
@@ -171,6 +262,9 @@ pub struct EvalReport {
     pub images: usize,
     /// Images without ground truth, skipped.
     pub skipped: usize,
+    /// The metrics by ground-truth depth band ([`DEPTH_BANDS_M`]), pooled
+    /// over pixels: where in depth the error is.
+    pub by_depth: Vec<BandMetrics>,
 }
 
 /// Runs `depth_of` on every frame of `dataset` that has ground truth and
@@ -182,6 +276,7 @@ fn evaluate_frames(
 ) -> Result<EvalReport, EvalError> {
     let mut per_image = Vec::new();
     let mut ratios = Vec::new();
+    let mut bands = DepthBands::default();
     let mut skipped = 0;
     for seq in &dataset.sequences {
         for i in 0..seq.len() {
@@ -194,6 +289,7 @@ fn evaluate_frames(
             if let Some(m) = Metrics::of_image(&depth, &gt.data) {
                 per_image.push(m);
                 ratios.extend(median_ratio(&depth, &gt.data));
+                bands.add(&depth, &gt.data);
             } else {
                 skipped += 1;
             }
@@ -209,6 +305,7 @@ fn evaluate_frames(
         median_ratio: median(&mut ratios).unwrap_or(f64::NAN),
         images: per_image.len(),
         skipped,
+        by_depth: bands.metrics(),
     })
 }
 
@@ -426,6 +523,35 @@ pub fn evaluate_points_only(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn depth_bands_by_hand() {
+        // gt 5 and 8 m (near), 15 m, nothing in 20–40 m, 50 m; 0 and 90 m ignored.
+        let gt = [5.0, 8.0, 15.0, 50.0, 0.0, 90.0];
+        let pred = [6.0, 8.0, 12.0, 100.0, 3.0, 3.0];
+        let mut bands = DepthBands::default();
+        bands.add(&pred, &gt);
+        let b = bands.metrics();
+        assert_eq!(b.len(), 4);
+        assert_eq!(
+            b.iter().map(|b| b.pixels).collect::<Vec<_>>(),
+            vec![2, 1, 0, 1]
+        );
+        // Near: |6 − 5|/5 = 0.2 and 0; bias +0.2 and 0; errors 1 and 0 m; 6/5 < 1.25 both.
+        assert!((b[0].abs_rel - 0.1).abs() < 1e-12);
+        assert!((b[0].bias - 0.1).abs() < 1e-12);
+        assert!((b[0].rmse - (0.5f64).sqrt()).abs() < 1e-12);
+        assert!((b[0].a1 - 1.0).abs() < 1e-12);
+        // 15 m predicted 12: −0.2, 3 m, 15/12 = 1.25 is not < 1.25.
+        assert!((b[1].bias + 0.2).abs() < 1e-12);
+        assert!((b[1].rmse - 3.0).abs() < 1e-12);
+        assert_eq!(b[1].a1, 0.0);
+        // An empty band reports zeros, not NaN.
+        assert_eq!((b[2].abs_rel, b[2].rmse), (0.0, 0.0));
+        // 100 m is scored at the 80 m cap: (80 − 50)/50 = 0.6.
+        assert!((b[3].abs_rel - 0.6).abs() < 1e-12);
+        assert!((b[3].rmse - 30.0).abs() < 1e-12);
+    }
 
     #[test]
     fn metrics_of_a_small_array_by_hand() {

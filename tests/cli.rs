@@ -528,6 +528,11 @@ fn eval_matches_metrics_computed_here_from_the_ground_truth() {
         let json: serde_json::Value =
             serde_json::from_slice(&std::fs::read(f.path("m.json")).unwrap()).unwrap();
         assert_eq!(json["images"], 2);
+        assert_eq!(
+            table.contains("| GT depth | pixels |"),
+            extra.contains(&"--by-depth"),
+            "{table}"
+        );
         json
     };
 
@@ -571,6 +576,57 @@ fn eval_matches_metrics_computed_here_from_the_ground_truth() {
             want[0].1
         );
     }
+
+    // --by-depth: the same constant depth, scored per ground-truth band and
+    // pooled over both frames' pixels.
+    let json = metrics(&["--by-depth"]);
+    let gt_width =
+        vopyd::dataset::read_depth_png(&seq.join("proj_depth/groundtruth/image_02/0000000000.png"))
+            .unwrap()
+            .width as f64;
+    let z = (1.1 * calib.fx / (d as f64 * gt_width)).clamp(1e-3, 80.0);
+    let bands = json["by_depth"].as_array().unwrap();
+    assert_eq!(bands.len(), 4);
+    let mut pixels_in_bands = 0;
+    for band in bands {
+        let (from, to) = (
+            band["from_m"].as_f64().unwrap(),
+            band["to_m"].as_f64().unwrap(),
+        );
+        let mut errors = Vec::new();
+        for frame in 0..2 {
+            let gt = vopyd::dataset::read_depth_png(
+                &seq.join(format!("proj_depth/groundtruth/image_02/{frame:010}.png")),
+            )
+            .unwrap();
+            errors.extend(
+                gt.data
+                    .iter()
+                    .map(|&g| g as f64)
+                    .filter(|&g| g > 1e-3 && g < 80.0 && g >= from && g < to)
+                    .map(|g| (z - g) / g),
+            );
+        }
+        let n = errors.len();
+        pixels_in_bands += n;
+        assert_eq!(
+            band["pixels"].as_u64().unwrap() as usize,
+            n,
+            "{from}–{to} m"
+        );
+        if n > 0 {
+            let bias = errors.iter().sum::<f64>() / n as f64;
+            let abs_rel = errors.iter().map(|e| e.abs()).sum::<f64>() / n as f64;
+            for (name, want) in [("bias", bias), ("abs_rel", abs_rel)] {
+                let got = band[name].as_f64().unwrap();
+                assert!(
+                    (got - want).abs() <= 1e-4 * want.abs().max(1.0),
+                    "{from}–{to} m {name}: eval {got}, here {want}"
+                );
+            }
+        }
+    }
+    assert!(pixels_in_bands > 0);
 }
 
 #[test]

@@ -58,9 +58,13 @@ pub struct Args {
     pub point_scale: f32,
     #[command(flatten)]
     pub engine: EngineArgs,
-    /// Also write the metrics as JSON.
+    /// Also write the metrics as JSON (with the depth bands of --by-depth).
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Also print abs rel, bias, RMSE and δ<1.25 by ground-truth depth band
+    /// (0–10, 10–20, 20–40, 40–80 m), pooled over pixels: where in depth the error is.
+    #[arg(long)]
+    pub by_depth: bool,
 }
 
 /// The header of the paper's results table.
@@ -81,6 +85,20 @@ pub fn table_row(method: &str, pp: bool, r: &EvalReport) -> String {
         m.a2,
         m.a3
     )
+}
+
+/// The `--by-depth` table: one row per ground-truth depth band.
+fn depth_band_table(r: &EvalReport) -> String {
+    let mut table = String::from(
+        "| GT depth | pixels | Abs Rel | bias | RMSE | δ<1.25 |\n|---|---|---|---|---|---|",
+    );
+    for b in &r.by_depth {
+        table += &format!(
+            "\n| {:.0}–{:.0} m | {} | {:.3} | {:+.3} | {:.3} | {:.3} |",
+            b.from_m, b.to_m, b.pixels, b.abs_rel, b.bias, b.rmse, b.a1
+        );
+    }
+    table
 }
 
 fn progress_bar(frames: usize) -> ProgressBar {
@@ -110,6 +128,7 @@ fn write_json(
         "skipped": report.skipped,
         "metrics": report.metrics,
         "median_ratio": report.median_ratio,
+        "by_depth": report.by_depth,
     });
     if let (Some(all), serde_json::Value::Object(fields)) = (json.as_object_mut(), method) {
         all.extend(fields);
@@ -140,6 +159,9 @@ fn run_points_only(args: &Args, mode: eval::PointsOnly) -> Result<()> {
     );
     println!("{TABLE_HEADER}");
     println!("{}", table_row(&method, false, &report));
+    if args.by_depth {
+        println!("\n{}", depth_band_table(&report));
+    }
     eprintln!(
         "{} images evaluated, {} without ground truth skipped",
         report.images, report.skipped
@@ -222,6 +244,9 @@ pub fn run(args: Args) -> Result<()> {
         None => variant.name().to_string(),
     };
     println!("{}", table_row(&method, args.pp, &report));
+    if args.by_depth {
+        println!("\n{}", depth_band_table(&report));
+    }
     eprintln!(
         "{} images evaluated, {} without ground truth skipped; median depth ratio {:.3}{}",
         report.images,
