@@ -28,6 +28,16 @@ fn scored_depth(p: f32) -> f32 {
     }
 }
 
+/// The pixels that are scored: those whose ground truth lies in the evaluated
+/// range, as (scored prediction, ground truth) in metres. Every metric of
+/// this module reads its pixels through this one filter.
+fn scored_pixels<'a>(pred: &'a [f32], gt: &'a [f32]) -> impl Iterator<Item = (f64, f64)> + 'a {
+    pred.iter()
+        .zip(gt)
+        .filter(|&(_, &g)| g > MIN_DEPTH_M && g < MAX_DEPTH_M)
+        .map(|(&p, &g)| (scored_depth(p) as f64, g as f64))
+}
+
 /// The seven Eigen metrics.
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct Metrics {
@@ -53,12 +63,7 @@ impl Metrics {
     pub fn of_image(pred: &[f32], gt: &[f32]) -> Option<Metrics> {
         let mut m = Metrics::default();
         let mut n = 0usize;
-        for (&p, &g) in pred.iter().zip(gt) {
-            if !(g > MIN_DEPTH_M && g < MAX_DEPTH_M) {
-                continue;
-            }
-            let p = scored_depth(p) as f64;
-            let g = g as f64;
+        for (p, g) in scored_pixels(pred, gt) {
             let ratio = (p / g).max(g / p);
             m.a1 += (ratio < 1.25) as u8 as f64;
             m.a2 += (ratio < 1.25 * 1.25) as u8 as f64;
@@ -150,17 +155,12 @@ impl DepthBands {
     /// Adds the pixels of one image: `pred` and `gt` are depths of the same
     /// pixels, scored as [`Metrics::of_image`] scores them.
     pub fn add(&mut self, pred: &[f32], gt: &[f32]) {
-        for (&p, &g) in pred.iter().zip(gt) {
-            if !(g > MIN_DEPTH_M && g < MAX_DEPTH_M) {
-                continue;
-            }
-            let Some(band) = DEPTH_BANDS_M
+        for (p, g) in scored_pixels(pred, gt) {
+            // The bands tile the scored range, so every scored pixel has one.
+            let band = DEPTH_BANDS_M
                 .iter()
-                .position(|&(from, to)| g >= from && g < to)
-            else {
-                continue;
-            };
-            let (p, g) = (scored_depth(p) as f64, g as f64);
+                .position(|&(from, to)| g >= from as f64 && g < to as f64)
+                .expect("the bands cover [MIN_DEPTH_M, MAX_DEPTH_M)");
             let s = &mut self.sums[band];
             s.pixels += 1;
             s.abs_rel += (p - g).abs() / g;
@@ -322,12 +322,7 @@ fn median(values: &mut [f64]) -> Option<f64> {
 /// The median of d/d* over the pixels whose ground truth is in range, with
 /// `pred` clamped as [`Metrics::of_image`] scores it.
 fn median_ratio(pred: &[f32], gt: &[f32]) -> Option<f64> {
-    let mut ratios: Vec<f64> = pred
-        .iter()
-        .zip(gt)
-        .filter(|&(_, &g)| g > MIN_DEPTH_M && g < MAX_DEPTH_M)
-        .map(|(&p, &g)| scored_depth(p) as f64 / g as f64)
-        .collect();
+    let mut ratios: Vec<f64> = scored_pixels(pred, gt).map(|(p, g)| p / g).collect();
     median(&mut ratios)
 }
 
