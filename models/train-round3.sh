@@ -122,6 +122,16 @@ chain() {
         --batch 4 --lr 1e-4 --points vo_mono --init "$RUNS/$last/model.safetensors" \
         > "$RUNS/$network-s2.log" 2>&1
     evaluate "$network-s2" "$network"
+    if [ "$network" = vopydnet ]; then
+        # Stage 2q: at 1e-4 the 256x512 checkpoints scattered by 0.02 in
+        # held-out abs rel from one to the next (steps 550 to 750), so the
+        # stage ends as the planned schedule would, at a quarter of the rate
+        # (its last fifth), as a run of its own: Adam's moments restart.
+        train vopydnet-s2q --data "$DATA/train" --variant vopydnet --size 256x512 --epochs 1 --max-steps 450 \
+            --batch 4 --lr 2.5e-5 --points vo_mono --init "$RUNS/vopydnet-s2/model.safetensors" \
+            > "$RUNS/vopydnet-s2q.log" 2>&1
+        evaluate vopydnet-s2q vopydnet
+    fi
 }
 networks=("$@")
 [ ${#networks[@]} -gt 0 ] || networks=(vopydnet pydnet)
