@@ -365,6 +365,30 @@ fn init_weights_is_deterministic_and_info_counts_it() {
         std::fs::read(f.path("a.safetensors")).unwrap(),
         std::fs::read(f.path("b.safetensors")).unwrap()
     );
+    // A reader that has gone (`vopyd info | head`) ends the process as
+    // SIGPIPE does any Unix tool, not with a panic on stderr. The pipe's read
+    // end is closed before the child starts, so its first write fails.
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let closed = common::vopyd_command()
+        .args(["info", "--weights", &f.s("a.safetensors")])
+        .stdout(writer)
+        .output()
+        .unwrap();
+    assert!(
+        !stderr(&closed).contains("panicked"),
+        "vopyd info into a closed pipe: {}",
+        stderr(&closed)
+    );
+    {
+        use std::os::unix::process::ExitStatusExt;
+        assert_eq!(
+            closed.status.signal(),
+            Some(libc::SIGPIPE),
+            "{:?}",
+            closed.status
+        );
+    }
     let info = ok(vopyd(&["info", "--weights", &f.s("a.safetensors")]));
     let text = String::from_utf8(info.stdout).unwrap();
     assert!(text.contains("variant     pydnet"), "{text}");

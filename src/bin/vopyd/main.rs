@@ -68,6 +68,9 @@ enum Command {
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
+    if !matches!(cli.command, Command::Serve(_)) {
+        die_quietly_on_closed_stdout();
+    }
     let result = match cli.command {
         Command::Infer(args) => cmd_infer::run(args),
         Command::InitWeights(args) => cmd_init::run(args),
@@ -93,5 +96,16 @@ fn main() -> std::process::ExitCode {
             eprintln!("error: {err:#}");
             std::process::ExitCode::FAILURE
         }
+    }
+}
+
+/// Restores SIGPIPE's default action, which Rust's runtime sets to ignore, so
+/// that `vopyd info ... | head` ends the way other Unix tools do, instead of
+/// panicking in `println!` once the reader has gone. Not for `serve`: a
+/// service whose journal socket goes away must keep serving.
+fn die_quietly_on_closed_stdout() {
+    // SAFETY: called before any thread starts; SIG_DFL is a valid action.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
 }
