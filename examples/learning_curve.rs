@@ -9,7 +9,7 @@
 use anyhow::{bail, Context};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
-use vopyd::chart::{self, LineChart, Series};
+use vopyd::chart::{self, LegendCorner, LineChart, Series};
 
 /// One network's checkpoints, or a reference line (no image counts).
 struct Curve {
@@ -68,9 +68,16 @@ fn main() -> anyhow::Result<()> {
         .flat_map(|c| c.points.iter().filter_map(|p| p.0))
         .fold(0.0f64, f64::max);
     let mut panels = Vec::new();
-    for (set, title) in [
-        "held-out 1 (round 2's set, KITTI rig)",
-        "held-out 2 (varied rigs and scenes, 1242×375)",
+    // Each legend goes where that panel's lines leave room.
+    for (set, (title, legend)) in [
+        (
+            "held-out 1 (round 2's set, KITTI rig)",
+            LegendCorner::UpperMiddle,
+        ),
+        (
+            "held-out 2 (varied rigs and scenes, 1242×375)",
+            LegendCorner::UpperLeft,
+        ),
     ]
     .iter()
     .enumerate()
@@ -93,8 +100,11 @@ fn main() -> anyhow::Result<()> {
             .collect();
         let spec = LineChart {
             title: format!("{title}: abs rel, vo_mono points"),
-            x_label: "images seen in round 3 at 128×256 (stages 1 and 1m)".into(),
+            x_label: "images seen in round 3: at 128×256 to 18,000 (stages 1 and 1m), then at 256×512 (stages 2 and 2q)".into(),
             y_label: "abs rel (lower is better)".into(),
+            legend: *legend,
+            // Taller than the default, so that the nine-line legend covers less.
+            height: 700,
             ..LineChart::default()
         };
         panels.push(chart::line_chart(&spec, &series)?);

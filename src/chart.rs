@@ -87,6 +87,39 @@ pub struct LineChart {
     pub width: u32,
     /// Image height, pixels.
     pub height: u32,
+    /// Where the legend sits, to keep it off the lines a chart must show.
+    pub legend: LegendCorner,
+}
+
+/// Where a line chart's legend sits inside the plot area.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum LegendCorner {
+    /// Right, halfway up: the default, plotters' own.
+    #[default]
+    MiddleRight,
+    /// Top right.
+    UpperRight,
+    /// Top, centred.
+    UpperMiddle,
+    /// Top left.
+    UpperLeft,
+    /// Bottom right.
+    LowerRight,
+    /// Bottom left.
+    LowerLeft,
+}
+
+impl LegendCorner {
+    fn position(self) -> SeriesLabelPosition {
+        match self {
+            LegendCorner::MiddleRight => SeriesLabelPosition::MiddleRight,
+            LegendCorner::UpperRight => SeriesLabelPosition::UpperRight,
+            LegendCorner::UpperMiddle => SeriesLabelPosition::UpperMiddle,
+            LegendCorner::UpperLeft => SeriesLabelPosition::UpperLeft,
+            LegendCorner::LowerRight => SeriesLabelPosition::LowerRight,
+            LegendCorner::LowerLeft => SeriesLabelPosition::LowerLeft,
+        }
+    }
 }
 
 impl Default for LineChart {
@@ -98,6 +131,7 @@ impl Default for LineChart {
             log_y: false,
             width: 900,
             height: 500,
+            legend: LegendCorner::default(),
         }
     }
 }
@@ -349,6 +383,7 @@ where
     }
     chart
         .configure_series_labels()
+        .position(spec.legend.position())
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
         .label_font((FAMILY, 14))
@@ -516,6 +551,41 @@ mod tests {
         for i in 0..2 {
             let c = colour(i);
             assert!(img.pixels().any(|p| p.0 == c), "series {i} not drawn");
+        }
+    }
+
+    #[test]
+    fn the_legend_sits_where_asked() {
+        // The legend's border and text are the only near-black in the plot's
+        // top band away from the axes (the grid is grey), so its corner holds
+        // far more of those pixels.
+        let series = [Series::new("a series", vec![(0.0, 0.0), (1.0, 0.0)])];
+        let black_in = |img: &RgbImage, columns: std::ops::Range<u32>| {
+            (40..120)
+                .flat_map(|y| columns.clone().map(move |x| (x, y)))
+                .filter(|&(x, y)| img.get_pixel(x, y).0.iter().all(|&c| c < 60))
+                .count()
+        };
+        for (corner, left_has_it) in [
+            (LegendCorner::UpperLeft, true),
+            (LegendCorner::UpperRight, false),
+        ] {
+            let spec = LineChart {
+                legend: corner,
+                ..LineChart::default()
+            };
+            let img = line_chart(&spec, &series).unwrap();
+            let (left, right) = (black_in(&img, 100..400), black_in(&img, 550..880));
+            assert_eq!(
+                left > 4 * right,
+                left_has_it,
+                "{corner:?}: {left} left, {right} right"
+            );
+            assert_eq!(
+                right > 4 * left,
+                !left_has_it,
+                "{corner:?}: {left} left, {right} right"
+            );
         }
     }
 
