@@ -122,15 +122,24 @@ chain() {
         --batch 4 --lr 1e-4 --points vo_mono --init "$RUNS/$last/model.safetensors" \
         > "$RUNS/$network-s2.log" 2>&1
     evaluate "$network-s2" "$network"
+    # Stage 2q: at 1e-4 VOPyD-Net's 256x512 checkpoints scattered by 0.02 in
+    # held-out abs rel from one to the next (steps 550 to 750), so the stage
+    # ends as the planned schedule would, at a quarter of the rate (its last
+    # fifth), as a run of its own: Adam's moments restart. Both networks get
+    # it, to compare them at equal budget. VOPyD-Net's ran as 450 steps, then
+    # resumed to the end of its one epoch (750).
+    train "$network-s2q" --data "$DATA/train" --variant "$network" --size 256x512 --epochs 1 \
+        --batch 4 --lr 2.5e-5 --points vo_mono --init "$RUNS/$network-s2/model.safetensors" \
+        > "$RUNS/$network-s2q.log" 2>&1
+    evaluate "$network-s2q" "$network"
     if [ "$network" = vopydnet ]; then
-        # Stage 2q: at 1e-4 the 256x512 checkpoints scattered by 0.02 in
-        # held-out abs rel from one to the next (steps 550 to 750), so the
-        # stage ends as the planned schedule would, at a quarter of the rate
-        # (its last fifth), as a run of its own: Adam's moments restart.
-        train vopydnet-s2q --data "$DATA/train" --variant vopydnet --size 256x512 --epochs 1 --max-steps 450 \
-            --batch 4 --lr 2.5e-5 --points vo_mono --init "$RUNS/vopydnet-s2/model.safetensors" \
-            > "$RUNS/vopydnet-s2q.log" 2>&1
-        evaluate vopydnet-s2q vopydnet
+        # Stage 2r: 2q still improved held-out 1 over its epoch (abs rel
+        # 0.223 at step 100, 0.205 at 700) and came within 0.5% of round 2's
+        # RMSE, so one more epoch at half its rate.
+        train vopydnet-s2r --data "$DATA/train" --variant vopydnet --size 256x512 --epochs 1 \
+            --batch 4 --lr 1.25e-5 --points vo_mono --init "$RUNS/vopydnet-s2q/model.safetensors" \
+            > "$RUNS/vopydnet-s2r.log" 2>&1
+        evaluate vopydnet-s2r vopydnet
     fi
 }
 networks=("$@")
