@@ -115,9 +115,8 @@ chain() {
         last=vopydnet-s1m
     fi
     # Planned as 3 epochs (the learning rate halves for the third), budgeted
-    # to 1 (750 steps) as PyD-Net's stage 2 ran: `train --resume RUN
-    # --max-steps 2250` (and removing its eval-*.json) extends it if the
-    # held-out sets are still improving.
+    # to 1 (750 steps) as PyD-Net's stage 2 ran. Instead of extending it at
+    # 1e-4, the stages after it go on at lower rates.
     train "$network-s2" --data "$DATA/train" --variant "$network" --size 256x512 --epochs 3 --max-steps 750 \
         --batch 4 --lr 1e-4 --points vo_mono --init "$RUNS/$last/model.safetensors" \
         > "$RUNS/$network-s2.log" 2>&1
