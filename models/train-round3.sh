@@ -54,6 +54,25 @@ nice -n 10 "$bin" synth --out "$DATA/test" --sequences 5 --frames 20 --seed 1000
     --size 621x188 --samples 2 --resume
 nice -n 10 "$bin" synth --out "$DATA/test2" --sequences 8 --frames 4 --seed 2000 \
     --size 1242x375 --samples 2 --variety --resume
+# Validation sets, one like each held-out set with its own seed: stages
+# from 2r on are judged, and checkpoints picked, on these, so that the
+# held-out sets stay a measurement and not a selection.
+nice -n 10 "$bin" synth --out "$DATA/val" --sequences 5 --frames 20 --seed 3000 \
+    --size 621x188 --samples 2 --resume
+nice -n 10 "$bin" synth --out "$DATA/val2" --sequences 8 --frames 4 --seed 4000 \
+    --size 1242x375 --samples 2 --variety --resume
+# Stage 2k's data: 40 more streets on KITTI's rig (1,200 frames), and a mix
+# of them with the first 60 varied sequences, linked, as one data folder of
+# 3,000 frames (the memory of the 3,000 above).
+nice -n 10 "$bin" synth --out "$DATA/street" --sequences 40 --frames 30 --seed 5000 \
+    --size 828x250 --samples 1 --resume
+mkdir -p "$DATA/mix"
+for i in $(seq 0 59); do
+    ln -sfn "../train/$(printf seq_%04d "$i")" "$DATA/mix/$(printf seq_%04d "$i")"
+done
+for i in $(seq 0 39); do
+    ln -sfn "../street/$(printf seq_%04d "$i")" "$DATA/mix/$(printf seq_%04d $((60 + i)))"
+done
 
 # train RUN VARIANT [flags...]: start RUN, or resume it if it exists; a finished run returns at once.
 train() {
@@ -77,7 +96,7 @@ train() {
 
 evaluate() {
     local run=$1 variant=$2
-    for set in test test2; do
+    for set in test test2 val val2; do
         [ -f "$RUNS/$run/eval-$set.json" ] ||
             nice -n 19 "$bin" eval --data "$DATA/$set" --weights "$RUNS/$run/model.safetensors" \
                 --points vo_mono --json "$RUNS/$run/eval-$set.json"
@@ -134,11 +153,22 @@ chain() {
     if [ "$network" = vopydnet ]; then
         # Stage 2r: 2q still improved held-out 1 over its epoch (abs rel
         # 0.223 at step 100, 0.205 at 700) and came within 0.5% of round 2's
-        # RMSE, so one more epoch at half its rate.
+        # RMSE, so one more epoch at half its rate. It stopped at step 250:
+        # on `val` its RMSE stayed 0.3 to 0.5 m behind round 2's (7.14 to
+        # 7.34 m against 6.85) at every checkpoint, all of it on KITTI-rig
+        # streets at 10-40 m.
         train vopydnet-s2r --data "$DATA/train" --variant vopydnet --size 256x512 --epochs 1 \
-            --batch 4 --lr 1.25e-5 --points vo_mono --init "$RUNS/vopydnet-s2q/model.safetensors" \
-            > "$RUNS/vopydnet-s2r.log" 2>&1
+            --max-steps 250 --batch 4 --lr 1.25e-5 --points vo_mono \
+            --init "$RUNS/vopydnet-s2q/model.safetensors" > "$RUNS/vopydnet-s2r.log" 2>&1
         evaluate vopydnet-s2r vopydnet
+        # Stage 2k: two sequences in five are streets on KITTI's own rig,
+        # which no varied sequence has (each draws its focal length), at
+        # 2q's rate: for the street depth that round 2, trained on KITTI-rig
+        # streets alone, still has over it.
+        train vopydnet-s2k --data "$DATA/mix" --variant vopydnet --size 256x512 --epochs 1 \
+            --max-steps 500 --batch 4 --lr 2.5e-5 --points vo_mono \
+            --init "$RUNS/vopydnet-s2r/model.safetensors" > "$RUNS/vopydnet-s2k.log" 2>&1
+        evaluate vopydnet-s2k vopydnet
     fi
 }
 networks=("$@")
