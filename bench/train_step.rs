@@ -78,6 +78,7 @@ fn main() -> anyhow::Result<()> {
                 checkpoint_every: 0,
                 max_steps: None,
                 ablation: Default::default(),
+                val: Vec::new(),
             };
             let init = vopyd::train::initial_weights(variant, shape);
             let mut trainer = Trainer::new_on(

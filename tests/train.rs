@@ -314,6 +314,7 @@ fn config(variant: Variant, data: &Path, epochs: usize) -> TrainConfig {
         checkpoint_every: 0,
         max_steps: None,
         ablation: Default::default(),
+        val: Vec::new(),
     }
 }
 
@@ -638,6 +639,150 @@ fn the_train_command_writes_checkpoint_log_chart_and_f16_model() {
         common::stderr(&out).contains(&s(&empty)),
         "{}",
         common::stderr(&out)
+    );
+}
+
+#[test]
+fn validation_scores_every_checkpoint_and_keeps_the_best() {
+    let tmp = tempfile::tempdir().unwrap();
+    let s = |p: &Path| p.display().to_string();
+    let data = tmp.path().join("data");
+    tiny_dataset(&data);
+    // A second validation set that differs from the first.
+    let val2 = tmp.path().join("val2");
+    let mut cfg = SynthConfig::new(256, 80);
+    cfg.frames = 2;
+    cfg.samples = 1;
+    cfg.seed = 9;
+    synth::generate(&cfg, &val2, &mut || {}).unwrap();
+    let run = tmp.path().join("run");
+    let train = |extra: &[&str]| {
+        let base = [
+            "train",
+            "--data",
+            &s(&data),
+            "--variant",
+            "vopydnet",
+            "--out",
+            &s(&run),
+            "--size",
+            "64x128",
+            "--epochs",
+            "1",
+            "--batch",
+            "2",
+            "--checkpoint-every",
+            "1",
+        ];
+        common::vopyd(&[&base[..], extra].concat())
+    };
+
+    // A set without ground truth is refused before the run folder exists.
+    let no_gt = tmp.path().join("no_gt");
+    copy_dir(&data, &no_gt);
+    for seq in std::fs::read_dir(&no_gt).unwrap() {
+        let gt = seq.unwrap().path().join("proj_depth");
+        if gt.exists() {
+            std::fs::remove_dir_all(gt).unwrap();
+        }
+    }
+    let out = train(&["--val", &s(&no_gt)]);
+    assert!(!out.status.success());
+    let err = common::stderr(&out);
+    assert!(
+        err.contains(&s(&no_gt)) && err.contains("ground-truth"),
+        "{err}"
+    );
+    assert!(!run.exists(), "a refused run leaves nothing behind");
+
+    let out = train(&["--val", &s(&data), "--val", &s(&val2)]);
+    assert!(out.status.success(), "{}", common::stderr(&out));
+    assert!(
+        common::stderr(&out).contains("validation at step 3"),
+        "{}",
+        common::stderr(&out)
+    );
+
+    // 6 frames, batch 2: steps 1 and 2 checkpoint inside the epoch, step 3 at
+    // its end; each is scored once on each set.
+    let csv = std::fs::read_to_string(run.join("val.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    let keys: Vec<(&str, &str)> = rows.iter().map(|r| (r[0], r[1])).collect();
+    let (d, v) = (s(&data), s(&val2));
+    assert_eq!(
+        keys,
+        [
+            ("1", &*d),
+            ("1", &*v),
+            ("2", &*d),
+            ("2", &*v),
+            ("3", &*d),
+            ("3", &*v)
+        ],
+        "{csv}"
+    );
+
+    // The last rows score the run's final weights as `vopyd eval` does.
+    let eval = |weights: &Path, set: &Path| {
+        let json = tmp.path().join("eval.json");
+        let out = common::vopyd(&[
+            "eval",
+            "--data",
+            &s(set),
+            "--weights",
+            &s(weights),
+            "--points",
+            "vo_stereo",
+            "--json",
+            &s(&json),
+        ]);
+        assert!(out.status.success(), "{}", common::stderr(&out));
+        let report: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap();
+        let m = &report["metrics"];
+        ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"].map(|k| m[k].as_f64().unwrap())
+    };
+    let column =
+        |row: &[&str]| -> Vec<f64> { row[2..].iter().map(|v| v.parse().unwrap()).collect() };
+    let final_weights = run.join("model.safetensors");
+    for (row, set) in [(&rows[4], &data), (&rows[5], &val2)] {
+        let expected = eval(&final_weights, set);
+        for (got, want) in column(row).iter().zip(expected) {
+            assert!(
+                (got - want).abs() <= 1e-6 * want.abs().max(1.0),
+                "{row:?} against {expected:?}"
+            );
+        }
+    }
+
+    // best/ holds the step with the lowest mean abs rel over the two sets.
+    let mean =
+        |step: usize| (column(&rows[2 * step - 2])[0] + column(&rows[2 * step - 1])[0]) / 2.0;
+    let best_step = (1..=3).fold(1, |b, step| if mean(step) < mean(b) { step } else { b });
+    let record: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("best/best.json")).unwrap())
+            .unwrap();
+    assert_eq!(record["step"].as_u64(), Some(best_step as u64), "{record}");
+    let kept = eval(&run.join("best/model.safetensors"), &data)[0];
+    assert!(
+        (kept - column(&rows[2 * best_step - 2])[0]).abs() <= 1e-6 * kept,
+        "best/ is step {best_step}'s checkpoint"
+    );
+    let f16 = vopyd::model::Weights::load(run.join("best/model.f16.safetensors")).unwrap();
+    assert_eq!(f16.trained_size(), Some(Shape::new(64, 128).unwrap()));
+
+    // A resumed run keeps its sets unless --val replaces them, and a bad
+    // replacement is refused before it is recorded.
+    let config = std::fs::read_to_string(run.join("config.json")).unwrap();
+    let out = common::vopyd(&["train", "--resume", &s(&run), "--val", &s(&no_gt)]);
+    assert!(!out.status.success() && common::stderr(&out).contains(&s(&no_gt)));
+    assert_eq!(
+        std::fs::read_to_string(run.join("config.json")).unwrap(),
+        config
     );
 }
 

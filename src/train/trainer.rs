@@ -57,6 +57,11 @@ pub struct TrainConfig {
     /// follows `epochs`.
     #[serde(default)]
     pub max_steps: Option<usize>,
+    /// Validation sets (dataset folders with ground truth) scored at every
+    /// checkpoint (`vopyd train --val`), to pick a checkpoint on them
+    /// rather than on the sets that measure the result.
+    #[serde(default)]
+    pub val: Vec<PathBuf>,
 }
 
 impl TrainConfig {
@@ -156,6 +161,10 @@ pub struct StepReport {
     pub learning_rate: f64,
     /// The batch's loss terms.
     pub terms: LossTerms,
+    /// Whether a checkpoint inside the epoch was written after this step
+    /// (`checkpoint_every`); the epoch's last one is written after
+    /// [`Trainer::run_epoch`] returns.
+    pub checkpointed: bool,
 }
 
 /// Seconds one training step spent in each phase.
@@ -430,6 +439,17 @@ impl Trainer {
     /// than it was started with.
     pub fn set_max_steps(&mut self, max_steps: Option<usize>) -> Result<(), TrainError> {
         self.config.max_steps = max_steps;
+        self.save_config()
+    }
+
+    /// Sets the run's validation sets and records them in `config.json`, as
+    /// [`Trainer::set_max_steps`] does its budget.
+    pub fn set_val(&mut self, val: Vec<PathBuf>) -> Result<(), TrainError> {
+        self.config.val = val;
+        self.save_config()
+    }
+
+    fn save_config(&self) -> Result<(), TrainError> {
         let config_path = self.run_dir.join("config.json");
         let json = serde_json::to_string_pretty(&self.config).expect("the config serialises");
         write_atomic(&config_path, json.as_bytes())
@@ -561,7 +581,8 @@ impl Trainer {
             self.state.steps_done += 1;
             self.state.steps_into_epoch = step + 1;
             let every = self.config.checkpoint_every;
-            if every > 0 && (step + 1) % every == 0 && step + 1 < steps {
+            let checkpointed = every > 0 && (step + 1) % every == 0 && step + 1 < steps;
+            if checkpointed {
                 csv.flush().map_err(io_error(&csv_path))?;
                 self.checkpoint()?;
             }
@@ -571,6 +592,7 @@ impl Trainer {
                 steps_per_epoch: steps,
                 learning_rate: lr,
                 terms,
+                checkpointed,
             });
         }
         csv.flush().map_err(io_error(&csv_path))?;

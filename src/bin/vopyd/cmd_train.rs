@@ -11,6 +11,8 @@ use vopyd::model::weights::StorageDtype;
 use vopyd::model::{Shape, Variant, Weights};
 use vopyd::train::{TrainConfig, TrainSet, Trainer};
 
+use crate::train_val::Validation;
+
 /// Flags of `vopyd train`.
 #[derive(clap::Args)]
 pub struct Args {
@@ -79,6 +81,12 @@ pub struct Args {
     /// Ablation (VOPyD-Net): only the left camera's points go through the VO branch.
     #[arg(long)]
     pub no_symmetric: bool,
+    /// Validation set (a dataset folder with ground truth, like `--data`'s),
+    /// scored at every checkpoint into RUN/val.csv. The checkpoint with the
+    /// lowest mean abs rel over the sets is kept in RUN/best/ (F32 and F16).
+    /// Repeat for several sets; with --resume it replaces the run's sets.
+    #[arg(long)]
+    pub val: Vec<PathBuf>,
 }
 
 fn load_data(data: &Path, shape: Shape, points: vopyd::dataset::PointsSource) -> Result<TrainSet> {
@@ -102,11 +110,21 @@ fn load_data(data: &Path, shape: Shape, points: vopyd::dataset::PointsSource) ->
 /// Runs `vopyd train`.
 pub fn run(args: Args) -> Result<()> {
     // Data is read before a new run folder is made, so bad data leaves nothing behind.
-    let (mut trainer, set) = match &args.resume {
+    let (mut trainer, set, mut validation) = match &args.resume {
         Some(run_dir) => {
             let mut trainer = Trainer::resume_on(args.device, run_dir)?;
             if args.max_steps.is_some() {
                 trainer.set_max_steps(args.max_steps)?;
+            }
+            let config = trainer.config();
+            let val = match args.val.is_empty() {
+                true => &config.val,
+                false => &args.val,
+            };
+            let validation =
+                Validation::open(val, config.points, trainer.shape(), config.ablation)?;
+            if !args.val.is_empty() {
+                trainer.set_val(args.val.clone())?;
             }
             let s = trainer.state();
             eprintln!(
@@ -128,7 +146,7 @@ pub fn run(args: Args) -> Result<()> {
             let set = load_data(&config.data, trainer.shape(), config.points)?;
             // Checkpoints before the reference baseline recorded the first sequence's.
             trainer.set_baseline_m(set.baseline_m);
-            (trainer, set)
+            (trainer, set, validation)
         }
         None => {
             let out = args
@@ -162,12 +180,15 @@ pub fn run(args: Args) -> Result<()> {
                 reinit_vo: args.reinit_vo,
                 checkpoint_every: args.checkpoint_every,
                 max_steps: args.max_steps,
+                val: args.val.clone(),
                 ablation: vopyd::train::Ablation {
                     autoencoder: !args.no_autoencoder,
                     skip: !args.no_skip,
                     symmetric: !args.no_symmetric,
                 },
             };
+            let validation =
+                Validation::open(&config.val, config.points, args.size, config.ablation)?;
             let set = load_data(&data, args.size, config.points)?;
             if set.samples.len() < config.batch {
                 bail!(
@@ -181,6 +202,7 @@ pub fn run(args: Args) -> Result<()> {
             (
                 Trainer::new_on(args.device, config, &init, baseline, &out)?,
                 set,
+                validation,
             )
         }
     };
@@ -214,8 +236,27 @@ pub fn run(args: Args) -> Result<()> {
             .expect("valid template"),
     );
     let started = Instant::now();
+    // Validation is advisory: a set that fails to score is reported, and the
+    // run, whose checkpoint is already saved, goes on.
+    let score = |validation: &mut Option<Validation>, bar: &ProgressBar, step: usize| {
+        let Some(v) = validation else { return };
+        let line = match v.score_checkpoint(&run_dir, step) {
+            Ok(Some(line)) => line,
+            Ok(None) => return,
+            Err(e) => format!("validation at step {step} failed, training goes on: {e:#}"),
+        };
+        match bar.is_hidden() {
+            true => eprintln!("{line}"),
+            false => bar.println(line),
+        }
+    };
     while !trainer.finished() {
+        let mut steps_done = trainer.state().steps_done;
         let mean = trainer.run_epoch(&set, &mut |r| {
+            steps_done += 1;
+            if r.checkpointed {
+                score(&mut validation, &bar, steps_done);
+            }
             let t = &r.terms;
             let message = format!(
                 "ep {}/{} L {:.4} ap {:.3} ds {:.3} lr {:.4} occ {:.3} in {:.4} out {:.4}",
@@ -266,6 +307,7 @@ pub fn run(args: Args) -> Result<()> {
         } else {
             bar.println(summary);
         }
+        score(&mut validation, &bar, state.steps_done);
         write_chart(&run_dir)?;
     }
     bar.finish_and_clear();

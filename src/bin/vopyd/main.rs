@@ -22,6 +22,8 @@ mod cmd_train;
 mod common;
 #[cfg(feature = "train")]
 mod train_chart;
+#[cfg(feature = "train")]
+mod train_val;
 
 /// Learned depth from a camera frame and visual-odometry points (VOPyD-Net).
 #[derive(Parser)]
