@@ -2,8 +2,10 @@
 # Copies each round-3 run's last checkpoint into models/round3/RUN, to commit
 # before a session ends: a session may start on a fresh machine whose /work/runs
 # is gone, and models/train-round3.sh seeds its runs from these copies.
-# It carries the weights (F32), config.json, state.json and losses.csv; not
-# Adam's moments, which are twice the weights and which a resumed run rebuilds.
+# It carries the weights (F32), config.json, state.json and losses.csv, and
+# for a run with validation sets (`train --val`) its val.csv and the best
+# checkpoint's F16 weights and best.json; not Adam's moments, which are twice
+# the weights and which a resumed run rebuilds.
 #
 #   bash models/carry-round3.sh && git add models/round3 && git commit -m "..."
 set -euo pipefail
@@ -16,5 +18,10 @@ for run_dir in "$RUNS"/*/; do
     mkdir -p "$out/checkpoint"
     cp "$run_dir"/config.json "$run_dir"/losses.csv "$out/"
     cp "$run_dir"/checkpoint/state.json "$run_dir"/checkpoint/model.safetensors "$out/checkpoint/"
+    [ -f "$run_dir/val.csv" ] && cp "$run_dir/val.csv" "$out/"
+    if [ -f "$run_dir/best/best.json" ]; then
+        mkdir -p "$out/best"
+        cp "$run_dir"/best/best.json "$run_dir"/best/model.f16.safetensors "$out/best/"
+    fi
     echo "$out: $(cat "$out/checkpoint/state.json")"
 done

@@ -28,6 +28,13 @@ for carried in models/round3/*/; do
         echo "seeding $RUNS/$run from $carried (step $(grep -o '"steps_done": *[0-9]*' "$carried/checkpoint/state.json" | grep -o '[0-9]*$'))"
         mkdir -p "$RUNS/$run/checkpoint"
         cp "$carried"/config.json "$carried"/losses.csv "$RUNS/$run/"
+        # The validation log, so that best/ is judged against the steps before too.
+        if [ -f "$carried/val.csv" ]; then
+            cp "$carried/val.csv" "$RUNS/$run/"
+        fi
+        if [ -d "$carried/best" ]; then
+            cp -r "$carried/best" "$RUNS/$run/"
+        fi
         cp "$carried"/checkpoint/* "$RUNS/$run/checkpoint/"
         # A run's latest weights, which the next stage starts from and eval reads.
         cp "$carried"/checkpoint/model.safetensors "$RUNS/$run/model.safetensors"
@@ -169,6 +176,15 @@ chain() {
             --max-steps 500 --batch 4 --lr 2.5e-5 --points vo_mono \
             --init "$RUNS/vopydnet-s2r/model.safetensors" > "$RUNS/vopydnet-s2k.log" 2>&1
         evaluate vopydnet-s2k vopydnet
+        # Stage 2kr: at 2.5e-5 stage 2k's checkpoints swung by 0.3 m of RMSE
+        # on `val` from one to the next (7.03 m at step 300, 7.37 at 350), as
+        # 2q's had before 2r: the same mix at half the rate, each checkpoint
+        # scored on the validation sets (`--val`; the pick is in best/).
+        train vopydnet-s2kr --data "$DATA/mix" --variant vopydnet --size 256x512 --epochs 1 \
+            --max-steps 500 --batch 4 --lr 1.25e-5 --points vo_mono \
+            --val "$DATA/val" --val "$DATA/val2" \
+            --init "$RUNS/vopydnet-s2k/model.safetensors" > "$RUNS/vopydnet-s2kr.log" 2>&1
+        evaluate vopydnet-s2kr vopydnet
     fi
 }
 networks=("$@")
