@@ -16,6 +16,7 @@ use crate::notify::Notifier;
 use crate::pipeline::{depth_scale, FrameOptions, FrameRunner};
 use glam::Vec3;
 use iceoryx2::identifiers::UniquePublisherId;
+use iceoryx2::node::NodeWaitFailure;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 use iceoryx2::waitset::WaitSetRunResult;
@@ -95,6 +96,8 @@ pub struct Ports {
     depth: DepthPublisher,
     depth_notifier: EventNotifier,
     node: Node<Ipc>,
+    /// A SIGTERM or SIGINT that came while the ports were being made.
+    early_stop: Option<Shutdown>,
 }
 
 impl Ports {
@@ -117,6 +120,17 @@ impl Ports {
             )
             .create::<Ipc>()
             .map_err(|e| ipc_err("creating the iceoryx2 node")(e.to_string()))?;
+        // iceoryx2 installs its SIGTERM and SIGINT handler at the first check
+        // for a termination request, which the WaitSet makes only when the
+        // loop first waits. Until then a SIGTERM (`systemctl stop` during
+        // start-up) kills the server outright, with its services half made.
+        // A zero wait installs the handler now; a request that comes before
+        // the loop is answered when it starts.
+        let early_stop = match node.wait(Duration::ZERO) {
+            Ok(()) => None,
+            Err(NodeWaitFailure::TerminationRequest) => Some(Shutdown::Terminated),
+            Err(NodeWaitFailure::Interrupt) => Some(Shutdown::Interrupted),
+        };
         // And in case the configuration turned that off.
         let cleaned = node.try_cleanup_dead_nodes();
         if dead > 0 || cleaned.failed_cleanups > 0 {
@@ -164,6 +178,7 @@ impl Ports {
             depth,
             depth_notifier,
             node,
+            early_stop,
         })
     }
 
@@ -211,6 +226,10 @@ impl<'e> Server<'e> {
     /// (a timer wakes an idle loop; an engine stuck in a frame stops the
     /// pings), the stats line as STATUS, and STOPPING=1 on shutdown.
     pub fn run(&mut self, ports: &Ports, notifier: &mut Notifier) -> Result<Shutdown, ServerError> {
+        if let Some(stop) = ports.early_stop {
+            notifier.stopping("stopping: asked to stop while starting");
+            return Ok(stop);
+        }
         let waitset = WaitSetBuilder::new()
             .create::<Ipc>()
             .map_err(|e| ipc_err("creating the WaitSet")(e.to_string()))?;
