@@ -14,9 +14,11 @@ fn model(name: &str) -> PathBuf {
 
 #[test]
 fn shipped_models_are_f16_and_record_their_training_size() {
-    for (file, variant) in [
-        ("vopydnet.safetensors", Variant::VopydNet),
-        ("pydnet.safetensors", Variant::PydNet),
+    // Round 3's VOPyD-Net is trained at 256x512, the service's shape. Round
+    // 2's PyD-Net stays (128x256): round 3's did not beat it (docs/training.md).
+    for (file, variant, trained_at) in [
+        ("vopydnet.safetensors", Variant::VopydNet, (256, 512)),
+        ("pydnet.safetensors", Variant::PydNet, (128, 256)),
     ] {
         let bytes = std::fs::read(model(file)).unwrap();
         let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
@@ -30,7 +32,7 @@ fn shipped_models_are_f16_and_record_their_training_size() {
         assert_eq!(w.variant(), variant, "{file}");
         assert_eq!(
             w.trained_size(),
-            Some(Shape::new(128, 256).unwrap()),
+            Some(Shape::new(trained_at.0, trained_at.1).unwrap()),
             "{file}"
         );
     }
@@ -174,13 +176,11 @@ fn relative_error_at_points(map: &[f32], sparse: &[f32]) -> f32 {
     *errors.select_nth_unstable_by(mid, f32::total_cmp).1
 }
 
-/// Round 3's best VOPyD-Net so far (its stage 1m, carried in models/round3/),
-/// whose VO branch trained from the fixed start of issue 12. The shipped
-/// model is still round 2's, whose branch predates that fix (DD in ±10).
-/// When a round-3 model replaces it, the two tests below move to
-/// `model("vopydnet.safetensors")`.
-fn round3_vopydnet() -> Weights {
-    Weights::load(model("round3/vopydnet-s1m/checkpoint/model.safetensors")).unwrap()
+/// The shipped VOPyD-Net (round 3), whose VO branch trained from the fixed
+/// start of issue 12. Round 2's, which it replaced, fails the two tests
+/// below (its DD spans ±10 and is 30% off SD at the points).
+fn shipped_vopydnet() -> Weights {
+    Weights::load(model("vopydnet.safetensors")).unwrap()
 }
 
 #[test]
@@ -188,7 +188,7 @@ fn the_trained_vo_branch_follows_its_points_and_stays_a_disparity() {
     // Issue 12's contract for the VO branch, on a trained model: DD within
     // 10% of SD at the points (the median point) and inside [0, 0.3] of the
     // width everywhere, and the final disparity within 10% of SD at the points.
-    let frames = vo_branch_on_the_sample(round3_vopydnet());
+    let frames = vo_branch_on_the_sample(shipped_vopydnet());
     for (i, &(dd_error, (lo, hi), disparity_error)) in frames.iter().enumerate() {
         eprintln!("frame {i}: DD {dd_error:.4} off SD at the points, DD in [{lo:.4}, {hi:.4}], d {disparity_error:.4} off SD");
         assert!(
@@ -210,9 +210,9 @@ fn the_trained_vopydnet_reads_its_scale_from_the_points() {
     // divides the prediction by s, so a network that follows its points
     // keeps its median ratio d/d* as at s = 1; one that ignores them (the
     // PyD-Net test above) has it times 1/s.
-    let at_one = sample_report(round3_vopydnet(), 1.0).median_ratio;
+    let at_one = sample_report(shipped_vopydnet(), 1.0).median_ratio;
     for s in [0.25, 0.5, 2.0, 4.0] {
-        let moved = s * sample_report(round3_vopydnet(), s as f32).median_ratio / at_one;
+        let moved = s * sample_report(shipped_vopydnet(), s as f32).median_ratio / at_one;
         eprintln!("points ×{s}: median depth ×{moved:.3}");
         assert!(
             (moved / s - 1.0).abs() <= 0.25,
