@@ -100,7 +100,7 @@ fn main() -> anyhow::Result<()> {
             .collect();
         let spec = LineChart {
             title: format!("{title}: abs rel, vo_mono points"),
-            x_label: "images seen in round 3: at 128×256 to 18,000 (stages 1 and 1m), then at 256×512 (stages 2, 2q and 2r)".into(),
+            x_label: "images seen in round 3: at 128×256 to 18,000 (stages 1 and 1m), then at 256×512 (stages 2 to 2k)".into(),
             y_label: "abs rel (lower is better)".into(),
             legend: *legend,
             // Taller than the default, so that the nine-line legend covers less.
