@@ -128,8 +128,14 @@ evaluate() {
 chain() {
     local network=$1
     shift
+    # Round 2's models, which stage 1 starts from, as they were shipped
+    # (models/ has round 3's VOPyD-Net since then).
+    local round2="$RUNS/round2-$network.safetensors"
+    if [ ! -f "$RUNS/$network-s1/config.json" ] && [ ! -f "$round2" ]; then
+        git show "317a09c:models/$network.safetensors" > "$round2"
+    fi
     train "$network-s1" --data "$DATA/train" --variant "$network" --size 128x256 --epochs 6 --batch 4 \
-        --lr 2e-4 --points vo_stereo --init "models/$network.safetensors" "$@" \
+        --lr 2e-4 --points vo_stereo --init "$round2" "$@" \
         > "$RUNS/$network-s1.log" 2>&1
     evaluate "$network-s1" "$network"
     local last=$network-s1

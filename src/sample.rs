@@ -24,12 +24,13 @@ pub const VOPYDNET_MODEL: &[u8] = include_bytes!("../models/vopydnet.safetensors
 /// Where [`VOPYDNET_MODEL`] comes from, for messages.
 pub const VOPYDNET_MODEL_ORIGIN: &str = "models/vopydnet.safetensors (embedded)";
 
-/// The shipped PyD-Net model (F16), trained with the same data and budget;
-/// what `serve` and `bench` run for `pydnet` without a weights file.
-pub const PYDNET_MODEL: &[u8] = include_bytes!("../models/pydnet.safetensors");
+/// The shipped PyD-Net model (F16): round 2's, at 128×256, which no round-3
+/// PyD-Net beat (docs/training.md); what `serve` and `bench` run for
+/// `pydnet` without a weights file.
+pub const PYDNET_MODEL: &[u8] = include_bytes!("../models/pydnet-128x256.safetensors");
 
 /// Where [`PYDNET_MODEL`] comes from, for messages.
-pub const PYDNET_MODEL_ORIGIN: &str = "models/pydnet.safetensors (embedded)";
+pub const PYDNET_MODEL_ORIGIN: &str = "models/pydnet-128x256.safetensors (embedded)";
 
 /// The shipped VOPyD-Net model, decoded.
 pub fn trained_vopydnet() -> Weights {

@@ -18,7 +18,7 @@ fn shipped_models_are_f16_and_record_their_training_size() {
     // 2's PyD-Net stays (128x256): round 3's did not beat it (docs/training.md).
     for (file, variant, trained_at) in [
         ("vopydnet.safetensors", Variant::VopydNet, (256, 512)),
-        ("pydnet.safetensors", Variant::PydNet, (128, 256)),
+        ("pydnet-128x256.safetensors", Variant::PydNet, (128, 256)),
     ] {
         let bytes = std::fs::read(model(file)).unwrap();
         let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
@@ -73,7 +73,7 @@ fn sample_report(weights: Weights, point_scale: f32) -> eval::EvalReport {
 fn point_scale_rescales_the_score_of_a_network_that_ignores_points() {
     // PyD-Net never sees the points: scaling them by 2 leaves its depth as
     // it was, and the score divides it by 2, so its median ratio halves.
-    let pydnet = || Weights::load(model("pydnet.safetensors")).unwrap();
+    let pydnet = || Weights::load(model("pydnet-128x256.safetensors")).unwrap();
     let at_one = sample_report(pydnet(), 1.0).median_ratio;
     let at_two = sample_report(pydnet(), 2.0).median_ratio;
     assert!(at_one.is_finite() && at_one > 0.0, "median ratio {at_one}");
@@ -92,7 +92,7 @@ fn the_shipped_models_are_trained_not_seeded() {
     let shape = Shape::new(128, 256).unwrap();
     let seeded = sample_metrics(vopyd::sample::seeded_weights(Variant::VopydNet, shape));
     let vopyd = sample_metrics(Weights::load(model("vopydnet.safetensors")).unwrap());
-    let pydnet = sample_metrics(Weights::load(model("pydnet.safetensors")).unwrap());
+    let pydnet = sample_metrics(Weights::load(model("pydnet-128x256.safetensors")).unwrap());
     assert!(seeded.abs_rel > 0.5, "seeded abs rel {}", seeded.abs_rel);
     assert!(
         vopyd.abs_rel < 0.3 && vopyd.a1 > 0.6,
