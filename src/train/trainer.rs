@@ -161,6 +161,8 @@ pub struct StepReport {
     pub learning_rate: f64,
     /// The batch's loss terms.
     pub terms: LossTerms,
+    /// Steps finished over all epochs, this one included.
+    pub steps_done: usize,
     /// Whether a checkpoint inside the epoch was written after this step
     /// (`checkpoint_every`); the epoch's last one is written after
     /// [`Trainer::run_epoch`] returns.
@@ -592,6 +594,7 @@ impl Trainer {
                 steps_per_epoch: steps,
                 learning_rate: lr,
                 terms,
+                steps_done: self.state.steps_done,
                 checkpointed,
             });
         }

@@ -117,9 +117,10 @@ pub fn run(args: Args) -> Result<()> {
                 trainer.set_max_steps(args.max_steps)?;
             }
             let config = trainer.config();
-            let val = match args.val.is_empty() {
-                true => &config.val,
-                false => &args.val,
+            let val = if args.val.is_empty() {
+                &config.val
+            } else {
+                &args.val
             };
             let validation =
                 Validation::open(val, config.points, trainer.shape(), config.ablation)?;
@@ -240,22 +241,19 @@ pub fn run(args: Args) -> Result<()> {
     // run, whose checkpoint is already saved, goes on.
     let score = |validation: &mut Option<Validation>, bar: &ProgressBar, step: usize| {
         let Some(v) = validation else { return };
-        let line = match v.score_checkpoint(&run_dir, step) {
-            Ok(Some(line)) => line,
-            Ok(None) => return,
-            Err(e) => format!("validation at step {step} failed, training goes on: {e:#}"),
-        };
-        match bar.is_hidden() {
-            true => eprintln!("{line}"),
-            false => bar.println(line),
+        match v.score_checkpoint(&run_dir, step) {
+            Ok(Some(line)) => log_line(bar, line),
+            Ok(None) => {}
+            Err(e) => log_line(
+                bar,
+                format!("validation at step {step} failed, training goes on: {e:#}"),
+            ),
         }
     };
     while !trainer.finished() {
-        let mut steps_done = trainer.state().steps_done;
         let mean = trainer.run_epoch(&set, &mut |r| {
-            steps_done += 1;
             if r.checkpointed {
-                score(&mut validation, &bar, steps_done);
+                score(&mut validation, &bar, r.steps_done);
             }
             let t = &r.terms;
             let message = format!(
@@ -302,16 +300,22 @@ pub fn run(args: Args) -> Result<()> {
             mean.outer,
             started.elapsed().as_secs_f64()
         );
-        if bar.is_hidden() {
-            eprintln!("{summary}");
-        } else {
-            bar.println(summary);
-        }
+        log_line(&bar, summary);
         score(&mut validation, &bar, state.steps_done);
         write_chart(&run_dir)?;
     }
     bar.finish_and_clear();
     write_outputs(&trainer, &run_dir)
+}
+
+/// Prints a line above the progress bar, or to stderr where the bar is hidden
+/// (a log file, systemd).
+fn log_line(bar: &ProgressBar, line: String) {
+    if bar.is_hidden() {
+        eprintln!("{line}");
+    } else {
+        bar.println(line);
+    }
 }
 
 fn write_outputs(trainer: &Trainer, run_dir: &Path) -> Result<()> {
