@@ -78,6 +78,12 @@ step layers-vopydnet "$dev/vopyd" bench --backend gpu --precision fp16 --variant
     --pp off --size "$first_size" --frames 50 --layers --json "$OUT/layers-vopydnet.json"
 step layers-vomonodepth "$dev/vopyd" bench --backend gpu --precision fp16 --variant vomonodepth \
     --seeded --pp off --size "$first_size" --frames 50 --layers --json "$OUT/layers-vomonodepth.json"
+# The reply at the sample frame's size with REP 118 marking, made on the
+# device (kernels/camera_map.comp): its `post.camera` layer time against the
+# network-size frame above (docs/ipc.md, "ROS-style output").
+step layers-vopydnet-camera "$dev/vopyd" bench --backend gpu --precision fp16 --variant vopydnet \
+    --pp off --size "$first_size" --frames 50 --layers --output-size camera --invalid nan \
+    --json "$OUT/layers-vopydnet-camera.json"
 # The planner's family rule against each family forced, the layers-vomonodepth
 # run above being the rule's (docs/gpu.md, "Which family runs a convolution"):
 # `bench/conv_families.py --runs $OUT` reads them back here.

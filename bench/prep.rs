@@ -1,10 +1,14 @@
 //! Preprocessing alone: a KITTI-sized 1242×375 frame resized to the
 //! network's input (area averaging), in every pixel format, and 600 VO points
-//! rasterised at half resolution. Medians of 9 runs, in one process.
+//! rasterised at half resolution; and the CPU's half of the reply's map at
+//! the frame's size (`post::finish_map`, what the CPU engine runs after the
+//! network and the GPU engine runs as kernels/camera_map.comp). Medians of 9
+//! runs, in one process.
 //!
 //!   cargo bench --bench prep                 # on all cores
 //!   RAYON_NUM_THREADS=1 cargo bench --bench prep
 use std::time::Instant;
+use vopyd::engine::{DepthParams, MapKind, MapRequest, Prediction};
 use vopyd::model::spec::Shape;
 use vopyd::prep::{rasterize, FrameResizer, FrameView, Intrinsics, PixelFormat, PointsFrame};
 
@@ -74,5 +78,31 @@ fn main() {
             );
         });
         println!("  rasterise 600 points at {}×{}: {ms:.3}", w / 2, h / 2);
+        let disparity: Vec<f32> = (0..h * w).map(|i| 0.001 + (i % 97) as f32 * 1e-3).collect();
+        let net = Prediction {
+            depth: disparity.iter().map(|d| 0.3 / d).collect(),
+            disparity,
+        };
+        let depth = DepthParams {
+            scale: 0.3,
+            max_depth_m: 80.0,
+        };
+        for rep118 in [false, true] {
+            let map = MapRequest {
+                kind: MapKind::Depth,
+                rep118,
+                grid: (cam_h, cam_w),
+            };
+            let mut dst = vec![0.0; map.len()];
+            let ms = median_ms(&mut || {
+                vopyd::post::finish_map(&net, (h, w), &map, &depth, &mut dst);
+            });
+            let what = if rep118 {
+                "REP 118 depth"
+            } else {
+                "clamped depth"
+            };
+            println!("  {what} from {w}×{h} to {cam_w}×{cam_h}: {ms:.3}");
+        }
     }
 }

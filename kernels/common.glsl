@@ -96,10 +96,16 @@ float activate(float v, uint kind) {
     return v;
 }
 
-// Header words written by the host for every frame (see src/gpu/plan.rs).
+// Header words written by the host for every frame (src/gpu/plan/mod.rs, `header`).
 const uint HDR_FRAME_W = 0u;
 const uint HDR_FRAME_H = 1u;
 const uint HDR_STRIDE = 2u;
 const uint HDR_FORMAT = 3u;
 const uint HDR_DEPTH_SCALE = 4u;
 const uint HDR_MAX_DEPTH = 5u;
+// The reply's map (kernels/camera_map.comp): its width and height, where in
+// the io buffer it goes, and its mode.
+const uint HDR_CAM_W = 6u;
+const uint HDR_CAM_H = 7u;
+const uint HDR_CAM_OFF = 8u;
+const uint HDR_CAM_MODE = 9u;

@@ -2,7 +2,7 @@
 //! and report what was used. The CLI, the benchmarks and the service all go
 //! through here, so they cannot drift apart.
 
-use crate::engine::{DepthParams, Engine, EngineError, InferRequest, MapKind, Prediction};
+use crate::engine::{DepthParams, Engine, EngineError, InferRequest, MapRequest, Prediction};
 use crate::prep::{self, FrameView, Intrinsics, PointsFrame, RasterStats};
 use glam::Vec3;
 
@@ -58,9 +58,9 @@ impl FrameRunner {
         Ok(&self.prediction)
     }
 
-    /// [`run`](Self::run), writing only `map` into `dst` (for example a loaned
-    /// shared-memory sample) through [`Engine::infer_map`]; `prediction` is
-    /// then scratch and not meaningful.
+    /// [`run`](Self::run), writing only the map that `map` asks for into
+    /// `dst` (for example a loaned shared-memory sample) through
+    /// [`Engine::infer_map`]; `prediction` is then scratch and not meaningful.
     #[allow(clippy::too_many_arguments)]
     pub fn run_map(
         &mut self,
@@ -70,7 +70,7 @@ impl FrameRunner {
         points_frame: PointsFrame,
         k: &Intrinsics,
         options: &FrameOptions,
-        map: MapKind,
+        map: &MapRequest,
         dst: &mut [f32],
     ) -> Result<(), EngineError> {
         let depth = self.prepare(engine, frame, points, points_frame, k, options)?;

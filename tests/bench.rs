@@ -390,3 +390,47 @@ fn tegrastats_child_process_feeds_the_energy() {
         .collect();
     assert_eq!(names, ["VDD_IN", "VDD_CPU_GPU_CV", "VDD_SOC"]);
 }
+
+/// `--output-size camera --invalid nan` times the reply's map at the sample
+/// frame's size (1242×375), as `serve` makes it, on the CPU and the GPU
+/// (where the map is the `post.camera` dispatch); the default records none.
+#[test]
+fn the_reply_map_a_bench_times_is_in_its_record() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, plain) = bench(dir.path(), &["--variant", "vopydnet", "--pp", "off"]);
+    let records = plain["configurations"].as_array().unwrap();
+    assert!(records.iter().all(|r| r.get("output").is_none()), "{plain}");
+    // The GPU backend is lavapipe where there is no GPU, as in CI.
+    for backend in ["cpu", "gpu"] {
+        let (_, json) = bench(
+            dir.path(),
+            &[
+                "--variant",
+                "vopydnet",
+                "--pp",
+                "off",
+                "--backend",
+                backend,
+                "--output-size",
+                "camera",
+                "--invalid",
+                "nan",
+                "--layers",
+            ],
+        );
+        let r = &json["configurations"][0];
+        check_record(r, 3);
+        assert_eq!(r["output"]["height"], 375, "{r}");
+        assert_eq!(r["output"]["width"], 1242, "{r}");
+        assert_eq!(r["output"]["rep118"], true, "{r}");
+        if backend == "gpu" {
+            let layers: Vec<&str> = r["layers_ms"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|l| l[0].as_str().unwrap())
+                .collect();
+            assert_eq!(layers.last(), Some(&"post.camera"), "{layers:?}");
+        }
+    }
+}

@@ -8,7 +8,7 @@
 
 use vopyd::calibrate::calibrate;
 use vopyd::cpu::{ops, CpuNet};
-use vopyd::engine::{DepthParams, Engine as _, InferRequest, Prediction};
+use vopyd::engine::{DepthParams, Engine as _, InferRequest, MapKind, MapRequest, Prediction};
 use vopyd::gpu::{
     live_objects, CacheStatus, ConvFamily, GpuEngine, GpuError, GpuOptions, Precision,
     ValidationLog,
@@ -790,9 +790,26 @@ fn layer_timestamps_cover_every_dispatch() {
     }
     gpu.run(&frame, &request(&sample.sparse, true), &mut out)
         .unwrap();
-    let names: Vec<&str> = gpu.layer_times().iter().map(|l| l.name.as_str()).collect();
+    let names: Vec<String> = gpu.layer_times().iter().map(|l| l.name.clone()).collect();
+    let names: Vec<&str> = names.iter().map(String::as_str).collect();
     assert_eq!(names.first(), Some(&"frame_to_tensor"));
-    assert_eq!(names.last(), Some(&"post.pp"));
+    // The camera-size map's dispatch closes every frame (0 workgroups here).
+    assert_eq!(names[names.len() - 2..], ["post.pp", "post.camera"]);
+    // A camera-size REP 118 map made on the device allocates nothing either.
+    let map = MapRequest {
+        kind: MapKind::Depth,
+        rep118: true,
+        grid: (375, 1242),
+    };
+    let mut dst = vec![0.0; map.len()];
+    let mut scratch = Prediction::default();
+    let req = request(&sample.sparse, false);
+    gpu.infer_map(&frame, &req, &map, &mut dst, &mut scratch)
+        .unwrap();
+    let before = allocations();
+    gpu.infer_map(&frame, &req, &map, &mut dst, &mut scratch)
+        .unwrap();
+    assert_eq!(allocations() - before, 0, "a camera-size frame allocated");
     assert!(names.contains(&"decoder.1.conv.0.gemm") && !names.contains(&"post"));
     assert!(gpu.memory().activations < gpu.memory().activations_unaliased);
     assert_clean(&gpu);
@@ -887,5 +904,117 @@ fn missing_barriers_are_reported_as_sync_hazards() {
         } else {
             assert!(messages.is_empty(), "{}", messages.join("\n"));
         }
+    }
+}
+
+/// The reply's map off the network's grid or with REP 118 marking, made on
+/// the device by the frame's last dispatch (kernels/camera_map.comp),
+/// against the CPU's rule (`post::finish_map`) applied to the same engine's
+/// network-size maps of the same frame: every mode, with and without PP,
+/// grids that shrink, enlarge and keep the network's, and one beyond the
+/// device's bound, which falls back to the CPU. The skip module's output
+/// bias is moved down by the median disparity, so that about half of the
+/// pixels have no estimate (d ≤ 0: NaN), and the cap is set at the median
+/// depth of the rest (+Inf beyond it).
+///
+/// Tolerances: exact bits (any NaN equal to any NaN), except REP 118 depth,
+/// a division on the device (the same as kernels/postprocess.comp's, which
+/// Vulkan allows 2.5 ulps): its finite values within 4 ulps of the CPU's
+/// `scale / d`, and a pixel may be +Inf on one side only where that
+/// division lies within 4 ulps of the cap.
+#[test]
+fn camera_size_and_rep118_maps_made_on_the_gpu_follow_the_cpu_rule() {
+    let _serial = serial();
+    let shape = Shape::new(64, 128).unwrap();
+    let variant = Variant::VopydNet;
+    let sample = Sample::for_variant(shape, variant);
+    let (mut weights, _) = calibrated(variant, shape, &sample, 7);
+    let Some(mut probe) = engine(&weights, shape, &options(Precision::Fp32, true)) else {
+        return;
+    };
+    let mut out = Prediction::default();
+    probe
+        .run(&sample.frame(), &request(&sample.sparse, false), &mut out)
+        .unwrap();
+    drop(probe);
+    let mut sorted = out.disparity.clone();
+    sorted.sort_by(f32::total_cmp);
+    weights.tensor_mut("skip.out.bias").unwrap().data[0] -= sorted[sorted.len() / 2];
+    for precision in [Precision::Fp32, Precision::Fp16] {
+        let Some(mut gpu) = engine(&weights, shape, &options(precision, true)) else {
+            return;
+        };
+        let frame = sample.frame();
+        let mut net = Prediction::default();
+        gpu.run(&frame, &request(&sample.sparse, false), &mut net)
+            .unwrap();
+        let mut positive: Vec<f32> = net.disparity.iter().copied().filter(|d| *d > 0.0).collect();
+        positive.sort_by(f32::total_cmp);
+        let none = net.disparity.len() - positive.len();
+        assert!(
+            (net.disparity.len() / 4..net.disparity.len() * 3 / 4).contains(&none),
+            "{none} of {} pixels without an estimate",
+            net.disparity.len()
+        );
+        let depth = DepthParams {
+            scale: DEPTH.scale,
+            max_depth_m: DEPTH.scale / positive[positive.len() / 2],
+        };
+        let (mut infinite, mut nan) = (0, 0);
+        for pp in [false, true] {
+            let req = InferRequest {
+                sparse: &sample.sparse,
+                post_process: pp,
+                depth,
+            };
+            gpu.run(&frame, &req, &mut net).unwrap();
+            for grid in [
+                (64, 128),
+                (90, 200),
+                (375, 1242),
+                (33, 77),
+                (1, 1),
+                (2, 20_000),
+            ] {
+                for kind in [MapKind::Disparity, MapKind::Depth] {
+                    for rep118 in [false, true] {
+                        let map = MapRequest { kind, rep118, grid };
+                        let on_device = grid.1 <= vopyd::gpu::plan::MAX_CAMERA_SIDE;
+                        let tag =
+                            format!("{precision:?} pp={pp} {grid:?} {kind:?} rep118={rep118}");
+                        let mut want = vec![0.0; map.len()];
+                        post::finish_map(&net, (64, 128), &map, &depth, &mut want);
+                        let mut got = vec![-7.0; map.len()];
+                        gpu.infer_map(&frame, &req, &map, &mut got, &mut Prediction::default())
+                            .unwrap();
+                        if kind == MapKind::Depth && rep118 && on_device {
+                            common::assert_rep118_close(&tag, &got, &want, depth.max_depth_m);
+                            infinite += got.iter().filter(|v| v.is_infinite()).count();
+                            nan += got.iter().filter(|v| v.is_nan()).count();
+                        } else {
+                            let same = got
+                                .iter()
+                                .zip(&want)
+                                .filter(|(a, b)| {
+                                    a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan())
+                                })
+                                .count();
+                            assert_eq!(
+                                same,
+                                want.len(),
+                                "{tag}: {} of {} differ",
+                                want.len() - same,
+                                want.len()
+                            );
+                        }
+                    }
+                }
+            }
+        }
+        assert!(
+            infinite > 0 && nan > 0,
+            "{precision:?}: {infinite} +Inf, {nan} NaN"
+        );
+        assert_clean(&gpu);
     }
 }

@@ -480,6 +480,7 @@ fn reflection_agrees_with_the_shaders_and_their_specs() {
         (Kernel::WinoOut, [0, 0, 0]),
         (Kernel::FrameToTensor, [0, 0, 0]),
         (Kernel::Postprocess, [0, 0, 0]),
+        (Kernel::CameraMap, [0, 0, 0]),
     ];
     for &(kernel, bytes) in expected {
         for (variant, want) in [F32, F16Storage, F16Arith].into_iter().zip(bytes) {

@@ -389,7 +389,9 @@ fn calibration_gives_unit_std_layers_and_a_varying_output() {
 #[test]
 fn infer_map_writes_the_chosen_map_and_checks_its_length() {
     use vopyd::cpu::CpuEngine;
-    use vopyd::engine::{DepthParams, Engine, EngineError, InferRequest, MapKind, Prediction};
+    use vopyd::engine::{
+        DepthParams, Engine, EngineError, InferRequest, MapKind, MapRequest, Prediction,
+    };
     use vopyd::prep::{FrameView, PixelFormat};
     let shape = Shape::new(64, 128).unwrap();
     let mut engine = CpuEngine::new(calibrated(Variant::VopydNet, shape), shape);
@@ -412,20 +414,38 @@ fn infer_map_writes_the_chosen_map_and_checks_its_length() {
     for kind in [MapKind::Depth, MapKind::Disparity] {
         // NaN everywhere first: an element left unwritten would show.
         let mut got = vec![f32::NAN; shape.pixels()];
+        let map = MapRequest::network(kind, shape);
         engine
-            .infer_map(&frame, &request, kind, &mut got, &mut Prediction::default())
+            .infer_map(&frame, &request, &map, &mut got, &mut Prediction::default())
             .unwrap();
         assert_eq!(got, full.map(kind));
     }
+    let depth = MapRequest::network(MapKind::Depth, shape);
     let mut short = vec![0.0f32; 10];
     let err = engine.infer_map(
         &frame,
         &request,
-        MapKind::Depth,
+        &depth,
         &mut short,
         &mut Prediction::default(),
     );
     assert!(matches!(err, Err(EngineError::InvalidInput(_))), "{err:?}");
+    // An empty grid is refused by name.
+    let empty = MapRequest {
+        grid: (0, 10),
+        ..depth
+    };
+    let err = engine.infer_map(
+        &frame,
+        &request,
+        &empty,
+        &mut [],
+        &mut Prediction::default(),
+    );
+    assert!(
+        matches!(&err, Err(EngineError::InvalidInput(m)) if m.contains("empty")),
+        "{err:?}"
+    );
 }
 
 /// The fast path (Winograd, the implicit and packed GEMMs, the branch-free

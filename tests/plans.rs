@@ -96,7 +96,14 @@ fn gpu_plan_covers_the_graph() {
                 .iter()
                 .map(|d| d.name.as_str())
                 .collect();
-            assert_eq!(rest, ["post", "post.pp"], "{variant}");
+            assert_eq!(rest, ["post", "post.pp", "post.camera"], "{variant}");
+            // Only the camera map's dispatch is sized per frame, and its
+            // bound is the one the engine resamples on the device.
+            for d in &plan.dispatches {
+                assert_eq!(d.indirect, d.name == "post.camera", "{}", d.name);
+            }
+            let side = vopyd::gpu::plan::MAX_CAMERA_SIDE as u32;
+            assert_eq!(plan.dispatches.last().unwrap().groups, [side / 64, side, 1]);
             // Only concatenations are free: every other step dispatches. A
             // concatenation dispatches only copies of inputs that a sparse
             // kernel wrote into a tensor of their own (VOMonodepth's DD).

@@ -1732,15 +1732,26 @@ fn assert_same_bits(what: &str, got: &[f32], want: &[f32]) {
     );
 }
 
+/// REP 118 depths: bit for bit with `same_division`, else as a GPU's
+/// division allows ([`common::assert_rep118_close`]).
+fn assert_rep118(what: &str, got: &[f32], want: &[f32], cap: f32, same_division: bool) {
+    if same_division {
+        assert_same_bits(what, got, want);
+    } else {
+        common::assert_rep118_close(what, got, want, cap);
+    }
+}
+
 #[test]
 fn camera_size_and_nan_output_follow_the_documented_rule() {
     ros_output_follows_the_rule(&["--backend", "cpu"], true);
 }
 
-/// The GPU engine (lavapipe where there is no GPU) gives its map to the
-/// same CPU pass after readback. Its own depth kernel divides in GLSL: exact
-/// on lavapipe, but a GPU's division may be off by an ulp or two, so its
-/// clamped depth is held to 4 ulps of the CPU's `scale / d`.
+/// The GPU engine (lavapipe where there is no GPU) makes the marked and
+/// camera-size maps on the device (kernels/camera_map.comp). Its depth
+/// kernels divide in GLSL: exact on lavapipe, but a GPU's division may be
+/// off by an ulp or two, so its depths are held to 4 ulps of the CPU's
+/// `scale / d` (and +Inf against a finite depth only within 4 ulps of the cap).
 #[test]
 fn gpu_camera_size_and_nan_output_follow_the_documented_rule() {
     ros_output_follows_the_rule(&["--backend", "gpu", "--precision", "fp32"], false);
@@ -1849,7 +1860,13 @@ fn ros_output_follows_the_rule(backend: &[&str], same_division: bool) {
                 }
             })
             .collect();
-        assert_same_bits(&tag("network nan"), &nan_net[i].1, &rep118);
+        assert_rep118(
+            &tag("network nan"),
+            &nan_net[i].1,
+            &rep118,
+            cap,
+            same_division,
+        );
         for (j, (&z, &clamped)) in rep118.iter().zip(&net[i].1).enumerate() {
             if z.is_finite() && same_division {
                 assert_eq!(
@@ -1873,10 +1890,13 @@ fn ros_output_follows_the_rule(backend: &[&str], same_division: bool) {
         // so NaN and +Inf lie exactly under the network pixels that hold them.
         let want = nearest_by_the_rule(&rep118, (64, 128), (*h, *w));
         let got = &nan_camera[i].1;
-        assert_same_bits(&tag("camera nan"), got, &want);
+        assert_rep118(&tag("camera nan"), got, &want, cap, same_division);
         let inf = got.iter().filter(|v| **v == f32::INFINITY).count();
         let nan = got.iter().filter(|v| v.is_nan()).count();
-        assert_eq!(inf, want.iter().filter(|v| **v == f32::INFINITY).count());
+        if same_division {
+            assert_eq!(inf, want.iter().filter(|v| **v == f32::INFINITY).count());
+        }
+        // NaN comes from the disparity's sign alone, never from a division.
         assert_eq!(nan, want.iter().filter(|v| v.is_nan()).count());
         assert!(
             got.iter().all(|v| v.is_nan() || *v > 0.0),

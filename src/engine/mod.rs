@@ -62,6 +62,62 @@ pub enum MapKind {
     Depth,
 }
 
+/// The map a caller wants out of a frame: which one, on which grid, and
+/// how a pixel without a usable value is written. The network's grid with
+/// `rep118` off is exactly the engine's own map; anything else is the
+/// documented per-pixel rule and nearest resampling of
+/// [`crate::post::finish_map`], which a GPU engine runs on the device.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MapRequest {
+    /// Disparity or depth.
+    pub kind: MapKind,
+    /// REP 118 ([`crate::post::depth_or_invalid`]): NaN where the disparity
+    /// is no estimate, and for depth +Inf beyond the cap, instead of the
+    /// clamped depth.
+    pub rep118: bool,
+    /// Rows and columns of the map: the network's, or a camera's, resampled
+    /// by [`crate::post::nearest_source`].
+    pub grid: (usize, usize),
+}
+
+impl MapRequest {
+    /// `kind` exactly as the engine computes it, on the network's grid.
+    pub fn network(kind: MapKind, shape: Shape) -> MapRequest {
+        MapRequest {
+            kind,
+            rep118: false,
+            grid: (shape.height(), shape.width()),
+        }
+    }
+
+    /// Whether this is the engine's own map, with no pass after it.
+    pub fn is_plain(&self, shape: Shape) -> bool {
+        !self.rep118 && self.grid == (shape.height(), shape.width())
+    }
+
+    /// Values of the map.
+    pub fn len(&self) -> usize {
+        self.grid.0 * self.grid.1
+    }
+
+    /// Whether the grid is empty.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The error for a request that no engine can answer: an empty grid, or
+    /// an output buffer of the wrong length.
+    pub fn check(&self, dst_len: usize) -> Result<(), EngineError> {
+        if self.is_empty() {
+            return Err(EngineError::InvalidInput(format!(
+                "the map's grid {}x{} is empty",
+                self.grid.0, self.grid.1
+            )));
+        }
+        check_map_len(dst_len, self.len())
+    }
+}
+
 impl Prediction {
     /// One of the two maps.
     pub fn map(&self, kind: MapKind) -> &[f32] {
@@ -160,24 +216,27 @@ pub trait Engine {
         out: &mut Prediction,
     ) -> Result<(), EngineError>;
 
-    /// Runs one frame and writes only the `map` it asks for into `dst` (H×W),
-    /// for example a loaned shared-memory sample. `dst` is initialised memory
-    /// (the service lends it zero-filled), so an engine that leaves elements
-    /// unwritten publishes stale values, never undefined memory. Engines whose
-    /// output sits in mapped device memory override this to copy from there
-    /// straight into `dst`; this default goes through `scratch`.
+    /// Runs one frame and writes the map that `map` asks for into `dst`
+    /// (`map.grid` values), for example a loaned shared-memory sample. `dst`
+    /// is initialised memory (the service lends it zero-filled), so an
+    /// engine that leaves elements unwritten publishes stale values, never
+    /// undefined memory. This default runs [`infer`](Self::infer) into
+    /// `scratch` and then [`crate::post::finish_map`]; engines whose output
+    /// sits in mapped device memory override it to copy from there straight
+    /// into `dst`, and the GPU engine runs the whole pass on the device.
     fn infer_map(
         &mut self,
         frame: &FrameView<'_>,
         request: &InferRequest<'_>,
-        map: MapKind,
+        map: &MapRequest,
         dst: &mut [f32],
         scratch: &mut Prediction,
     ) -> Result<(), EngineError> {
+        map.check(dst.len())?;
         self.infer(frame, request, scratch)?;
-        let src = scratch.map(map);
-        check_map_len(dst.len(), src.len())?;
-        dst.copy_from_slice(src);
+        let (shape, _) = self.model();
+        let net = (shape.height(), shape.width());
+        crate::post::finish_map(scratch, net, map, &request.depth, dst);
         Ok(())
     }
 

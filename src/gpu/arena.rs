@@ -1,6 +1,8 @@
 //! The memory arena: the engine's five buffers, sized from the plan and
-//! allocated once, the weights uploaded once through a staging copy, and
-//! the one buffer that may grow (the frame area of the io buffer).
+//! allocated once, the weights uploaded once through a staging copy, the
+//! one buffer that may grow (the io buffer's tail: the frame, and the
+//! camera-size map after it), and the indirect buffer that sizes the
+//! camera-size map's dispatch.
 
 use super::device::Device;
 use super::error::GpuError;
@@ -21,8 +23,14 @@ pub(crate) struct Arena {
     pub wts32: Buffer,
     /// fp32 disparities (PyD-Net's D and the final d).
     pub accf: Buffer,
-    /// Host-visible header, sparse input, outputs and the u8 frame.
+    /// Host-visible header, sparse input, outputs, the u8 frame and the
+    /// camera-size map.
     pub io: Buffer,
+    /// Host-visible workgroup count of the `post.camera` dispatch
+    /// (`VkDispatchIndirectCommand`), written for each frame. Its own
+    /// buffer, so that no shader's binding covers what the indirect read
+    /// reads.
+    pub indirect: Buffer,
     elem_bytes: u64,
     unaliased: u64,
 }
@@ -76,6 +84,14 @@ impl Arena {
             )?,
             io: Buffer::new(device, io_bytes, storage, true, "inputs and outputs")
                 .map_err(with_need)?,
+            indirect: Buffer::new(
+                device,
+                16,
+                vk::BufferUsageFlags::INDIRECT_BUFFER,
+                true,
+                "the camera map's workgroup count",
+            )
+            .map_err(with_need)?,
             elem_bytes,
             unaliased: plan.unaliased_elements as u64 * elem_bytes,
         })
@@ -94,15 +110,15 @@ impl Arena {
         upload(device, recorder, &bytes, &self.wts32)
     }
 
-    /// Replaces the io buffer by one whose frame area holds `frame_bytes`;
-    /// the caller rewrites the descriptors and re-records.
+    /// Replaces the io buffer by one whose tail (from the frame on) holds
+    /// `tail_bytes`; the caller rewrites the descriptors and re-records.
     pub fn grow_io(
         &mut self,
         device: &Arc<Device>,
         plan: &Plan,
-        frame_bytes: usize,
+        tail_bytes: usize,
     ) -> Result<(), GpuError> {
-        let size = (plan.io.frame * 4 + frame_bytes) as u64;
+        let size = (plan.io.frame * 4 + tail_bytes) as u64;
         // The old buffer is released only once the new one exists.
         self.io = Buffer::new(
             device,
@@ -126,7 +142,7 @@ impl Arena {
             activations_unaliased: self.unaliased,
             weights: self.wts.size + self.wts32.size,
             disparities: self.accf.size,
-            io: self.io.size,
+            io: self.io.size + self.indirect.size,
         }
     }
 }

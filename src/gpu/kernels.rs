@@ -206,6 +206,23 @@ pub struct PostprocessSpec {
     pub depth_out: u32,
 }
 
+/// The reply's map off the network's grid or with REP 118 marking
+/// (kernels/camera_map.comp); the camera's size comes per frame in the header.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct CameraMapSpec {
+    /// Network height.
+    pub h: u32,
+    /// Network width.
+    pub w: u32,
+    /// Header offset in the io buffer.
+    pub hdr: u32,
+    /// Disparity offset in the io buffer.
+    pub disp: u32,
+    /// Depth offset in the io buffer.
+    pub depth: u32,
+}
+
 /// The skip module's fused tail (kernels/skip_tail.comp).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

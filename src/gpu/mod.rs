@@ -6,7 +6,9 @@
 //! offset) and two command buffers, with and without post-processing,
 //! recorded once. A frame is then: copy the u8 frame and the sparse
 //! disparity into mapped memory, submit, wait on the fence, read disparity
-//! and depth from mapped memory. Nothing is created or allocated per frame.
+//! and depth (or the reply's camera-size map, which the frame's last
+//! dispatch makes, sized through an indirect dispatch) from mapped memory.
+//! Nothing is created or allocated per frame.
 //!
 //! Kernels live in kernels/ (GLSL, compiled by build.rs); see
 //! kernels/common.glsl for the precision scheme.
@@ -40,7 +42,7 @@ pub use pipelines::{CacheStatus, KernelVariant};
 pub use plan::ConvFamily;
 
 use crate::engine::{
-    Engine, EngineBackend, EngineError, EngineInfo, InferRequest, MapKind, Prediction,
+    Engine, EngineBackend, EngineError, EngineInfo, InferRequest, MapKind, MapRequest, Prediction,
 };
 use crate::model::{Shape, Weights};
 use crate::prep::FrameView;
@@ -215,7 +217,7 @@ impl GpuEngine {
         arena.upload_weights(device, &recorder, &plan)?;
         // SAFETY: nothing has been submitted with the set yet.
         unsafe { descriptors.write(&arena) };
-        recorder.record(&plan, &pipelines, &descriptors, &profiler)?;
+        recorder.record(&plan, &pipelines, &descriptors, &profiler, &arena.indirect)?;
         Ok(GpuEngine {
             recorder,
             profiler,
@@ -234,9 +236,10 @@ impl GpuEngine {
         })
     }
 
-    /// Grows the frame area of the io buffer; re-records, since the descriptor changes.
-    fn grow_frame_capacity(&mut self, bytes: usize) -> Result<(), GpuError> {
-        eprintln!("vopyd gpu: frame of {bytes} bytes exceeds the reserved frame memory; reallocating once");
+    /// Grows the io buffer's tail (the frame, then the camera-size map) to
+    /// `bytes`; re-records, since the descriptor changes.
+    fn grow_io_tail(&mut self, bytes: usize) -> Result<(), GpuError> {
+        eprintln!("vopyd gpu: a frame and its map of {bytes} bytes exceed the reserved io memory; reallocating once");
         // No submission is pending (every frame waits on its fence).
         self.arena.grow_io(&self.ctx.device, &self.plan, bytes)?;
         // SAFETY: as above.
@@ -246,6 +249,7 @@ impl GpuEngine {
             &self.pipelines,
             &self.descriptors,
             &self.profiler,
+            &self.arena.indirect,
         )
     }
 
@@ -257,7 +261,7 @@ impl GpuEngine {
         out: &mut Prediction,
     ) -> Result<(), GpuError> {
         let n = self.shape.pixels();
-        self.run_frame(frame, request)?;
+        self.run_frame(frame, request, None)?;
         out.disparity.resize(n, 0.0);
         out.depth.resize(n, 0.0);
         // SAFETY: both vectors hold n values; run_frame waited for the device.
@@ -282,12 +286,16 @@ impl GpuEngine {
         std::ptr::copy_nonoverlapping(words.add(offset) as *const f32, dst, self.shape.pixels());
     }
 
-    /// Writes the inputs to mapped memory, submits the recorded frame and waits.
+    /// Writes the inputs to mapped memory, submits the recorded frame and
+    /// waits. With `map`, the frame's last dispatch writes that map
+    /// (kernels/camera_map.comp) at the word offset this returns; without,
+    /// that dispatch runs no workgroup.
     fn run_frame(
         &mut self,
         frame: &FrameView<'_>,
         request: &InferRequest<'_>,
-    ) -> Result<(), GpuError> {
+        map: Option<&MapRequest>,
+    ) -> Result<usize, GpuError> {
         let (h2, w2) = self.shape.sparse(self.weights_variant);
         let io = self.plan.io;
         if self.weights_variant.uses_points() && request.sparse.len() != h2 * w2 {
@@ -299,9 +307,18 @@ impl GpuEngine {
         }
         let frame_bytes = frame.stride() * (frame.height() - 1)
             + frame.width() * frame.format().bytes_per_pixel();
-        if (io.frame * 4) as u64 + frame_bytes as u64 > self.arena.io.size {
-            self.grow_frame_capacity(frame_bytes)?;
+        // The map goes after the frame, on a 16-byte boundary.
+        let map_off = io.frame + frame_bytes.div_ceil(16) * 4;
+        let map_len = map.map_or(0, |m| m.len());
+        let tail_bytes = (map_off - io.frame + map_len) * 4;
+        if (io.frame * 4 + tail_bytes) as u64 > self.arena.io.size {
+            self.grow_io_tail(tail_bytes)?;
         }
+        let (rows, cols, mode) = match map {
+            Some(m) => (m.grid.0, m.grid.1, plan::CameraMapMode::of(m) as u32),
+            None => (0, 0, 0),
+        };
+        let groups = plan::camera_map_groups(rows, cols);
         let mapped = self.arena.io.mapped;
         let words = mapped as *mut u32;
         // SAFETY: the mapping covers the header, SD and frame regions (checked
@@ -314,8 +331,18 @@ impl GpuEngine {
                 frame.format() as u32,
                 request.depth.scale.to_bits(),
                 request.depth.max_depth_m.to_bits(),
+                cols as u32,
+                rows as u32,
+                map_off as u32,
+                mode,
             ];
             std::ptr::copy_nonoverlapping(header.as_ptr(), words, header.len());
+            // SAFETY: the indirect buffer holds 16 bytes, mapped.
+            std::ptr::copy_nonoverlapping(
+                groups.as_ptr(),
+                self.arena.indirect.mapped as *mut u32,
+                groups.len(),
+            );
             if self.weights_variant.uses_points() {
                 std::ptr::copy_nonoverlapping(
                     request.sparse.as_ptr(),
@@ -331,7 +358,14 @@ impl GpuEngine {
         }
         let pp = request.post_process;
         self.recorder.run_frame(pp)?;
-        self.profiler.read(&self.ctx.device.raw, &self.plan, pp)
+        self.profiler.read(&self.ctx.device.raw, &self.plan, pp)?;
+        Ok(map_off)
+    }
+
+    /// Whether kernels/camera_map.comp can write `map`: sides up to
+    /// [`plan::MAX_CAMERA_SIDE`]; anything larger is resampled on the CPU.
+    fn maps_on_device(map: &MapRequest) -> bool {
+        map.grid.0 <= plan::MAX_CAMERA_SIDE && map.grid.1 <= plan::MAX_CAMERA_SIDE
     }
 
     /// The chosen device.
@@ -376,6 +410,7 @@ impl GpuEngine {
             &self.pipelines,
             &self.descriptors,
             &self.profiler,
+            &self.arena.indirect,
             false,
         )
     }
@@ -412,18 +447,36 @@ impl Engine for GpuEngine {
     }
 
     /// The one copy out: from mapped device memory straight into `dst`.
+    /// A map off the network's grid or with REP 118 marking is made on the
+    /// device by the frame's last dispatch (kernels/camera_map.comp), so
+    /// the copy out is the reply's own map whatever its size.
     fn infer_map(
         &mut self,
         frame: &FrameView<'_>,
         request: &InferRequest<'_>,
-        map: MapKind,
+        map: &MapRequest,
         dst: &mut [f32],
-        _scratch: &mut Prediction,
+        scratch: &mut Prediction,
     ) -> Result<(), EngineError> {
-        crate::engine::check_map_len(dst.len(), self.shape.pixels())?;
-        self.run_frame(frame, request)?;
-        // SAFETY: dst holds H×W values (checked) and the frame completed.
-        unsafe { self.read_map(map, dst.as_mut_ptr()) };
+        map.check(dst.len())?;
+        if map.is_plain(self.shape) {
+            self.run_frame(frame, request, None)?;
+            // SAFETY: dst holds H×W values (checked) and the frame completed.
+            unsafe { self.read_map(map.kind, dst.as_mut_ptr()) };
+        } else if GpuEngine::maps_on_device(map) {
+            let offset = self.run_frame(frame, request, Some(map))?;
+            // SAFETY: run_frame sized the io buffer for map.len() values at
+            // `offset`, dst holds as many (checked), and the frame completed;
+            // the recorded barrier made the device's writes host-visible.
+            unsafe {
+                let words = self.arena.io.mapped as *const f32;
+                std::ptr::copy_nonoverlapping(words.add(offset), dst.as_mut_ptr(), map.len());
+            }
+        } else {
+            self.run(frame, request, scratch)?;
+            let net = (self.shape.height(), self.shape.width());
+            crate::post::finish_map(scratch, net, map, &request.depth, dst);
+        }
         Ok(())
     }
 

@@ -69,14 +69,16 @@ impl Recorder {
     }
 
     /// Records the two frame command buffers: batch 1, and batch 2 with PP.
+    /// `indirect` holds the workgroup count of the plan's indirect dispatch.
     pub fn record(
         &self,
         plan: &Plan,
         pipelines: &Pipelines,
         descriptors: &Descriptors,
         profiler: &Profiler,
+        indirect: &Buffer,
     ) -> Result<(), GpuError> {
-        self.record_with(plan, pipelines, descriptors, profiler, true)
+        self.record_with(plan, pipelines, descriptors, profiler, indirect, true)
     }
 
     /// [`record`](Self::record), but without the barriers between
@@ -88,6 +90,7 @@ impl Recorder {
         pipelines: &Pipelines,
         descriptors: &Descriptors,
         profiler: &Profiler,
+        indirect: &Buffer,
         barriers: bool,
     ) -> Result<(), GpuError> {
         let d = &self.device.raw;
@@ -115,8 +118,14 @@ impl Recorder {
                         bound = Some(dispatch.window);
                     }
                     d.cmd_bind_pipeline(cmd, vk::PipelineBindPoint::COMPUTE, pipelines.get(i));
-                    let [x, y, z] = dispatch.groups_for(batch);
-                    d.cmd_dispatch(cmd, x, y, z);
+                    if dispatch.indirect {
+                        // The host wrote the count before the submission,
+                        // which makes it visible to the device.
+                        d.cmd_dispatch_indirect(cmd, indirect.raw(), 0);
+                    } else {
+                        let [x, y, z] = dispatch.groups_for(batch);
+                        d.cmd_dispatch(cmd, x, y, z);
+                    }
                     // Every dispatch reads what the previous wrote, and aliased
                     // memory is reused, so each waits for the one before.
                     if barriers {

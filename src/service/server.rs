@@ -7,7 +7,7 @@
 use super::config::Output;
 use super::ros::{self, Invalid, OutputSize, RosOutput};
 use super::stats::{write_snapshot, Stats};
-use crate::engine::{DepthParams, Engine, MapKind};
+use crate::engine::{Engine, MapKind, MapRequest};
 use crate::ipc::header::{
     monotonic_ns, DepthHeader, FrameHeader, IPC_VERSION, KIND_DEPTH, KIND_DISPARITY,
 };
@@ -250,10 +250,6 @@ pub struct Server<'e> {
     map_shape: (u32, u32),
     /// Camera-size output and NaN / +Inf.
     ros: RosOutput,
-    /// The network-size map before [`RosOutput`]'s pass, when there is one.
-    scratch: Vec<f32>,
-    /// Column table of the resampling, reused.
-    cols: Vec<usize>,
 }
 
 impl<'e> Server<'e> {
@@ -271,8 +267,6 @@ impl<'e> Server<'e> {
             answers: 0,
             map_shape: (shape.height() as u32, shape.width() as u32),
             ros: RosOutput::default(),
-            scratch: Vec::new(),
-            cols: Vec::new(),
         }
     }
 
@@ -518,60 +512,27 @@ impl<'e> Server<'e> {
                 return;
             }
         };
-        let depth_params = DepthParams {
-            scale: reply.depth_scale,
-            max_depth_m: self.settings.options.max_depth_m,
+        let map = MapRequest {
+            kind: match self.settings.output {
+                Output::Depth => MapKind::Depth,
+                Output::Disparity => MapKind::Disparity,
+            },
+            rep118: self.ros.invalid == Invalid::Nan,
+            grid: (out_h as usize, out_w as usize),
         };
-        let map = match (self.settings.output, self.ros.invalid) {
-            (Output::Depth, Invalid::Clamp) => MapKind::Depth,
-            // NaN / +Inf come from the disparity itself: a clamped depth
-            // cannot tell "no estimate" from "at the cap".
-            (Output::Depth, Invalid::Nan) | (Output::Disparity, _) => MapKind::Disparity,
-        };
-        let result = if self.ros.is_plain() {
-            // The one copy out: the engine writes the map straight into the loaned
-            // sample (from mapped device memory on the GPU).
-            self.runner.run_map(
-                &mut *self.engine,
-                &frame.view,
-                &self.points,
-                frame.points_frame,
-                &frame.intrinsics,
-                &self.settings.options,
-                map,
-                out.payload_mut(),
-            )
-        } else {
-            // The network's map after readback, then the per-pixel pass and
-            // the resampling (nearest: the order of the two changes nothing).
-            self.scratch.resize(self.map_len(), 0.0);
-            self.runner
-                .run_map(
-                    &mut *self.engine,
-                    &frame.view,
-                    &self.points,
-                    frame.points_frame,
-                    &frame.intrinsics,
-                    &self.settings.options,
-                    map,
-                    &mut self.scratch,
-                )
-                .map(|()| {
-                    if self.ros.invalid == Invalid::Nan {
-                        let depth =
-                            (self.settings.output == Output::Depth).then_some(&depth_params);
-                        ros::mark_invalid(&mut self.scratch, depth);
-                    }
-                    let (nh, nw) = self.map_shape;
-                    ros::resample_nearest(
-                        &self.scratch,
-                        (nh as usize, nw as usize),
-                        out.payload_mut(),
-                        (out_h as usize, out_w as usize),
-                        &mut self.cols,
-                    );
-                })
-        };
+        // The one copy out: the engine writes the map straight into the
+        // loaned sample, from mapped device memory on the GPU, where the
+        // REP 118 marking and the camera-size resampling run too.
+        let result = self.runner.run_map(
+            &mut *self.engine,
+            &frame.view,
+            &self.points,
+            frame.points_frame,
+            &frame.intrinsics,
+            &self.settings.options,
+            &map,
+            out.payload_mut(),
+        );
         if let Err(e) = result {
             eprintln!(
                 "vopyd serve: frame {} failed in the engine: {e}",

@@ -1,6 +1,23 @@
 //! Helpers shared by the integration tests.
 #![allow(dead_code)]
 
+/// REP 118 depths from a GPU's division against the CPU's (`post::depth_or_invalid`),
+/// where Vulkan allows a division 2.5 ulps: NaN where the other is NaN, finite
+/// values within 4 ulps, and +Inf against a finite value only where that value
+/// lies within 4 ulps of `cap`.
+pub fn assert_rep118_close(what: &str, got: &[f32], want: &[f32], cap: f32) {
+    assert_eq!(got.len(), want.len(), "{what}: sizes differ");
+    let ulps = |a: f32, b: f32| (i64::from(a.to_bits()) - i64::from(b.to_bits())).abs();
+    for (j, (&g, &w)) in got.iter().zip(want).enumerate() {
+        let ok = (g.is_nan() && w.is_nan())
+            || g == w
+            || (g.is_finite() && w.is_finite() && ulps(g, w) <= 4)
+            || (g.is_infinite() && w.is_finite() && ulps(w, cap) <= 4)
+            || (w.is_infinite() && g.is_finite() && ulps(g, cap) <= 4);
+        assert!(ok, "{what}: pixel {j}: {g} against {w}");
+    }
+}
+
 /// Deterministic pseudo-random values in [-1, 1) (SplitMix64), independent of the crate's RNG.
 pub fn random_values(n: usize, seed: u64) -> Vec<f32> {
     let mut state = seed.wrapping_add(0x9E37_79B9_7F4A_7C15);

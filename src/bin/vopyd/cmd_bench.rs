@@ -125,6 +125,14 @@ pub struct Args {
     /// gemm), instead of the planner's rule; to compare the families layer by layer with --layers.
     #[arg(long)]
     pub conv_family: Option<vopyd::gpu::ConvFamily>,
+    /// The map each frame makes, as `vopyd serve` replies: network (both maps on the network's
+    /// grid, as `vopyd infer` writes them) or camera (the depth map at the frame's size; made on
+    /// the device by the gpu backend).
+    #[arg(long, value_enum, default_value = "network")]
+    pub output_size: vopyd::service::config::OutputSize,
+    /// With --output-size, or alone on the network's grid: clamp, or nan (REP 118's NaN / +Inf).
+    #[arg(long, value_enum, default_value = "clamp")]
+    pub invalid: vopyd::service::config::Invalid,
     /// Power reader.
     #[arg(long, value_enum, default_value = "auto")]
     pub power: PowerArg,
@@ -282,6 +290,10 @@ pub fn run(args: Args) -> Result<()> {
                     warmup: args.warmup,
                     frames,
                     baseline_m,
+                    output: vopyd::service::ros::RosOutput {
+                        size: args.output_size,
+                        invalid: args.invalid,
+                    },
                     power: &mut reader,
                     progress: &bar,
                 },

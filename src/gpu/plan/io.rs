@@ -1,11 +1,54 @@
 //! The per-frame steps that are not layers of the network: the u8 frame
-//! into the image tensor (kernels/frame_to_tensor.comp), and the disparity
-//! out to disparity and depth with the optional flip blend
-//! (kernels/postprocess.comp).
+//! into the image tensor (kernels/frame_to_tensor.comp), the disparity out
+//! to disparity and depth with the optional flip blend
+//! (kernels/postprocess.comp), and the reply's map on a camera's grid or
+//! with REP 118 marking (kernels/camera_map.comp).
 
 use super::{per_pixel, Batch, Builder, IoLayout, Placed, View};
-use crate::gpu::kernels::{FrameToTensorSpec, PostprocessSpec};
+use crate::engine::{MapKind, MapRequest};
+use crate::gpu::kernels::{CameraMapSpec, FrameToTensorSpec, PostprocessSpec};
 use crate::model::Shape;
+
+/// Longest side of a camera map the GPU resamples (16,384 px). With the
+/// network's sides at most [`crate::model::spec::MAX_SIDE`], the shader's
+/// `(2·n_out + 1)·n_in` stays below 2^32, and 16,384 rows are within every
+/// device's workgroup count along y (Vulkan's minimum is 65,535). A larger
+/// map is resampled on the CPU after readback, by the same rule.
+pub const MAX_CAMERA_SIDE: usize = 1 << 14;
+
+const _: () = assert!((2 * MAX_CAMERA_SIDE + 1) * crate::model::spec::MAX_SIDE < 1 << 32);
+
+/// What kernels/camera_map.comp writes (its `MODE_*` constants).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u32)]
+pub enum CameraMapMode {
+    /// The disparity as it is.
+    Disparity = 0,
+    /// The clamped depth as kernels/postprocess.comp wrote it.
+    Depth = 1,
+    /// The disparity, NaN where it is no estimate.
+    DisparityRep118 = 2,
+    /// REP 118 depth: NaN without an estimate, +Inf beyond the cap.
+    DepthRep118 = 3,
+}
+
+impl CameraMapMode {
+    /// The mode that answers `map`.
+    pub fn of(map: &MapRequest) -> CameraMapMode {
+        match (map.kind, map.rep118) {
+            (MapKind::Disparity, false) => CameraMapMode::Disparity,
+            (MapKind::Depth, false) => CameraMapMode::Depth,
+            (MapKind::Disparity, true) => CameraMapMode::DisparityRep118,
+            (MapKind::Depth, true) => CameraMapMode::DepthRep118,
+        }
+    }
+}
+
+/// Workgroups of kernels/camera_map.comp for a `rows`×`cols` map: 64
+/// columns a workgroup, one row a workgroup along y.
+pub fn camera_map_groups(rows: usize, cols: usize) -> [u32; 3] {
+    [cols.div_ceil(64) as u32, rows as u32, 1]
+}
 
 impl Builder<'_> {
     /// The u8 frame to the 3-channel image (and its mirror as batch item 1).
@@ -47,5 +90,22 @@ impl Builder<'_> {
         let name = if pp { "post.pp" } else { "post" };
         self.push(name, per_pixel(h * w), Batch::Once, &[], spec)
             .only_pp = Some(pp);
+    }
+
+    /// The reply's map from the io buffer's disparity and depth, into the
+    /// io buffer at the header's offset, in both command buffers; its size
+    /// is set per frame through the indirect buffer.
+    pub(super) fn camera_map(&mut self, io: IoLayout, shape: Shape) {
+        let (h, w) = (shape.height(), shape.width());
+        let spec = move |_: &Placed| CameraMapSpec {
+            h: h as u32,
+            w: w as u32,
+            hdr: 0,
+            disp: io.disparity as u32,
+            depth: io.depth as u32,
+        };
+        let groups = camera_map_groups(MAX_CAMERA_SIDE, MAX_CAMERA_SIDE);
+        self.push("post.camera", groups, Batch::Once, &[], spec)
+            .indirect = true;
     }
 }

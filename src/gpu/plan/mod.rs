@@ -32,6 +32,7 @@ mod sparse;
 mod winograd;
 
 pub use conv::{conv_family, ConvFamily, MAX_CONV_KERNEL};
+pub use io::{camera_map_groups, CameraMapMode, MAX_CAMERA_SIDE};
 
 use super::error::GpuError;
 use super::kernels::{Act, Bool32, Kernel, KernelSpec, SpecConstants};
@@ -58,6 +59,14 @@ pub mod header {
     pub const DEPTH_SCALE: usize = 4;
     /// Depth cap (f32 bits).
     pub const MAX_DEPTH: usize = 5;
+    /// Width of the reply's map (kernels/camera_map.comp).
+    pub const CAM_W: usize = 6;
+    /// Height of the reply's map.
+    pub const CAM_H: usize = 7;
+    /// Word offset of the reply's map in the io buffer.
+    pub const CAM_OFF: usize = 8;
+    /// [`CameraMapMode`](super::CameraMapMode) of the reply's map.
+    pub const CAM_MODE: usize = 9;
 }
 
 /// Where things live in the host-visible io buffer, in 32-bit words.
@@ -100,6 +109,9 @@ pub struct Dispatch {
     /// The [`WEIGHT_WINDOW_BYTES`] windows of the weights and the fp32
     /// weights that the dispatch's weight offsets count from.
     pub window: WeightWindow,
+    /// The workgroup count is read from the engine's indirect buffer, which
+    /// the host writes for each frame; `groups` is then the most it may be.
+    pub indirect: bool,
 }
 
 /// Which window of each weights buffer a dispatch sees: the buffers are
@@ -204,6 +216,7 @@ struct Pending {
     batch: Batch,
     only_pp: Option<bool>,
     fp32_math: bool,
+    indirect: bool,
     tensors: Vec<usize>,
     spec: MakeSpec,
 }
@@ -297,6 +310,7 @@ impl Builder<'_> {
             batch,
             only_pp: None,
             fp32_math: false,
+            indirect: false,
             tensors: tensors.to_vec(),
             spec: Box::new(move |p| spec(p).into()),
         });
@@ -564,6 +578,7 @@ pub fn build_forcing(
     for pp in [false, true] {
         b.postprocess(io, shape, post_input, pp);
     }
+    b.camera_map(io, shape);
     Ok(b.finish(io, alias, storage_bytes, 2 * D_ITEMS * hw, steps))
 }
 
@@ -641,7 +656,7 @@ mod tests {
             assert!(plan.act_elements * 2 < plan.unaliased_elements, "{variant}");
             let names: Vec<_> = plan.dispatches.iter().map(|d| d.name.as_str()).collect();
             assert_eq!(names.first(), Some(&"frame_to_tensor"));
-            assert_eq!(names.last(), Some(&"post.pp"));
+            assert_eq!(names[names.len() - 2..], ["post.pp", "post.camera"]);
         }
     }
 }

@@ -206,6 +206,7 @@ impl Builder<'_> {
                 only_pp: p.only_pp,
                 fp32_math: p.fp32_math,
                 window: p.window,
+                indirect: p.indirect,
             })
             .collect();
         let tensors = self

@@ -1,12 +1,12 @@
 //! The configurations of a bench run and the timed loop of one of them.
 
-use super::report::{GpuReport, PeakMemory, Record};
+use super::report::{GpuReport, OutputReport, PeakMemory, Record};
 use crate::common::ImageFile;
 use anyhow::{bail, Context, Result};
 use glam::Vec3;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::time::Instant;
-use vopyd::engine::{check_precision, Backend, Engine, Precision};
+use vopyd::engine::{check_precision, Backend, Engine, MapKind, MapRequest, Precision};
 use vopyd::engines::{self, EngineSpec};
 use vopyd::gpu::{ConvFamily, GpuEngine};
 use vopyd::model::{Shape, Variant, Weights};
@@ -14,6 +14,7 @@ use vopyd::pipeline::{FrameOptions, FrameRunner};
 use vopyd::power::{PowerReader, Sampler};
 use vopyd::prep::PointsFrame;
 use vopyd::sample;
+use vopyd::service::ros::{Invalid, OutputSize, RosOutput};
 use vopyd::stats;
 
 /// One engine to build: backend, precision, variant. PP varies per frame on the same engine.
@@ -198,6 +199,9 @@ pub struct RunSettings<'a> {
     pub frames: usize,
     /// Depth conversion baseline.
     pub baseline_m: f32,
+    /// The reply's map each frame makes: plain (both maps, as `infer`
+    /// makes them), or the depth map at the camera's size and/or marked.
+    pub output: RosOutput,
     /// The power reader, handed to a sampler for the timed frames and back.
     pub power: &'a mut Option<Box<dyn PowerReader>>,
     /// Progress output.
@@ -219,30 +223,42 @@ pub fn run(
     };
     let frame = input.image.view();
     let mut runner = FrameRunner::new();
+    let output = settings.output;
     let name = format!(
-        "{} {} {}{}",
+        "{} {} {}{}{}",
         info.variant.title(),
         info.backend,
         info.precision,
-        if pp { " PP" } else { "" }
+        if pp { " PP" } else { "" },
+        output_label(&output)
     );
+    // The reply's map, as `serve` makes it: one buffer for every frame.
+    let map = (!output.is_plain()).then(|| MapRequest {
+        kind: MapKind::Depth,
+        rep118: output.invalid == Invalid::Nan,
+        grid: match output.size {
+            OutputSize::Network => (info.shape.height(), info.shape.width()),
+            OutputSize::Camera => (frame.height(), frame.width()),
+        },
+    });
+    let mut reply = vec![0.0f32; map.map_or(0, |m| m.len())];
     let bar = settings.progress;
     bar.set_length((settings.warmup + settings.frames) as u64);
     bar.set_position(0);
     bar.set_message(format!("{name} warm-up"));
     let rss_reset = reset_peak_rss();
     let mut once = |runner: &mut FrameRunner| {
-        runner
-            .run(
-                built.engine(),
-                &frame,
-                &input.points,
-                PointsFrame::Camera,
-                &sample::INTRINSICS,
-                &options,
-            )
-            .map(|_| ())
-            .with_context(|| format!("{name} failed"))
+        let (engine, k) = (built.engine(), &sample::INTRINSICS);
+        let (points, camera) = (&input.points, PointsFrame::Camera);
+        match &map {
+            None => runner
+                .run(engine, &frame, points, camera, k, &options)
+                .map(|_| ()),
+            Some(map) => {
+                runner.run_map(engine, &frame, points, camera, k, &options, map, &mut reply)
+            }
+        }
+        .with_context(|| format!("{name} failed"))
     };
     for _ in 0..settings.warmup {
         once(&mut runner)?;
@@ -302,6 +318,11 @@ pub fn run(
         pp,
         height: info.shape.height(),
         width: info.shape.width(),
+        output: map.map(|m| OutputReport {
+            height: m.grid.0,
+            width: m.grid.1,
+            rep118: m.rep118,
+        }),
         frames: latencies.len(),
         warmup: settings.warmup,
         seconds,
@@ -316,6 +337,16 @@ pub fn run(
         layer_kernels,
         gpu,
     })
+}
+
+/// The name's suffix for a reply map other than the plain one.
+fn output_label(output: &RosOutput) -> &'static str {
+    match (output.size, output.invalid) {
+        (OutputSize::Network, Invalid::Clamp) => "",
+        (OutputSize::Camera, Invalid::Clamp) => " camera-size",
+        (OutputSize::Network, Invalid::Nan) => " REP 118",
+        (OutputSize::Camera, Invalid::Nan) => " camera-size REP 118",
+    }
 }
 
 /// Resets the process's peak RSS (VmHWM) so the next reading covers one

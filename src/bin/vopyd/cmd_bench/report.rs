@@ -44,6 +44,11 @@ pub struct Record {
     pub height: usize,
     /// Network width.
     pub width: usize,
+    /// The reply map each frame made (`--output-size`, `--invalid`): the
+    /// depth map at this size, REP 118-marked or not. Absent for the plain
+    /// frame (both maps on the network's grid).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub output: Option<OutputReport>,
     /// Timed frames.
     pub frames: usize,
     /// Untimed frames before them.
@@ -75,6 +80,17 @@ pub struct Record {
     /// What only the GPU backend reports.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub gpu: Option<GpuReport>,
+}
+
+/// The reply map a configuration made.
+#[derive(Serialize)]
+pub struct OutputReport {
+    /// Rows of the map (the frame's with `--output-size camera`).
+    pub height: usize,
+    /// Columns.
+    pub width: usize,
+    /// NaN / +Inf (REP 118) instead of the clamped depth.
+    pub rep118: bool,
 }
 
 /// Peak memory of one configuration.
