@@ -261,6 +261,8 @@ pub struct SkipTailSpec {
     pub dd_f32: Bool32,
     /// The weights are fp32.
     pub w_f32: Bool32,
+    /// Pixels per invocation (1 to 4), 64 apart.
+    pub px: u32,
 }
 
 /// One fused sparsity-invariant convolution (kernels/sparse_conv.comp).
@@ -299,6 +301,8 @@ pub struct SparseConvSpec {
     pub act: u32,
     /// Tensors and weights are fp32.
     pub wide: Bool32,
+    /// Pixels per invocation (1 to 4), 64 apart.
+    pub px: u32,
 }
 
 /// The uploaded sparse disparity to the autoencoder's input and first mask (kernels/sparse_input.comp).

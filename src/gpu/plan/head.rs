@@ -4,6 +4,12 @@
 //! (kernels/skip_tail.comp).
 
 use super::fuse::Tail;
+
+/// Pixels per invocation of kernels/skip_tail.comp: each weight read from
+/// shared memory feeds four pixels' products (register blocking, as the
+/// GEMM's 8×8 tile does), and 16 vec4 activations plus 8 floats a pixel
+/// stay well inside a Pascal thread's registers.
+const SKIP_TAIL_PIXELS: usize = 4;
 use super::{per_channel, per_pixel, Batch, Builder, Placed, View};
 use crate::gpu::kernels::{Act, ActivateSpec, SkipTailSpec, Upsample2xSpec};
 use crate::model::graph::{Graph, NodeId};
@@ -107,10 +113,11 @@ impl Builder<'_> {
             mix_f32: mix.f32,
             dd_f32: dd.f32,
             w_f32: 1,
+            px: SKIP_TAIL_PIXELS as u32,
         };
         self.push(
             "skip.tail",
-            per_pixel(h * w),
+            [(h * w).div_ceil(64 * SKIP_TAIL_PIXELS) as u32, 1, 1],
             Batch::Axis(1),
             &[mix.tensor, dd.tensor],
             spec,

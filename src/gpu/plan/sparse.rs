@@ -5,6 +5,12 @@
 use super::{per_pixel, Batch, Builder, IoLayout, Placed, NONE};
 use crate::gpu::kernels::{Act, SparseConvSpec, SparseInputSpec};
 
+/// Pixels per invocation of kernels/sparse_conv.comp: each vec4 of weights
+/// read from shared memory feeds four pixels (register blocking, as the
+/// GEMM's tile does); four pixels' 16 accumulators are 64 floats, inside a
+/// Pascal thread's registers.
+const SPARSE_CONV_PIXELS: usize = 4;
+
 impl Builder<'_> {
     /// The uploaded sparse disparity to the autoencoder's input `x` and mask `m`.
     pub(super) fn sparse_input(&mut self, io: IoLayout, x: usize, m: usize) {
@@ -64,10 +70,12 @@ impl Builder<'_> {
             b_off,
             act: act as u32,
             wide: y.f32,
+            px: SPARSE_CONV_PIXELS as u32,
         };
         let mut touched = vec![x.tensor, m.tensor, y.tensor];
         touched.extend(next.map(|t| t.tensor));
-        self.push(prefix, per_pixel(h * w), Batch::Axis(1), &touched, spec)
+        let groups = [(h * w).div_ceil(64 * SPARSE_CONV_PIXELS) as u32, 1, 1];
+        self.push(prefix, groups, Batch::Axis(1), &touched, spec)
             .fp32_math = true;
     }
 }
