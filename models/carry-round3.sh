@@ -8,7 +8,7 @@
 # the weights and which a resumed run rebuilds.
 #
 #   bash models/carry-round3.sh && git add models/round3 && git commit -m "..."
-#   RUN_GLOB='*-r4' CARRY=models/round4 bash models/carry-round3.sh   # round 4's runs
+#   RUN_GLOB='*-r4*' CARRY=models/round4 bash models/carry-round3.sh   # round 4's runs
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RUNS=${RUNS:-/work/runs}
@@ -18,7 +18,7 @@ RUN_GLOB=${RUN_GLOB:-*}
 for run_dir in "$RUNS"/$RUN_GLOB/; do
     run=$(basename "$run_dir")
     [ -f "$run_dir/checkpoint/state.json" ] || continue
-    [ "$CARRY" = models/round3 ] && [[ $run == *-r4 ]] && continue
+    [ "$CARRY" = models/round3 ] && [[ $run == *-r4* ]] && continue
     out=$CARRY/$run
     mkdir -p "$out/checkpoint"
     cp "$run_dir"/config.json "$run_dir"/losses.csv "$out/"

@@ -9,6 +9,7 @@
 #
 #   setsid nohup bash models/train-round4.sh >runs4.log 2>&1 &   # DATA=/work/data RUNS=/work/runs
 #   DEVICE=libtorch ...      # PyTorch's CPU kernels (docs/training.md, "LibTorch")
+#   STAGE=5 ...              # stage 5: stage 4 at 4x the rate (below)
 #   tail -f $RUNS/*-r4*.log  # progress
 #
 # Before a session ends: `RUN_GLOB='*-r4*' CARRY=models/round4 bash models/carry-round3.sh`.
@@ -111,6 +112,23 @@ stage4() {
         --val "$DATA/val3" --val "$DATA/val4" $EDGE_FLAGS > "$RUNS/$network-r4.log" 2>&1
     evaluate "$network-r4"
 }
+# Stage 5 (STAGE=5): stage 4 again from the shipped models at 4x the rate
+# (1e-4, the short ablation's), since stage 4's edge F1 did not move at
+# 2.5e-5 (docs/results/2026-12-23-round4.md). Same data, budget, loss and
+# validation, both networks alike; runs NETWORK-r4-lr1e4.
+stage5() {
+    local network=$1 init=$2
+    # shellcheck disable=SC2086 # EDGE_FLAGS is a list of flags
+    train "$network-r4-lr1e4" --data "$DATA/w2-mix" --variant "$network" --size 256x512 --epochs 1 \
+        --max-steps 750 --batch 4 --lr 1e-4 --points vo_mono --init "$init" \
+        --val "$DATA/val3" --val "$DATA/val4" $EDGE_FLAGS > "$RUNS/$network-r4-lr1e4.log" 2>&1
+    evaluate "$network-r4-lr1e4"
+}
+stage=stage${STAGE:-4}
+case $stage in
+    stage4 | stage5) ;;
+    *) echo "train-round4.sh: STAGE=${STAGE} is not a stage (4 or 5)" >&2; exit 2 ;;
+esac
 # A run holds its 3,000 frames at 256x512: 15 GB of RSS when they were kept
 # in f32, about 8 GB since they are kept compact (f16 images, sparse SD).
 # On a 24 GB machine shared with builds the two networks run one after the
@@ -124,9 +142,9 @@ for network in "${networks[@]}"; do
         *) echo "train-round4.sh: unknown network '$network' (pydnet or vopydnet)" >&2; exit 2 ;;
     esac
     if [ "${PARALLEL:-0}" = 1 ]; then
-        stage4 "$network" "$init" &
+        "$stage" "$network" "$init" &
     else
-        stage4 "$network" "$init"
+        "$stage" "$network" "$init"
     fi
 done
 wait
