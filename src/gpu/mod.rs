@@ -81,7 +81,8 @@ pub struct GpuOptions {
     pub profile: bool,
     /// Directory of the pipeline cache; `None` disables it.
     pub cache_dir: Option<PathBuf>,
-    /// Bytes reserved for the u8 frame; a larger frame re-allocates once.
+    /// Bytes reserved for the u8 frame and, after it, a camera-size reply map
+    /// (`Engine::infer_map`); a frame and map that need more re-allocate once.
     pub frame_capacity: usize,
     /// Let tensors with disjoint lifetimes share memory (off only to inspect intermediates).
     pub alias: bool,

@@ -14,7 +14,7 @@ pub enum OutputSize {
     /// The network's grid (e.g. 256×512), as before.
     #[default]
     Network,
-    /// The frame's own width and height, resampled by [`crate::post::resample_nearest`].
+    /// The frame's own width and height, resampled by [`crate::post::finish_map`].
     Camera,
 }
 
