@@ -94,8 +94,12 @@ fn main() {
                 grid: (cam_h, cam_w),
             };
             let mut dst = vec![0.0; map.len()];
+            // finish_map marks in place: each call starts from the network's
+            // disparity again (a 0.5 MB copy, counted in the time).
+            let mut scratch = net.clone();
             let ms = median_ms(&mut || {
-                vopyd::post::finish_map(&net, (h, w), &map, &depth, &mut dst);
+                scratch.disparity.copy_from_slice(&net.disparity);
+                vopyd::post::finish_map(&mut scratch, (h, w), &map, &depth, &mut dst);
             });
             let what = if rep118 {
                 "REP 118 depth"

@@ -49,8 +49,12 @@ void main() {
         v = io[DEPTH + src];
     } else {
         const float d = io[DISP + src];
-        // An estimate is a positive finite disparity (`has_estimate`).
-        const bool estimate = !isnan(d) && !isinf(d) && d > 0.0;
+        // An estimate is a positive finite disparity (`has_estimate`), told
+        // from its bits: a driver may assume no NaN or Inf in float
+        // comparisons (Vulkan does not promise SignedZeroInfNanPreserve), and
+        // may flush a positive denormal to 0 before `d > 0.0`.
+        const int bits = floatBitsToInt(d);
+        const bool estimate = bits > 0 && bits < 0x7f800000;
         const float nan = uintBitsToFloat(0x7fc00000u);
         if (mode == MODE_DISPARITY) {
             v = d;

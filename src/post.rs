@@ -119,57 +119,73 @@ pub fn depth_or_invalid(disparity: f32, params: &DepthParams) -> f32 {
 /// both axes. The CPU half of [`crate::engine::Engine::infer_map`];
 /// kernels/camera_map.comp is the same rule on the GPU.
 ///
+/// It allocates nothing: with REP 118 the marking is done in place, once
+/// per network pixel, so `prediction.disparity` then holds the marked
+/// values (the prediction is the engine's scratch there).
+///
 /// # Panics
 /// If `dst` is not `map.grid` or `prediction` not `net` (callers check
 /// with [`MapRequest::check`]).
 pub fn finish_map(
-    prediction: &Prediction,
+    prediction: &mut Prediction,
     net: (usize, usize),
     map: &MapRequest,
     depth: &DepthParams,
     dst: &mut [f32],
 ) {
-    let source = match (map.kind, map.rep118) {
+    let source: &[f32] = match (map.kind, map.rep118) {
         (kind, false) => prediction.map(kind),
         // NaN / +Inf come from the disparity itself: a clamped depth cannot
         // tell "no estimate" from "at the cap".
-        (_, true) => &prediction.disparity,
-    };
-    let mark = |v: f32| match (map.kind, map.rep118) {
-        (_, false) => v,
-        (MapKind::Depth, true) => depth_or_invalid(v, depth),
-        (MapKind::Disparity, true) => {
-            if has_estimate(v) {
-                v
-            } else {
-                f32::NAN
+        (kind, true) => {
+            let marked = &mut prediction.disparity;
+            match kind {
+                MapKind::Depth => marked
+                    .iter_mut()
+                    .for_each(|v| *v = depth_or_invalid(*v, depth)),
+                MapKind::Disparity => marked.iter_mut().for_each(|v| {
+                    if !has_estimate(*v) {
+                        *v = f32::NAN;
+                    }
+                }),
             }
+            marked
         }
     };
     assert_eq!(source.len(), net.0 * net.1, "network map size");
     assert_eq!(dst.len(), map.len(), "destination map size");
-    if map.grid == net {
-        dst.iter_mut().zip(source).for_each(|(d, &v)| *d = mark(v));
-        return;
+    let (rows, cols) = map.grid;
+    let mut last = None;
+    for y in 0..rows {
+        let r = nearest_source(y, rows, net.0);
+        let (done, row) = dst.split_at_mut(y * cols);
+        let row = &mut row[..cols];
+        match last {
+            // Camera rows over one network row follow each other: a copy.
+            Some(prev) if prev == r => row.copy_from_slice(&done[(y - 1) * cols..]),
+            _ => gather_nearest(&source[r * net.1..][..net.1], row),
+        }
+        last = Some(r);
     }
-    // Columns once per frame: a camera row is a gather through them, from
-    // its network row marked once (camera rows that share it follow each
-    // other), so the marking's division runs per network pixel.
-    let cols: Vec<usize> = (0..map.grid.1)
-        .map(|x| nearest_source(x, map.grid.1, net.1))
-        .collect();
-    let mut marked = vec![0.0; net.1];
-    let mut marked_row = usize::MAX;
-    for (y, row) in dst.chunks_exact_mut(map.grid.1).enumerate() {
-        let r = nearest_source(y, map.grid.0, net.0);
-        if r != marked_row {
-            let from = &source[r * net.1..][..net.1];
-            marked.iter_mut().zip(from).for_each(|(m, &v)| *m = mark(v));
-            marked_row = r;
+}
+
+/// `out[x] = from[nearest_source(x, out.len(), from.len())]`, stepping the
+/// source index instead of dividing for every sample: with `num = (2x + 1)
+/// · n_in` and `den = 2 · n_out`, the index `c` keeps `c · den ≤ num < (c +
+/// 1) · den`, which is the floor of the rule's quotient exactly.
+fn gather_nearest(from: &[f32], out: &mut [f32]) {
+    let (n_in, n_out) = (from.len() as u64, out.len() as u64);
+    let den = 2 * n_out;
+    let mut num = n_in;
+    let mut c = num / den;
+    let mut next = (c + 1) * den;
+    for o in out.iter_mut() {
+        while num >= next {
+            c += 1;
+            next += den;
         }
-        for (d, &c) in row.iter_mut().zip(&cols) {
-            *d = marked[c];
-        }
+        *o = from[(c as usize).min(from.len() - 1)];
+        num += 2 * n_in;
     }
 }
 
@@ -258,7 +274,7 @@ mod tests {
 
     #[test]
     fn finish_map_repeats_values_and_keeps_nan_and_inf_in_place() {
-        let p = two_by_two([1.0, f32::NAN, 3.0, f32::INFINITY]);
+        let mut p = two_by_two([1.0, f32::NAN, 3.0, f32::INFINITY]);
         let depth = DepthParams {
             scale: 1.0,
             max_depth_m: 10.0,
@@ -269,7 +285,7 @@ mod tests {
             grid: (3, 5),
         };
         let mut dst = vec![0.0; 3 * 5];
-        finish_map(&p, (2, 2), &map, &depth, &mut dst);
+        finish_map(&mut p, (2, 2), &map, &depth, &mut dst);
         // Rows 0 → 0, 1 → 1 (centre 1.0 is on the boundary), 2 → 1.
         let want_row = |r: [f32; 2]| [r[0], r[0], r[1], r[1], r[1]];
         let want: Vec<f32> = [
@@ -287,7 +303,7 @@ mod tests {
         };
         let mut dst = [0.0; 2];
         finish_map(
-            &two_by_two([0.5, 4.0, 2.0, 0.25]),
+            &mut two_by_two([0.5, 4.0, 2.0, 0.25]),
             (2, 2),
             &map,
             &depth,
@@ -304,15 +320,16 @@ mod tests {
             max_depth_m: 10.0,
         };
         // 0.5 → 4 m; 0.1 → 20 m, beyond the cap; 0 and -1 are no estimate.
-        let p = two_by_two([0.5, 0.1, 0.0, -1.0]);
+        let p = || two_by_two([0.5, 0.1, 0.0, -1.0]);
         let rep118 = |kind, grid| MapRequest {
             kind,
             rep118: true,
             grid,
         };
         let mut net = [0.0; 4];
+        let mut marked = p();
         finish_map(
-            &p,
+            &mut marked,
             (2, 2),
             &rep118(MapKind::Depth, (2, 2)),
             &depth,
@@ -320,10 +337,12 @@ mod tests {
         );
         assert_eq!(net[..2], [4.0, f32::INFINITY]);
         assert!(net[2].is_nan() && net[3].is_nan());
+        // The marking is done in place: the scratch holds the reply's values.
+        assert_eq!(bits(&marked.disparity), bits(&net));
         // A disparity map keeps its far values and marks only the missing ones.
         let mut disp = [0.0; 4];
         finish_map(
-            &p,
+            &mut p(),
             (2, 2),
             &rep118(MapKind::Disparity, (2, 2)),
             &depth,
@@ -334,7 +353,7 @@ mod tests {
         // 2×2 → 4×1: rows 0,0,1,1 of column 1 (centre 1.0 → column 1).
         let mut cam = [0.0; 4];
         finish_map(
-            &p,
+            &mut p(),
             (2, 2),
             &rep118(MapKind::Depth, (4, 1)),
             &depth,
@@ -342,6 +361,21 @@ mod tests {
         );
         assert_eq!(cam[..2], [f32::INFINITY, f32::INFINITY]);
         assert!(cam[2].is_nan() && cam[3].is_nan());
+    }
+
+    #[test]
+    fn the_stepped_gather_is_the_rule_on_every_pair_of_sizes() {
+        for n_in in [1, 2, 3, 7, 64, 128, 512] {
+            let from: Vec<f32> = (0..n_in).map(|i| i as f32).collect();
+            for n_out in [1, 2, 5, 63, 64, 65, 200, 1242, 4097] {
+                let mut out = vec![-1.0; n_out];
+                gather_nearest(&from, &mut out);
+                let want: Vec<f32> = (0..n_out)
+                    .map(|o| nearest_source(o, n_out, n_in) as f32)
+                    .collect();
+                assert_eq!(out, want, "{n_in} -> {n_out}");
+            }
+        }
     }
 
     #[test]

@@ -393,15 +393,17 @@ fn tegrastats_child_process_feeds_the_energy() {
 
 /// `--output-size camera --invalid nan` times the reply's map at the sample
 /// frame's size (1242×375), as `serve` makes it, on the CPU and the GPU
-/// (where the map is the `post.camera` dispatch); the default records none.
+/// (where the map is the `post.camera` dispatch), and records the last
+/// map's NaN and +Inf counts and finite mean: the GPU's (fp32) equals the
+/// CPU's to the engines' parity, so a map the device never wrote would
+/// fail. The default records none.
 #[test]
 fn the_reply_map_a_bench_times_is_in_its_record() {
     let dir = tempfile::tempdir().unwrap();
     let (_, plain) = bench(dir.path(), &["--variant", "vopydnet", "--pp", "off"]);
     let records = plain["configurations"].as_array().unwrap();
     assert!(records.iter().all(|r| r.get("output").is_none()), "{plain}");
-    // The GPU backend is lavapipe where there is no GPU, as in CI.
-    for backend in ["cpu", "gpu"] {
+    let camera = |backend: &str| {
         let (_, json) = bench(
             dir.path(),
             &[
@@ -411,6 +413,8 @@ fn the_reply_map_a_bench_times_is_in_its_record() {
                 "off",
                 "--backend",
                 backend,
+                "--precision",
+                "fp32",
                 "--output-size",
                 "camera",
                 "--invalid",
@@ -418,19 +422,46 @@ fn the_reply_map_a_bench_times_is_in_its_record() {
                 "--layers",
             ],
         );
-        let r = &json["configurations"][0];
-        check_record(r, 3);
-        assert_eq!(r["output"]["height"], 375, "{r}");
-        assert_eq!(r["output"]["width"], 1242, "{r}");
-        assert_eq!(r["output"]["rep118"], true, "{r}");
-        if backend == "gpu" {
-            let layers: Vec<&str> = r["layers_ms"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|l| l[0].as_str().unwrap())
-                .collect();
-            assert_eq!(layers.last(), Some(&"post.camera"), "{layers:?}");
-        }
-    }
+        let r = json["configurations"][0].clone();
+        check_record(&r, 3);
+        let o = &r["output"];
+        assert_eq!(
+            (o["height"].as_u64(), o["width"].as_u64()),
+            (Some(375), Some(1242)),
+            "{r}"
+        );
+        assert_eq!(o["rep118"], true, "{r}");
+        r
+    };
+    // The GPU backend is lavapipe where there is no GPU, as in CI.
+    let (cpu, gpu) = (camera("cpu"), camera("gpu"));
+    let layers: Vec<&str> = gpu["layers_ms"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l[0].as_str().unwrap())
+        .collect();
+    assert_eq!(layers.last(), Some(&"post.camera"), "{layers:?}");
+    let (c, g) = (&cpu["output"], &gpu["output"]);
+    // The trained network has an estimate everywhere on the sample.
+    assert_eq!(
+        (c["nan"].as_u64(), g["nan"].as_u64()),
+        (Some(0), Some(0)),
+        "{c} {g}"
+    );
+    let (cm, gm) = (f(&c["finite_mean_m"]), f(&g["finite_mean_m"]));
+    assert!(cm > 1.0 && cm < 80.0, "CPU mean depth {cm}");
+    assert!(
+        (gm / cm - 1.0).abs() < 1e-3,
+        "GPU mean depth {gm} against the CPU's {cm}"
+    );
+    // +Inf only past 80 m; the engines' 1e-5 disparity parity moves few pixels across.
+    let (ci, gi) = (
+        c["infinite"].as_u64().unwrap(),
+        g["infinite"].as_u64().unwrap(),
+    );
+    assert!(
+        ci.abs_diff(gi) <= 1 + ci / 100,
+        "+Inf pixels: GPU {gi}, CPU {ci}"
+    );
 }

@@ -35,6 +35,13 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static ALLOC: Counting = Counting;
 
+/// The counters are global: the tests here run one at a time.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// What a frame allocates once the engine has run a few: (bytes, calls),
 /// the least of three frames. Each rayon worker grows its own scratch the
 /// first time the largest task of a kind lands on it, and which worker gets
@@ -74,6 +81,7 @@ fn steady_frame(
 /// The zero the GPU engine holds is not reached here.
 #[test]
 fn a_frame_after_the_first_reuses_its_activations() {
+    let _serial = serial();
     let shape = Shape::new(64, 128).unwrap();
     // Emulated (qemu, cross/test-aarch64.sh), Monodepth-ResNet50's 58M
     // seeded weights cost minutes before its first frame; the two shipped
@@ -109,6 +117,40 @@ fn a_frame_after_the_first_reuses_its_activations() {
                 "{variant} pp {pp}: {bytes} bytes ({:.1}% of {activations}) in {calls} allocations",
                 100.0 * share
             );
+        }
+    }
+}
+
+/// The reply's map (`post::finish_map`, what the CPU engine and the GPU
+/// engine's fallback run after the network) allocates nothing, whatever
+/// the grid and marking: the service calls it for every frame.
+#[test]
+fn the_reply_map_pass_allocates_nothing() {
+    use vopyd::engine::{MapKind, MapRequest};
+    let _serial = serial();
+    let net = (64, 128);
+    let disparity: Vec<f32> = (0..net.0 * net.1).map(|i| (i % 50) as f32 * 1e-3).collect();
+    let mut prediction = Prediction {
+        depth: disparity.iter().map(|d| 0.3 / d).collect(),
+        disparity,
+    };
+    let depth = DepthParams {
+        scale: 0.3,
+        max_depth_m: 80.0,
+    };
+    let mut dst = vec![0.0f32; 375 * 1242];
+    for grid in [(64, 128), (375, 1242), (33, 77)] {
+        for kind in [MapKind::Depth, MapKind::Disparity] {
+            for rep118 in [false, true] {
+                let map = MapRequest { kind, rep118, grid };
+                let out = &mut dst[..map.len()];
+                out.fill(0.0);
+                let calls = CALLS.load(Ordering::Relaxed);
+                vopyd::post::finish_map(&mut prediction, net, &map, &depth, out);
+                assert_eq!(CALLS.load(Ordering::Relaxed) - calls, 0, "{map:?}");
+                // Something was written: the zeros are not a map.
+                assert!(out.iter().any(|v| *v != 0.0), "{map:?}");
+            }
         }
     }
 }

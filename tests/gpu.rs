@@ -975,15 +975,20 @@ fn camera_size_and_rep118_maps_made_on_the_gpu_follow_the_cpu_rule() {
                 (33, 77),
                 (1, 1),
                 (2, 20_000),
+                // At the device's bound on one side, then one past it (a
+                // CPU fallback) on the other.
+                (16_384, 2),
+                (16_385, 1),
             ] {
                 for kind in [MapKind::Disparity, MapKind::Depth] {
                     for rep118 in [false, true] {
                         let map = MapRequest { kind, rep118, grid };
-                        let on_device = grid.1 <= vopyd::gpu::plan::MAX_CAMERA_SIDE;
+                        let side = vopyd::gpu::plan::MAX_CAMERA_SIDE;
+                        let on_device = grid.0 <= side && grid.1 <= side;
                         let tag =
                             format!("{precision:?} pp={pp} {grid:?} {kind:?} rep118={rep118}");
                         let mut want = vec![0.0; map.len()];
-                        post::finish_map(&net, (64, 128), &map, &depth, &mut want);
+                        post::finish_map(&mut net.clone(), (64, 128), &map, &depth, &mut want);
                         let mut got = vec![-7.0; map.len()];
                         gpu.infer_map(&frame, &req, &map, &mut got, &mut Prediction::default())
                             .unwrap();

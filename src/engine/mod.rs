@@ -221,7 +221,8 @@ pub trait Engine {
     /// is initialised memory (the service lends it zero-filled), so an
     /// engine that leaves elements unwritten publishes stale values, never
     /// undefined memory. This default runs [`infer`](Self::infer) into
-    /// `scratch` and then [`crate::post::finish_map`]; engines whose output
+    /// `scratch` and then [`crate::post::finish_map`] (so `scratch` is not a
+    /// prediction afterwards), allocating nothing; engines whose output
     /// sits in mapped device memory override it to copy from there straight
     /// into `dst`, and the GPU engine runs the whole pass on the device.
     fn infer_map(

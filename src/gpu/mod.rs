@@ -55,6 +55,12 @@ use recorder::Recorder;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+/// Bytes of `frame` as the engine copies it: every row but the last at its
+/// stride, the last one only as wide as its pixels.
+fn frame_bytes(frame: &FrameView<'_>) -> usize {
+    frame.stride() * (frame.height() - 1) + frame.width() * frame.format().bytes_per_pixel()
+}
+
 /// Requested arithmetic precision (one type for every engine).
 pub use crate::engine::Precision;
 
@@ -168,6 +174,8 @@ pub struct GpuEngine {
     weights_variant: crate::model::Variant,
     plan: plan::Plan,
     load: LoadReport,
+    /// The io buffer was replaced but the frames are not recorded again yet.
+    stale: bool,
 }
 
 impl GpuEngine {
@@ -234,6 +242,7 @@ impl GpuEngine {
                 pipelines: pipelines_time,
                 cache: cache_status,
             },
+            stale: false,
         })
     }
 
@@ -245,13 +254,23 @@ impl GpuEngine {
         self.arena.grow_io(&self.ctx.device, &self.plan, bytes)?;
         // SAFETY: as above.
         unsafe { self.descriptors.write(&self.arena) };
+        self.rerecord()
+    }
+
+    /// Records both frames again; until that succeeds the recording is
+    /// stale (it names a buffer that is gone), and the next frame retries
+    /// before it submits anything.
+    fn rerecord(&mut self) -> Result<(), GpuError> {
+        self.stale = true;
         self.recorder.record(
             &self.plan,
             &self.pipelines,
             &self.descriptors,
             &self.profiler,
             &self.arena.indirect,
-        )
+        )?;
+        self.stale = false;
+        Ok(())
     }
 
     /// Runs one frame; see [`Engine::infer`].
@@ -306,14 +325,15 @@ impl GpuEngine {
                 h2 * w2
             )));
         }
-        let frame_bytes = frame.stride() * (frame.height() - 1)
-            + frame.width() * frame.format().bytes_per_pixel();
+        let frame_bytes = frame_bytes(frame);
         // The map goes after the frame, on a 16-byte boundary.
         let map_off = io.frame + frame_bytes.div_ceil(16) * 4;
         let map_len = map.map_or(0, |m| m.len());
         let tail_bytes = (map_off - io.frame + map_len) * 4;
         if (io.frame * 4 + tail_bytes) as u64 > self.arena.io.size {
             self.grow_io_tail(tail_bytes)?;
+        } else if self.stale {
+            self.rerecord()?;
         }
         let (rows, cols, mode) = match map {
             Some(m) => (m.grid.0, m.grid.1, plan::CameraMapMode::of(m) as u32),
@@ -363,10 +383,16 @@ impl GpuEngine {
         Ok(map_off)
     }
 
-    /// Whether kernels/camera_map.comp can write `map`: sides up to
-    /// [`plan::MAX_CAMERA_SIDE`]; anything larger is resampled on the CPU.
-    fn maps_on_device(map: &MapRequest) -> bool {
-        map.grid.0 <= plan::MAX_CAMERA_SIDE && map.grid.1 <= plan::MAX_CAMERA_SIDE
+    /// Whether kernels/camera_map.comp can write `map` after a frame of
+    /// `frame_bytes`: sides up to [`plan::MAX_CAMERA_SIDE`], and the io
+    /// buffer with the map in it within 2^27 bytes, the smallest
+    /// maxStorageBufferRange Vulkan allows (the io buffer is bound whole).
+    /// Anything larger is resampled on the CPU by the same rule.
+    fn maps_on_device(&self, map: &MapRequest, frame_bytes: usize) -> bool {
+        let io_bytes = (self.plan.io.frame + frame_bytes.div_ceil(16) * 4 + map.len()) as u64 * 4;
+        map.grid.0 <= plan::MAX_CAMERA_SIDE
+            && map.grid.1 <= plan::MAX_CAMERA_SIDE
+            && io_bytes <= plan::WEIGHT_WINDOW_BYTES as u64
     }
 
     /// The chosen device.
@@ -464,7 +490,7 @@ impl Engine for GpuEngine {
             self.run_frame(frame, request, None)?;
             // SAFETY: dst holds H×W values (checked) and the frame completed.
             unsafe { self.read_map(map.kind, dst.as_mut_ptr()) };
-        } else if GpuEngine::maps_on_device(map) {
+        } else if self.maps_on_device(map, frame_bytes(frame)) {
             let offset = self.run_frame(frame, request, Some(map))?;
             // SAFETY: run_frame sized the io buffer for map.len() values at
             // `offset`, dst holds as many (checked), and the frame completed;

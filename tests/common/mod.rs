@@ -2,18 +2,20 @@
 #![allow(dead_code)]
 
 /// REP 118 depths from a GPU's division against the CPU's (`post::depth_or_invalid`),
-/// where Vulkan allows a division 2.5 ulps: NaN where the other is NaN, finite
-/// values within 4 ulps, and +Inf against a finite value only where that value
-/// lies within 4 ulps of `cap`.
+/// where Vulkan allows a division 2.5 ulps: NaN where the other is NaN, every
+/// finite value positive and at most `cap`, finite values within 4 ulps, and
+/// +Inf (never -Inf) against a finite value only where that value lies
+/// within 4 ulps of `cap`.
 pub fn assert_rep118_close(what: &str, got: &[f32], want: &[f32], cap: f32) {
     assert_eq!(got.len(), want.len(), "{what}: sizes differ");
     let ulps = |a: f32, b: f32| (i64::from(a.to_bits()) - i64::from(b.to_bits())).abs();
+    let depth = |v: f32| v.is_finite() && v > 0.0 && v <= cap;
     for (j, (&g, &w)) in got.iter().zip(want).enumerate() {
         let ok = (g.is_nan() && w.is_nan())
-            || g == w
-            || (g.is_finite() && w.is_finite() && ulps(g, w) <= 4)
-            || (g.is_infinite() && w.is_finite() && ulps(w, cap) <= 4)
-            || (w.is_infinite() && g.is_finite() && ulps(g, cap) <= 4);
+            || (g == f32::INFINITY && w == f32::INFINITY)
+            || (depth(g) && depth(w) && ulps(g, w) <= 4)
+            || (g == f32::INFINITY && depth(w) && ulps(w, cap) <= 4)
+            || (w == f32::INFINITY && depth(g) && ulps(g, cap) <= 4);
         assert!(ok, "{what}: pixel {j}: {g} against {w}");
     }
 }

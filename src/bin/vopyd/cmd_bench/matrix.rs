@@ -318,11 +318,7 @@ pub fn run(
         pp,
         height: info.shape.height(),
         width: info.shape.width(),
-        output: map.map(|m| OutputReport {
-            height: m.grid.0,
-            width: m.grid.1,
-            rep118: m.rep118,
-        }),
+        output: map.map(|m| OutputReport::of(&m, &reply)),
         frames: latencies.len(),
         warmup: settings.warmup,
         seconds,

@@ -91,6 +91,31 @@ pub struct OutputReport {
     pub width: usize,
     /// NaN / +Inf (REP 118) instead of the clamped depth.
     pub rep118: bool,
+    /// The last frame's map: pixels that hold NaN (no estimate).
+    pub nan: usize,
+    /// Pixels that hold +Inf (beyond the cap).
+    pub infinite: usize,
+    /// Mean of the finite depths, metres (what shows that the map was made).
+    pub finite_mean_m: f64,
+}
+
+impl OutputReport {
+    /// The record of `map`, with the last frame's `values`.
+    pub fn of(map: &vopyd::engine::MapRequest, values: &[f32]) -> OutputReport {
+        let finite: Vec<f64> = values
+            .iter()
+            .filter(|v| v.is_finite())
+            .map(|&v| f64::from(v))
+            .collect();
+        OutputReport {
+            height: map.grid.0,
+            width: map.grid.1,
+            rep118: map.rep118,
+            nan: values.iter().filter(|v| v.is_nan()).count(),
+            infinite: values.iter().filter(|v| **v == f32::INFINITY).count(),
+            finite_mean_m: finite.iter().sum::<f64>() / finite.len().max(1) as f64,
+        }
+    }
 }
 
 /// Peak memory of one configuration.
