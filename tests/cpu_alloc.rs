@@ -16,10 +16,26 @@ struct Counting;
 static BYTES: AtomicUsize = AtomicUsize::new(0);
 static CALLS: AtomicUsize = AtomicUsize::new(0);
 
+thread_local! {
+    /// This thread's allocations alone: for single-threaded code, which the
+    /// test harness's own thread (it reports other tests as they end) must
+    /// not disturb.
+    static THREAD_CALLS: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+}
+
+fn count_thread_call() {
+    let _ = THREAD_CALLS.try_with(|c| c.set(c.get() + 1));
+}
+
+fn thread_calls() -> usize {
+    THREAD_CALLS.with(|c| c.get())
+}
+
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         BYTES.fetch_add(layout.size(), Ordering::Relaxed);
         CALLS.fetch_add(1, Ordering::Relaxed);
+        count_thread_call();
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
@@ -28,6 +44,7 @@ unsafe impl GlobalAlloc for Counting {
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, size: usize) -> *mut u8 {
         BYTES.fetch_add(size, Ordering::Relaxed);
         CALLS.fetch_add(1, Ordering::Relaxed);
+        count_thread_call();
         unsafe { System.realloc(ptr, layout, size) }
     }
 }
@@ -123,7 +140,8 @@ fn a_frame_after_the_first_reuses_its_activations() {
 
 /// The reply's map (`post::finish_map`, what the CPU engine and the GPU
 /// engine's fallback run after the network) allocates nothing, whatever
-/// the grid and marking: the service calls it for every frame.
+/// the grid and marking: the service calls it for every frame. It runs on
+/// one thread, so this thread's allocations are counted.
 #[test]
 fn the_reply_map_pass_allocates_nothing() {
     use vopyd::engine::{MapKind, MapRequest};
@@ -145,9 +163,9 @@ fn the_reply_map_pass_allocates_nothing() {
                 let map = MapRequest { kind, rep118, grid };
                 let out = &mut dst[..map.len()];
                 out.fill(0.0);
-                let calls = CALLS.load(Ordering::Relaxed);
+                let calls = thread_calls();
                 vopyd::post::finish_map(&mut prediction, net, &map, &depth, out);
-                assert_eq!(CALLS.load(Ordering::Relaxed) - calls, 0, "{map:?}");
+                assert_eq!(thread_calls() - calls, 0, "{map:?}");
                 // Something was written: the zeros are not a map.
                 assert!(out.iter().any(|v| *v != 0.0), "{map:?}");
             }
