@@ -284,26 +284,28 @@ impl GpuEngine {
         self.run_frame(frame, request, None)?;
         out.disparity.resize(n, 0.0);
         out.depth.resize(n, 0.0);
-        // SAFETY: both vectors hold n values; run_frame waited for the device.
+        // SAFETY: both vectors hold H×W values; run_frame waited for the device.
         unsafe {
-            self.read_map(MapKind::Disparity, out.disparity.as_mut_ptr());
-            self.read_map(MapKind::Depth, out.depth.as_mut_ptr());
+            self.read_io(self.plan.io.disparity, &mut out.disparity);
+            self.read_io(self.plan.io.depth, &mut out.depth);
         }
         Ok(())
     }
 
-    /// Copies one output map (H×W values) from mapped device memory to `dst`.
+    /// Copies `dst.len()` floats from the io buffer at word `offset` to `dst`.
     ///
     /// # Safety
-    /// `dst` must hold H×W values, and a frame must have completed.
-    unsafe fn read_map(&self, map: MapKind, dst: *mut f32) {
-        let words = self.arena.io.mapped as *const u32;
-        let offset = match map {
-            MapKind::Disparity => self.plan.io.disparity,
-            MapKind::Depth => self.plan.io.depth,
-        };
+    /// The io buffer holds them there, and a frame has completed.
+    unsafe fn read_io(&self, offset: usize, dst: &mut [f32]) {
+        let words = self.arena.io.mapped as *const f32;
         // The recorded barrier made the device's writes host-visible before the fence.
-        std::ptr::copy_nonoverlapping(words.add(offset) as *const f32, dst, self.shape.pixels());
+        std::ptr::copy_nonoverlapping(words.add(offset), dst.as_mut_ptr(), dst.len());
+    }
+
+    /// Word offset of the reply's map after a frame of `frame_bytes`: the
+    /// frame's end, on a 16-byte boundary.
+    fn map_offset(&self, frame_bytes: usize) -> usize {
+        self.plan.io.frame + frame_bytes.div_ceil(16) * 4
     }
 
     /// Writes the inputs to mapped memory, submits the recorded frame and
@@ -326,8 +328,7 @@ impl GpuEngine {
             )));
         }
         let frame_bytes = frame_bytes(frame);
-        // The map goes after the frame, on a 16-byte boundary.
-        let map_off = io.frame + frame_bytes.div_ceil(16) * 4;
+        let map_off = self.map_offset(frame_bytes);
         let map_len = map.map_or(0, |m| m.len());
         let tail_bytes = (map_off - io.frame + map_len) * 4;
         if (io.frame * 4 + tail_bytes) as u64 > self.arena.io.size {
@@ -389,7 +390,7 @@ impl GpuEngine {
     /// maxStorageBufferRange Vulkan allows (the io buffer is bound whole).
     /// Anything larger is resampled on the CPU by the same rule.
     fn maps_on_device(&self, map: &MapRequest, frame_bytes: usize) -> bool {
-        let io_bytes = (self.plan.io.frame + frame_bytes.div_ceil(16) * 4 + map.len()) as u64 * 4;
+        let io_bytes = (self.map_offset(frame_bytes) + map.len()) as u64 * 4;
         map.grid.0 <= plan::MAX_CAMERA_SIDE
             && map.grid.1 <= plan::MAX_CAMERA_SIDE
             && io_bytes <= plan::WEIGHT_WINDOW_BYTES as u64
@@ -488,17 +489,17 @@ impl Engine for GpuEngine {
         map.check(dst.len())?;
         if map.is_plain(self.shape) {
             self.run_frame(frame, request, None)?;
+            let offset = match map.kind {
+                MapKind::Disparity => self.plan.io.disparity,
+                MapKind::Depth => self.plan.io.depth,
+            };
             // SAFETY: dst holds H×W values (checked) and the frame completed.
-            unsafe { self.read_map(map.kind, dst.as_mut_ptr()) };
+            unsafe { self.read_io(offset, dst) };
         } else if self.maps_on_device(map, frame_bytes(frame)) {
             let offset = self.run_frame(frame, request, Some(map))?;
             // SAFETY: run_frame sized the io buffer for map.len() values at
-            // `offset`, dst holds as many (checked), and the frame completed;
-            // the recorded barrier made the device's writes host-visible.
-            unsafe {
-                let words = self.arena.io.mapped as *const f32;
-                std::ptr::copy_nonoverlapping(words.add(offset), dst.as_mut_ptr(), map.len());
-            }
+            // `offset`, dst holds as many (checked), and the frame completed.
+            unsafe { self.read_io(offset, dst) };
         } else {
             self.run(frame, request, scratch)?;
             let net = (self.shape.height(), self.shape.width());

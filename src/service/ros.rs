@@ -5,6 +5,7 @@
 //! kernels/camera_map.comp on the GPU); the server asks an engine for it
 //! through [`crate::engine::MapRequest`].
 
+use crate::engine::{MapKind, MapRequest};
 use serde::de::Error as _;
 use serde::{Deserialize, Deserializer};
 
@@ -88,6 +89,24 @@ impl RosOutput {
     /// Whether the reply is exactly what the engine writes (no scratch map, no pass after).
     pub fn is_plain(&self) -> bool {
         *self == RosOutput::default()
+    }
+
+    /// The map a reply holds under these settings: `kind` on the network's
+    /// grid `network`, or on the frame's `frame` (rows, columns each).
+    pub fn map_request(
+        &self,
+        kind: MapKind,
+        network: (usize, usize),
+        frame: (usize, usize),
+    ) -> MapRequest {
+        MapRequest {
+            kind,
+            rep118: self.invalid == Invalid::Nan,
+            grid: match self.size {
+                OutputSize::Network => network,
+                OutputSize::Camera => frame,
+            },
+        }
     }
 }
 

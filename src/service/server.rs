@@ -5,9 +5,9 @@
 //! lost gets a DROPPED reply.
 
 use super::config::Output;
-use super::ros::{self, Invalid, OutputSize, RosOutput};
+use super::ros::{self, OutputSize, RosOutput};
 use super::stats::{write_snapshot, Stats};
-use crate::engine::{Engine, MapKind, MapRequest};
+use crate::engine::{Engine, MapKind};
 use crate::ipc::header::{
     monotonic_ns, DepthHeader, FrameHeader, IPC_VERSION, KIND_DEPTH, KIND_DISPARITY,
 };
@@ -488,12 +488,15 @@ impl<'e> Server<'e> {
             frame.intrinsics.fx,
             frame.view.width(),
         );
-        // The reply's grid: the network's, or the frame's own.
-        let (out_h, out_w) = match self.ros.size {
-            OutputSize::Network => self.map_shape,
-            OutputSize::Camera => (header.height, header.width),
+        // The reply's map: on the network's grid, or on the frame's own.
+        let kind = match self.settings.output {
+            Output::Depth => MapKind::Depth,
+            Output::Disparity => MapKind::Disparity,
         };
-        let out_len = out_h as usize * out_w as usize;
+        let network = (self.map_shape.0 as usize, self.map_shape.1 as usize);
+        let camera = (header.height as usize, header.width as usize);
+        let map = self.ros.map_request(kind, network, camera);
+        let out_len = map.len();
         if self.ros.size == OutputSize::Camera && out_len as u64 > ros::MAX_CAMERA_MAP_PIXELS {
             return self.reject(ports, reply, Status::FrameTooLarge);
         }
@@ -511,14 +514,6 @@ impl<'e> Server<'e> {
                 self.notify(ports);
                 return;
             }
-        };
-        let map = MapRequest {
-            kind: match self.settings.output {
-                Output::Depth => MapKind::Depth,
-                Output::Disparity => MapKind::Disparity,
-            },
-            rep118: self.ros.invalid == Invalid::Nan,
-            grid: (out_h as usize, out_w as usize),
         };
         // The one copy out: the engine writes the map straight into the
         // loaned sample, from mapped device memory on the GPU, where the
@@ -542,7 +537,7 @@ impl<'e> Server<'e> {
             drop(out);
             return self.reject(ports, reply, Status::EngineFailed);
         }
-        (reply.height, reply.width) = (out_h, out_w);
+        (reply.height, reply.width) = (map.grid.0 as u32, map.grid.1 as u32);
         reply.points_used = self.runner.points.used;
         reply.points_rejected = self.runner.points.rejected();
         reply.t_finished_ns = monotonic_ns();

@@ -6,7 +6,7 @@ use anyhow::{bail, Context, Result};
 use glam::Vec3;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::time::Instant;
-use vopyd::engine::{check_precision, Backend, Engine, MapKind, MapRequest, Precision};
+use vopyd::engine::{check_precision, Backend, Engine, MapKind, Precision};
 use vopyd::engines::{self, EngineSpec};
 use vopyd::gpu::{ConvFamily, GpuEngine};
 use vopyd::model::{Shape, Variant, Weights};
@@ -233,14 +233,9 @@ pub fn run(
         output_label(&output)
     );
     // The reply's map, as `serve` makes it: one buffer for every frame.
-    let map = (!output.is_plain()).then(|| MapRequest {
-        kind: MapKind::Depth,
-        rep118: output.invalid == Invalid::Nan,
-        grid: match output.size {
-            OutputSize::Network => (info.shape.height(), info.shape.width()),
-            OutputSize::Camera => (frame.height(), frame.width()),
-        },
-    });
+    let network = (info.shape.height(), info.shape.width());
+    let camera = (frame.height(), frame.width());
+    let map = (!output.is_plain()).then(|| output.map_request(MapKind::Depth, network, camera));
     let mut reply = vec![0.0f32; map.map_or(0, |m| m.len())];
     let bar = settings.progress;
     bar.set_length((settings.warmup + settings.frames) as u64);
