@@ -83,6 +83,7 @@ fn main() -> anyhow::Result<()> {
                 smoothness: vopyd::train::LossWeights::default().smoothness,
                 supervision: Default::default(),
                 gt_weight: vopyd::train::trainer::DEFAULT_GT_WEIGHT,
+                gt_gradient: 0.0,
             };
             let init = vopyd::train::initial_weights(variant, shape);
             let mut trainer = Trainer::new_on(

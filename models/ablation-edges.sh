@@ -45,6 +45,10 @@ wait
 row both --supervision both &
 row both-full-res --supervision both --full-res-loss &
 wait
+# The ground truth's gradient-matching term (round 4, after the rows above).
+row gt-gradient --supervision gt --gt-gradient 1 &
+row both-full-res-gradient --supervision both --full-res-loss --gt-gradient 1 &
+wait
 score() {
     local name=$1 set=$2
     shift 2
@@ -55,7 +59,7 @@ score() {
 for set in test3 test4; do
     score shipped "$set" --weights models/vopydnet.safetensors
     score points "$set" --points-only linear
-    for name in self full-res smooth-half gt both both-full-res; do
+    for name in self full-res smooth-half gt both both-full-res gt-gradient both-full-res-gradient; do
         score "$name" "$set" --weights "$R/$name/model.safetensors"
     done
 done

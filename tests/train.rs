@@ -10,8 +10,8 @@ use vopyd::model::{Shape, Variant};
 use vopyd::synth::{self, SynthConfig};
 use vopyd::train::data::{batch, Augment};
 use vopyd::train::loss::{
-    appearance, gt_loss, lr_consistency, masked_l1, smoothness, ssim_dissimilarity, total_loss,
-    warp_horizontal, BatchTensors,
+    appearance, gt_gradient_loss, gt_loss, lr_consistency, masked_l1, smoothness,
+    ssim_dissimilarity, total_loss, warp_horizontal, BatchTensors,
 };
 use vopyd::train::net::{tensor4, upsample2, values, TrainOutputs};
 use vopyd::train::trainer::training_device;
@@ -321,6 +321,7 @@ fn config(variant: Variant, data: &Path, epochs: usize) -> TrainConfig {
         smoothness: 0.1,
         supervision: Supervision::SelfSupervised,
         gt_weight: 1.0,
+        gt_gradient: 0.0,
     }
 }
 
@@ -1249,6 +1250,7 @@ fn options(full_res: bool, smoothness: f32) -> LossOptions {
     let mut o = LossOptions {
         full_res,
         gt_weight: 1.0,
+        gt_gradient: 0.0,
         ..LossOptions::default()
     };
     o.weights.smoothness = smoothness;
@@ -1498,7 +1500,13 @@ fn the_loss_options_reach_the_trainer_and_old_configs_load_with_the_papers() {
     // A config.json from before these options loads with the paper's loss.
     let mut json: serde_json::Value =
         serde_json::to_value(config(Variant::PydNet, &data_dir, 1)).unwrap();
-    for key in ["full_res_loss", "smoothness", "supervision", "gt_weight"] {
+    for key in [
+        "full_res_loss",
+        "smoothness",
+        "supervision",
+        "gt_weight",
+        "gt_gradient",
+    ] {
         assert!(json.as_object_mut().unwrap().remove(key).is_some(), "{key}");
     }
     let old: TrainConfig = serde_json::from_value(json).unwrap();
@@ -1506,6 +1514,76 @@ fn the_loss_options_reach_the_trainer_and_old_configs_load_with_the_papers() {
     let defaults = old.loss_options().unwrap();
     assert_eq!(defaults.weights, vopyd::train::LossWeights::default());
     assert!(!defaults.full_res && defaults.supervision == Supervision::SelfSupervised);
+    assert_eq!(defaults.gt_gradient, 0.0);
+}
+
+#[test]
+fn the_gt_gradient_loss_matches_log_disparity_differences_by_hand() {
+    let e = 1f32.exp();
+    // Log residuals R = 0, 0, -1, -1 along a row of 4: spacing 1 has the
+    // pairs (0,1), (1,2), (2,3) with |ΔR| 0, 1, 0, mean 1/3; spacing 2 has
+    // (0,2), (1,3), both 1, mean 1; spacings 4 and 8 have no pair in 4
+    // pixels, and a single row no vertical pair: 1/3 + 1.
+    let target = row_image(&[&[0.1, 0.1, 0.1 * e, 0.1 * e]]);
+    let flat = row_image(&[&[0.1; 4]]);
+    let got = values(gt_gradient_loss(flat, target.clone()))[0];
+    assert!((got - 4.0 / 3.0).abs() < 1e-5, "{got}");
+    // The same step down a column: vertical pairs alike.
+    let column = row_image(&[&[0.1], &[0.1], &[0.1 * e], &[0.1 * e]]);
+    let got = values(gt_gradient_loss(
+        row_image(&[&[0.1], &[0.1], &[0.1], &[0.1]]),
+        column,
+    ))[0];
+    assert!((got - 4.0 / 3.0).abs() < 1e-5, "{got}");
+    // The right edges at any level cost nothing: only differences count.
+    let scaled = row_image(&[&[0.3, 0.3, 0.3 * e, 0.3 * e]]);
+    assert!(values(gt_gradient_loss(scaled, target.clone()))[0].abs() < 1e-6);
+    // A pixel without ground truth drops its pairs: with pixel 1 invalid,
+    // spacing 1 keeps (2,3) alone (|ΔR| 0) and spacing 2 keeps (0,2) (1).
+    let holed = row_image(&[&[0.1, 0.0, 0.1 * e, 0.1 * e]]);
+    let got = values(gt_gradient_loss(row_image(&[&[0.1, 9.0, 0.1, 0.1]]), holed))[0];
+    assert!((got - 1.0).abs() < 1e-5, "{got}");
+    // No ground truth at all: 0, not NaN.
+    let empty = row_image(&[&[0.0; 4]]);
+    assert_eq!(
+        values(gt_gradient_loss(row_image(&[&[0.1; 4]]), empty))[0],
+        0.0
+    );
+}
+
+#[test]
+fn the_gt_gradient_term_ranks_a_blurred_edge_worse_than_a_level_error_and_berhu_the_reverse() {
+    // A step of log 2 in the middle of 32 pixels, predicted blurred over 4
+    // pixels (a linear ramp in log disparity) or everywhere 10% too large.
+    let step: Vec<f32> = (0..32).map(|x| if x < 16 { 0.1 } else { 0.2 }).collect();
+    let ramp: Vec<f32> = (0..32)
+        .map(|x: i32| 0.1 * (((x - 14) as f32 / 4.0).clamp(0.0, 1.0) * 2f32.ln()).exp())
+        .collect();
+    let target = row_image(&[&step]);
+    let blurred = row_image(&[&ramp]);
+    let offset = row_image(&[&step.iter().map(|d| 1.1 * d).collect::<Vec<_>>()]);
+    // The definition, summed directly: mean |R(x + s) − R(x)| over the 32 − s
+    // pairs at each spacing.
+    let r: Vec<f32> = (0..32).map(|x| (ramp[x] / step[x]).ln()).collect();
+    let want: f32 = [1usize, 2, 4, 8]
+        .iter()
+        .map(|&s| (0..32 - s).map(|x| (r[x + s] - r[x]).abs()).sum::<f32>() / (32 - s) as f32)
+        .sum();
+    let grad = |p: Tensor<4>| values(gt_gradient_loss(p, target.clone()))[0];
+    let berhu = |p: Tensor<4>| values(gt_loss(p, target.clone()))[0];
+    assert!(
+        (grad(blurred.clone()) - want).abs() < 1e-5,
+        "{} vs {want}",
+        grad(blurred.clone())
+    );
+    assert!(grad(offset.clone()).abs() < 1e-6);
+    // berHu: 3 of 32 pixels off against all 32 off by ln 1.1.
+    assert!(
+        berhu(blurred.clone()) < 0.5 * berhu(offset.clone()),
+        "berHu {} (blur) vs {} (level)",
+        berhu(blurred),
+        berhu(offset)
+    );
 }
 
 #[test]
@@ -1660,11 +1738,15 @@ fn gt_supervision_steps_lower_the_gt_loss_and_both_adds_it_to_the_stereo_loss() 
     let shape = Shape::new(64, 128).unwrap();
     let set = TrainSet::load_with_gt(&dataset, shape, PointsSource::Stereo, &|| {}).unwrap();
     let init = vopyd::train::initial_weights(Variant::VopydNet, shape);
-    let trainer = |name: &str, supervision: Supervision, gt_weight: f32| {
+    let trainer_with = |name: &str, supervision: Supervision, gt_weight: f32, gt_gradient: f32| {
         let mut cfg = config(Variant::VopydNet, &data_dir, 1);
         cfg.supervision = supervision;
         cfg.gt_weight = gt_weight;
+        cfg.gt_gradient = gt_gradient;
         Trainer::new(cfg, &init, 0.54, &tmp.path().join(name)).unwrap()
+    };
+    let trainer = |name: &str, supervision: Supervision, gt_weight: f32| {
+        trainer_with(name, supervision, gt_weight, 0.0)
     };
     let (fixed, none) = ([0, 3], [Augment::NONE; 2]);
     let mut gt = trainer("gt", Supervision::Gt, 1.0);
@@ -1711,6 +1793,20 @@ fn gt_supervision_steps_lower_the_gt_loss_and_both_adds_it_to_the_stereo_loss() 
         both.total
     );
 
+    // The gradient-matching term joins the ground-truth term linearly in
+    // its weight, on the same first batch, and leaves the stereo terms alone.
+    let with = |name: &str, g: f32| {
+        trainer_with(name, Supervision::Both, 1.0, g).step(&set, &fixed, &none, 1e-3)
+    };
+    let (plain_gt, one, two) = (with("g0", 0.0), with("g1", 1.0), with("g2", 2.0));
+    let (d1, d2) = (one.gt - plain_gt.gt, two.gt - plain_gt.gt);
+    assert!(
+        d1 > 0.0 && (d2 - 2.0 * d1).abs() < 1e-3 * d2,
+        "{d1} then {d2}"
+    );
+    assert!((one.appearance - plain_gt.appearance).abs() < 1e-6 * one.appearance);
+    assert!((one.total - (plain_gt.total + d1)).abs() < 1e-4 * one.total);
+
     // Data loaded without ground truth is refused by a run that needs it.
     let plain = TrainSet::load(&dataset, shape, PointsSource::Stereo, &|| {}).unwrap();
     let mut needs = trainer("needs", Supervision::Gt, 1.0);
@@ -1751,6 +1847,8 @@ fn the_train_command_takes_the_loss_options_and_logs_the_gt_term() {
             "both",
             "--gt-weight",
             "2.5",
+            "--gt-gradient",
+            "0.5",
             "--full-res-loss",
             "--smoothness",
             "0.2",
@@ -1765,9 +1863,10 @@ fn the_train_command_takes_the_loss_options_and_logs_the_gt_term() {
             config.supervision,
             config.gt_weight,
             config.full_res_loss,
-            config.smoothness
+            config.smoothness,
+            config.gt_gradient
         ),
-        (Supervision::Both, 2.5, true, 0.2)
+        (Supervision::Both, 2.5, true, 0.2, 0.5)
     );
     let csv = std::fs::read_to_string(run.join("losses.csv")).unwrap();
     assert!(csv.lines().next().unwrap().ends_with(",outer,gt"), "{csv}");
@@ -1804,6 +1903,11 @@ fn the_train_command_takes_the_loss_options_and_logs_the_gt_term() {
         ),
         (&["--supervision", "sup"], "--supervision"),
         (&["--gt-weight", "2"], "--gt-weight"),
+        (&["--gt-gradient", "1"], "--gt-gradient"),
+        (
+            &["--supervision", "gt", "--gt-gradient", "-1"],
+            "--gt-gradient",
+        ),
         (
             &["--supervision", "gt", "--smoothness", "0.2"],
             "--smoothness",

@@ -121,6 +121,9 @@ pub struct LossOptions {
     pub supervision: Supervision,
     /// The weight of the ground-truth term when `supervision` uses it.
     pub gt_weight: f32,
+    /// The weight of [`gt_gradient_loss`] on the full-size disparity inside
+    /// the ground-truth term (0: berHu alone).
+    pub gt_gradient: f32,
 }
 
 impl Default for LossOptions {
@@ -131,6 +134,7 @@ impl Default for LossOptions {
             full_res: false,
             supervision: Supervision::SelfSupervised,
             gt_weight: DEFAULT_GT_WEIGHT,
+            gt_gradient: 0.0,
         }
     }
 }
@@ -155,7 +159,9 @@ pub struct LossTerms {
     pub inner: f32,
     /// L_out (0 for PyD-Net).
     pub outer: f32,
-    /// Σ over scales of the ground-truth term ([`gt_loss`]); 0 without ground-truth supervision.
+    /// The ground-truth term: Σ over scales of [`gt_loss`], plus
+    /// [`gt_gradient_loss`] of the full-size disparity times its weight; 0
+    /// without ground-truth supervision.
     #[serde(default)]
     pub gt: f32,
 }
@@ -385,6 +391,51 @@ pub fn gt_loss(prediction: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
     (berhu * mask).sum() / count
 }
 
+/// The spacings, in pixels, of the log-disparity differences that
+/// [`gt_gradient_loss`] matches: 1 to 8, the scales of Li & Snavely's four
+/// (each half the last) taken at the input size instead of subsampled.
+pub const GT_GRADIENT_SPACINGS: [usize; 4] = [1, 2, 4, 8];
+
+/// The gradient-matching term of the ground truth (Li & Snavely 2018,
+/// MegaDepth, eq. 3; MiDaS's L_reg): with R = log prediction − log target
+/// on the pixels where `target` has ground truth (> 0), the mean of
+/// |R(p + s) − R(p)| over the horizontal and vertical pairs of valid pixels
+/// s apart, summed over the spacings s of [`GT_GRADIENT_SPACINGS`] (a spacing
+/// with no valid pair adds 0).
+///
+/// Why beside berHu: berHu averages over every pixel, so a depth edge blurred
+/// over a few pixels costs it a few pixels' worth of error, which the many
+/// smooth pixels outweigh. Here that blur costs nearly the whole step,
+/// and a constant factor on the prediction costs nothing (R's differences
+/// do not see it), so the term asks for the ground truth's edges where
+/// they are and leaves the level to berHu.
+pub fn gt_gradient_loss(prediction: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
+    let [_, _, h, w] = target.dims();
+    let mask = target.clone().greater_elem(0.0).float();
+    let residual = (prediction.clamp_min(MIN_LOG_DISPARITY).log()
+        - target.clamp_min(MIN_LOG_DISPARITY).log())
+        * mask.clone();
+    let device = residual.device();
+    let mut total = Tensor::<1>::zeros([1], &device);
+    for s in GT_GRADIENT_SPACINGS {
+        let mut sum = Tensor::<1>::zeros([1], &device);
+        let mut pairs = Tensor::<1>::zeros([1], &device);
+        for (axis, len) in [(3, w), (2, h)] {
+            if s >= len {
+                continue;
+            }
+            let (r, m) = (&residual, &mask);
+            let both = m.clone().narrow(axis, s, len - s) * m.clone().narrow(axis, 0, len - s);
+            let diff =
+                (r.clone().narrow(axis, s, len - s) - r.clone().narrow(axis, 0, len - s)).abs();
+            sum = sum + (diff * both.clone()).sum();
+            pairs = pairs + both.sum();
+        }
+        total = total + sum / pairs.clamp_min(1.0);
+    }
+    total
+}
+
 /// One training batch on the device: both views, and the points rasterised in both cameras.
 pub struct BatchTensors {
     /// Left images `[B, 3, H, W]` in [0, 1].
@@ -458,7 +509,13 @@ pub fn total_loss(
             .then(|| upsample_to(disparity.clone(), [h, w]));
         if let Some(gt) = gt {
             let at_input = upsampled.clone().unwrap_or_else(|| disparity.clone());
-            let term = gt_loss(at_input, gt.clone());
+            let mut term = gt_loss(at_input.clone(), gt.clone());
+            if s == 0 && options.gt_gradient > 0.0 {
+                // At the full size only: an upsampled coarse scale cannot
+                // have the edges this term asks for.
+                term =
+                    term + gt_gradient_loss(at_input, gt.clone()).mul_scalar(options.gt_gradient);
+            }
             terms.gt += scalar(&term);
             gt_sum = add(gt_sum, term);
         }

@@ -79,6 +79,11 @@ pub struct TrainConfig {
     /// `supervision` uses it.
     #[serde(default = "default_gt_weight")]
     pub gt_weight: f32,
+    /// The weight of the ground truth's gradient-matching term
+    /// (`--gt-gradient`) inside the ground-truth term; 0, berHu alone, in
+    /// runs from before it.
+    #[serde(default)]
+    pub gt_gradient: f32,
 }
 
 fn default_smoothness() -> f32 {
@@ -128,6 +133,18 @@ impl TrainConfig {
                 self.supervision.name()
             )));
         }
+        if !(self.gt_gradient.is_finite() && self.gt_gradient >= 0.0) {
+            return Err(TrainError::Config(format!(
+                "--gt-gradient {} must be a finite weight of at least 0",
+                self.gt_gradient
+            )));
+        }
+        if self.gt_gradient > 0.0 && !self.supervision.uses_gt() {
+            return Err(TrainError::Config(format!(
+                "--gt-gradient {} weighs part of the ground-truth term, which --supervision self does not have",
+                self.gt_gradient
+            )));
+        }
         Ok(LossOptions {
             weights: LossWeights {
                 smoothness: self.smoothness,
@@ -136,6 +153,7 @@ impl TrainConfig {
             full_res: self.full_res_loss,
             supervision: self.supervision,
             gt_weight: self.gt_weight,
+            gt_gradient: self.gt_gradient,
         })
     }
 }

@@ -97,7 +97,7 @@ pub struct Args {
     /// Weight W ≥ 0 of the edge-aware smoothness term (β_ds; scale s is weighted
     /// W / 2^s; 0 removes it) [default: 0.1, the paper's]. Fixed when the run
     /// starts; not with --supervision gt.
-    #[arg(long, value_name = "W", value_parser = parse_smoothness, allow_negative_numbers = true, conflicts_with = "resume")]
+    #[arg(long, value_name = "W", value_parser = parse_weight_or_zero, allow_negative_numbers = true, conflicts_with = "resume")]
     pub smoothness: Option<f32>,
     /// What supervises the disparity: the stereo terms (self), the ground-truth
     /// depth of the data's proj_depth/groundtruth/image_02/ (gt; every frame needs
@@ -107,8 +107,14 @@ pub struct Args {
     pub supervision: vopyd::train::Supervision,
     /// Weight W > 0 of the ground-truth term (berHu of log disparity, summed over
     /// scales), with --supervision gt or both [default: 1].
-    #[arg(long, value_name = "W", value_parser = parse_gt_weight, allow_negative_numbers = true, conflicts_with = "resume")]
+    #[arg(long, value_name = "W", value_parser = parse_positive_weight, allow_negative_numbers = true, conflicts_with = "resume")]
     pub gt_weight: Option<f32>,
+    /// Weight W ≥ 0 of the ground truth's gradient-matching term (Li & Snavely
+    /// 2018: log-disparity differences 1 to 8 px apart against the ground
+    /// truth's, on the full-size disparity), added to the ground-truth term;
+    /// with --supervision gt or both [default: 0, berHu alone].
+    #[arg(long, value_name = "W", value_parser = parse_weight_or_zero, allow_negative_numbers = true, conflicts_with = "resume")]
+    pub gt_gradient: Option<f32>,
 }
 
 /// A weight from the command line: a finite number, at least 0 or above 0.
@@ -124,11 +130,11 @@ fn parse_weight(text: &str, allow_zero: bool) -> Result<f32, String> {
     }
 }
 
-fn parse_smoothness(text: &str) -> Result<f32, String> {
+fn parse_weight_or_zero(text: &str) -> Result<f32, String> {
     parse_weight(text, true)
 }
 
-fn parse_gt_weight(text: &str) -> Result<f32, String> {
+fn parse_positive_weight(text: &str) -> Result<f32, String> {
     parse_weight(text, false)
 }
 
@@ -136,8 +142,17 @@ fn parse_gt_weight(text: &str) -> Result<f32, String> {
 /// run never records a setting that did nothing.
 fn check_loss_flags(args: &Args) -> Result<()> {
     use vopyd::train::Supervision;
-    if args.supervision == Supervision::SelfSupervised && args.gt_weight.is_some() {
-        bail!("--gt-weight weighs the ground-truth term, which only --supervision gt or both has");
+    if args.supervision == Supervision::SelfSupervised {
+        for (flag, given) in [
+            ("--gt-weight", args.gt_weight.is_some()),
+            ("--gt-gradient", args.gt_gradient.is_some()),
+        ] {
+            if given {
+                bail!(
+                    "{flag} weighs the ground-truth term, which only --supervision gt or both has"
+                );
+            }
+        }
     }
     if args.supervision == Supervision::Gt {
         for (flag, given) in [
@@ -271,6 +286,7 @@ pub fn run(args: Args) -> Result<()> {
                 smoothness: args.smoothness.unwrap_or(LossWeights::default().smoothness),
                 supervision: args.supervision,
                 gt_weight: args.gt_weight.unwrap_or(DEFAULT_GT_WEIGHT),
+                gt_gradient: args.gt_gradient.unwrap_or(0.0),
             };
             // Bad loss settings are refused before the data is read.
             config.loss_options()?;
@@ -413,6 +429,9 @@ fn describe_loss(config: &TrainConfig) -> String {
     let mut parts = vec![format!("supervision {}", config.supervision.name())];
     if config.supervision.uses_gt() {
         parts.push(format!("gt weight {}", config.gt_weight));
+        if config.gt_gradient > 0.0 {
+            parts.push(format!("gt gradient {}", config.gt_gradient));
+        }
     }
     if config.supervision.uses_stereo() {
         parts.push(format!("smoothness {}", config.smoothness));
