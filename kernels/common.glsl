@@ -47,6 +47,26 @@
 #define MAC4(acc, a, b) acc = fma(vec4(a), (b), acc)
 #endif
 
+// Short fp16 runs, for the convolutions' register tiles of vec4
+// accumulators `acc` (conv2d.comp, conv_gemm.comp): RUN_BEGIN(n) opens n
+// partial sums, RUN_MAC(j, a, x) adds the product a·x to sum j, RUN_END(n)
+// adds each sum to acc[j] once. With fp16 arithmetic the products of a run
+// are summed in fp16 (HFMA2) and converted once per run, not once per
+// product (conversions run at a quarter of the fp32 rate on Pascal); without
+// it the products go straight into acc as fp32 multiply-adds.
+#if VOPYD_FP16_ARITH
+#define RUN_BEGIN(n) \
+    AVEC4 run_part[n]; \
+    [[unroll]] for (uint run_j = 0u; run_j < (n); run_j++) { run_part[run_j] = AVEC4(0.0); }
+#define RUN_MAC(j, a, x) run_part[j] = fma(AVEC4(a), (x), run_part[j])
+#define RUN_END(n) \
+    [[unroll]] for (uint run_j = 0u; run_j < (n); run_j++) { acc[run_j] += vec4(run_part[run_j]); }
+#else
+#define RUN_BEGIN(n)
+#define RUN_MAC(j, a, x) acc[j] = fma(vec4(a), (x), acc[j])
+#define RUN_END(n)
+#endif
+
 // Activations (all tensors of the plan, aliased by liveness).
 layout(std430, set = 0, binding = BINDING_ACT) buffer ActBuf { sfp act[]; };
 // Weights and biases of every layer, packed.

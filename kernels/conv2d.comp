@@ -128,18 +128,9 @@ void main() {
         // The register tile (acc, xr) only stays in registers if every loop
         // indexing it is unrolled; the attribute makes drivers do so.
         for (uint ci = 0u; ci < CI_CHUNK; ci++) {
-#if VOPYD_FP16_ARITH
-            // One input channel's K*K products of each output are summed in
-            // fp16 and added to the fp32 accumulator once, as in
-            // conv_gemm.comp: no conversion per product.
-            AVEC4 part[2 * CO_BLK];
-            [[unroll]] for (uint co = 0u; co < 2 * CO_BLK; co++) {
-                part[co] = AVEC4(0.0);
-            }
-#define CONV_MAC(j, a, x) part[j] = fma(AVEC4(a), (x), part[j])
-#else
-#define CONV_MAC(j, a, x) acc[j] = fma(vec4(a), (x), acc[j])
-#endif
+            // One input channel's K*K products of each output are one run
+            // (common.glsl): in fp16 arithmetic, summed in fp16.
+            RUN_BEGIN(2 * CO_BLK)
             [[unroll]] for (uint ky = 0u; ky < K; ky++) {
                 const uint row4 = ((ci * ITH + ly * STRIDE + ky) * ITWP + lx * PX * STRIDE) >> 2u;
                 afp xr[MAX_ROW];
@@ -156,22 +147,18 @@ void main() {
                     const uint wb = (ci * KK + ky * K + kx) * (CO_BLK / 4u);
                     [[unroll]] for (uint q = 0u; q < CO_BLK / 4u; q++) {
                         const AVEC4 w4 = s_w4[wb + q];
-                        CONV_MAC(8u * q, w4.x, xv0);
-                        CONV_MAC(8u * q + 1u, w4.x, xv1);
-                        CONV_MAC(8u * q + 2u, w4.y, xv0);
-                        CONV_MAC(8u * q + 3u, w4.y, xv1);
-                        CONV_MAC(8u * q + 4u, w4.z, xv0);
-                        CONV_MAC(8u * q + 5u, w4.z, xv1);
-                        CONV_MAC(8u * q + 6u, w4.w, xv0);
-                        CONV_MAC(8u * q + 7u, w4.w, xv1);
+                        RUN_MAC(8u * q, w4.x, xv0);
+                        RUN_MAC(8u * q + 1u, w4.x, xv1);
+                        RUN_MAC(8u * q + 2u, w4.y, xv0);
+                        RUN_MAC(8u * q + 3u, w4.y, xv1);
+                        RUN_MAC(8u * q + 4u, w4.z, xv0);
+                        RUN_MAC(8u * q + 5u, w4.z, xv1);
+                        RUN_MAC(8u * q + 6u, w4.w, xv0);
+                        RUN_MAC(8u * q + 7u, w4.w, xv1);
                     }
                 }
             }
-#if VOPYD_FP16_ARITH
-            [[unroll]] for (uint co = 0u; co < 2 * CO_BLK; co++) {
-                acc[co] += vec4(part[co]);
-            }
-#endif
+            RUN_END(2 * CO_BLK)
         }
     }
 

@@ -178,40 +178,25 @@ void main() {
         }
         barrier();
 
-#if VOPYD_FP16_ARITH
-        // The chunk's BK products of each output are summed in fp16, then
-        // added to the fp32 accumulator once: fp16 multiply-adds (HFMA2) run
-        // at twice the fp32 rate on Pascal, while an fp32 sum of each fp16
-        // product would convert every product, and conversions run at a
-        // quarter of the fp32 rate there.
-        AVEC4 part[8u * MAX_PXV];
-        [[unroll]] for (uint j = 0u; j < 8u * MAX_PXV; j++) {
-            part[j] = AVEC4(0.0);
-        }
-#define GEMM_MAC(j, a, x) part[j] = fma(AVEC4(a), (x), part[j])
-#else
-#define GEMM_MAC(j, a, x) acc[j] = fma(vec4(a), (x), acc[j])
-#endif
+        // The slice's BK products of each output are one run (common.glsl):
+        // in fp16 arithmetic, summed in fp16 and converted once.
+        RUN_BEGIN(8u * MAX_PXV)
         [[unroll]] for (uint kk = 0u; kk < BK; kk++) {
             const AVEC4 w0 = s_w4[(kk * BM) / 4u + 2u * ty];
             const AVEC4 w1 = s_w4[(kk * BM) / 4u + 2u * ty + 1u];
             [[unroll]] for (uint v = 0u; v < PXV; v++) {
                 const AVEC4 x = s_x4[(kk * BN) / 4u + PXV * tx + v];
-                GEMM_MAC(8u * v, w0.x, x);
-                GEMM_MAC(8u * v + 1u, w0.y, x);
-                GEMM_MAC(8u * v + 2u, w0.z, x);
-                GEMM_MAC(8u * v + 3u, w0.w, x);
-                GEMM_MAC(8u * v + 4u, w1.x, x);
-                GEMM_MAC(8u * v + 5u, w1.y, x);
-                GEMM_MAC(8u * v + 6u, w1.z, x);
-                GEMM_MAC(8u * v + 7u, w1.w, x);
+                RUN_MAC(8u * v, w0.x, x);
+                RUN_MAC(8u * v + 1u, w0.y, x);
+                RUN_MAC(8u * v + 2u, w0.z, x);
+                RUN_MAC(8u * v + 3u, w0.w, x);
+                RUN_MAC(8u * v + 4u, w1.x, x);
+                RUN_MAC(8u * v + 5u, w1.y, x);
+                RUN_MAC(8u * v + 6u, w1.z, x);
+                RUN_MAC(8u * v + 7u, w1.w, x);
             }
         }
-#if VOPYD_FP16_ARITH
-        [[unroll]] for (uint j = 0u; j < 8u * MAX_PXV; j++) {
-            acc[j] += vec4(part[j]);
-        }
-#endif
+        RUN_END(8u * MAX_PXV)
     }
 
     if (KSPLIT > 1u) {
