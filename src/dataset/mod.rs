@@ -342,13 +342,12 @@ impl PointsSource {
     }
 }
 
+/// A frame's VO points file and its points (`None`: no file), from [`Sequence::points`].
+pub type FramePoints = (PathBuf, Option<Vec<[f32; 3]>>);
+
 impl Sequence {
     /// The frame's points of `source` and the file they come from (`None`: no file).
-    pub fn points(
-        &self,
-        index: usize,
-        source: PointsSource,
-    ) -> Result<(PathBuf, Option<Vec<[f32; 3]>>), DatasetError> {
+    pub fn points(&self, index: usize, source: PointsSource) -> Result<FramePoints, DatasetError> {
         Ok(match source {
             PointsSource::Stereo => (self.vo_stereo_path(index)?, self.vo_stereo(index)?),
             PointsSource::Mono => (self.vo_mono_path(index)?, self.vo_mono(index)?),

@@ -60,7 +60,7 @@ fn car(r: &mut Rng, x: f64, z: f64, yaw: f64, y_road: f64, out: &mut Vec<Object>
     let wid = r.range(1.65, 1.9);
     let rot = Mat3::rot_y(yaw);
     let paint = Material {
-        base: pick(r, &PAINTS),
+        base: pick(r, PAINTS),
         alt: [0.0; 3],
         pattern: Pattern::Paint,
         seed: r.next_u64(),

@@ -416,12 +416,12 @@ impl Augment {
     }
 }
 
-/// Applies `aug` to a sample: returns (left, right, [SD_L, SD_R] half, [SD_L, SD_R] full).
-pub fn augmented(
-    s: &Sample,
-    aug: &Augment,
-    shape: Shape,
-) -> (Vec<f32>, Vec<f32>, [Vec<f32>; 2], [Vec<f32>; 2]) {
+/// A sample's network inputs after augmentation: (left, right, [SD_L, SD_R]
+/// at half size, [SD_L, SD_R] at full size).
+pub type AugmentedViews = (Vec<f32>, Vec<f32>, [Vec<f32>; 2], [Vec<f32>; 2]);
+
+/// Applies `aug` to a sample.
+pub fn augmented(s: &Sample, aug: &Augment, shape: Shape) -> AugmentedViews {
     let w = shape.width();
     let (mut left, mut right, half, full) = if aug.flip {
         (

@@ -164,7 +164,7 @@ impl Client {
                 Err(e) if e.server_starting() => {
                     let left = deadline.saturating_duration_since(Instant::now());
                     if left.is_zero() {
-                        return Err(e.into_missing().into());
+                        return Err(e.into_missing());
                     }
                     // Services take well under a millisecond to make; polling
                     // every 2 ms costs nothing and adds little to a start.
