@@ -49,6 +49,12 @@ wait
 row gt-gradient --supervision gt --gt-gradient 1 &
 row both-full-res-gradient --supervision both --full-res-loss --gt-gradient 1 &
 wait
+row gt-gradient4 --supervision gt --gt-gradient 4 &
+row both-full-res-gradient4 --supervision both --full-res-loss --gt-gradient 4 &
+wait
+row gt-gradient16 --supervision gt --gt-gradient 16 &
+row both-full-res-gradient16 --supervision both --full-res-loss --gt-gradient 16 &
+wait
 score() {
     local name=$1 set=$2
     shift 2
@@ -59,7 +65,7 @@ score() {
 for set in test3 test4; do
     score shipped "$set" --weights models/vopydnet.safetensors
     score points "$set" --points-only linear
-    for name in self full-res smooth-half gt both both-full-res gt-gradient both-full-res-gradient; do
+    for name in self full-res smooth-half gt both both-full-res gt-gradient both-full-res-gradient gt-gradient4 both-full-res-gradient4 gt-gradient16 both-full-res-gradient16; do
         score "$name" "$set" --weights "$R/$name/model.safetensors"
     done
 done

@@ -11,6 +11,7 @@
 #   DEVICE=libtorch ...      # PyTorch's CPU kernels (docs/training.md, "LibTorch")
 #   STAGE=5 ...              # stage 5: stage 4 at 4x the rate (below)
 #   STAGE=6 ...              # stage 6: stage 5 with ground truth beside the photometric loss
+#   STAGE=7 ...              # stage 7: stage 6 with the ground truth's gradient-matching term
 #   tail -f $RUNS/*-r4*.log  # progress
 #
 # Before a session ends: `RUN_GLOB='*-r4*' CARRY=models/round4 bash models/carry-round3.sh`.
@@ -131,10 +132,17 @@ stage5() { run_stage "$1" "$2" "$1-r4-lr1e4" 1e-4; }
 # Both networks alike, so the paper's comparison stays at equal supervision;
 # its rows are reported as ground-truth supervised.
 stage6() { run_stage "$1" "$2" "$1-r4-both" 1e-4 --supervision both; }
+# Stage 7 (STAGE=7): stage 6 plus the ground truth's gradient-matching term
+# (`--gt-gradient`), since ground truth alone lowered edge F1 (PyD-Net's
+# stage 6, and the short ablation's gt rows) and the term raised it at the
+# short budget (docs/results/2026-12-23-ablation-edges.md). From the shipped
+# models like every stage, so stages compare at one budget; both networks alike.
+GT_GRADIENT=${GT_GRADIENT:-4}
+stage7() { run_stage "$1" "$2" "$1-r4-grad" 1e-4 --supervision both --gt-gradient "$GT_GRADIENT"; }
 stage=stage${STAGE:-4}
 case $stage in
-    stage4 | stage5 | stage6) ;;
-    *) echo "train-round4.sh: STAGE=${STAGE} is not a stage (4, 5 or 6)" >&2; exit 2 ;;
+    stage4 | stage5 | stage6 | stage7) ;;
+    *) echo "train-round4.sh: STAGE=${STAGE} is not a stage (4 to 7)" >&2; exit 2 ;;
 esac
 # A run holds its 3,000 frames at 256x512: 15 GB of RSS when they were kept
 # in f32, about 8 GB since they are kept compact (f16 images, sparse SD).
