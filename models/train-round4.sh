@@ -45,11 +45,16 @@ done
 DEVICE=${DEVICE:-cpu}
 features=train
 [ "$DEVICE" = libtorch ] && features=train-tch
-# A copy of the binary, so that rebuilding the work tree does not touch a running job.
-bin="$RUNS/vopyd-r4-$DEVICE"
+# A copy of the binary, so that rebuilding the work tree does not touch a
+# running job. It is named by the committed sources it was built from (the
+# tree ids of src/, crates/ and Cargo.lock), so a stage started after a change
+# to them builds a new copy instead of running the old one.
+sources=$(git rev-parse HEAD:src HEAD:crates HEAD:Cargo.lock 2>/dev/null | cut -c1-8 | tr '\n' '-')
+bin="$RUNS/vopyd-r4-$DEVICE-${sources%-}"
 if [ ! -x "$bin" ]; then
     cargo build --locked --features "$features"
-    cp target/debug/vopyd "$bin"
+    cp target/debug/vopyd "$bin.part"
+    mv "$bin.part" "$bin"
 fi
 
 synth() { nice -n 10 "$bin" synth --world 2 --resume "$@"; }
