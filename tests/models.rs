@@ -220,3 +220,109 @@ fn the_trained_vopydnet_reads_its_scale_from_the_points() {
         );
     }
 }
+
+/// Runs models/ship-check.py on a candidate and a shipped folder.
+fn ship_check(candidate: &Path, shipped: &Path) -> std::process::Output {
+    std::process::Command::new("python3")
+        .arg(model("ship-check.py"))
+        .arg(candidate)
+        .arg(shipped)
+        .output()
+        .expect("python3 runs models/ship-check.py")
+}
+
+#[test]
+fn ship_check_applies_the_shipping_rule_to_real_eval_reports() {
+    // The shipped model's report on the embedded sample, as `vopyd eval
+    // --json` writes it, stands for every held-out set; candidates are it
+    // with one number moved, so each verdict has one cause.
+    let report = serde_json::to_value(sample_report(shipped_vopydnet(), 1.0)).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let (shipped, candidate) = (tmp.path().join("shipped"), tmp.path().join("run"));
+    std::fs::create_dir_all(&shipped).unwrap();
+    std::fs::create_dir_all(&candidate).unwrap();
+    let sets = ["test3", "test4", "test", "test2"];
+    let scaled = |v: &serde_json::Value, edits: &[(&str, &str, f64)]| {
+        let mut v = v.clone();
+        for (group, key, factor) in edits {
+            let x = v[group][key].as_f64().unwrap();
+            v[group][key] = (x * factor).into();
+        }
+        v
+    };
+    let write = |path: PathBuf, v: &serde_json::Value| {
+        std::fs::write(path, serde_json::to_string(v).unwrap()).unwrap()
+    };
+    // The points alone: half again the shipped model's errors.
+    let points = scaled(
+        &report,
+        &[("metrics", "abs_rel", 1.5), ("metrics", "rmse", 1.5)],
+    );
+    for s in sets {
+        write(shipped.join(format!("vopydnet-{s}.json")), &report);
+        write(shipped.join(format!("points-{s}.json")), &points);
+    }
+    // Better everywhere, edges up by 10%: ships.
+    let better = scaled(
+        &report,
+        &[
+            ("metrics", "abs_rel", 0.99),
+            ("metrics", "sq_rel", 0.99),
+            ("metrics", "rmse", 0.99),
+            ("metrics", "rmse_log", 0.99),
+            ("boundary", "f1", 1.1),
+        ],
+    );
+    let verdict = |edit: &dyn Fn(&str) -> serde_json::Value| {
+        for s in sets {
+            write(candidate.join(format!("eval-{s}.json")), &edit(s));
+        }
+        let out = ship_check(&candidate, &shipped);
+        let text = String::from_utf8_lossy(&out.stdout).into_owned()
+            + &String::from_utf8_lossy(&out.stderr);
+        (out.status.code(), text)
+    };
+    let (code, text) = verdict(&|_| better.clone());
+    assert_eq!(code, Some(0), "{text}");
+    assert!(text.contains("ships"), "{text}");
+
+    // One Eigen metric a little worse on one of world 1's sets: refused, named.
+    let (code, text) = verdict(&|s| {
+        if s == "test2" {
+            scaled(&better, &[("metrics", "a1", 0.999)])
+        } else {
+            better.clone()
+        }
+    });
+    assert_eq!(code, Some(1), "{text}");
+    assert!(text.contains("test2: a1"), "{text}");
+
+    // Edge F1 not rising on a world-2 set: refused; on a world-1 set it does not count.
+    let (code, text) = verdict(&|s| match s {
+        "test4" => scaled(&better, &[("boundary", "f1", 1.0 / 1.1)]),
+        "test" => scaled(&better, &[("boundary", "f1", 0.5)]),
+        _ => better.clone(),
+    });
+    assert_eq!(code, Some(1), "{text}");
+    assert!(text.contains("test4: edge F1"), "{text}");
+    assert!(!text.contains("test: edge F1"), "{text}");
+
+    // Better than the shipped model but not than the points alone: refused.
+    write(
+        shipped.join("points-test3.json"),
+        &scaled(&report, &[("metrics", "abs_rel", 0.5)]),
+    );
+    let (code, text) = verdict(&|_| better.clone());
+    assert_eq!(code, Some(1), "{text}");
+    assert!(
+        text.contains("test3: abs_rel") && text.contains("points alone"),
+        "{text}"
+    );
+
+    // A missing report is an error that names the file.
+    std::fs::remove_file(candidate.join("eval-test.json")).unwrap();
+    let out = ship_check(&candidate, &shipped);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("eval-test.json"), "{err}");
+}
