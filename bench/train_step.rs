@@ -84,6 +84,7 @@ fn main() -> anyhow::Result<()> {
                 supervision: Default::default(),
                 gt_weight: vopyd::train::trainer::DEFAULT_GT_WEIGHT,
                 gt_gradient: 0.0,
+                gt_loss: Default::default(),
             };
             let init = vopyd::train::initial_weights(variant, shape);
             let mut trainer = Trainer::new_on(

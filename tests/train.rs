@@ -10,13 +10,13 @@ use vopyd::model::{Shape, Variant};
 use vopyd::synth::{self, SynthConfig};
 use vopyd::train::data::{batch, Augment};
 use vopyd::train::loss::{
-    appearance, gt_gradient_loss, gt_loss, lr_consistency, masked_l1, smoothness,
+    appearance, gt_gradient_loss, gt_l1_loss, gt_loss, lr_consistency, masked_l1, smoothness,
     ssim_dissimilarity, total_loss, warp_horizontal, BatchTensors,
 };
 use vopyd::train::net::{tensor4, upsample2, values, TrainOutputs};
 use vopyd::train::trainer::training_device;
 use vopyd::train::{learning_rate, TrainConfig, TrainDataError, TrainNet, TrainSet, Trainer};
-use vopyd::train::{LossOptions, Supervision};
+use vopyd::train::{GtPenalty, LossOptions, Supervision};
 
 mod common;
 
@@ -322,6 +322,7 @@ fn config(variant: Variant, data: &Path, epochs: usize) -> TrainConfig {
         supervision: Supervision::SelfSupervised,
         gt_weight: 1.0,
         gt_gradient: 0.0,
+        gt_loss: Default::default(),
     }
 }
 
@@ -1506,6 +1507,7 @@ fn the_loss_options_reach_the_trainer_and_old_configs_load_with_the_papers() {
         "supervision",
         "gt_weight",
         "gt_gradient",
+        "gt_loss",
     ] {
         assert!(json.as_object_mut().unwrap().remove(key).is_some(), "{key}");
     }
@@ -1515,6 +1517,57 @@ fn the_loss_options_reach_the_trainer_and_old_configs_load_with_the_papers() {
     assert_eq!(defaults.weights, vopyd::train::LossWeights::default());
     assert!(!defaults.full_res && defaults.supervision == Supervision::SelfSupervised);
     assert_eq!(defaults.gt_gradient, 0.0);
+    assert_eq!(defaults.gt_penalty, GtPenalty::Berhu);
+}
+
+#[test]
+fn the_l1_gt_loss_is_the_mean_absolute_log_residual_and_keeps_an_uncertain_edge_sharp() {
+    // Log residuals 0.5, 0.1 and 0 on the valid pixels (pixel 2 has none).
+    let target = row_image(&[&[0.1, 0.2, 0.0, 0.4]]);
+    let prediction = row_image(&[&[0.1 * 0.5f32.exp(), 0.2 * (-0.1f32).exp(), 5.0, 0.4]]);
+    let got = values(gt_l1_loss(prediction, target))[0];
+    assert!((got - 0.2).abs() < 1e-6, "{got}");
+    assert_eq!(
+        values(gt_l1_loss(row_image(&[&[0.1; 4]]), row_image(&[&[0.0; 4]])))[0],
+        0.0
+    );
+
+    // A step of log 2 that the data puts at x = 15 in one row and x = 17 in
+    // the other: where the network cannot tell which, berHu (quadratic on
+    // residuals this large) prefers a ramp between them, L1 a step.
+    // Expected values summed by hand over the 64 pixels (in log disparity,
+    // h = ln 2): the step at 16 is off by h at one pixel of each row; the
+    // ramp 15→17 by h and h/2 in the first row and h/2 in the second; the
+    // ramp 14→18 by 3h/4, h/2, h/4 and h/4, h/2, h/4.
+    let h = 2f32.ln();
+    let at = |edge: f32| -> Vec<f32> {
+        (0..32)
+            .map(|x| if x as f32 >= edge { 0.1 * h.exp() } else { 0.1 })
+            .collect()
+    };
+    let ramp = |lo: f32, hi: f32| -> Vec<f32> {
+        (0..32)
+            .map(|x| 0.1 * (h * ((x as f32 - lo) / (hi - lo)).clamp(0.0, 1.0)).exp())
+            .collect()
+    };
+    let target = row_image(&[&at(15.0), &at(17.0)]);
+    let both = |row: Vec<f32>| row_image(&[&row, &row]);
+    let (step, narrow, wide) = (
+        both(at(16.0)),
+        both(ramp(15.0, 17.0)),
+        both(ramp(14.0, 18.0)),
+    );
+    let l1 = |p: Tensor<4>| values(gt_l1_loss(p, target.clone()))[0];
+    let berhu = |p: Tensor<4>| values(gt_loss(p, target.clone()))[0];
+    // L1: 2h/64 for the step and the narrow ramp alike, 2.5h/64 for the wide one.
+    assert!((l1(step.clone()) - 2.0 * h / 64.0).abs() < 1e-5);
+    assert!((l1(narrow.clone()) - 2.0 * h / 64.0).abs() < 1e-5);
+    assert!((l1(wide.clone()) - 2.5 * h / 64.0).abs() < 1e-5);
+    // berHu: c = h/5 (a fifth of the largest residual, h, in both), so a
+    // residual of h costs (h² + c²)/2c = 2.6h and one of h/2 costs
+    // (h²/4 + c²)/2c = 0.725h: 5.2h for the step, 4.05h for the ramp.
+    assert!((berhu(step) - 5.2 * h / 64.0).abs() < 1e-5);
+    assert!((berhu(narrow) - 4.05 * h / 64.0).abs() < 1e-5);
 }
 
 #[test]
@@ -1807,6 +1860,21 @@ fn gt_supervision_steps_lower_the_gt_loss_and_both_adds_it_to_the_stereo_loss() 
     assert!((one.appearance - plain_gt.appearance).abs() < 1e-6 * one.appearance);
     assert!((one.total - (plain_gt.total + d1)).abs() < 1e-4 * one.total);
 
+    // The L1 penalty replaces berHu in the ground-truth term, on the same batch.
+    let mut cfg = config(Variant::VopydNet, &data_dir, 1);
+    cfg.supervision = Supervision::Gt;
+    cfg.gt_loss = GtPenalty::L1;
+    let l1 = Trainer::new(cfg, &init, 0.54, &tmp.path().join("l1"))
+        .unwrap()
+        .step(&set, &fixed, &none, 1e-3);
+    assert!(
+        l1.gt > 0.0 && (l1.gt - first.gt).abs() > 1e-3 * first.gt,
+        "l1 {} vs berHu {}",
+        l1.gt,
+        first.gt
+    );
+    assert!((l1.inner - first.inner).abs() <= 1e-6 * first.inner);
+
     // Data loaded without ground truth is refused by a run that needs it.
     let plain = TrainSet::load(&dataset, shape, PointsSource::Stereo, &|| {}).unwrap();
     let mut needs = trainer("needs", Supervision::Gt, 1.0);
@@ -1849,6 +1917,8 @@ fn the_train_command_takes_the_loss_options_and_logs_the_gt_term() {
             "2.5",
             "--gt-gradient",
             "0.5",
+            "--gt-loss",
+            "l1",
             "--full-res-loss",
             "--smoothness",
             "0.2",
@@ -1864,9 +1934,10 @@ fn the_train_command_takes_the_loss_options_and_logs_the_gt_term() {
             config.gt_weight,
             config.full_res_loss,
             config.smoothness,
-            config.gt_gradient
+            config.gt_gradient,
+            config.gt_loss
         ),
-        (Supervision::Both, 2.5, true, 0.2, 0.5)
+        (Supervision::Both, 2.5, true, 0.2, 0.5, GtPenalty::L1)
     );
     let csv = std::fs::read_to_string(run.join("losses.csv")).unwrap();
     assert!(csv.lines().next().unwrap().ends_with(",outer,gt"), "{csv}");
@@ -1904,6 +1975,8 @@ fn the_train_command_takes_the_loss_options_and_logs_the_gt_term() {
         (&["--supervision", "sup"], "--supervision"),
         (&["--gt-weight", "2"], "--gt-weight"),
         (&["--gt-gradient", "1"], "--gt-gradient"),
+        (&["--gt-loss", "l1"], "--gt-loss"),
+        (&["--supervision", "gt", "--gt-loss", "l2"], "--gt-loss"),
         (
             &["--supervision", "gt", "--gt-gradient", "-1"],
             "--gt-gradient",

@@ -101,6 +101,39 @@ impl Supervision {
     }
 }
 
+/// The penalty of the ground-truth term on each pixel's log-disparity
+/// residual (`vopyd train --gt-loss`).
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum GtPenalty {
+    /// The reverse Huber of Laina et al. 2016 ([`gt_loss`]): L1 below a fifth
+    /// of the batch's largest residual, quadratic above.
+    #[default]
+    Berhu,
+    /// |r| everywhere ([`gt_l1_loss`]).
+    L1,
+}
+
+impl GtPenalty {
+    /// The flag's spelling.
+    pub fn name(self) -> &'static str {
+        match self {
+            GtPenalty::Berhu => "berhu",
+            GtPenalty::L1 => "l1",
+        }
+    }
+}
+
 /// The default weight of the ground-truth term: at 1 its berHu in log
 /// disparity, summed over the four scales, is of the order of the stereo
 /// terms early in a run (about 1) and falls below them as abs rel falls
@@ -122,8 +155,10 @@ pub struct LossOptions {
     /// The weight of the ground-truth term when `supervision` uses it.
     pub gt_weight: f32,
     /// The weight of [`gt_gradient_loss`] on the full-size disparity inside
-    /// the ground-truth term (0: berHu alone).
+    /// the ground-truth term (0: the per-pixel penalty alone).
     pub gt_gradient: f32,
+    /// The ground-truth term's per-pixel penalty.
+    pub gt_penalty: GtPenalty,
 }
 
 impl Default for LossOptions {
@@ -135,6 +170,7 @@ impl Default for LossOptions {
             supervision: Supervision::SelfSupervised,
             gt_weight: DEFAULT_GT_WEIGHT,
             gt_gradient: 0.0,
+            gt_penalty: GtPenalty::Berhu,
         }
     }
 }
@@ -159,7 +195,7 @@ pub struct LossTerms {
     pub inner: f32,
     /// L_out (0 for PyD-Net).
     pub outer: f32,
-    /// The ground-truth term: Σ over scales of [`gt_loss`], plus
+    /// The ground-truth term: Σ over scales of [`gt_loss`] (or [`gt_l1_loss`]), plus
     /// [`gt_gradient_loss`] of the full-size disparity times its weight; 0
     /// without ground-truth supervision.
     #[serde(default)]
@@ -391,6 +427,24 @@ pub fn gt_loss(prediction: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
     (berhu * mask).sum() / count
 }
 
+/// The ground-truth term with the L1 penalty (`--gt-loss l1`): the mean
+/// |log prediction − log target| over the pixels where `target` has ground
+/// truth (> 0).
+///
+/// Why beside berHu: berHu is quadratic above c, and the largest residuals
+/// are at depth edges (a step of 2× in depth is a residual of 0.69 in log
+/// disparity, far above c), so at an edge whose place the network is unsure
+/// of, berHu is minimised by the mean of the two sides: a blur. L1 is
+/// minimised by their median, one side or the other: a step.
+pub fn gt_l1_loss(prediction: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
+    let mask = target.clone().greater_elem(0.0).float();
+    let count = mask.clone().sum().clamp_min(1.0);
+    let residual = (prediction.clamp_min(MIN_LOG_DISPARITY).log()
+        - target.clamp_min(MIN_LOG_DISPARITY).log())
+    .abs();
+    (residual * mask).sum() / count
+}
+
 /// The spacings, in pixels, of the log-disparity differences that
 /// [`gt_gradient_loss`] matches: 1 to 8, the scales of Li & Snavely's four
 /// (each half the last) taken at the input size instead of subsampled.
@@ -509,7 +563,10 @@ pub fn total_loss(
             .then(|| upsample_to(disparity.clone(), [h, w]));
         if let Some(gt) = gt {
             let at_input = upsampled.clone().unwrap_or_else(|| disparity.clone());
-            let mut term = gt_loss(at_input.clone(), gt.clone());
+            let mut term = match options.gt_penalty {
+                GtPenalty::Berhu => gt_loss(at_input.clone(), gt.clone()),
+                GtPenalty::L1 => gt_l1_loss(at_input.clone(), gt.clone()),
+            };
             if s == 0 && options.gt_gradient > 0.0 {
                 // At the full size only: an upsampled coarse scale cannot
                 // have the edges this term asks for.

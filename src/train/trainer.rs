@@ -11,7 +11,7 @@
 //!   (written with the checkpoint).
 
 use super::data::{batch, Augment, PointsSource, TrainDataError, TrainSet};
-use super::loss::{total_loss, LossOptions, LossTerms, LossWeights, Supervision};
+use super::loss::{total_loss, GtPenalty, LossOptions, LossTerms, LossWeights, Supervision};
 use super::net::{Ablation, TrainNet};
 use crate::model::weights::StorageDtype;
 use crate::model::{Shape, Variant, Weights, WeightsError};
@@ -84,6 +84,10 @@ pub struct TrainConfig {
     /// runs from before it.
     #[serde(default)]
     pub gt_gradient: f32,
+    /// The ground-truth term's per-pixel penalty (`--gt-loss`); berHu in
+    /// runs from before it.
+    #[serde(default)]
+    pub gt_loss: GtPenalty,
 }
 
 fn default_smoothness() -> f32 {
@@ -139,6 +143,12 @@ impl TrainConfig {
                 self.gt_gradient
             )));
         }
+        if self.gt_loss != GtPenalty::Berhu && !self.supervision.uses_gt() {
+            return Err(TrainError::Config(format!(
+                "--gt-loss {} shapes the ground-truth term, which --supervision self does not have",
+                self.gt_loss.name()
+            )));
+        }
         if self.gt_gradient > 0.0 && !self.supervision.uses_gt() {
             return Err(TrainError::Config(format!(
                 "--gt-gradient {} weighs part of the ground-truth term, which --supervision self does not have",
@@ -154,6 +164,7 @@ impl TrainConfig {
             supervision: self.supervision,
             gt_weight: self.gt_weight,
             gt_gradient: self.gt_gradient,
+            gt_penalty: self.gt_loss,
         })
     }
 }

@@ -115,6 +115,11 @@ pub struct Args {
     /// with --supervision gt or both [default: 0, berHu alone].
     #[arg(long, value_name = "W", value_parser = parse_weight_or_zero, allow_negative_numbers = true, conflicts_with = "resume")]
     pub gt_gradient: Option<f32>,
+    /// The ground-truth term's penalty on each pixel's log-disparity residual:
+    /// berhu (Laina et al.: L1 below a fifth of the batch's largest residual,
+    /// quadratic above) or l1; with --supervision gt or both [default: berhu].
+    #[arg(long, value_enum, value_name = "PENALTY", conflicts_with = "resume")]
+    pub gt_loss: Option<vopyd::train::GtPenalty>,
 }
 
 /// A weight from the command line: a finite number, at least 0 or above 0.
@@ -146,6 +151,7 @@ fn check_loss_flags(args: &Args) -> Result<()> {
         for (flag, given) in [
             ("--gt-weight", args.gt_weight.is_some()),
             ("--gt-gradient", args.gt_gradient.is_some()),
+            ("--gt-loss", args.gt_loss.is_some()),
         ] {
             if given {
                 bail!(
@@ -287,6 +293,7 @@ pub fn run(args: Args) -> Result<()> {
                 supervision: args.supervision,
                 gt_weight: args.gt_weight.unwrap_or(DEFAULT_GT_WEIGHT),
                 gt_gradient: args.gt_gradient.unwrap_or(0.0),
+                gt_loss: args.gt_loss.unwrap_or_default(),
             };
             // Bad loss settings are refused before the data is read.
             config.loss_options()?;
@@ -429,6 +436,9 @@ fn describe_loss(config: &TrainConfig) -> String {
     let mut parts = vec![format!("supervision {}", config.supervision.name())];
     if config.supervision.uses_gt() {
         parts.push(format!("gt weight {}", config.gt_weight));
+        if config.gt_loss != vopyd::train::GtPenalty::Berhu {
+            parts.push(format!("gt loss {}", config.gt_loss.name()));
+        }
         if config.gt_gradient > 0.0 {
             parts.push(format!("gt gradient {}", config.gt_gradient));
         }
