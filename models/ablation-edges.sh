@@ -55,6 +55,10 @@ wait
 row gt-gradient16 --supervision gt --gt-gradient 16 &
 row both-full-res-gradient16 --supervision both --full-res-loss --gt-gradient 16 &
 wait
+# The L1 penalty in place of berHu.
+row gt-l1 --supervision gt --gt-loss l1 &
+row both-full-res-l1 --supervision both --full-res-loss --gt-loss l1 &
+wait
 score() {
     local name=$1 set=$2
     shift 2
@@ -65,7 +69,7 @@ score() {
 for set in test3 test4; do
     score shipped "$set" --weights models/vopydnet.safetensors
     score points "$set" --points-only linear
-    for name in self full-res smooth-half gt both both-full-res gt-gradient both-full-res-gradient gt-gradient4 both-full-res-gradient4 gt-gradient16 both-full-res-gradient16; do
+    for name in self full-res smooth-half gt both both-full-res gt-gradient both-full-res-gradient gt-gradient4 both-full-res-gradient4 gt-gradient16 both-full-res-gradient16 gt-l1 both-full-res-l1; do
         score "$name" "$set" --weights "$R/$name/model.safetensors"
     done
 done

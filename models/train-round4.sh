@@ -12,6 +12,7 @@
 #   STAGE=5 ...              # stage 5: stage 4 at 4x the rate (below)
 #   STAGE=6 ...              # stage 6: stage 5 with ground truth beside the photometric loss
 #   STAGE=7 ...              # stage 7: stage 6 with the ground truth's gradient-matching term
+#   STAGE=8 ...              # stage 8: stage 6 with the L1 ground-truth penalty instead of berHu
 #   tail -f $RUNS/*-r4*.log  # progress
 #
 # Before a session ends: `RUN_GLOB='*-r4*' CARRY=models/round4 bash models/carry-round3.sh`.
@@ -144,10 +145,16 @@ stage6() { run_stage "$1" "$2" "$1-r4-both" 1e-4 --supervision both; }
 # models like every stage, so stages compare at one budget; both networks alike.
 GT_GRADIENT=${GT_GRADIENT:-4}
 stage7() { run_stage "$1" "$2" "$1-r4-grad" 1e-4 --supervision both --gt-gradient "$GT_GRADIENT"; }
+# Stage 8 (STAGE=8): stage 6 with the L1 penalty in the ground-truth term
+# (`--gt-loss l1`) instead of berHu, whose quadratic part prefers a ramp to a
+# step where an edge's place is uncertain: in the short ablation it raised
+# edge recall and F1 over berHu by 0.03, where stage 7's gradient term, at
+# 256x512, halved VOPyD-Net's validation F1 in 100 steps.
+stage8() { run_stage "$1" "$2" "$1-r4-l1" 1e-4 --supervision both --gt-loss l1; }
 stage=stage${STAGE:-4}
 case $stage in
-    stage4 | stage5 | stage6 | stage7) ;;
-    *) echo "train-round4.sh: STAGE=${STAGE} is not a stage (4 to 7)" >&2; exit 2 ;;
+    stage4 | stage5 | stage6 | stage7 | stage8) ;;
+    *) echo "train-round4.sh: STAGE=${STAGE} is not a stage (4 to 8)" >&2; exit 2 ;;
 esac
 # A run holds its 3,000 frames at 256x512: 15 GB of RSS when they were kept
 # in f32, about 8 GB since they are kept compact (f16 images, sparse SD).
