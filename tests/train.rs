@@ -1517,7 +1517,7 @@ fn the_loss_options_reach_the_trainer_and_old_configs_load_with_the_papers() {
     assert_eq!(defaults.weights, vopyd::train::LossWeights::default());
     assert!(!defaults.full_res && defaults.supervision == Supervision::SelfSupervised);
     assert_eq!(defaults.gt_gradient, 0.0);
-    assert_eq!(defaults.gt_penalty, GtPenalty::Berhu);
+    assert_eq!(defaults.gt_loss, GtPenalty::Berhu);
 }
 
 #[test]

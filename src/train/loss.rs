@@ -158,7 +158,7 @@ pub struct LossOptions {
     /// the ground-truth term (0: the per-pixel penalty alone).
     pub gt_gradient: f32,
     /// The ground-truth term's per-pixel penalty.
-    pub gt_penalty: GtPenalty,
+    pub gt_loss: GtPenalty,
 }
 
 impl Default for LossOptions {
@@ -170,7 +170,7 @@ impl Default for LossOptions {
             supervision: Supervision::SelfSupervised,
             gt_weight: DEFAULT_GT_WEIGHT,
             gt_gradient: 0.0,
-            gt_penalty: GtPenalty::Berhu,
+            gt_loss: GtPenalty::Berhu,
         }
     }
 }
@@ -563,7 +563,7 @@ pub fn total_loss(
             .then(|| upsample_to(disparity.clone(), [h, w]));
         if let Some(gt) = gt {
             let at_input = upsampled.clone().unwrap_or_else(|| disparity.clone());
-            let mut term = match options.gt_penalty {
+            let mut term = match options.gt_loss {
                 GtPenalty::Berhu => gt_loss(at_input.clone(), gt.clone()),
                 GtPenalty::L1 => gt_l1_loss(at_input.clone(), gt.clone()),
             };

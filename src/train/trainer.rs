@@ -164,7 +164,7 @@ impl TrainConfig {
             supervision: self.supervision,
             gt_weight: self.gt_weight,
             gt_gradient: self.gt_gradient,
-            gt_penalty: self.gt_loss,
+            gt_loss: self.gt_loss,
         })
     }
 }
