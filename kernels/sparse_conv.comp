@@ -9,11 +9,16 @@
 // makes the first layers on a few hundred VO points nearly free. Count and
 // normalisation are fp32 whatever the storage precision.
 //
-// Each invocation takes PX pixels, 64 apart (each load of a workgroup stays
-// one contiguous row): every vec4 of weights read from shared memory feeds
-// the PX pixels whose mask holds the tap, instead of one. Past the first
-// layer the masks are dilated nearly dense, so at one pixel 16 products came
-// with 4 shared-memory reads; at four, with 1.
+// Each invocation takes PX adjacent pixels of one row (the host keeps W a
+// multiple of PX), the register tile of a direct convolution: per kernel row
+// and input channel it reads the PX + K - 1 input values and mask bits its
+// pixels' taps cover once, into registers, and every vec4 of weights read
+// from shared memory feeds all PX pixels. At PX = 4 and K = 5 that is 8
+// input reads per input channel and kernel row instead of 20. Taps outside
+// the mask are selected to 0 rather than branched around, so the pixels of
+// an invocation (and the lanes of a warp) run the same instructions; a
+// kernel row whose whole segment is outside the mask is skipped, which keeps
+// the first layer on a few hundred VO points nearly free.
 
 layout(constant_id = 0) const uint CIN = 1;
 layout(constant_id = 1) const uint COUT = 16;
@@ -33,11 +38,13 @@ layout(constant_id = 13) const uint B_OFF = 0;
 layout(constant_id = 14) const uint ACT = 0;
 // x, masks, y and the weights are all fp32 (see common.glsl).
 layout(constant_id = 15) const bool WIDE = false;
-// Pixels per invocation, 1 to MAX_PX.
+// Adjacent pixels per invocation, 1 to MAX_PX; W is a multiple of it.
 layout(constant_id = 16) const uint PX = 1;
 
 #define MAX_COUT4 4
 #define MAX_PX 4
+#define MAX_K 9
+#define MAX_SEG (MAX_PX + MAX_K - 1)
 #define MAX_WTS 6400
 
 layout(local_size_x = 64, local_size_y = 1, local_size_z = 1) in;
@@ -70,7 +77,7 @@ void main() {
     barrier();
 
     const uint HW = H * W;
-    const uint first = gl_WorkGroupID.x * 64u * PX + gl_LocalInvocationID.x;
+    const uint first = (gl_WorkGroupID.x * 64u + gl_LocalInvocationID.x) * PX;
     if (first >= HW) {
         return;
     }
@@ -78,53 +85,64 @@ void main() {
     const int R = int(K / 2u);
     const uint xb = X_OFF + n * X_BSTRIDE;
     const uint mb = M_OFF + n * M_BSTRIDE;
+    const int oy = int(first / W);
+    const int ox0 = int(first % W);
+    const uint SEG = PX + K - 1u;
 
-    // Pixels past the plane repeat the last one and are not written.
-    uint pix[MAX_PX];
-    int py[MAX_PX];
-    int px[MAX_PX];
     vec4 acc[MAX_PX][MAX_COUT4];
     float cnt[MAX_PX];
     [[unroll]] for (uint j = 0u; j < MAX_PX; j++) {
-        pix[j] = min(first + 64u * j, HW - 1u);
-        py[j] = int(pix[j] / W);
-        px[j] = int(pix[j] % W);
         cnt[j] = 0.0;
         [[unroll]] for (uint q = 0u; q < MAX_COUT4; q++) {
             acc[j][q] = vec4(0.0);
         }
     }
     for (int ky = 0; ky < int(K); ky++) {
-        for (int kx = 0; kx < int(K); kx++) {
-            // Which of the pixels have this tap inside the plane and the mask.
-            uint q[MAX_PX];
-            bool on[MAX_PX];
-            bool any_on = false;
-            [[unroll]] for (uint j = 0u; j < MAX_PX; j++) {
-                const int iy = py[j] + ky - R;
-                const int ix = px[j] + kx - R;
-                on[j] = j < PX && iy >= 0 && iy < int(H) && ix >= 0 && ix < int(W);
-                q[j] = on[j] ? uint(iy) * W + uint(ix) : 0u;
-                on[j] = on[j] && load_act(WIDE, mb + q[j]) != 0.0;
-                cnt[j] += on[j] ? 1.0 : 0.0;
-                any_on = any_on || on[j];
+        const int iy = oy + ky - R;
+        if (iy < 0 || iy >= int(H)) {
+            continue;
+        }
+        // The row segment the pixels' taps cover: which of it is in the
+        // plane and the mask, and its offsets.
+        bool on[MAX_SEG];
+        uint at[MAX_SEG];
+        bool any_on = false;
+        [[unroll]] for (uint t = 0u; t < MAX_SEG; t++) {
+            const int ix = ox0 - R + int(t);
+            const bool inside = t < SEG && ix >= 0 && ix < int(W);
+            at[t] = inside ? uint(iy) * W + uint(ix) : 0u;
+            on[t] = inside && load_act(WIDE, mb + at[t]) != 0.0;
+            any_on = any_on || on[t];
+        }
+        if (!any_on) {
+            continue;
+        }
+        [[unroll]] for (uint j = 0u; j < MAX_PX; j++) {
+            [[unroll]] for (uint kx = 0u; kx < MAX_K; kx++) {
+                if (j < PX && kx < K && on[j + kx]) {
+                    cnt[j] += 1.0;
+                }
             }
-            if (!any_on) {
-                continue;
+        }
+        for (uint ci = 0u; ci < CIN; ci++) {
+            afp xr[MAX_SEG];
+            [[unroll]] for (uint t = 0u; t < MAX_SEG; t++) {
+                xr[t] = on[t] ? afp(load_act(WIDE, xb + ci * HW + at[t])) : afp(0.0);
             }
-            const uint tap = uint(ky) * K + uint(kx);
-            for (uint ci = 0u; ci < CIN; ci++) {
-                const uint wb = (tap * CIN + ci) * COUT4;
+            [[unroll]] for (uint kx = 0u; kx < MAX_K; kx++) {
+                if (kx >= K) {
+                    break;
+                }
+                const uint wb = ((uint(ky) * K + kx) * CIN + ci) * COUT4;
                 AVEC4 w[MAX_COUT4];
                 [[unroll]] for (uint c4 = 0u; c4 < MAX_COUT4; c4++) {
                     w[c4] = c4 < COUT4 ? s_w4[wb + c4] : AVEC4(0.0);
                 }
                 [[unroll]] for (uint j = 0u; j < MAX_PX; j++) {
-                    if (on[j]) {
-                        const afp v = afp(load_act(WIDE, xb + ci * HW + q[j]));
+                    if (j < PX) {
                         [[unroll]] for (uint c4 = 0u; c4 < MAX_COUT4; c4++) {
                             if (c4 < COUT4) {
-                                MAC4(acc[j][c4], v, w[c4]);
+                                MAC4(acc[j][c4], xr[j + kx], w[c4]);
                             }
                         }
                     }
@@ -134,16 +152,17 @@ void main() {
     }
     const uint yb = Y_OFF + n * Y_BSTRIDE;
     [[unroll]] for (uint j = 0u; j < MAX_PX; j++) {
-        if (j >= PX || first + 64u * j >= HW) {
+        const uint pix = first + j;
+        if (j >= PX || pix >= HW) {
             continue;
         }
         const float norm = max(cnt[j], 1.0);
         for (uint co = 0u; co < COUT; co++) {
             const float v = acc[j][co / 4u][co % 4u] / norm + load_w(WIDE, B_OFF + co);
-            store_act(WIDE, yb + co * HW + pix[j], activate(v, ACT));
+            store_act(WIDE, yb + co * HW + pix, activate(v, ACT));
         }
         if (MN_OFF != 0xffffffffu) {
-            store_act(WIDE, MN_OFF + n * M_BSTRIDE + pix[j], min(cnt[j], 1.0));
+            store_act(WIDE, MN_OFF + n * M_BSTRIDE + pix, min(cnt[j], 1.0));
         }
     }
 }

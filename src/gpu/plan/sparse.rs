@@ -5,10 +5,11 @@
 use super::{per_pixel, Batch, Builder, IoLayout, Placed, NONE};
 use crate::gpu::kernels::{Act, SparseConvSpec, SparseInputSpec};
 
-/// Pixels per invocation of kernels/sparse_conv.comp: each vec4 of weights
-/// read from shared memory feeds four pixels (register blocking, as the
-/// GEMM's tile does); four pixels' 16 accumulators are 64 floats, inside a
-/// Pascal thread's registers.
+/// Adjacent pixels of a row per invocation of kernels/sparse_conv.comp: each
+/// vec4 of weights read from shared memory feeds four pixels, and a kernel
+/// row's input segment is read once for all four (K + 3 values instead of
+/// 4K); four pixels' 16 accumulators are 64 floats, inside a Pascal thread's
+/// registers.
 const SPARSE_CONV_PIXELS: usize = 4;
 
 impl Builder<'_> {
@@ -52,6 +53,18 @@ impl Builder<'_> {
         let (x, m, y) = (self.operand(x, 0), self.operand(m, 0), self.operand(y, 0));
         let next = next.map(|t| self.operand(t, 0));
         let (h, w) = (y.h, y.w);
+        // sparse_conv.comp's MAX_K, MAX_COUT4 and MAX_WTS: the spec's sparse
+        // layers (kernels 9 to 1, 16 channels) are inside them.
+        assert!(
+            k <= 9 && cout <= 16 && k * k * cin * cout.div_ceil(4) * 4 <= 6400,
+            "{prefix}: a {k}x{k} sparse convolution {cin} -> {cout} is outside sparse_conv.comp's bounds"
+        );
+        // Shapes are multiples of 64, so sparse planes are multiples of 32 wide.
+        assert!(
+            w % SPARSE_CONV_PIXELS == 0,
+            "{prefix}: a sparse plane {w} wide does not split into rows of {SPARSE_CONV_PIXELS} pixels"
+        );
+        let px = SPARSE_CONV_PIXELS;
         let (w_off, b_off) = self.pack.params(prefix, true);
         let spec = move |p: &Placed| SparseConvSpec {
             cin: cin as u32,
@@ -70,11 +83,11 @@ impl Builder<'_> {
             b_off,
             act: act as u32,
             wide: y.f32,
-            px: SPARSE_CONV_PIXELS as u32,
+            px: px as u32,
         };
         let mut touched = vec![x.tensor, m.tensor, y.tensor];
         touched.extend(next.map(|t| t.tensor));
-        let groups = [(h * w).div_ceil(64 * SPARSE_CONV_PIXELS) as u32, 1, 1];
+        let groups = [(h * w).div_ceil(64 * px) as u32, 1, 1];
         self.push(prefix, groups, Batch::Axis(1), &touched, spec)
             .fp32_math = true;
     }
