@@ -195,11 +195,30 @@ impl BarChart {
     }
 }
 
-/// Colour `i` of the palette (Tableau 10, repeating) as RGB: series `i` of a
-/// line chart is drawn in it, and every bar in colour 0.
+/// Dark colours after Tableau 10's, so that charts of more than ten series
+/// (round 4's learning curves with their reference lines) do not draw two
+/// series alike: black, dark slate, maroon, navy, olive, dark green.
+const AFTER_TABLEAU10: [[u8; 3]; 6] = [
+    [0, 0, 0],
+    [47, 79, 79],
+    [128, 0, 0],
+    [0, 0, 128],
+    [128, 128, 0],
+    [0, 100, 0],
+];
+
+/// Colour `i` of the palette as RGB: Tableau 10, then six dark colours, then
+/// again from the start. Series `i` of a line chart is drawn in it, and
+/// every bar in colour 0.
 pub fn colour(i: usize) -> [u8; 3] {
-    let c = colorous::TABLEAU10[i % colorous::TABLEAU10.len()];
-    [c.r, c.g, c.b]
+    let n = colorous::TABLEAU10.len();
+    let i = i % (n + AFTER_TABLEAU10.len());
+    if i < n {
+        let c = colorous::TABLEAU10[i];
+        [c.r, c.g, c.b]
+    } else {
+        AFTER_TABLEAU10[i - n]
+    }
 }
 
 fn plot_colour(i: usize) -> RGBColor {
@@ -626,6 +645,19 @@ mod tests {
         runs.dedup();
         let (short, long) = (runs[0] as f64, *runs.last().unwrap() as f64);
         assert!((long / short - 2.0).abs() < 0.05, "{short} {long}");
+    }
+
+    #[test]
+    fn the_palette_has_sixteen_distinct_colours_then_repeats() {
+        let first: Vec<[u8; 3]> = (0..16).map(colour).collect();
+        for (i, a) in first.iter().enumerate() {
+            for b in &first[i + 1..] {
+                assert_ne!(a, b, "colour {i} repeats within 16");
+            }
+        }
+        assert_eq!(colour(16), colour(0));
+        let t = colorous::TABLEAU10[3];
+        assert_eq!(colour(3), [t.r, t.g, t.b], "Tableau 10 first, as charts had it");
     }
 
     #[test]
