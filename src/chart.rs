@@ -657,7 +657,11 @@ mod tests {
         }
         assert_eq!(colour(16), colour(0));
         let t = colorous::TABLEAU10[3];
-        assert_eq!(colour(3), [t.r, t.g, t.b], "Tableau 10 first, as charts had it");
+        assert_eq!(
+            colour(3),
+            [t.r, t.g, t.b],
+            "Tableau 10 first, as charts had it"
+        );
     }
 
     #[test]
