@@ -132,6 +132,14 @@ impl GtPenalty {
             GtPenalty::L1 => "l1",
         }
     }
+
+    /// The ground-truth term of `prediction` against `target` with this penalty.
+    pub fn loss(self, prediction: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
+        match self {
+            GtPenalty::Berhu => gt_loss(prediction, target),
+            GtPenalty::L1 => gt_l1_loss(prediction, target),
+        }
+    }
 }
 
 /// The default weight of the ground-truth term: at 1 its berHu in log
@@ -406,12 +414,9 @@ const MIN_LOG_DISPARITY: f32 = 1e-6;
 /// mean of its two sides as an L2 would, and the quadratic part speeds the
 /// start on large errors. It is 0 where the prediction is the ground truth.
 pub fn gt_loss(prediction: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
-    let mask = target.clone().greater_elem(0.0).float();
+    let (residual, mask) = log_residual(prediction, target);
     let count = mask.clone().sum().clamp_min(1.0);
-    let residual = (prediction.clamp_min(MIN_LOG_DISPARITY).log()
-        - target.clamp_min(MIN_LOG_DISPARITY).log())
-    .abs()
-        * mask.clone();
+    let residual = residual.abs();
     let dims = residual.dims();
     let c = residual
         .clone()
@@ -437,12 +442,20 @@ pub fn gt_loss(prediction: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
 /// of, berHu is minimised by the mean of the two sides: a blur. L1 is
 /// minimised by their median, one side or the other: a step.
 pub fn gt_l1_loss(prediction: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
+    let (residual, mask) = log_residual(prediction, target);
+    let count = mask.sum().clamp_min(1.0);
+    residual.abs().sum() / count
+}
+
+/// The log-disparity residual log prediction − log target, 0 where `target`
+/// has no ground truth, and the mask of the pixels where it has (> 0): what
+/// every ground-truth term is made of.
+fn log_residual(prediction: Tensor<4>, target: Tensor<4>) -> (Tensor<4>, Tensor<4>) {
     let mask = target.clone().greater_elem(0.0).float();
-    let count = mask.clone().sum().clamp_min(1.0);
     let residual = (prediction.clamp_min(MIN_LOG_DISPARITY).log()
         - target.clamp_min(MIN_LOG_DISPARITY).log())
-    .abs();
-    (residual * mask).sum() / count
+        * mask.clone();
+    (residual, mask)
 }
 
 /// The spacings, in pixels, of the log-disparity differences that
@@ -465,10 +478,7 @@ pub const GT_GRADIENT_SPACINGS: [usize; 4] = [1, 2, 4, 8];
 /// they are and leaves the level to berHu.
 pub fn gt_gradient_loss(prediction: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
     let [_, _, h, w] = target.dims();
-    let mask = target.clone().greater_elem(0.0).float();
-    let residual = (prediction.clamp_min(MIN_LOG_DISPARITY).log()
-        - target.clamp_min(MIN_LOG_DISPARITY).log())
-        * mask.clone();
+    let (residual, mask) = log_residual(prediction, target);
     let device = residual.device();
     let mut total = Tensor::<1>::zeros([1], &device);
     for s in GT_GRADIENT_SPACINGS {
@@ -563,10 +573,7 @@ pub fn total_loss(
             .then(|| upsample_to(disparity.clone(), [h, w]));
         if let Some(gt) = gt {
             let at_input = upsampled.clone().unwrap_or_else(|| disparity.clone());
-            let mut term = match options.gt_loss {
-                GtPenalty::Berhu => gt_loss(at_input.clone(), gt.clone()),
-                GtPenalty::L1 => gt_l1_loss(at_input.clone(), gt.clone()),
-            };
+            let mut term = options.gt_loss.loss(at_input.clone(), gt.clone());
             if s == 0 && options.gt_gradient > 0.0 {
                 // At the full size only: an upsampled coarse scale cannot
                 // have the edges this term asks for.

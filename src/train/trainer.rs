@@ -143,17 +143,23 @@ impl TrainConfig {
                 self.gt_gradient
             )));
         }
-        if self.gt_loss != GtPenalty::Berhu && !self.supervision.uses_gt() {
-            return Err(TrainError::Config(format!(
-                "--gt-loss {} shapes the ground-truth term, which --supervision self does not have",
-                self.gt_loss.name()
-            )));
-        }
-        if self.gt_gradient > 0.0 && !self.supervision.uses_gt() {
-            return Err(TrainError::Config(format!(
-                "--gt-gradient {} weighs part of the ground-truth term, which --supervision self does not have",
-                self.gt_gradient
-            )));
+        if !self.supervision.uses_gt() {
+            for (flag, set) in [
+                (
+                    format!("--gt-loss {}", self.gt_loss.name()),
+                    self.gt_loss != GtPenalty::Berhu,
+                ),
+                (
+                    format!("--gt-gradient {}", self.gt_gradient),
+                    self.gt_gradient > 0.0,
+                ),
+            ] {
+                if set {
+                    return Err(TrainError::Config(format!(
+                        "{flag} shapes the ground-truth term, which --supervision self does not have"
+                    )));
+                }
+            }
         }
         Ok(LossOptions {
             weights: LossWeights {

@@ -155,7 +155,7 @@ fn check_loss_flags(args: &Args) -> Result<()> {
         ] {
             if given {
                 bail!(
-                    "{flag} weighs the ground-truth term, which only --supervision gt or both has"
+                    "{flag} shapes the ground-truth term, which only --supervision gt or both has"
                 );
             }
         }
