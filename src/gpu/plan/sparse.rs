@@ -64,7 +64,6 @@ impl Builder<'_> {
             w % SPARSE_CONV_PIXELS == 0,
             "{prefix}: a sparse plane {w} wide does not split into rows of {SPARSE_CONV_PIXELS} pixels"
         );
-        let px = SPARSE_CONV_PIXELS;
         let (w_off, b_off) = self.pack.params(prefix, true);
         let spec = move |p: &Placed| SparseConvSpec {
             cin: cin as u32,
@@ -83,11 +82,11 @@ impl Builder<'_> {
             b_off,
             act: act as u32,
             wide: y.f32,
-            px: px as u32,
+            px: SPARSE_CONV_PIXELS as u32,
         };
         let mut touched = vec![x.tensor, m.tensor, y.tensor];
         touched.extend(next.map(|t| t.tensor));
-        let groups = [(h * w).div_ceil(64 * px) as u32, 1, 1];
+        let groups = [(h * w).div_ceil(64 * SPARSE_CONV_PIXELS) as u32, 1, 1];
         self.push(prefix, groups, Batch::Axis(1), &touched, spec)
             .fp32_math = true;
     }
