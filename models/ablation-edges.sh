@@ -69,7 +69,9 @@ score() {
 for set in test3 test4; do
     score shipped "$set" --weights models/vopydnet.safetensors
     score points "$set" --points-only linear
-    for name in self full-res smooth-half gt both both-full-res gt-gradient both-full-res-gradient gt-gradient4 both-full-res-gradient4 gt-gradient16 both-full-res-gradient16 gt-l1 both-full-res-l1; do
+    # Every row trained above (each marks itself done).
+    for done in "$R"/*/done; do
+        name=$(basename "$(dirname "$done")")
         score "$name" "$set" --weights "$R/$name/model.safetensors"
     done
 done
