@@ -10,8 +10,9 @@ use vopyd::model::{Shape, Variant};
 use vopyd::synth::{self, SynthConfig};
 use vopyd::train::data::{batch, Augment};
 use vopyd::train::loss::{
-    appearance, gt_gradient_loss, gt_l1_loss, gt_loss, lr_consistency, masked_l1, smoothness,
-    ssim_dissimilarity, total_loss, warp_horizontal, BatchTensors,
+    appearance, gt_edge_band, gt_gradient_loss, gt_l1_loss, gt_l1_loss_weighted, gt_loss,
+    gt_loss_weighted, lr_consistency, masked_l1, smoothness, ssim_dissimilarity, total_loss,
+    warp_horizontal, BatchTensors,
 };
 use vopyd::train::net::{tensor4, upsample2, values, TrainOutputs};
 use vopyd::train::trainer::training_device;
@@ -323,6 +324,7 @@ fn config(variant: Variant, data: &Path, epochs: usize) -> TrainConfig {
         gt_weight: 1.0,
         gt_gradient: 0.0,
         gt_loss: Default::default(),
+        gt_edge_weight: 0.0,
     }
 }
 
@@ -1497,6 +1499,17 @@ fn the_loss_options_reach_the_trainer_and_old_configs_load_with_the_papers() {
         .err()
         .unwrap();
     assert!(err.to_string().contains("--smoothness"), "{err}");
+    for (supervision, weight) in [
+        (Supervision::Gt, f32::NAN),
+        (Supervision::SelfSupervised, 1.0),
+    ] {
+        let mut bad = config(Variant::PydNet, &data_dir, 1);
+        (bad.supervision, bad.gt_edge_weight) = (supervision, weight);
+        let err = Trainer::new(bad, &init, 0.54, &tmp.path().join("bad-edge"))
+            .err()
+            .unwrap();
+        assert!(err.to_string().contains("--gt-edge-weight"), "{err}");
+    }
 
     // A config.json from before these options loads with the paper's loss.
     let mut json: serde_json::Value =
@@ -1508,6 +1521,7 @@ fn the_loss_options_reach_the_trainer_and_old_configs_load_with_the_papers() {
         "gt_weight",
         "gt_gradient",
         "gt_loss",
+        "gt_edge_weight",
     ] {
         assert!(json.as_object_mut().unwrap().remove(key).is_some(), "{key}");
     }
@@ -1518,6 +1532,7 @@ fn the_loss_options_reach_the_trainer_and_old_configs_load_with_the_papers() {
     assert!(!defaults.full_res && defaults.supervision == Supervision::SelfSupervised);
     assert_eq!(defaults.gt_gradient, 0.0);
     assert_eq!(defaults.gt_loss, GtPenalty::Berhu);
+    assert_eq!(defaults.gt_edge_weight, 0.0);
 }
 
 #[test]
@@ -1637,6 +1652,139 @@ fn the_gt_gradient_term_ranks_a_blurred_edge_worse_than_a_level_error_and_berhu_
         berhu(blurred),
         berhu(offset)
     );
+}
+
+/// A disparity step of ×2 between columns 5 and 6 of `rows` rows of 12.
+fn step_rows(rows: usize) -> Tensor<4> {
+    let row: Vec<f32> = (0..12).map(|x| if x <= 5 { 0.1 } else { 0.2 }).collect();
+    let rows: Vec<&[f32]> = (0..rows).map(|_| &row[..]).collect();
+    row_image(&rows)
+}
+
+#[test]
+fn the_gt_edge_band_is_the_boundary_metrics_window_around_ground_truth_edges() {
+    // By hand: the step's log difference (ln 2) spans the neighbours of
+    // columns 5 (4 and 6) and 6 (5 and 7), so they are the edges; the 5×5
+    // window widens them to columns 3..=8, on every one of 3 rows.
+    let band = values(gt_edge_band(step_rows(3)));
+    let want: Vec<f32> = (0..36)
+        .map(|i| {
+            if (3..=8).contains(&(i % 12)) {
+                1.0
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    assert_eq!(band, want);
+    // A pixel without ground truth is in no band and makes no edge: with
+    // column 7 empty, column 6's neighbours are not both valid, so only
+    // column 5 is an edge, and the band is 3..=7 less column 7.
+    let mut holed: Vec<f32> = (0..12).map(|x| if x <= 5 { 0.1 } else { 0.2 }).collect();
+    holed[7] = 0.0;
+    let band = values(gt_edge_band(row_image(&[&holed])));
+    let want: Vec<f32> = (0..12)
+        .map(|x| if (3..=6).contains(&x) { 1.0 } else { 0.0 })
+        .collect();
+    assert_eq!(band, want);
+    // A 10% step is below the 0.15 log step: no edge.
+    let small: Vec<f32> = (0..12).map(|x| if x <= 5 { 0.1 } else { 0.11 }).collect();
+    assert!(values(gt_edge_band(row_image(&[&small])))
+        .iter()
+        .all(|&b| b == 0.0));
+
+    // Against the metric's own count of the pixels near a ground-truth edge,
+    // on a blocky map of depths with holes, edges both ways and at borders.
+    let (w, h) = (40, 24);
+    let blocks = common::random_values(8 * 5, 91);
+    let holes = common::random_values(w * h, 92);
+    let depth: Vec<f32> = (0..w * h)
+        .map(|i| {
+            let (x, y) = (i % w, i / w);
+            if holes[i] > 0.9 {
+                0.0
+            } else {
+                32.0 + 27.0 * blocks[(y / 5) * 8 + x / 5]
+            }
+        })
+        .collect();
+    let mut metric = vopyd::eval::Boundaries::default();
+    metric.add(&depth, &depth, w, h);
+    let want = metric.metrics().near_edge_pixels;
+    let disparity: Vec<f32> = depth
+        .iter()
+        .map(|&d| if d > 0.0 { 0.5 / d } else { 0.0 })
+        .collect();
+    let band = values(gt_edge_band(tensor4(disparity, [1, 1, h, w], &device())));
+    let got = band.iter().filter(|&&b| b == 1.0).count();
+    assert!(band.iter().all(|&b| b == 0.0 || b == 1.0));
+    assert!(want > 100, "the map should have edges: {want}");
+    assert_eq!(got, want);
+}
+
+#[test]
+fn the_gt_edge_weight_weighs_the_band_in_the_gt_terms_mean() {
+    // On the 3-row step, the band is columns 3..=8: 18 of 36 pixels. Log
+    // residuals 0.1 there and 0.3 elsewhere: L1 weighs them alike, 0.2; with
+    // the band at 1 + 3, (18·4·0.1 + 18·0.3) / (18·4 + 18) = 0.14.
+    let target = step_rows(3);
+    let off: Vec<f32> = values(target.clone())
+        .iter()
+        .enumerate()
+        .map(|(i, &d)| {
+            d * if (3..=8).contains(&(i % 12)) {
+                0.1f32
+            } else {
+                0.3
+            }
+            .exp()
+        })
+        .collect();
+    let prediction = tensor4(off, [1, 1, 3, 12], &device());
+    let weights = gt_edge_band(target.clone()).mul_scalar(3.0).add_scalar(1.0);
+    let l1 = |w: Option<Tensor<4>>| {
+        values(gt_l1_loss_weighted(prediction.clone(), target.clone(), w))[0]
+    };
+    assert!((l1(None) - 0.2).abs() < 1e-6, "{}", l1(None));
+    assert!(
+        (l1(Some(weights.clone())) - 0.14).abs() < 1e-6,
+        "{}",
+        l1(Some(weights.clone()))
+    );
+    assert_eq!(
+        l1(None),
+        values(gt_l1_loss(prediction.clone(), target.clone()))[0]
+    );
+    // berHu alike: c = 0.3 / 5 = 0.06, so both residuals are quadratic:
+    // (0.01 + 0.0036) / 0.12 and (0.09 + 0.0036) / 0.12.
+    let (near, far) = (0.0136 / 0.12, 0.0936 / 0.12);
+    let berhu = values(gt_loss_weighted(
+        prediction.clone(),
+        target.clone(),
+        Some(weights),
+    ))[0];
+    assert!((berhu - (4.0 * near + far) / 5.0).abs() < 1e-5, "{berhu}");
+
+    // Through the loss: `--gt-edge-weight 3` on the full-size disparity
+    // gives the weighted mean, 0 gives the plain one.
+    let with_gt = |weight: f32| {
+        let mut batch = image_batch(
+            Tensor::zeros([1, 3, 3, 12], &device()),
+            Tensor::zeros([1, 3, 3, 12], &device()),
+        );
+        batch.gt = Some(target.clone());
+        let options = LossOptions {
+            supervision: Supervision::Gt,
+            gt_loss: GtPenalty::L1,
+            gt_edge_weight: weight,
+            ..LossOptions::default()
+        };
+        total_loss(&outputs(vec![prediction.clone()]), &batch, &options)
+            .1
+            .gt
+    };
+    assert!((with_gt(3.0) - 0.14).abs() < 1e-6, "{}", with_gt(3.0));
+    assert!((with_gt(0.0) - 0.2).abs() < 1e-6, "{}", with_gt(0.0));
 }
 
 #[test]
@@ -1919,6 +2067,8 @@ fn the_train_command_takes_the_loss_options_and_logs_the_gt_term() {
             "0.5",
             "--gt-loss",
             "l1",
+            "--gt-edge-weight",
+            "4",
             "--full-res-loss",
             "--smoothness",
             "0.2",
@@ -1939,6 +2089,7 @@ fn the_train_command_takes_the_loss_options_and_logs_the_gt_term() {
         ),
         (Supervision::Both, 2.5, true, 0.2, 0.5, GtPenalty::L1)
     );
+    assert_eq!(config.gt_edge_weight, 4.0);
     let csv = std::fs::read_to_string(run.join("losses.csv")).unwrap();
     assert!(csv.lines().next().unwrap().ends_with(",outer,gt"), "{csv}");
     // A resumed run keeps its loss and its log's columns.
@@ -1976,6 +2127,11 @@ fn the_train_command_takes_the_loss_options_and_logs_the_gt_term() {
         (&["--gt-weight", "2"], "--gt-weight"),
         (&["--gt-gradient", "1"], "--gt-gradient"),
         (&["--gt-loss", "l1"], "--gt-loss"),
+        (&["--gt-edge-weight", "1"], "--gt-edge-weight"),
+        (
+            &["--supervision", "gt", "--gt-edge-weight", "-1"],
+            "--gt-edge-weight",
+        ),
         (&["--supervision", "gt", "--gt-loss", "l2"], "--gt-loss"),
         (
             &["--supervision", "gt", "--gt-gradient", "-1"],

@@ -6,9 +6,10 @@
 
 use super::net::TrainOutputs;
 use super::vo_scale::VO_SCALE;
+use crate::eval::boundary::{EDGE_LOG_STEP, EDGE_RADIUS};
 use burn::prelude::*;
-use burn::tensor::module::{avg_pool2d, interpolate};
-use burn::tensor::ops::{AvgPoolOptions, InterpolateMode, InterpolateOptions};
+use burn::tensor::module::{avg_pool2d, interpolate, max_pool2d};
+use burn::tensor::ops::{AvgPoolOptions, InterpolateMode, InterpolateOptions, MaxPoolOptions};
 
 /// SSIM constants of Monodepth (for images in [0, 1]).
 const SSIM_C1: f32 = 0.01 * 0.01;
@@ -133,11 +134,17 @@ impl GtPenalty {
         }
     }
 
-    /// The ground-truth term of `prediction` against `target` with this penalty.
-    pub fn loss(self, prediction: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
+    /// The ground-truth term of `prediction` against `target` with this
+    /// penalty, each pixel weighted by `weights` (all 1 when `None`).
+    pub fn loss(
+        self,
+        prediction: Tensor<4>,
+        target: Tensor<4>,
+        weights: Option<Tensor<4>>,
+    ) -> Tensor<1> {
         match self {
-            GtPenalty::Berhu => gt_loss(prediction, target),
-            GtPenalty::L1 => gt_l1_loss(prediction, target),
+            GtPenalty::Berhu => gt_loss_weighted(prediction, target, weights),
+            GtPenalty::L1 => gt_l1_loss_weighted(prediction, target, weights),
         }
     }
 }
@@ -167,6 +174,9 @@ pub struct LossOptions {
     pub gt_gradient: f32,
     /// The ground-truth term's per-pixel penalty.
     pub gt_loss: GtPenalty,
+    /// The extra weight of the pixels of [`gt_edge_band`] in the ground-truth
+    /// term's mean: they weigh 1 + this, the others 1 (0: all alike).
+    pub gt_edge_weight: f32,
 }
 
 impl Default for LossOptions {
@@ -179,6 +189,7 @@ impl Default for LossOptions {
             gt_weight: DEFAULT_GT_WEIGHT,
             gt_gradient: 0.0,
             gt_loss: GtPenalty::Berhu,
+            gt_edge_weight: 0.0,
         }
     }
 }
@@ -414,8 +425,19 @@ const MIN_LOG_DISPARITY: f32 = 1e-6;
 /// mean of its two sides as an L2 would, and the quadratic part speeds the
 /// start on large errors. It is 0 where the prediction is the ground truth.
 pub fn gt_loss(prediction: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
+    gt_loss_weighted(prediction, target, None)
+}
+
+/// [`gt_loss`] as a weighted mean: pixel p weighs `weights[p]` (all 1 when
+/// `None`), so that [`gt_edge_band`]'s pixels can count more. c stays a fifth
+/// of the largest residual: the weights say where errors matter, not which
+/// are large.
+pub fn gt_loss_weighted(
+    prediction: Tensor<4>,
+    target: Tensor<4>,
+    weights: Option<Tensor<4>>,
+) -> Tensor<1> {
     let (residual, mask) = log_residual(prediction, target);
-    let count = mask.clone().sum().clamp_min(1.0);
     let residual = residual.abs();
     let dims = residual.dims();
     let c = residual
@@ -429,7 +451,17 @@ pub fn gt_loss(prediction: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
     let quadratic =
         (residual.clone() * residual.clone() + c.clone() * c.clone()) / c.clone().mul_scalar(2.0);
     let berhu = residual.clone().mask_where(residual.greater(c), quadratic);
-    (berhu * mask).sum() / count
+    weighted_mean(berhu, mask, weights)
+}
+
+/// Σ w·value / Σ w over the masked pixels, w = `weights` (1 when `None`);
+/// 0 when no pixel is masked in.
+fn weighted_mean(value: Tensor<4>, mask: Tensor<4>, weights: Option<Tensor<4>>) -> Tensor<1> {
+    let w = match weights {
+        Some(w) => w * mask,
+        None => mask,
+    };
+    (value * w.clone()).sum() / w.sum().clamp_min(1.0)
 }
 
 /// The ground-truth term with the L1 penalty (`--gt-loss l1`): the mean
@@ -442,9 +474,58 @@ pub fn gt_loss(prediction: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
 /// of, berHu is minimised by the mean of the two sides: a blur. L1 is
 /// minimised by their median, one side or the other: a step.
 pub fn gt_l1_loss(prediction: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
+    gt_l1_loss_weighted(prediction, target, None)
+}
+
+/// [`gt_l1_loss`] as a weighted mean, as [`gt_loss_weighted`] is.
+pub fn gt_l1_loss_weighted(
+    prediction: Tensor<4>,
+    target: Tensor<4>,
+    weights: Option<Tensor<4>>,
+) -> Tensor<1> {
     let (residual, mask) = log_residual(prediction, target);
-    let count = mask.sum().clamp_min(1.0);
-    residual.abs().sum() / count
+    weighted_mean(residual.abs(), mask, weights)
+}
+
+/// The pixels within [`EDGE_RADIUS`] px (a 5×5 window) of a depth edge of
+/// `target`, a disparity map with 0 where there is no ground truth, as 1s on
+/// 0s: the boundary metric's edges (`crate::eval::boundary`), found the same
+/// way (log differences between the two neighbours 1 px either side above
+/// [`EDGE_LOG_STEP`], all three pixels with ground truth) and widened by the
+/// metric's window, on valid pixels only. It is what the metric's recall
+/// and edge abs rel look at, and where `--gt-edge-weight` puts its weight.
+pub fn gt_edge_band(target: Tensor<4>) -> Tensor<4> {
+    let [n, c, h, w] = target.dims();
+    let device = target.device();
+    let valid = target.clone().greater_elem(0.0).float();
+    let log = target.clamp_min(MIN_LOG_DISPARITY).log();
+    let mut edges = Tensor::<4>::zeros([n, c, h, w], &device);
+    for (axis, len) in [(3, w), (2, h)] {
+        if len < 3 {
+            continue;
+        }
+        let inner = len - 2;
+        let step = (log.clone().narrow(axis, 2, inner) - log.clone().narrow(axis, 0, inner))
+            .abs()
+            .greater_elem(EDGE_LOG_STEP)
+            .float();
+        let all_valid = valid.clone().narrow(axis, 0, inner)
+            * valid.clone().narrow(axis, 1, inner)
+            * valid.clone().narrow(axis, 2, inner);
+        let mut border = [n, c, h, w];
+        border[axis] = 1;
+        let zeros = Tensor::<4>::zeros(border, &device);
+        let found = Tensor::cat(vec![zeros.clone(), step * all_valid, zeros], axis);
+        edges = edges.max_pair(found);
+    }
+    let k = 2 * EDGE_RADIUS + 1;
+    let band = max_pool2d(
+        edges,
+        MaxPoolOptions::new([k, k])
+            .with_stride([1, 1])
+            .with_padding([EDGE_RADIUS, EDGE_RADIUS]),
+    );
+    band * valid
 }
 
 /// The log-disparity residual log prediction − log target, 0 where `target`
@@ -565,6 +646,12 @@ pub fn total_loss(
     let mut stereo: Option<Tensor<1>> = None;
     let mut gt_sum: Option<Tensor<1>> = None;
     let mut terms = LossTerms::default();
+    // The band is the same for every scale: each is judged at the input size.
+    let edge_weights = gt.filter(|_| options.gt_edge_weight > 0.0).map(|gt| {
+        gt_edge_band(gt.clone())
+            .mul_scalar(options.gt_edge_weight)
+            .add_scalar(1.0)
+    });
     let scales = std::iter::once(out.full.clone()).chain(out.levels.iter().cloned());
     for (s, disparity) in scales.enumerate() {
         // Scale 0 is at the input size; the others are upsampled once, for
@@ -573,7 +660,9 @@ pub fn total_loss(
             .then(|| upsample_to(disparity.clone(), [h, w]));
         if let Some(gt) = gt {
             let at_input = upsampled.clone().unwrap_or_else(|| disparity.clone());
-            let mut term = options.gt_loss.loss(at_input.clone(), gt.clone());
+            let mut term = options
+                .gt_loss
+                .loss(at_input.clone(), gt.clone(), edge_weights.clone());
             if s == 0 && options.gt_gradient > 0.0 {
                 // At the full size only: an upsampled coarse scale cannot
                 // have the edges this term asks for.

@@ -88,6 +88,11 @@ pub struct TrainConfig {
     /// runs from before it.
     #[serde(default)]
     pub gt_loss: GtPenalty,
+    /// The extra weight of the pixels near a ground-truth depth edge in the
+    /// ground-truth term (`--gt-edge-weight`); 0, all pixels alike, in runs
+    /// from before it.
+    #[serde(default)]
+    pub gt_edge_weight: f32,
 }
 
 fn default_smoothness() -> f32 {
@@ -143,6 +148,12 @@ impl TrainConfig {
                 self.gt_gradient
             )));
         }
+        if !(self.gt_edge_weight.is_finite() && self.gt_edge_weight >= 0.0) {
+            return Err(TrainError::Config(format!(
+                "--gt-edge-weight {} must be a finite weight of at least 0",
+                self.gt_edge_weight
+            )));
+        }
         if !self.supervision.uses_gt() {
             for (flag, set) in [
                 (
@@ -152,6 +163,10 @@ impl TrainConfig {
                 (
                     format!("--gt-gradient {}", self.gt_gradient),
                     self.gt_gradient > 0.0,
+                ),
+                (
+                    format!("--gt-edge-weight {}", self.gt_edge_weight),
+                    self.gt_edge_weight > 0.0,
                 ),
             ] {
                 if set {
@@ -171,6 +186,7 @@ impl TrainConfig {
             gt_weight: self.gt_weight,
             gt_gradient: self.gt_gradient,
             gt_loss: self.gt_loss,
+            gt_edge_weight: self.gt_edge_weight,
         })
     }
 }

@@ -120,6 +120,12 @@ pub struct Args {
     /// quadratic above) or l1; with --supervision gt or both [default: berhu].
     #[arg(long, value_enum, value_name = "PENALTY", conflicts_with = "resume")]
     pub gt_loss: Option<vopyd::train::GtPenalty>,
+    /// Extra weight W ≥ 0 of the pixels within 2 px of a ground-truth depth
+    /// edge (the boundary metric's edges and window) in the ground-truth term:
+    /// they weigh 1 + W in its mean, the others 1; with --supervision gt or
+    /// both [default: 0, all pixels alike].
+    #[arg(long, value_name = "W", value_parser = parse_weight_or_zero, allow_negative_numbers = true, conflicts_with = "resume")]
+    pub gt_edge_weight: Option<f32>,
 }
 
 /// A weight from the command line: a finite number, at least 0 or above 0.
@@ -152,6 +158,7 @@ fn check_loss_flags(args: &Args) -> Result<()> {
             ("--gt-weight", args.gt_weight.is_some()),
             ("--gt-gradient", args.gt_gradient.is_some()),
             ("--gt-loss", args.gt_loss.is_some()),
+            ("--gt-edge-weight", args.gt_edge_weight.is_some()),
         ] {
             if given {
                 bail!(
@@ -294,6 +301,7 @@ pub fn run(args: Args) -> Result<()> {
                 gt_weight: args.gt_weight.unwrap_or(DEFAULT_GT_WEIGHT),
                 gt_gradient: args.gt_gradient.unwrap_or(0.0),
                 gt_loss: args.gt_loss.unwrap_or_default(),
+                gt_edge_weight: args.gt_edge_weight.unwrap_or(0.0),
             };
             // Bad loss settings are refused before the data is read.
             config.loss_options()?;
@@ -441,6 +449,9 @@ fn describe_loss(config: &TrainConfig) -> String {
         }
         if config.gt_gradient > 0.0 {
             parts.push(format!("gt gradient {}", config.gt_gradient));
+        }
+        if config.gt_edge_weight > 0.0 {
+            parts.push(format!("gt edge weight {}", config.gt_edge_weight));
         }
     }
     if config.supervision.uses_stereo() {
