@@ -59,6 +59,10 @@ wait
 row gt-l1 --supervision gt --gt-loss l1 &
 row both-full-res-l1 --supervision both --full-res-loss --gt-loss l1 &
 wait
+# L1 with the pixels near ground-truth edges (the metric's band) weighing 10.
+row gt-l1-edge9 --supervision gt --gt-loss l1 --gt-edge-weight 9 &
+row both-full-res-l1-edge9 --supervision both --full-res-loss --gt-loss l1 --gt-edge-weight 9 &
+wait
 score() {
     local name=$1 set=$2
     shift 2

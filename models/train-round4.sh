@@ -151,10 +151,21 @@ stage7() { run_stage "$1" "$2" "$1-r4-grad" 1e-4 --supervision both --gt-gradien
 # edge recall and F1 over berHu by 0.03, where stage 7's gradient term, at
 # 256x512, halved VOPyD-Net's validation F1 in 100 steps.
 stage8() { run_stage "$1" "$2" "$1-r4-l1" 1e-4 --supervision both --gt-loss l1; }
+# Stage 9 (STAGE=9): stage 8 with the pixels near ground-truth edges (the
+# boundary metric's band) weighing 1 + GT_EDGE_WEIGHT in the ground-truth
+# term (`--gt-edge-weight`), since stage 8's edge F1 stayed flat while its
+# Eigen metrics improved: the plain mean is spent on road and walls. In the
+# short ablation weight 9 raised F1 by 0.05 over L1 alone, with RMSE better
+# (docs/results/2026-12-23-ablation-edges.md).
+GT_EDGE_WEIGHT=${GT_EDGE_WEIGHT:-9}
+stage9() {
+    run_stage "$1" "$2" "$1-r4-edge" 1e-4 --supervision both --gt-loss l1 \
+        --gt-edge-weight "$GT_EDGE_WEIGHT"
+}
 stage=stage${STAGE:-4}
 case $stage in
-    stage4 | stage5 | stage6 | stage7 | stage8) ;;
-    *) echo "train-round4.sh: STAGE=${STAGE} is not a stage (4 to 8)" >&2; exit 2 ;;
+    stage4 | stage5 | stage6 | stage7 | stage8 | stage9) ;;
+    *) echo "train-round4.sh: STAGE=${STAGE} is not a stage (4 to 9)" >&2; exit 2 ;;
 esac
 # A run holds its 3,000 frames at 256x512: 15 GB of RSS when they were kept
 # in f32, about 8 GB since they are kept compact (f16 images, sparse SD).
