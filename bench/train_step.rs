@@ -85,6 +85,7 @@ fn main() -> anyhow::Result<()> {
                 gt_weight: vopyd::train::trainer::DEFAULT_GT_WEIGHT,
                 gt_gradient: 0.0,
                 gt_loss: Default::default(),
+                gt_edge_weight: 0.0,
             };
             let init = vopyd::train::initial_weights(variant, shape);
             let mut trainer = Trainer::new_on(
