@@ -533,6 +533,143 @@ fn synth_small(data: &str, frames: u32) {
     ]));
 }
 
+/// Abs rel, RMSE and δ<1.25 of a constant disparity `d` (a fraction of the
+/// width) on the first `frames` frames of the sequence `seq`, computed here
+/// from its ground-truth PNGs: depth B·fx/(d·W), capped to eval's range.
+fn constant_disparity_metrics(
+    seq: &Path,
+    frames: usize,
+    d: f32,
+    baseline: f64,
+    fx: f64,
+) -> [(&'static str, f64); 3] {
+    let (mut abs_rel, mut rmse, mut a1) = (0.0f64, 0.0f64, 0.0f64);
+    let share = 1.0 / frames as f64;
+    for frame in 0..frames {
+        let gt = vopyd::dataset::read_depth_png(
+            &seq.join(format!("proj_depth/groundtruth/image_02/{frame:010}.png")),
+        )
+        .unwrap();
+        let z = (baseline * fx / (d as f64 * gt.width as f64)).clamp(1e-3, 80.0);
+        let valid: Vec<f64> = gt
+            .data
+            .iter()
+            .filter(|&&g| g > 1e-3 && g < 80.0)
+            .map(|&g| g as f64)
+            .collect();
+        let n = valid.len() as f64;
+        abs_rel += valid.iter().map(|g| (z - g).abs() / g).sum::<f64>() / n * share;
+        rmse += (valid.iter().map(|g| (z - g) * (z - g)).sum::<f64>() / n).sqrt() * share;
+        a1 += valid.iter().filter(|&&g| (z / g).max(g / z) < 1.25).count() as f64 / n * share;
+    }
+    [("abs_rel", abs_rel), ("rmse", rmse), ("a1", a1)]
+}
+
+#[test]
+fn eval_map_scores_each_of_vopydnets_maps_against_metrics_computed_here() {
+    let f = Fixture::new();
+    let data = f.s("data");
+    synth_small(&data, 2);
+    // VOPyD-Net with every weight 0, so each map is a constant one bias sets:
+    // DD is sparse.4's bias (its sum over points is 0), PyD-Net's D is
+    // 0.3·sigmoid of the level-1 head's bias, and the skip module's
+    // correction is skip.out's bias, so d = D + that.
+    let mut w = Weights::glorot(vopyd::model::Variant::VopydNet, 0);
+    let names: Vec<String> = w.tensors().map(|(n, _)| n.to_string()).collect();
+    for n in names {
+        w.tensor_mut(&n)
+            .unwrap()
+            .data
+            .iter_mut()
+            .for_each(|v| *v = 0.0);
+    }
+    let (b, correction, dd) = (-2.0f32, 0.01f32, 0.05f32);
+    w.tensor_mut("decoder.1.conv.3.bias").unwrap().data[0] = b;
+    w.tensor_mut("skip.out.bias").unwrap().data[0] = correction;
+    w.tensor_mut("sparse.4.bias").unwrap().data[0] = dd;
+    let weights = f.path("maps.safetensors");
+    w.save(&weights, vopyd::model::weights::StorageDtype::F32)
+        .unwrap();
+    let pydnet = 0.3 / (1.0 + (-b).exp());
+    let seq = f.path("data").join("seq_0000");
+    let calib = vopyd::dataset::read_calib(&seq.join("calib_cam_to_cam.txt")).unwrap();
+    let eval = |extra: &[&str]| {
+        let base = [
+            "eval",
+            "--data",
+            &data,
+            "--weights",
+            f.s("maps.safetensors").leak(),
+            "--size",
+            "64x128",
+        ];
+        vopyd(&[&base[..], extra].concat())
+    };
+    for (map, d) in [
+        ("final", pydnet + correction),
+        ("pydnet", pydnet),
+        ("densified", dd),
+    ] {
+        let json_path = f.path(&format!("{map}.json"));
+        let out = ok(eval(&["--map", map, "--json", json_path.to_str().unwrap()]));
+        let table = String::from_utf8_lossy(&out.stdout).to_string();
+        if map != "final" {
+            assert!(
+                table.contains(&format!("| vopydnet ({map} map) |")),
+                "{table}"
+            );
+        }
+        let json: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&json_path).unwrap()).unwrap();
+        assert_eq!(json["map"], map);
+        for (name, want) in constant_disparity_metrics(&seq, 2, d, calib.baseline, calib.fx) {
+            let got = json["metrics"][name].as_f64().unwrap();
+            assert!(
+                (got - want).abs() <= 1e-4 * want.abs().max(1.0),
+                "--map {map} {name}: eval {got}, here {want}"
+            );
+        }
+    }
+    // The maps differ enough for the test to tell them apart.
+    let abs_rel = |d| constant_disparity_metrics(&seq, 2, d, calib.baseline, calib.fx)[0].1;
+    assert!((abs_rel(pydnet) - abs_rel(dd)).abs() > 0.05);
+
+    // What has no inner map, or cannot show it, is refused by name.
+    let pyd = f.path("const.safetensors");
+    constant_disparity_weights(&pyd, -2.0);
+    for (extra, says) in [
+        (vec!["--map", "densified", "--pp"], "--pp"),
+        (vec!["--map", "pydnet", "--backend", "gpu"], "--backend"),
+        (
+            vec!["--map", "pydnet", "--point-scale", "2"],
+            "--point-scale",
+        ),
+    ] {
+        let out = eval(&extra);
+        assert!(!out.status.success());
+        assert!(
+            String::from_utf8_lossy(&out.stderr).contains(says),
+            "{extra:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let out = vopyd(&[
+        "eval",
+        "--data",
+        &data,
+        "--weights",
+        pyd.to_str().unwrap(),
+        "--map",
+        "densified",
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--map densified") && err.contains("pydnet"),
+        "{err}"
+    );
+}
+
 #[test]
 fn eval_matches_metrics_computed_here_from_the_ground_truth() {
     let f = Fixture::new();
@@ -593,27 +730,7 @@ fn eval_matches_metrics_computed_here_from_the_ground_truth() {
     // The same numbers, computed independently: depth = B·fx/(d·W) everywhere.
     let calib = vopyd::dataset::read_calib(&calib_path).unwrap();
     assert!((calib.baseline - 1.1).abs() < 1e-9, "{}", calib.baseline);
-    let expected = |baseline: f64| {
-        let (mut abs_rel, mut rmse, mut a1) = (0.0f64, 0.0f64, 0.0f64);
-        for frame in 0..2 {
-            let gt = vopyd::dataset::read_depth_png(
-                &seq.join(format!("proj_depth/groundtruth/image_02/{frame:010}.png")),
-            )
-            .unwrap();
-            let z = (baseline * calib.fx / (d as f64 * gt.width as f64)).clamp(1e-3, 80.0);
-            let valid: Vec<f64> = gt
-                .data
-                .iter()
-                .filter(|&&g| g > 1e-3 && g < 80.0)
-                .map(|&g| g as f64)
-                .collect();
-            let n = valid.len() as f64;
-            abs_rel += valid.iter().map(|g| (z - g).abs() / g).sum::<f64>() / n / 2.0;
-            rmse += (valid.iter().map(|g| (z - g) * (z - g)).sum::<f64>() / n).sqrt() / 2.0;
-            a1 += valid.iter().filter(|&&g| (z / g).max(g / z) < 1.25).count() as f64 / n / 2.0;
-        }
-        [("abs_rel", abs_rel), ("rmse", rmse), ("a1", a1)]
-    };
+    let expected = |baseline: f64| constant_disparity_metrics(&seq, 2, d, baseline, calib.fx);
     for (extra, baseline) in [(&[][..], 1.1), (&["--baseline", "0.54"][..], 0.54)] {
         let json = metrics(extra);
         let want = expected(baseline);

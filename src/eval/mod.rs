@@ -245,6 +245,14 @@ pub enum EvalError {
         /// The dataset folder.
         root: PathBuf,
     },
+    /// `vopyd eval --map` asked for a map the variant does not have.
+    #[error("--map {map}: {variant} has no VO branch, so only its final map exists")]
+    NoSuchMap {
+        /// The map asked for.
+        map: &'static str,
+        /// The variant's name.
+        variant: &'static str,
+    },
     /// The network needs points and a frame has none.
     #[error("{path}: no VO points file (VOPyD-Net needs one per frame)")]
     MissingPoints {
@@ -412,32 +420,140 @@ pub fn evaluate(
                 path: seq.left_path(i).unwrap_or_default(),
                 source,
             })?;
-        let disparity = resize_bilinear(
+        Ok(scored_frame(
             &prediction.disparity,
-            shape.width(),
-            shape.height(),
-            gt.width,
-            gt.height,
+            shape,
+            gt,
+            k.fx,
+            w,
+            baseline_m / point_scale,
+        ))
+    })
+}
+
+/// A disparity map on the network's `shape` as [`evaluate_frames`] scores
+/// it: depth at the ground truth's size, and on the network's grid, for an
+/// image `image_width` wide with focal length `fx` and baseline `baseline_m`.
+fn scored_frame(
+    disparity: &[f32],
+    shape: crate::model::Shape,
+    gt: &DepthMap,
+    fx: f32,
+    image_width: usize,
+    baseline_m: f32,
+) -> ScoredFrame {
+    let at_gt = resize_bilinear(
+        disparity,
+        shape.width(),
+        shape.height(),
+        gt.width,
+        gt.height,
+    );
+    // Ground truth may be stored at another size than the image; fx scales with it.
+    let gt_fx = fx * gt.width as f32 / image_width as f32;
+    let depth = at_gt
+        .iter()
+        .map(|&d| disparity_to_depth(d, baseline_m, gt_fx, gt.width))
+        .collect();
+    // A disparity is a fraction of the width, so the image's fx and width give
+    // the depth of the network's own pixels too.
+    let grid = disparity
+        .iter()
+        .map(|&d| disparity_to_depth(d, baseline_m, fx, image_width))
+        .collect();
+    ScoredFrame {
+        depth,
+        grid,
+        grid_width: shape.width(),
+        grid_height: shape.height(),
+    }
+}
+
+/// Which of VOPyD-Net's maps `vopyd eval --map` scores as if it were the
+/// depth map: where along the network the depth edges are lost.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NetworkMap {
+    /// The network's output d = D + DD' (what every other command serves).
+    #[default]
+    Final,
+    /// PyD-Net's own disparity D, before the skip module's correction DD'.
+    Pydnet,
+    /// The VO branch's densified map DD (upsampled to the network's size):
+    /// what the estimator is fed beside the image.
+    Densified,
+}
+
+impl NetworkMap {
+    /// The flag's spelling.
+    pub fn name(self) -> &'static str {
+        match self {
+            NetworkMap::Final => "final",
+            NetworkMap::Pydnet => "pydnet",
+            NetworkMap::Densified => "densified",
+        }
+    }
+}
+
+/// [`evaluate`] of one of the network's maps (`map`) instead of its output,
+/// on the CPU reference `net`, without post-processing: the maps inside the
+/// network exist only there. `NetworkMap::Final` scores what [`evaluate`]
+/// does. Fails with [`EvalError::NoSuchMap`] for a variant without a VO
+/// branch and a map other than the final one.
+pub fn evaluate_network_map(
+    net: &crate::cpu::CpuNet,
+    dataset: &Dataset,
+    points: PointsSource,
+    baseline_m: Option<f32>,
+    map: NetworkMap,
+    progress: &mut dyn FnMut(),
+) -> Result<EvalReport, EvalError> {
+    let (shape, variant) = (net.shape(), net.weights().variant());
+    if map != NetworkMap::Final && !variant.uses_points() {
+        return Err(EvalError::NoSuchMap {
+            map: map.name(),
+            variant: variant.name(),
+        });
+    }
+    let (grid_h, grid_w) = shape.sparse(variant);
+    let mut sparse = Vec::new();
+    evaluate_frames(dataset, progress, &mut |seq, i, gt| {
+        let k = seq.calib.intrinsics();
+        let image = seq.left(i)?;
+        let (w, h) = (image.width() as usize, image.height() as usize);
+        let frame = FrameView::new(image.as_raw(), w, h, 3 * w, PixelFormat::Rgb8)
+            .expect("decoded RGB rows fill the buffer");
+        let baseline_m = baseline_m.unwrap_or(seq.calib.baseline as f32);
+        let pts = if variant.uses_points() {
+            frame_points(seq, i, points)?
+        } else {
+            Vec::new()
+        };
+        let engine_error = |source| EvalError::Engine {
+            path: seq.left_path(i).unwrap_or_default(),
+            source,
+        };
+        k.validate()
+            .map_err(|e| engine_error(EngineError::InvalidInput(e)))?;
+        crate::prep::rasterize(
+            &pts,
+            PointsFrame::Camera,
+            &k,
+            w,
+            h,
+            grid_h,
+            grid_w,
+            baseline_m,
+            &mut sparse,
         );
-        // Ground truth may be stored at another size than the image; fx scales with it.
-        let fx = k.fx * gt.width as f32 / w as f32;
-        let depth = disparity
-            .iter()
-            .map(|&d| disparity_to_depth(d, baseline_m, fx, gt.width) / point_scale)
-            .collect();
-        // A disparity is a fraction of the width, so the image's fx and width give
-        // the depth of the network's own pixels too.
-        let grid = prediction
-            .disparity
-            .iter()
-            .map(|&d| disparity_to_depth(d, baseline_m, k.fx, w) / point_scale)
-            .collect();
-        Ok(ScoredFrame {
-            depth,
-            grid,
-            grid_width: shape.width(),
-            grid_height: shape.height(),
-        })
+        let image = crate::prep::frame_to_tensor(&frame, shape);
+        let out = net.forward(&image, variant.uses_points().then_some(&sparse[..]));
+        let disparity = match map {
+            NetworkMap::Final => out.disparity,
+            NetworkMap::Pydnet => out.pydnet_disparity,
+            NetworkMap::Densified => out.densified.expect("a VO variant has DD"),
+        };
+        Ok(scored_frame(&disparity, shape, gt, k.fx, w, baseline_m))
     })
 }
 

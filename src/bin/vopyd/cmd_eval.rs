@@ -66,6 +66,18 @@ pub struct Args {
     /// pixels: where in depth the error is, and which objects' edges are lost.
     #[arg(long)]
     pub by_depth: bool,
+    /// Which of VOPyD-Net's maps to score as the depth map: its output
+    /// (final), PyD-Net's own disparity before the skip module's correction
+    /// (pydnet), or the VO branch's densified map DD, the estimator's input
+    /// (densified). On the CPU reference, without --pp: where along the
+    /// network the edges of the points are lost.
+    #[arg(
+        long,
+        value_enum,
+        default_value = "final",
+        conflicts_with = "points_only"
+    )]
+    pub map: eval::NetworkMap,
 }
 
 /// The header of the paper's results table, with the boundary metric
@@ -200,6 +212,85 @@ fn run_points_only(args: &Args, mode: eval::PointsOnly) -> Result<()> {
     Ok(())
 }
 
+/// `vopyd eval --map pydnet|densified`: one of the network's inner maps,
+/// scored as if it were the depth map, on the CPU reference.
+fn run_network_map(args: &Args) -> Result<()> {
+    let map = args.map;
+    let refuse = |flag: &str| {
+        anyhow::anyhow!(
+            "--map {} scores a map inside the network, which only the CPU reference without post-processing exposes: drop {flag}",
+            map.name()
+        )
+    };
+    if args.pp {
+        return Err(refuse("--pp"));
+    }
+    if args.point_scale != 1.0 {
+        return Err(refuse("--point-scale"));
+    }
+    if args.engine.backend != vopyd::engine::Backend::Cpu {
+        return Err(refuse("--backend"));
+    }
+    #[cfg(feature = "train")]
+    if args.run.is_some() {
+        return Err(refuse(
+            "--run (evaluate RUN/checkpoint/model.safetensors with --weights)",
+        ));
+    }
+    let path = args
+        .weights
+        .clone()
+        .expect("clap requires --weights without --points-only or --run");
+    let weights = common::load_weights(&path)?;
+    let shape = args.engine.spec().shape_for(&weights);
+    let variant = weights.variant();
+    let net = vopyd::cpu::CpuNet::new(weights, shape);
+    let mut dataset = Dataset::open(&args.data)?;
+    if let Some(root) = &args.depth_root {
+        dataset = dataset.with_depth_root(root);
+    }
+    let frames = dataset.frame_count();
+    eprintln!(
+        "evaluating {variant}'s {} map ({}) on the cpu reference at {shape} on {frames} frames of {}, depth capped to [{MIN_DEPTH_M}, {MAX_DEPTH_M}] m",
+        map.name(),
+        path.display(),
+        args.data.display()
+    );
+    let bar = progress_bar(frames);
+    let report = eval::evaluate_network_map(
+        &net,
+        &dataset,
+        args.points.into(),
+        args.baseline,
+        map,
+        &mut || bar.inc(1),
+    )?;
+    bar.finish_and_clear();
+    println!("{TABLE_HEADER}");
+    println!(
+        "{}",
+        table_row(&format!("{variant} ({} map)", map.name()), false, &report)
+    );
+    if args.by_depth {
+        println!("\n{}", depth_band_table(&report));
+    }
+    eprintln!(
+        "{} images evaluated, {} without ground truth skipped; median depth ratio {:.3}",
+        report.images, report.skipped, report.median_ratio
+    );
+    if let Some(json) = &args.json {
+        let method = serde_json::json!({
+            "weights": path,
+            "variant": variant.name(),
+            "size": shape.to_string(),
+            "pp": false,
+            "map": map,
+        });
+        write_json(json, args, &report, method)?;
+    }
+    Ok(())
+}
+
 /// Runs `vopyd eval`.
 pub fn run(args: Args) -> Result<()> {
     if !(args.point_scale.is_finite() && args.point_scale > 0.0) {
@@ -210,6 +301,9 @@ pub fn run(args: Args) -> Result<()> {
     }
     if let Some(mode) = args.points_only {
         return run_points_only(&args, mode);
+    }
+    if args.map != eval::NetworkMap::Final {
+        return run_network_map(&args);
     }
     #[cfg(feature = "train")]
     let run_dir = args.run.clone();
@@ -288,6 +382,7 @@ pub fn run(args: Args) -> Result<()> {
             "size": shape.to_string(),
             "pp": args.pp,
             "ablation": ablation,
+            "map": args.map,
         });
         write_json(path, &args, &report, method)?;
     }
