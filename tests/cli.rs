@@ -497,10 +497,9 @@ fn the_embedded_intrinsics_are_those_of_the_shipped_calibration() {
     assert!((calib.baseline - 0.54).abs() < 1e-6);
 }
 
-/// PyD-Net weights whose disparity is the constant 0.3·sigmoid(b) everywhere:
-/// every weight zero, only the level-1 head's channel-0 bias set.
-fn constant_disparity_weights(path: &Path, b: f32) -> f32 {
-    let mut w = Weights::glorot(vopyd::model::Variant::PydNet, 0);
+/// Weights of `variant` with every value 0.
+fn zero_weights(variant: vopyd::model::Variant) -> Weights {
+    let mut w = Weights::glorot(variant, 0);
     let names: Vec<String> = w.tensors().map(|(n, _)| n.to_string()).collect();
     for n in names {
         w.tensor_mut(&n)
@@ -509,6 +508,13 @@ fn constant_disparity_weights(path: &Path, b: f32) -> f32 {
             .iter_mut()
             .for_each(|v| *v = 0.0);
     }
+    w
+}
+
+/// PyD-Net weights whose disparity is the constant 0.3·sigmoid(b) everywhere:
+/// every weight zero, only the level-1 head's channel-0 bias set.
+fn constant_disparity_weights(path: &Path, b: f32) -> f32 {
+    let mut w = zero_weights(vopyd::model::Variant::PydNet);
     w.tensor_mut("decoder.1.conv.3.bias").unwrap().data[0] = b;
     w.save(path, vopyd::model::weights::StorageDtype::F32)
         .unwrap();
@@ -574,15 +580,7 @@ fn eval_map_scores_each_of_vopydnets_maps_against_metrics_computed_here() {
     // DD is sparse.4's bias (its sum over points is 0), PyD-Net's D is
     // 0.3·sigmoid of the level-1 head's bias, and the skip module's
     // correction is skip.out's bias, so d = D + that.
-    let mut w = Weights::glorot(vopyd::model::Variant::VopydNet, 0);
-    let names: Vec<String> = w.tensors().map(|(n, _)| n.to_string()).collect();
-    for n in names {
-        w.tensor_mut(&n)
-            .unwrap()
-            .data
-            .iter_mut()
-            .for_each(|v| *v = 0.0);
-    }
+    let mut w = zero_weights(vopyd::model::Variant::VopydNet);
     let (b, correction, dd) = (-2.0f32, 0.01f32, 0.05f32);
     w.tensor_mut("decoder.1.conv.3.bias").unwrap().data[0] = b;
     w.tensor_mut("skip.out.bias").unwrap().data[0] = correction;

@@ -399,9 +399,8 @@ pub fn evaluate(
     evaluate_frames(dataset, progress, &mut |seq, i, gt| {
         let k = seq.calib.intrinsics();
         let image = seq.left(i)?;
-        let (w, h) = (image.width() as usize, image.height() as usize);
-        let frame = FrameView::new(image.as_raw(), w, h, 3 * w, PixelFormat::Rgb8)
-            .expect("decoded RGB rows fill the buffer");
+        let frame = frame_view(&image);
+        let w = frame.width();
         let pts = if variant.uses_points() {
             let pts = frame_points(seq, i, points)?;
             pts.into_iter().map(|p| p * point_scale).collect()
@@ -429,6 +428,13 @@ pub fn evaluate(
             baseline_m / point_scale,
         ))
     })
+}
+
+/// A decoded left image as the engines take it.
+fn frame_view(image: &image::RgbImage) -> FrameView<'_> {
+    let (w, h) = (image.width() as usize, image.height() as usize);
+    FrameView::new(image.as_raw(), w, h, 3 * w, PixelFormat::Rgb8)
+        .expect("decoded RGB rows fill the buffer")
 }
 
 /// A disparity map on the network's `shape` as [`evaluate_frames`] scores
@@ -520,9 +526,8 @@ pub fn evaluate_network_map(
     evaluate_frames(dataset, progress, &mut |seq, i, gt| {
         let k = seq.calib.intrinsics();
         let image = seq.left(i)?;
-        let (w, h) = (image.width() as usize, image.height() as usize);
-        let frame = FrameView::new(image.as_raw(), w, h, 3 * w, PixelFormat::Rgb8)
-            .expect("decoded RGB rows fill the buffer");
+        let frame = frame_view(&image);
+        let (w, h) = (frame.width(), frame.height());
         let baseline_m = baseline_m.unwrap_or(seq.calib.baseline as f32);
         let pts = if variant.uses_points() {
             frame_points(seq, i, points)?
