@@ -13,6 +13,8 @@
 #   STAGE=6 ...              # stage 6: stage 5 with ground truth beside the photometric loss
 #   STAGE=7 ...              # stage 7: stage 6 with the ground truth's gradient-matching term
 #   STAGE=8 ...              # stage 8: stage 6 with the L1 ground-truth penalty instead of berHu
+#   STAGE=9 ...              # stage 9: stage 8 with the edge band weighted (--gt-edge-weight)
+#   STAGE=10 ...             # stage 10: 120 steps at 64x128, then stage 9 from there
 #   tail -f $RUNS/*-r4*.log  # progress
 #
 # Before a session ends: `RUN_GLOB='*-r4*' CARRY=models/round4 bash models/carry-round3.sh`.
@@ -162,10 +164,26 @@ stage9() {
     run_stage "$1" "$2" "$1-r4-edge" 1e-4 --supervision both --gt-loss l1 \
         --gt-edge-weight "$GT_EDGE_WEIGHT"
 }
+# Stage 10 (STAGE=10): the edges first at 64x128, where they are a larger
+# share of every frame and the network learns them in 120 steps, then the
+# level back at 256x512 with the same loss. In a probe (120 steps on the
+# short ablation's frames, then 90 on world 2's streets) it raised edge F1 on
+# all four held-out sets, the most of round 4, for a tenth of a stage
+# (docs/results/2026-12-23-round4.md). Here on the whole mix, both networks
+# alike; as in every stage, the held-out scores are of its last step and
+# best/ keeps its best checkpoint by validation abs rel.
+stage10() {
+    local network=$1 init=$2 low="$1-r4-low"
+    train "$low" --data "$DATA/w2-mix" --variant "$network" --size 64x128 --epochs 1 \
+        --max-steps 120 --batch 4 --lr 1e-4 --points vo_mono --init "$init" \
+        --supervision gt --gt-loss l1 --gt-edge-weight "$GT_EDGE_WEIGHT" > "$RUNS/$low.log" 2>&1
+    run_stage "$network" "$RUNS/$low/model.safetensors" "$1-r4-low-high" 1e-4 \
+        --supervision both --gt-loss l1 --gt-edge-weight "$GT_EDGE_WEIGHT"
+}
 stage=stage${STAGE:-4}
 case $stage in
-    stage4 | stage5 | stage6 | stage7 | stage8 | stage9) ;;
-    *) echo "train-round4.sh: STAGE=${STAGE} is not a stage (4 to 9)" >&2; exit 2 ;;
+    stage4 | stage5 | stage6 | stage7 | stage8 | stage9 | stage10) ;;
+    *) echo "train-round4.sh: STAGE=${STAGE} is not a stage (4 to 10)" >&2; exit 2 ;;
 esac
 # A run holds its 3,000 frames at 256x512: 15 GB of RSS when they were kept
 # in f32, about 8 GB since they are kept compact (f16 images, sparse SD).
