@@ -165,8 +165,9 @@ stage9() {
         --gt-edge-weight "$GT_EDGE_WEIGHT"
 }
 # Stage 10 (STAGE=10): the edges first at 64x128, where they are a larger
-# share of every frame and the network learns them in 120 steps, then the
-# level back at 256x512 with the same loss. In a probe (120 steps on the
+# share of every frame and the network learns them in 120 steps (`gt`, L1,
+# the edge weight), then the level back at 256x512 (stage 9's loss: `both`
+# with EDGE_FLAGS, L1, the edge weight). In a probe (120 steps on the
 # short ablation's frames, then 90 on world 2's streets) it raised edge F1 on
 # all four held-out sets, the most of round 4, for a tenth of a stage
 # (docs/results/2026-12-23-round4.md). Here on the whole mix, both networks
@@ -176,7 +177,7 @@ stage10() {
     local network=$1 init=$2 low="$1-r4-low"
     train "$low" --data "$DATA/w2-mix" --variant "$network" --size 64x128 --epochs 1 \
         --max-steps 120 --batch 4 --lr 1e-4 --points vo_mono --init "$init" \
-        --supervision gt --gt-loss l1 --gt-edge-weight "$GT_EDGE_WEIGHT" > "$RUNS/$low.log" 2>&1
+        --supervision gt --gt-loss l1 --gt-edge-weight "$GT_EDGE_WEIGHT" >> "$RUNS/$low.log" 2>&1
     run_stage "$network" "$RUNS/$low/model.safetensors" "$1-r4-low-high" 1e-4 \
         --supervision both --gt-loss l1 --gt-edge-weight "$GT_EDGE_WEIGHT"
 }

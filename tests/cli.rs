@@ -578,7 +578,7 @@ fn eval_map_scores_each_of_vopydnets_maps_against_metrics_computed_here() {
     synth_small(&data, 2);
     // VOPyD-Net with every weight 0, so each map is a constant one bias sets:
     // DD is sparse.4's bias (its sum over points is 0), PyD-Net's D is
-    // 0.3·sigmoid of the level-1 head's bias, and the skip module's
+    // 0.3·sigmoid of the level-1 head's bias (the base map), and the skip module's
     // correction is skip.out's bias, so d = D + that.
     let mut w = zero_weights(vopyd::model::Variant::VopydNet);
     let (b, correction, dd) = (-2.0f32, 0.01f32, 0.05f32);
@@ -605,7 +605,7 @@ fn eval_map_scores_each_of_vopydnets_maps_against_metrics_computed_here() {
     };
     for (map, d) in [
         ("final", pydnet + correction),
-        ("pydnet", pydnet),
+        ("base", pydnet),
         ("densified", dd),
     ] {
         let json_path = f.path(&format!("{map}.json"));
@@ -637,10 +637,10 @@ fn eval_map_scores_each_of_vopydnets_maps_against_metrics_computed_here() {
     constant_disparity_weights(&pyd, -2.0);
     for (extra, says) in [
         (vec!["--map", "densified", "--pp"], "--pp"),
-        (vec!["--map", "pydnet", "--backend", "gpu"], "--backend"),
+        (vec!["--map", "base", "--backend", "gpu"], "--backend"),
         (
-            vec!["--map", "pydnet", "--point-scale", "2"],
-            "--point-scale",
+            vec!["--map", "base", "--precision", "fp16"],
+            "--precision fp16",
         ),
     ] {
         let out = eval(&extra);

@@ -70,6 +70,54 @@ fn sample_report(weights: Weights, point_scale: f32) -> eval::EvalReport {
 }
 
 #[test]
+fn the_final_map_of_eval_map_is_what_eval_scores_points_and_scale_included() {
+    // `evaluate_network_map` rasterises the points itself; its final map on
+    // the CPU reference must be the engine's prediction, so both score alike
+    // (with the points scaled too), while DD, the VO branch's map, does not.
+    let weights = Weights::from_bytes(
+        vopyd::sample::VOPYDNET_MODEL,
+        vopyd::sample::VOPYDNET_MODEL_ORIGIN,
+    )
+    .unwrap();
+    let dataset = Dataset::open(Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/examples/data/sample"
+    )))
+    .unwrap();
+    let shape = weights
+        .trained_size()
+        .unwrap_or(Shape::new(128, 256).unwrap());
+    let net = vopyd::cpu::CpuNet::new(weights.clone(), shape);
+    let points = vopyd::dataset::PointsSource::Mono;
+    for scale in [1.0, 2.0] {
+        let engine = sample_report(weights.clone(), scale);
+        let map = |m| {
+            eval::evaluate_network_map(&net, &dataset, points, None, scale, m, &mut || {}).unwrap()
+        };
+        let own = map(eval::NetworkMap::Final);
+        for (name, a, b) in [
+            ("abs rel", engine.metrics.abs_rel, own.metrics.abs_rel),
+            ("rmse", engine.metrics.rmse, own.metrics.rmse),
+            ("δ<1.25", engine.metrics.a1, own.metrics.a1),
+            ("median ratio", engine.median_ratio, own.median_ratio),
+            ("edge F1", engine.boundary.f1, own.boundary.f1),
+        ] {
+            assert!(
+                (a - b).abs() <= 1e-6 * a.abs().max(1.0),
+                "scale {scale} {name}: {a} vs {b}"
+            );
+        }
+        let dd = map(eval::NetworkMap::Densified);
+        assert!(
+            (dd.metrics.abs_rel - own.metrics.abs_rel).abs() > 0.01,
+            "{} vs {}",
+            dd.metrics.abs_rel,
+            own.metrics.abs_rel
+        );
+    }
+}
+
+#[test]
 fn point_scale_rescales_the_score_of_a_network_that_ignores_points() {
     // PyD-Net never sees the points: scaling them by 2 leaves its depth as
     // it was, and the score divides it by 2, so its median ratio halves.

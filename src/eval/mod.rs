@@ -246,7 +246,9 @@ pub enum EvalError {
         root: PathBuf,
     },
     /// `vopyd eval --map` asked for a map the variant does not have.
-    #[error("--map {map}: {variant} has no VO branch, so only its final map exists")]
+    #[error(
+        "--map {map}: {variant} has no VO branch, so its final map is its only one; drop --map"
+    )]
     NoSuchMap {
         /// The map asked for.
         map: &'static str,
@@ -483,8 +485,9 @@ pub enum NetworkMap {
     /// The network's output d = D + DD' (what every other command serves).
     #[default]
     Final,
-    /// PyD-Net's own disparity D, before the skip module's correction DD'.
-    Pydnet,
+    /// The base network's own disparity D (PyD-Net's, or Monodepth's in
+    /// VOMonodepth), before the skip module's correction DD'.
+    Base,
     /// The VO branch's densified map DD (upsampled to the network's size):
     /// what the estimator is fed beside the image.
     Densified,
@@ -495,7 +498,7 @@ impl NetworkMap {
     pub fn name(self) -> &'static str {
         match self {
             NetworkMap::Final => "final",
-            NetworkMap::Pydnet => "pydnet",
+            NetworkMap::Base => "base",
             NetworkMap::Densified => "densified",
         }
     }
@@ -504,13 +507,15 @@ impl NetworkMap {
 /// [`evaluate`] of one of the network's maps (`map`) instead of its output,
 /// on the CPU reference `net`, without post-processing: the maps inside the
 /// network exist only there. `NetworkMap::Final` scores what [`evaluate`]
-/// does. Fails with [`EvalError::NoSuchMap`] for a variant without a VO
-/// branch and a map other than the final one.
+/// does on a CPU engine; `point_scale` is [`evaluate`]'s. Fails with
+/// [`EvalError::NoSuchMap`] for a variant without a VO branch and a map
+/// other than the final one.
 pub fn evaluate_network_map(
     net: &crate::cpu::CpuNet,
     dataset: &Dataset,
     points: PointsSource,
     baseline_m: Option<f32>,
+    point_scale: f32,
     map: NetworkMap,
     progress: &mut dyn FnMut(),
 ) -> Result<EvalReport, EvalError> {
@@ -529,8 +534,9 @@ pub fn evaluate_network_map(
         let frame = frame_view(&image);
         let (w, h) = (frame.width(), frame.height());
         let baseline_m = baseline_m.unwrap_or(seq.calib.baseline as f32);
-        let pts = if variant.uses_points() {
-            frame_points(seq, i, points)?
+        let pts: Vec<Vec3> = if variant.uses_points() {
+            let pts = frame_points(seq, i, points)?;
+            pts.into_iter().map(|p| p * point_scale).collect()
         } else {
             Vec::new()
         };
@@ -555,10 +561,17 @@ pub fn evaluate_network_map(
         let out = net.forward(&image, variant.uses_points().then_some(&sparse[..]));
         let disparity = match map {
             NetworkMap::Final => out.disparity,
-            NetworkMap::Pydnet => out.pydnet_disparity,
+            NetworkMap::Base => out.pydnet_disparity,
             NetworkMap::Densified => out.densified.expect("a VO variant has DD"),
         };
-        Ok(scored_frame(&disparity, shape, gt, k.fx, w, baseline_m))
+        Ok(scored_frame(
+            &disparity,
+            shape,
+            gt,
+            k.fx,
+            w,
+            baseline_m / point_scale,
+        ))
     })
 }
 

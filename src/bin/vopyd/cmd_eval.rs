@@ -66,11 +66,12 @@ pub struct Args {
     /// pixels: where in depth the error is, and which objects' edges are lost.
     #[arg(long)]
     pub by_depth: bool,
-    /// Which of VOPyD-Net's maps to score as the depth map: its output
-    /// (final), PyD-Net's own disparity before the skip module's correction
-    /// (pydnet), or the VO branch's densified map DD, the estimator's input
-    /// (densified). On the CPU reference, without --pp: where along the
-    /// network the edges of the points are lost.
+    /// Which of a VO network's maps to score as the depth map: its output
+    /// (final), the base network's own disparity before the skip module's
+    /// correction (base: PyD-Net's D in VOPyD-Net), or the VO branch's
+    /// densified map DD, the estimator's input (densified). On the CPU
+    /// reference, without --pp: where along the network the points' edges
+    /// are lost.
     #[arg(
         long,
         value_enum,
@@ -212,29 +213,29 @@ fn run_points_only(args: &Args, mode: eval::PointsOnly) -> Result<()> {
     Ok(())
 }
 
-/// `vopyd eval --map pydnet|densified`: one of the network's inner maps,
+/// `vopyd eval --map base|densified`: one of the network's inner maps,
 /// scored as if it were the depth map, on the CPU reference.
 fn run_network_map(args: &Args) -> Result<()> {
     let map = args.map;
     let refuse = |flag: &str| {
         anyhow::anyhow!(
-            "--map {} scores a map inside the network, which only the CPU reference without post-processing exposes: drop {flag}",
+            "--map {} scores a map inside the network, which only the CPU reference (fp32, without post-processing) exposes: drop {flag}",
             map.name()
         )
     };
     if args.pp {
         return Err(refuse("--pp"));
     }
-    if args.point_scale != 1.0 {
-        return Err(refuse("--point-scale"));
-    }
     if args.engine.backend != vopyd::engine::Backend::Cpu {
         return Err(refuse("--backend"));
+    }
+    if args.engine.precision == vopyd::engine::Precision::Fp16 {
+        return Err(refuse("--precision fp16"));
     }
     #[cfg(feature = "train")]
     if args.run.is_some() {
         return Err(refuse(
-            "--run (evaluate RUN/checkpoint/model.safetensors with --weights)",
+            "--run and pass --weights RUN/checkpoint/model.safetensors (a run without ablations)",
         ));
     }
     let path = args
@@ -262,6 +263,7 @@ fn run_network_map(args: &Args) -> Result<()> {
         &dataset,
         args.points.into(),
         args.baseline,
+        args.point_scale,
         map,
         &mut || bar.inc(1),
     )?;
