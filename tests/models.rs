@@ -47,7 +47,8 @@ fn sample_metrics(weights: Weights) -> Metrics {
     sample_report(weights, 1.0).metrics
 }
 
-fn sample_report(weights: Weights, point_scale: f32) -> eval::EvalReport {
+/// The embedded sample's dataset, and the size `weights` run at on it.
+fn sample_dataset_and_shape(weights: &Weights) -> (Dataset, Shape) {
     let dataset = Dataset::open(Path::new(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/examples/data/sample"
@@ -56,6 +57,11 @@ fn sample_report(weights: Weights, point_scale: f32) -> eval::EvalReport {
     let shape = weights
         .trained_size()
         .unwrap_or(Shape::new(128, 256).unwrap());
+    (dataset, shape)
+}
+
+fn sample_report(weights: Weights, point_scale: f32) -> eval::EvalReport {
+    let (dataset, shape) = sample_dataset_and_shape(&weights);
     let mut engine = CpuEngine::new(weights, shape);
     eval::evaluate(
         &mut engine,
@@ -79,14 +85,7 @@ fn the_final_map_of_eval_map_is_what_eval_scores_points_and_scale_included() {
         vopyd::sample::VOPYDNET_MODEL_ORIGIN,
     )
     .unwrap();
-    let dataset = Dataset::open(Path::new(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/examples/data/sample"
-    )))
-    .unwrap();
-    let shape = weights
-        .trained_size()
-        .unwrap_or(Shape::new(128, 256).unwrap());
+    let (dataset, shape) = sample_dataset_and_shape(&weights);
     let net = vopyd::cpu::CpuNet::new(weights.clone(), shape);
     let points = vopyd::dataset::PointsSource::Mono;
     for scale in [1.0, 2.0] {
