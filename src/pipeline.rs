@@ -3,6 +3,7 @@
 //! through here, so they cannot drift apart.
 
 use crate::engine::{DepthParams, Engine, EngineError, InferRequest, MapRequest, Prediction};
+use crate::model::{Shape, Variant};
 use crate::prep::{self, FrameView, Intrinsics, PointsFrame, RasterStats};
 use glam::Vec3;
 
@@ -82,18 +83,23 @@ impl FrameRunner {
         engine.infer_map(frame, &request, map, dst, &mut self.prediction)
     }
 
-    /// Validates the intrinsics and rasterises the points; returns the depth conversion.
-    fn prepare(
+    /// Validates the intrinsics and rasterises `points` into the sparse grid
+    /// of `variant` at `shape` (empty for a variant without points), as every
+    /// frame is before its network runs; [`sparse`](Self::sparse) then holds
+    /// the grid. Also for callers that run a network themselves, such as
+    /// `vopyd eval --map`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn rasterise(
         &mut self,
-        engine: &dyn Engine,
+        shape: Shape,
+        variant: Variant,
         frame: &FrameView<'_>,
         points: &[Vec3],
         points_frame: PointsFrame,
         k: &Intrinsics,
-        options: &FrameOptions,
-    ) -> Result<DepthParams, EngineError> {
+        baseline_m: f32,
+    ) -> Result<(), EngineError> {
         k.validate().map_err(EngineError::InvalidInput)?;
-        let (shape, variant) = engine.model();
         let (gh, gw) = shape.sparse(variant);
         let cam_points: &[Vec3] = if variant.uses_points() { points } else { &[] };
         self.points = prep::rasterize(
@@ -104,9 +110,32 @@ impl FrameRunner {
             frame.height(),
             gh,
             gw,
-            options.baseline_m,
+            baseline_m,
             &mut self.sparse,
         );
+        Ok(())
+    }
+
+    /// Validates the intrinsics and rasterises the points; returns the depth conversion.
+    fn prepare(
+        &mut self,
+        engine: &dyn Engine,
+        frame: &FrameView<'_>,
+        points: &[Vec3],
+        points_frame: PointsFrame,
+        k: &Intrinsics,
+        options: &FrameOptions,
+    ) -> Result<DepthParams, EngineError> {
+        let (shape, variant) = engine.model();
+        self.rasterise(
+            shape,
+            variant,
+            frame,
+            points,
+            points_frame,
+            k,
+            options.baseline_m,
+        )?;
         Ok(DepthParams {
             scale: depth_scale(options.baseline_m, k.fx, frame.width()),
             max_depth_m: options.max_depth_m,

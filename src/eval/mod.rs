@@ -403,12 +403,7 @@ pub fn evaluate(
         let image = seq.left(i)?;
         let frame = frame_view(&image);
         let w = frame.width();
-        let pts = if variant.uses_points() {
-            let pts = frame_points(seq, i, points)?;
-            pts.into_iter().map(|p| p * point_scale).collect()
-        } else {
-            Vec::new()
-        };
+        let pts = network_points(seq, i, points, variant, point_scale)?;
         let baseline_m = baseline_m.unwrap_or(seq.calib.baseline as f32);
         let options = FrameOptions {
             baseline_m,
@@ -430,6 +425,22 @@ pub fn evaluate(
             baseline_m / point_scale,
         ))
     })
+}
+
+/// The VO points of frame `i` for `variant`, each scaled by `point_scale`
+/// (none for a variant that takes no points).
+fn network_points(
+    seq: &Sequence,
+    i: usize,
+    points: PointsSource,
+    variant: crate::model::Variant,
+    point_scale: f32,
+) -> Result<Vec<Vec3>, EvalError> {
+    if !variant.uses_points() {
+        return Ok(Vec::new());
+    }
+    let pts = frame_points(seq, i, points)?;
+    Ok(pts.into_iter().map(|p| p * point_scale).collect())
 }
 
 /// A decoded left image as the engines take it.
@@ -526,39 +537,30 @@ pub fn evaluate_network_map(
             variant: variant.name(),
         });
     }
-    let (grid_h, grid_w) = shape.sparse(variant);
-    let mut sparse = Vec::new();
+    let mut runner = FrameRunner::new();
     evaluate_frames(dataset, progress, &mut |seq, i, gt| {
         let k = seq.calib.intrinsics();
         let image = seq.left(i)?;
         let frame = frame_view(&image);
-        let (w, h) = (frame.width(), frame.height());
+        let w = frame.width();
         let baseline_m = baseline_m.unwrap_or(seq.calib.baseline as f32);
-        let pts: Vec<Vec3> = if variant.uses_points() {
-            let pts = frame_points(seq, i, points)?;
-            pts.into_iter().map(|p| p * point_scale).collect()
-        } else {
-            Vec::new()
-        };
-        let engine_error = |source| EvalError::Engine {
-            path: seq.left_path(i).unwrap_or_default(),
-            source,
-        };
-        k.validate()
-            .map_err(|e| engine_error(EngineError::InvalidInput(e)))?;
-        crate::prep::rasterize(
-            &pts,
-            PointsFrame::Camera,
-            &k,
-            w,
-            h,
-            grid_h,
-            grid_w,
-            baseline_m,
-            &mut sparse,
-        );
+        let pts = network_points(seq, i, points, variant, point_scale)?;
+        runner
+            .rasterise(
+                shape,
+                variant,
+                &frame,
+                &pts,
+                PointsFrame::Camera,
+                &k,
+                baseline_m,
+            )
+            .map_err(|source| EvalError::Engine {
+                path: seq.left_path(i).unwrap_or_default(),
+                source,
+            })?;
         let image = crate::prep::frame_to_tensor(&frame, shape);
-        let out = net.forward(&image, variant.uses_points().then_some(&sparse[..]));
+        let out = net.forward(&image, variant.uses_points().then_some(runner.sparse()));
         let disparity = match map {
             NetworkMap::Final => out.disparity,
             NetworkMap::Base => out.pydnet_disparity,

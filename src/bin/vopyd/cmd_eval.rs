@@ -170,11 +170,37 @@ fn write_json(
         .with_context(|| format!("cannot write {}", path.display()))
 }
 
-fn run_points_only(args: &Args, mode: eval::PointsOnly) -> Result<()> {
+/// The dataset `--data` names, with `--depth-root`'s ground truth if given.
+fn open_dataset(args: &Args) -> Result<Dataset> {
     let mut dataset = Dataset::open(&args.data)?;
     if let Some(root) = &args.depth_root {
         dataset = dataset.with_depth_root(root);
     }
+    Ok(dataset)
+}
+
+/// Prints a network's row (`--by-depth`'s table too) and the summary line.
+fn print_network_report(args: &Args, method: &str, report: &EvalReport) {
+    println!("{TABLE_HEADER}");
+    println!("{}", table_row(method, args.pp, report));
+    if args.by_depth {
+        println!("\n{}", depth_band_table(report));
+    }
+    eprintln!(
+        "{} images evaluated, {} without ground truth skipped; median depth ratio {:.3}{}",
+        report.images,
+        report.skipped,
+        report.median_ratio,
+        if args.point_scale == 1.0 {
+            String::new()
+        } else {
+            format!(" with the points scaled by {}", args.point_scale)
+        }
+    );
+}
+
+fn run_points_only(args: &Args, mode: eval::PointsOnly) -> Result<()> {
+    let dataset = open_dataset(args)?;
     let frames = dataset.frame_count();
     eprintln!(
         "evaluating the {} points alone ({mode:?} densification) on {frames} frames of {}, depth capped to [{MIN_DEPTH_M}, {MAX_DEPTH_M}] m",
@@ -246,10 +272,7 @@ fn run_network_map(args: &Args) -> Result<()> {
     let shape = args.engine.spec().shape_for(&weights);
     let variant = weights.variant();
     let net = vopyd::cpu::CpuNet::new(weights, shape);
-    let mut dataset = Dataset::open(&args.data)?;
-    if let Some(root) = &args.depth_root {
-        dataset = dataset.with_depth_root(root);
-    }
+    let dataset = open_dataset(args)?;
     let frames = dataset.frame_count();
     eprintln!(
         "evaluating {variant}'s {} map ({}) on the cpu reference at {shape} on {frames} frames of {}, depth capped to [{MIN_DEPTH_M}, {MAX_DEPTH_M}] m",
@@ -268,18 +291,7 @@ fn run_network_map(args: &Args) -> Result<()> {
         &mut || bar.inc(1),
     )?;
     bar.finish_and_clear();
-    println!("{TABLE_HEADER}");
-    println!(
-        "{}",
-        table_row(&format!("{variant} ({} map)", map.name()), false, &report)
-    );
-    if args.by_depth {
-        println!("\n{}", depth_band_table(&report));
-    }
-    eprintln!(
-        "{} images evaluated, {} without ground truth skipped; median depth ratio {:.3}",
-        report.images, report.skipped, report.median_ratio
-    );
+    print_network_report(args, &format!("{variant} ({} map)", map.name()), &report);
     if let Some(json) = &args.json {
         let method = serde_json::json!({
             "weights": path,
@@ -335,10 +347,7 @@ pub fn run(args: Args) -> Result<()> {
             }
         };
     let (shape, variant) = engine.model();
-    let mut dataset = Dataset::open(&args.data)?;
-    if let Some(root) = &args.depth_root {
-        dataset = dataset.with_depth_root(root);
-    }
+    let dataset = open_dataset(&args)?;
     let frames = dataset.frame_count();
     eprintln!(
         "evaluating {variant} ({}) on {} at {shape} on {frames} frames of {}, depth capped to [{MIN_DEPTH_M}, {MAX_DEPTH_M}] m",
@@ -357,26 +366,11 @@ pub fn run(args: Args) -> Result<()> {
         &mut || bar.inc(1),
     )?;
     bar.finish_and_clear();
-    println!("{TABLE_HEADER}");
     let method = match &ablation {
         Some(a) => format!("{variant} ({a})"),
         None => variant.name().to_string(),
     };
-    println!("{}", table_row(&method, args.pp, &report));
-    if args.by_depth {
-        println!("\n{}", depth_band_table(&report));
-    }
-    eprintln!(
-        "{} images evaluated, {} without ground truth skipped; median depth ratio {:.3}{}",
-        report.images,
-        report.skipped,
-        report.median_ratio,
-        if args.point_scale == 1.0 {
-            String::new()
-        } else {
-            format!(" with the points scaled by {}", args.point_scale)
-        }
-    );
+    print_network_report(&args, &method, &report);
     if let Some(path) = &args.json {
         let method = serde_json::json!({
             "weights": weights_path,
