@@ -325,6 +325,7 @@ fn config(variant: Variant, data: &Path, epochs: usize) -> TrainConfig {
         gt_gradient: 0.0,
         gt_loss: Default::default(),
         gt_edge_weight: 0.0,
+        freeze: Vec::new(),
     }
 }
 
@@ -1200,6 +1201,119 @@ fn ablations_switch_off_what_they_name_and_nothing_else() {
         .err()
         .unwrap();
     assert!(err.to_string().contains("has none"), "{err}");
+}
+
+/// The parameters outside the VO branch (neither `sparse.*` nor `skip.*`), flattened.
+fn estimator_values(weights: &vopyd::model::Weights) -> Vec<f32> {
+    weights
+        .tensors()
+        .filter(|(name, _)| !name.starts_with("sparse.") && !name.starts_with("skip."))
+        .flat_map(|(_, t)| t.data.clone())
+        .collect()
+}
+
+#[test]
+fn freezing_holds_its_parts_still_and_trains_the_rest_as_before() {
+    use vopyd::train::NetPart;
+    let TinySet {
+        tmp,
+        data_dir,
+        shape,
+        set,
+    } = tiny_set();
+    let init = vopyd::train::initial_weights(Variant::VopydNet, shape);
+    let trainer = |name: &str, freeze: Vec<NetPart>, epochs: usize| {
+        let mut cfg = config(Variant::VopydNet, &data_dir, epochs);
+        cfg.freeze = freeze;
+        Trainer::new(cfg, &init, 0.54, &tmp.path().join(name))
+    };
+    // What the weights export as before any step (the VO scale's unfold and
+    // fold may round, so compare with this rather than with `init`).
+    let untouched = trainer("untouched", vec![], 1).unwrap().weights().unwrap();
+    let mut runs = [
+        trainer("free", vec![], 1).unwrap(),
+        trainer("vo-branch", vec![NetPart::Estimator], 1).unwrap(),
+        trainer("skip", vec![NetPart::Estimator, NetPart::Autoencoder], 1).unwrap(),
+    ];
+    let losses = runs
+        .iter_mut()
+        .map(|t| t.step(&set, &[0, 3], &[Augment::NONE; 2], 1e-3).total)
+        .collect::<Vec<_>>();
+    assert_eq!(losses[0], losses[1], "freezing changes no forward pass");
+    assert_eq!(losses[0], losses[2]);
+    let [free, vo_branch, skip] = runs.map(|t| t.weights().unwrap());
+
+    // Frozen parts are exactly as they started ...
+    assert_eq!(estimator_values(&vo_branch), estimator_values(&untouched));
+    assert_eq!(estimator_values(&skip), estimator_values(&untouched));
+    assert_eq!(
+        layer_values(&skip, "sparse."),
+        layer_values(&untouched, "sparse.")
+    );
+    assert_ne!(estimator_values(&free), estimator_values(&untouched));
+    // ... and the parts that train take the step they take when nothing is
+    // frozen: a parameter's gradient does not depend on what else trains.
+    // Adam's first step is about lr = 1e-3 per parameter; allow 1% of it.
+    for (prefix, frozen_run) in [
+        ("sparse.", &vo_branch),
+        ("skip.", &vo_branch),
+        ("skip.", &skip),
+    ] {
+        let trained = layer_values(frozen_run, prefix);
+        assert_ne!(trained, layer_values(&untouched, prefix), "{prefix} trains");
+        let diff = max_abs_diff(&trained, &layer_values(&free, prefix));
+        assert!(diff < 1e-5, "{prefix}: {diff} from the unfrozen run's step");
+    }
+
+    // A resumed run keeps its parts frozen.
+    let run = tmp.path().join("resumed");
+    let mut t = trainer("resumed", vec![NetPart::Estimator], 2).unwrap();
+    t.run_epoch(&set, &mut |_| {}).unwrap();
+    drop(t);
+    let mut t = Trainer::resume(&run).unwrap();
+    assert_eq!(t.config().freeze, vec![NetPart::Estimator]);
+    t.run_epoch(&set, &mut |_| {}).unwrap();
+    assert!(t.finished());
+    let w = t.weights().unwrap();
+    assert_eq!(estimator_values(&w), estimator_values(&untouched));
+    assert_ne!(layer_values(&w, "skip."), layer_values(&vo_branch, "skip."));
+
+    // Refused by name: a part the network lacks or the run ablates, or
+    // nothing left to train.
+    let pyd = vopyd::sample::seeded_weights(Variant::PydNet, shape);
+    let mut cfg = config(Variant::PydNet, &data_dir, 1);
+    cfg.freeze = vec![NetPart::Autoencoder];
+    let err = Trainer::new(cfg.clone(), &pyd, 0.54, &tmp.path().join("pyd"))
+        .err()
+        .unwrap();
+    assert!(err.to_string().contains("has no autoencoder"), "{err}");
+    cfg.freeze = vec![NetPart::Estimator];
+    let err = Trainer::new(cfg, &pyd, 0.54, &tmp.path().join("pyd"))
+        .err()
+        .unwrap();
+    assert!(err.to_string().contains("nothing to train"), "{err}");
+    let err = trainer("all", NetPart::ALL.to_vec(), 1).err().unwrap();
+    assert!(err.to_string().contains("nothing to train"), "{err}");
+    let no_skip = vopyd::train::Ablation {
+        skip: false,
+        ..Default::default()
+    };
+    for (freeze, says) in [
+        (vec![NetPart::Skip], "--no-skip"),
+        (
+            vec![NetPart::Estimator, NetPart::Autoencoder],
+            "nothing to train",
+        ),
+    ] {
+        let mut cfg = config(Variant::VopydNet, &data_dir, 1);
+        cfg.freeze = freeze;
+        cfg.ablation = no_skip;
+        let err = Trainer::new(cfg, &init, 0.54, &tmp.path().join("no-skip"))
+            .err()
+            .unwrap();
+        assert!(err.to_string().contains(says), "{err}");
+    }
+    assert!(!tmp.path().join("pyd").exists() && !tmp.path().join("no-skip").exists());
 }
 
 // ---- Training that sharpens edges (issue 28, item 3) ----
@@ -2111,6 +2225,41 @@ fn the_train_command_takes_the_loss_options_and_logs_the_gt_term() {
         common::stderr(&out)
     );
 
+    // --freeze takes repeats and commas, and records each part once.
+    let frozen = tmp.path().join("frozen");
+    let out = common::vopyd(&[
+        "train",
+        "--data",
+        &s(&data),
+        "--variant",
+        "vopydnet",
+        "--out",
+        &s(&frozen),
+        "--size",
+        "64x128",
+        "--batch",
+        "2",
+        "--max-steps",
+        "1",
+        "--freeze",
+        "skip,estimator",
+        "--freeze",
+        "estimator",
+    ]);
+    assert!(out.status.success(), "{}", common::stderr(&out));
+    assert!(
+        common::stderr(&out).contains("vopydnet with its estimator and skip frozen"),
+        "{}",
+        common::stderr(&out)
+    );
+    assert_eq!(
+        TrainConfig::load(&frozen).unwrap().freeze,
+        [
+            vopyd::train::NetPart::Estimator,
+            vopyd::train::NetPart::Skip
+        ]
+    );
+
     // Bad values and flags the supervision would ignore are refused by the
     // parser, before any data is read, naming the flag.
     let bad_run = tmp.path().join("bad");
@@ -2145,6 +2294,8 @@ fn the_train_command_takes_the_loss_options_and_logs_the_gt_term() {
             &["--supervision", "gt", "--full-res-loss"],
             "--full-res-loss",
         ),
+        (&["--freeze", "wheels"], "--freeze"),
+        (&["--freeze", "autoencoder"], "has no autoencoder"),
     ] {
         let out = train(&data, &bad_run, extra);
         let err = common::stderr(&out);

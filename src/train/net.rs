@@ -60,6 +60,60 @@ pub struct TrainOutputs {
     pub vo_sides: usize,
 }
 
+/// A part of the network whose parameters `--freeze` can hold still, to
+/// train the rest alone (for example the VO branch on a trained estimator).
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    PartialOrd,
+    Ord,
+    Hash,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum NetPart {
+    /// The sparse autoencoder (`sparse.*`), which densifies SD into DD.
+    Autoencoder,
+    /// PyD-Net or Monodepth: the encoder and decoder that compute D (with
+    /// their DD input channel).
+    Estimator,
+    /// The skip module (`skip.*`), whose correction DD′ is added to D.
+    Skip,
+}
+
+impl NetPart {
+    /// Every part, in the graph's order.
+    pub const ALL: [NetPart; 3] = [NetPart::Autoencoder, NetPart::Estimator, NetPart::Skip];
+
+    /// The part a parameter belongs to, from its name's first component.
+    pub fn of(param: &crate::model::graph::Param) -> NetPart {
+        match param.prefix.split('.').next() {
+            Some("sparse") => NetPart::Autoencoder,
+            Some("skip") => NetPart::Skip,
+            _ => NetPart::Estimator,
+        }
+    }
+
+    /// The flag's spelling.
+    pub fn name(self) -> &'static str {
+        match self {
+            NetPart::Autoencoder => "autoencoder",
+            NetPart::Estimator => "estimator",
+            NetPart::Skip => "skip",
+        }
+    }
+
+    /// Whether `variant` has this part (PyD-Net has only the estimator).
+    pub fn exists_in(self, variant: Variant) -> bool {
+        self == NetPart::Estimator || variant.uses_points()
+    }
+}
+
 /// The paper's ablations of VOPyD-Net (Table 1) as switches of one network;
 /// the full model has all three on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -165,6 +219,30 @@ impl TrainNet {
                 Layer {
                     weight: param(weight, 2 * i as u64),
                     bias: param(bias, 2 * i as u64 + 1),
+                }
+            })
+            .collect();
+        TrainNet { layers }
+    }
+
+    /// The network with the parameters of `parts` frozen: they get no
+    /// gradient, so the optimiser leaves them as they are, and autodiff
+    /// records nothing that only they need (training the skip module alone
+    /// costs little more than a forward pass).
+    pub fn freeze(self, parts: &[NetPart]) -> TrainNet {
+        let specs = graph(self.variant()).params();
+        let layers = self
+            .layers
+            .into_iter()
+            .zip(specs)
+            .map(|(layer, spec)| {
+                if parts.contains(&NetPart::of(spec)) {
+                    Layer {
+                        weight: layer.weight.set_require_grad(false),
+                        bias: layer.bias.set_require_grad(false),
+                    }
+                } else {
+                    layer
                 }
             })
             .collect();

@@ -12,7 +12,7 @@
 
 use super::data::{batch, Augment, PointsSource, TrainDataError, TrainSet};
 use super::loss::{total_loss, GtPenalty, LossOptions, LossTerms, LossWeights, Supervision};
-use super::net::{Ablation, TrainNet};
+use super::net::{Ablation, NetPart, TrainNet};
 use crate::model::weights::StorageDtype;
 use crate::model::{Shape, Variant, Weights, WeightsError};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -93,6 +93,10 @@ pub struct TrainConfig {
     /// from before it.
     #[serde(default)]
     pub gt_edge_weight: f32,
+    /// Parts of the network held still (`--freeze`): their parameters keep
+    /// their initial values; none in runs from before it.
+    #[serde(default)]
+    pub freeze: Vec<NetPart>,
 }
 
 fn default_smoothness() -> f32 {
@@ -309,6 +313,43 @@ pub struct Trainer {
     loss: LossOptions,
 }
 
+/// Refuses a `--freeze` that names a part the network lacks, or an ablated
+/// one, or that leaves nothing to train.
+fn check_freeze(
+    frozen: &[NetPart],
+    variant: Variant,
+    ablation: Ablation,
+) -> Result<(), TrainError> {
+    let ablated = |part: NetPart| match part {
+        NetPart::Autoencoder => !ablation.autoencoder,
+        NetPart::Skip => !ablation.skip,
+        NetPart::Estimator => false,
+    };
+    for &part in frozen {
+        if !part.exists_in(variant) {
+            return Err(TrainError::Config(format!(
+                "--freeze {}: {variant} has no {0}; it has only the estimator",
+                part.name()
+            )));
+        }
+        if ablated(part) {
+            return Err(TrainError::Config(format!(
+                "--freeze {0} with --no-{0}: the run has no {0} to freeze",
+                part.name()
+            )));
+        }
+    }
+    let trains = NetPart::ALL
+        .into_iter()
+        .any(|part| part.exists_in(variant) && !ablated(part) && !frozen.contains(&part));
+    if !trains {
+        return Err(TrainError::Config(
+            "--freeze holds every part of the network still, so there is nothing to train".into(),
+        ));
+    }
+    Ok(())
+}
+
 fn adam() -> ModuleOptimizer {
     AdamConfig::new()
         .with_beta_1(0.9)
@@ -418,6 +459,7 @@ impl Trainer {
                 "--no-autoencoder, --no-skip and --no-symmetric switch off parts of VOPyD-Net's VO branch; {variant} has none"
             )));
         }
+        check_freeze(&config.freeze, variant, config.ablation)?;
         if config.epochs == 0 || config.batch == 0 {
             return Err(TrainError::Config(
                 "--epochs and --batch must be at least 1".into(),
@@ -443,7 +485,7 @@ impl Trainer {
         )
         .map_err(io_error(&csv))?;
         Ok(Trainer {
-            net: TrainNet::from_weights(init, &device),
+            net: TrainNet::from_weights(init, &device).freeze(&config.freeze),
             config,
             variant,
             shape,
@@ -480,7 +522,7 @@ impl Trainer {
                 ),
             });
         }
-        let net = TrainNet::from_weights(&weights, &device);
+        let net = TrainNet::from_weights(&weights, &device).freeze(&config.freeze);
         let optimizer_path = checkpoint.join("optimizer.bpk");
         // A run carried from machine to machine (models/round3/) keeps its
         // weights and progress but not Adam's moments, which are twice the

@@ -126,6 +126,19 @@ pub struct Args {
     /// both [default: 0, all pixels alike].
     #[arg(long, value_name = "W", value_parser = parse_weight_or_zero, allow_negative_numbers = true, conflicts_with = "resume")]
     pub gt_edge_weight: Option<f32>,
+    /// Hold these parts of the network at their initial values and train the
+    /// rest: autoencoder, estimator (PyD-Net's or Monodepth's encoder and
+    /// decoder) or skip; repeat or separate by commas. For example
+    /// `--freeze estimator` trains the VO branch alone on a trained estimator.
+    /// Fixed when the run starts.
+    #[arg(
+        long,
+        value_enum,
+        value_name = "PART",
+        value_delimiter = ',',
+        conflicts_with = "resume"
+    )]
+    pub freeze: Vec<vopyd::train::NetPart>,
 }
 
 /// A weight from the command line: a finite number, at least 0 or above 0.
@@ -302,6 +315,7 @@ pub fn run(args: Args) -> Result<()> {
                 gt_gradient: args.gt_gradient.unwrap_or(0.0),
                 gt_loss: args.gt_loss.unwrap_or_default(),
                 gt_edge_weight: args.gt_edge_weight.unwrap_or(0.0),
+                freeze: frozen_parts(&args.freeze),
             };
             // Bad loss settings are refused before the data is read.
             config.loss_options()?;
@@ -338,8 +352,15 @@ pub fn run(args: Args) -> Result<()> {
     let steps = trainer.steps_per_epoch(&set);
     let remaining = trainer.remaining_steps(&set);
     eprintln!(
-        "training {} at {} for {} epochs of {steps} steps{} (batch {}, lr {:e}; {}); checkpoint every {} in {}",
+        "training {}{} at {} for {} epochs of {steps} steps{} (batch {}, lr {:e}; {}); checkpoint every {} in {}",
         config.variant,
+        match config.freeze.as_slice() {
+            [] => String::new(),
+            parts => format!(
+                " with its {} frozen",
+                parts.iter().map(|p| p.name()).collect::<Vec<_>>().join(" and ")
+            ),
+        },
         config.size,
         config.epochs,
         match config.max_steps {
@@ -437,6 +458,15 @@ pub fn run(args: Args) -> Result<()> {
     }
     bar.finish_and_clear();
     write_outputs(&trainer, &run_dir)
+}
+
+/// `--freeze`'s parts, each once, in the graph's order (so that a config
+/// names the same setting one way).
+fn frozen_parts(given: &[vopyd::train::NetPart]) -> Vec<vopyd::train::NetPart> {
+    let mut parts = given.to_vec();
+    parts.sort();
+    parts.dedup();
+    parts
 }
 
 /// The loss settings in a few words, for the run's first line.
