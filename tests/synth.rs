@@ -999,3 +999,45 @@ fn resuming_in_another_world_is_refused() {
         .to_string();
     assert!(err.contains("world 3 does not exist"), "{err}");
 }
+
+#[test]
+fn degraded_ground_truth_scores_lower_the_more_detail_it_loses() {
+    use vopyd::eval::ceiling::{evaluate_degraded_ground_truth, Degradation};
+    let c = small_config(320, 96);
+    let dir = tempfile::tempdir().unwrap();
+    generate(&c, dir.path(), &mut || ()).unwrap();
+    let ds = Dataset::open(dir.path()).unwrap();
+    let grid = vopyd::model::Shape::new(64, 128).unwrap();
+    let score = |d: Degradation| {
+        evaluate_degraded_ground_truth(&ds, grid, d, &mut || ())
+            .unwrap()
+            .boundary
+    };
+    let exact = score(Degradation::Exact);
+    // The metric's own check: the ground truth finds all its edges (only
+    // float rounding of 1/(1/d) could move a pixel across the 0.15 step).
+    // Its precision is below 1 by definition: a ground-truth edge needs
+    // both neighbours valid, while a predicted edge counts on any pixel of
+    // valid ground truth, so the exact map's edges against sky (invalid,
+    // scored as 80 m) find no ground-truth edge to match.
+    assert!(exact.recall > 0.999, "{exact:?}");
+    assert!(exact.precision > 0.8 && exact.precision <= 1.0, "{exact:?}");
+    assert!(exact.edge_abs_rel < 1e-5, "{exact:?}");
+    let f1 = |d| score(d).f1;
+    let (half, quarter) = (f1(Degradation::Coarser(2)), f1(Degradation::Coarser(4)));
+    let (blur3, blur6) = (f1(Degradation::Blurred(3.0)), f1(Degradation::Blurred(6.0)));
+    assert!(
+        exact.f1 > half && half > quarter && quarter > 0.0,
+        "{} {half} {quarter}",
+        exact.f1
+    );
+    assert!(
+        exact.f1 > blur3 && blur3 > blur6 && blur6 > 0.0,
+        "{blur3} {blur6}"
+    );
+    // A factor that does not divide the grid is refused by name.
+    let err = evaluate_degraded_ground_truth(&ds, grid, Degradation::Coarser(3), &mut || ())
+        .err()
+        .unwrap();
+    assert!(err.to_string().contains("1/3 of the 128x64 grid"), "{err}");
+}

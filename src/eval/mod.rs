@@ -14,6 +14,7 @@ use glam::Vec3;
 use std::path::PathBuf;
 
 pub mod boundary;
+pub mod ceiling;
 pub use boundary::{resize_nearest, Boundaries, BoundaryMetrics};
 
 /// Nearest depth evaluated, metres.
@@ -254,6 +255,16 @@ pub enum EvalError {
         map: &'static str,
         /// The variant's name.
         variant: &'static str,
+    },
+    /// A [`ceiling::Degradation::Coarser`] factor that does not divide the grid.
+    #[error("1/{factor} of the {width}x{height} grid is not a whole grid; pick a factor that divides both sides")]
+    CoarserThanGrid {
+        /// The factor asked for.
+        factor: usize,
+        /// The grid's width.
+        width: usize,
+        /// The grid's height.
+        height: usize,
     },
     /// The network needs points and a frame has none.
     #[error("{path}: no VO points file (VOPyD-Net needs one per frame)")]
