@@ -86,6 +86,7 @@ fn main() -> anyhow::Result<()> {
                 gt_gradient: 0.0,
                 gt_loss: Default::default(),
                 gt_edge_weight: 0.0,
+                gt_scales: Default::default(),
                 freeze: Vec::new(),
             };
             let init = vopyd::train::initial_weights(variant, shape);

@@ -325,6 +325,7 @@ fn config(variant: Variant, data: &Path, epochs: usize) -> TrainConfig {
         gt_gradient: 0.0,
         gt_loss: Default::default(),
         gt_edge_weight: 0.0,
+        gt_scales: Default::default(),
         freeze: Vec::new(),
     }
 }
@@ -1624,6 +1625,12 @@ fn the_loss_options_reach_the_trainer_and_old_configs_load_with_the_papers() {
             .unwrap();
         assert!(err.to_string().contains("--gt-edge-weight"), "{err}");
     }
+    let mut bad = config(Variant::PydNet, &data_dir, 1);
+    bad.gt_scales = vopyd::train::GtScales::Final;
+    let err = Trainer::new(bad, &init, 0.54, &tmp.path().join("bad-scales"))
+        .err()
+        .unwrap();
+    assert!(err.to_string().contains("--gt-scales final"), "{err}");
 
     // A config.json from before these options loads with the paper's loss.
     let mut json: serde_json::Value =
@@ -1636,6 +1643,7 @@ fn the_loss_options_reach_the_trainer_and_old_configs_load_with_the_papers() {
         "gt_gradient",
         "gt_loss",
         "gt_edge_weight",
+        "gt_scales",
     ] {
         assert!(json.as_object_mut().unwrap().remove(key).is_some(), "{key}");
     }
@@ -1647,6 +1655,7 @@ fn the_loss_options_reach_the_trainer_and_old_configs_load_with_the_papers() {
     assert_eq!(defaults.gt_gradient, 0.0);
     assert_eq!(defaults.gt_loss, GtPenalty::Berhu);
     assert_eq!(defaults.gt_edge_weight, 0.0);
+    assert_eq!(defaults.gt_scales, vopyd::train::GtScales::All);
 }
 
 #[test]
@@ -1899,6 +1908,41 @@ fn the_gt_edge_weight_weighs_the_band_in_the_gt_terms_mean() {
     };
     assert!((with_gt(3.0) - 0.14).abs() < 1e-6, "{}", with_gt(3.0));
     assert!((with_gt(0.0) - 0.2).abs() < 1e-6, "{}", with_gt(0.0));
+}
+
+#[test]
+fn gt_scales_final_judges_the_final_map_alone() {
+    use vopyd::train::GtScales;
+    // Constant maps, so that upsampling each level to 8×16 is exact: the
+    // final map is off by a factor e^0.1 in disparity, the levels at H/2,
+    // H/4 and H/8 by e^0.5, e^0.3 and e^0.2. Their L1 log residuals are
+    // those exponents on every pixel.
+    let target = Tensor::<4>::full([1, 1, 8, 16], 0.1, &device());
+    let scales = [(8, 0.1f32), (4, 0.5), (2, 0.3), (1, 0.2)]
+        .iter()
+        .map(|&(h, r)| Tensor::<4>::full([1, 1, h, 2 * h], 0.1 * r.exp(), &device()))
+        .collect::<Vec<_>>();
+    let gt_term = |gt_scales: GtScales| {
+        let mut batch = image_batch(
+            Tensor::zeros([1, 3, 8, 16], &device()),
+            Tensor::zeros([1, 3, 8, 16], &device()),
+        );
+        batch.gt = Some(target.clone());
+        let options = LossOptions {
+            supervision: Supervision::Gt,
+            gt_loss: GtPenalty::L1,
+            gt_scales,
+            ..LossOptions::default()
+        };
+        let (total, terms) = total_loss(&outputs(scales.clone()), &batch, &options);
+        (values(total)[0], terms.gt)
+    };
+    let (total, all) = gt_term(GtScales::All);
+    assert!((all - 1.1).abs() < 1e-5, "{all}");
+    assert!((total - all).abs() < 1e-5, "{total} {all}");
+    let (total, last) = gt_term(GtScales::Final);
+    assert!((last - 0.1).abs() < 1e-5, "{last}");
+    assert!((total - last).abs() < 1e-5, "{total} {last}");
 }
 
 #[test]
@@ -2183,6 +2227,8 @@ fn the_train_command_takes_the_loss_options_and_logs_the_gt_term() {
             "l1",
             "--gt-edge-weight",
             "4",
+            "--gt-scales",
+            "final",
             "--full-res-loss",
             "--smoothness",
             "0.2",
@@ -2204,6 +2250,7 @@ fn the_train_command_takes_the_loss_options_and_logs_the_gt_term() {
         (Supervision::Both, 2.5, true, 0.2, 0.5, GtPenalty::L1)
     );
     assert_eq!(config.gt_edge_weight, 4.0);
+    assert_eq!(config.gt_scales, vopyd::train::GtScales::Final);
     let csv = std::fs::read_to_string(run.join("losses.csv")).unwrap();
     assert!(csv.lines().next().unwrap().ends_with(",outer,gt"), "{csv}");
     // A resumed run keeps its loss and its log's columns.
@@ -2277,6 +2324,8 @@ fn the_train_command_takes_the_loss_options_and_logs_the_gt_term() {
         (&["--gt-gradient", "1"], "--gt-gradient"),
         (&["--gt-loss", "l1"], "--gt-loss"),
         (&["--gt-edge-weight", "1"], "--gt-edge-weight"),
+        (&["--gt-scales", "final"], "--gt-scales"),
+        (&["--supervision", "gt", "--gt-scales", "h2"], "--gt-scales"),
         (
             &["--supervision", "gt", "--gt-edge-weight", "-1"],
             "--gt-edge-weight",

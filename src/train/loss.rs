@@ -149,6 +149,47 @@ impl GtPenalty {
     }
 }
 
+/// Which of the network's disparity maps the ground-truth term judges
+/// (`vopyd train --gt-scales`).
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum GtScales {
+    /// The final map and the estimator's three coarser levels, each upsampled
+    /// to the input size: four terms, summed.
+    #[default]
+    All,
+    /// The final map alone. The coarser levels, upsampled, cannot have the
+    /// edges the ground truth has, and with `all` they carry three of the
+    /// four terms (the estimator's finest level, at H/2, is judged twice:
+    /// on its own and inside the final map).
+    Final,
+}
+
+impl GtScales {
+    /// The flag's spelling.
+    pub fn name(self) -> &'static str {
+        match self {
+            GtScales::All => "all",
+            GtScales::Final => "final",
+        }
+    }
+
+    /// Whether the ground-truth term judges scale `s` (0: the final map).
+    pub fn judges(self, s: usize) -> bool {
+        s == 0 || self == GtScales::All
+    }
+}
+
 /// The default weight of the ground-truth term: at 1 its berHu in log
 /// disparity, summed over the four scales, is of the order of the stereo
 /// terms early in a run (about 1) and falls below them as abs rel falls
@@ -177,6 +218,8 @@ pub struct LossOptions {
     /// The extra weight of the pixels of [`gt_edge_band`] in the ground-truth
     /// term's mean: they weigh 1 + this, the others 1 (0: all alike).
     pub gt_edge_weight: f32,
+    /// The maps the ground-truth term judges.
+    pub gt_scales: GtScales,
 }
 
 impl Default for LossOptions {
@@ -190,6 +233,7 @@ impl Default for LossOptions {
             gt_gradient: 0.0,
             gt_loss: GtPenalty::Berhu,
             gt_edge_weight: 0.0,
+            gt_scales: GtScales::All,
         }
     }
 }
@@ -214,7 +258,8 @@ pub struct LossTerms {
     pub inner: f32,
     /// L_out (0 for PyD-Net).
     pub outer: f32,
-    /// The ground-truth term: Σ over scales of [`gt_loss`] (or [`gt_l1_loss`]), plus
+    /// The ground-truth term: Σ over the judged scales ([`GtScales`]) of
+    /// [`gt_loss`] (or [`gt_l1_loss`]), plus
     /// [`gt_gradient_loss`] of the full-size disparity times its weight; 0
     /// without ground-truth supervision.
     #[serde(default)]
@@ -656,6 +701,7 @@ pub fn total_loss(
     for (s, disparity) in scales.enumerate() {
         // Scale 0 is at the input size; the others are upsampled once, for
         // every term that wants them there.
+        let gt = gt.filter(|_| options.gt_scales.judges(s));
         let upsampled = (s > 0 && (options.full_res || gt.is_some()))
             .then(|| upsample_to(disparity.clone(), [h, w]));
         if let Some(gt) = gt {

@@ -16,7 +16,7 @@ pub mod vo_scale;
 
 pub use data::{PointsSource, TrainDataError, TrainSet};
 pub use engine::BurnEngine;
-pub use loss::{GtPenalty, LossOptions, LossTerms, LossWeights, Supervision};
+pub use loss::{GtPenalty, GtScales, LossOptions, LossTerms, LossWeights, Supervision};
 pub use net::{Ablation, NetPart, TrainNet};
 pub use trainer::{
     learning_rate, StepReport, TrainConfig, TrainDevice, TrainError, TrainState, Trainer,

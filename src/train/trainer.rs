@@ -11,7 +11,9 @@
 //!   (written with the checkpoint).
 
 use super::data::{batch, Augment, PointsSource, TrainDataError, TrainSet};
-use super::loss::{total_loss, GtPenalty, LossOptions, LossTerms, LossWeights, Supervision};
+use super::loss::{
+    total_loss, GtPenalty, GtScales, LossOptions, LossTerms, LossWeights, Supervision,
+};
 use super::net::{Ablation, NetPart, TrainNet};
 use crate::model::weights::StorageDtype;
 use crate::model::{Shape, Variant, Weights, WeightsError};
@@ -93,6 +95,10 @@ pub struct TrainConfig {
     /// from before it.
     #[serde(default)]
     pub gt_edge_weight: f32,
+    /// The maps the ground-truth term judges (`--gt-scales`); all four in
+    /// runs from before it.
+    #[serde(default)]
+    pub gt_scales: GtScales,
     /// Parts of the network held still (`--freeze`): their parameters keep
     /// their initial values; none in runs from before it.
     #[serde(default)]
@@ -172,6 +178,10 @@ impl TrainConfig {
                     format!("--gt-edge-weight {}", self.gt_edge_weight),
                     self.gt_edge_weight > 0.0,
                 ),
+                (
+                    format!("--gt-scales {}", self.gt_scales.name()),
+                    self.gt_scales != GtScales::All,
+                ),
             ] {
                 if set {
                     return Err(TrainError::Config(format!(
@@ -191,6 +201,7 @@ impl TrainConfig {
             gt_gradient: self.gt_gradient,
             gt_loss: self.gt_loss,
             gt_edge_weight: self.gt_edge_weight,
+            gt_scales: self.gt_scales,
         })
     }
 }

@@ -126,6 +126,12 @@ pub struct Args {
     /// both [default: 0, all pixels alike].
     #[arg(long, value_name = "W", value_parser = parse_weight_or_zero, allow_negative_numbers = true, conflicts_with = "resume")]
     pub gt_edge_weight: Option<f32>,
+    /// The maps the ground-truth term judges: all (the final map and the
+    /// estimator's three coarser levels, upsampled to the input size) or
+    /// final (the final map alone, where the edges are drawn); with
+    /// --supervision gt or both [default: all].
+    #[arg(long, value_enum, value_name = "SCALES", conflicts_with = "resume")]
+    pub gt_scales: Option<vopyd::train::GtScales>,
     /// Hold these parts of the network at their initial values and train the
     /// rest: autoencoder, estimator (PyD-Net's or Monodepth's encoder and
     /// decoder) or skip; repeat or separate by commas. For example
@@ -172,6 +178,7 @@ fn check_loss_flags(args: &Args) -> Result<()> {
             ("--gt-gradient", args.gt_gradient.is_some()),
             ("--gt-loss", args.gt_loss.is_some()),
             ("--gt-edge-weight", args.gt_edge_weight.is_some()),
+            ("--gt-scales", args.gt_scales.is_some()),
         ] {
             if given {
                 bail!(
@@ -315,6 +322,7 @@ pub fn run(args: Args) -> Result<()> {
                 gt_gradient: args.gt_gradient.unwrap_or(0.0),
                 gt_loss: args.gt_loss.unwrap_or_default(),
                 gt_edge_weight: args.gt_edge_weight.unwrap_or(0.0),
+                gt_scales: args.gt_scales.unwrap_or_default(),
                 freeze: frozen_parts(&args.freeze),
             };
             // Bad loss settings are refused before the data is read.
@@ -482,6 +490,9 @@ fn describe_loss(config: &TrainConfig) -> String {
         }
         if config.gt_edge_weight > 0.0 {
             parts.push(format!("gt edge weight {}", config.gt_edge_weight));
+        }
+        if config.gt_scales != vopyd::train::GtScales::All {
+            parts.push(format!("gt scales {}", config.gt_scales.name()));
         }
     }
     if config.supervision.uses_stereo() {
