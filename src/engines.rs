@@ -10,6 +10,7 @@ use crate::cpu::CpuEngine;
 use crate::engine::{check_precision, Backend, Engine, EngineError, Precision};
 use crate::gpu::{ConvFamily, GpuEngine, GpuOptions};
 use crate::model::{Shape, Weights};
+use crate::post::GuidedMedian;
 
 /// `Cpu` or `Gpu` for `backend`: `Auto` looks for a real GPU. The note, when
 /// there is one, says why `auto` fell back to the CPU, for the caller to log.
@@ -54,12 +55,21 @@ pub struct EngineSpec {
     /// (fp16 storage only): to measure what fp16 arithmetic buys on a device
     /// (`bench --fp32-products`).
     pub fp32_products: bool,
+    /// Refine every frame's depth edges ([`crate::post::guided`]) with the
+    /// default filter, [scaled](GuidedMedian::scaled_to) to the network's width.
+    pub refine_edges: bool,
 }
 
 impl EngineSpec {
     /// The network size this spec gives `weights`.
     pub fn shape_for(&self, weights: &Weights) -> Shape {
         self.shape.or(weights.trained_size()).unwrap_or_default()
+    }
+
+    /// The edge filter this spec asks for at `shape`, if any.
+    pub fn edge_filter(&self, shape: Shape) -> Option<GuidedMedian> {
+        self.refine_edges
+            .then(|| GuidedMedian::default().scaled_to(shape.width()))
     }
 
     /// GPU engine options for this spec (validation and caches as their defaults).
@@ -70,6 +80,7 @@ impl EngineSpec {
             profile: self.profile,
             conv_family: self.conv_family,
             fp16_arithmetic: !self.fp32_products,
+            refine_edges: self.refine_edges,
             ..GpuOptions::default()
         }
     }
@@ -86,7 +97,9 @@ pub fn build(spec: &EngineSpec, weights: Weights) -> Result<Box<dyn Engine>, Eng
         _ => {
             let shape = spec.shape_for(&weights);
             Ok(Box::new(
-                CpuEngine::new(weights, shape).with_profile(spec.profile),
+                CpuEngine::new(weights, shape)
+                    .with_profile(spec.profile)
+                    .with_refine_edges(spec.edge_filter(shape)),
             ))
         }
     }

@@ -1,5 +1,5 @@
-//! Post-processing: flip averaging (Godard et al. 2017), disparity to
-//! depth, and the reply's map: REP 118's NaN / +Inf and the nearest
+//! Post-processing: flip averaging (Godard et al. 2017), edge refinement
+//! ([`guided`]), disparity to depth, and the reply's map: REP 118's NaN / +Inf and the nearest
 //! resampling to a camera's grid (docs/ipc.md, "ROS-style output").
 //!
 //! The resampling is nearest-neighbour with half-pixel centres, in exact
@@ -12,6 +12,9 @@
 //! a GPU (kernels/camera_map.comp), cannot change a single bit of the result.
 
 use crate::engine::{DepthParams, MapKind, MapRequest, Prediction};
+
+pub mod guided;
+pub use guided::GuidedMedian;
 
 /// Weight of the flipped pass at column `j` of `w`: `1 − clip(20·(j/(w−1) − 0.05), 0, 1)`.
 pub fn left_ramp(j: usize, w: usize) -> f32 {

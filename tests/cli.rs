@@ -159,6 +159,69 @@ fn infer_writes_the_library_result_as_npy_and_a_picture() {
 }
 
 #[test]
+fn refine_edges_writes_the_guided_median_of_the_networks_map() {
+    let f = Fixture::new();
+    let (rgb, _) = f.write_inputs();
+    ok(vopyd(&[
+        "init-weights",
+        "--variant",
+        "vopydnet",
+        "--seed",
+        "5",
+        "--out",
+        &f.s("w.safetensors"),
+    ]));
+    let infer = |out: &str, extra: &[&str]| {
+        let mut args = vec![
+            "infer".to_string(),
+            "--weights".into(),
+            f.s("w.safetensors"),
+            "--image".into(),
+            f.s("frame.png"),
+            "--points".into(),
+            f.s("points.txt"),
+            "--intrinsics".into(),
+            K.into(),
+            "--size".into(),
+            "128x256".into(),
+            "--out-disparity".into(),
+            f.s(out),
+        ];
+        args.extend(extra.iter().map(|a| a.to_string()));
+        ok(vopyd(&args.iter().map(String::as_str).collect::<Vec<_>>()));
+        read_npy(&f.path(out)).1
+    };
+    let plain = infer("plain.npy", &[]);
+    let refined = infer("refined.npy", &["--refine-edges"]);
+    // The filter of the library, on the CLI's own map and the network's
+    // input image, gives the CLI's refined map exactly (`--refine-edges` is
+    // an engine flag: infer, demo, eval and bench take it alike).
+    let frame = FrameView::new(&rgb, 320, 100, 960, PixelFormat::Rgb8).unwrap();
+    let shape = Shape::new(128, 256).unwrap();
+    let guide = prep::frame_to_tensor(&frame, shape);
+    let mut want = vec![0.0; plain.len()];
+    // The default window, for a 512-wide grid, scaled to this one's 256.
+    let filter = vopyd::post::GuidedMedian::default().scaled_to(256);
+    assert_eq!((filter.radius, filter.step), (10, 2));
+    filter.apply(&plain, &guide, 256, 128, &mut want);
+    assert_eq!(refined, want);
+    assert_ne!(refined, plain);
+
+    // Where there is no network map to refine, the flag is refused by name.
+    let data = f.s("no-such-data");
+    for extra in [
+        &["--points-only", "linear"][..],
+        &["--weights", "w.safetensors", "--map", "base"],
+    ] {
+        let mut args = vec!["eval", "--data", &data, "--refine-edges"];
+        args.extend_from_slice(extra);
+        let out = vopyd(&args);
+        assert!(!out.status.success());
+        assert!(stderr(&out).contains("--refine-edges"), "{}", stderr(&out));
+    }
+}
+
+#[test]
 fn post_processing_changes_the_result() {
     let f = Fixture::new();
     f.write_inputs();

@@ -82,6 +82,7 @@ fn options(precision: Precision, alias: bool) -> GpuOptions {
         fp16_arithmetic: true,
         frame_timeout: std::time::Duration::from_secs(600),
         conv_family: None,
+        refine_edges: false,
     }
 }
 
@@ -1038,4 +1039,53 @@ fn camera_size_and_rep118_maps_made_on_the_gpu_follow_the_cpu_rule() {
         );
         assert_clean(&gpu);
     }
+}
+
+/// `refine_edges` on the GPU engine: its map, and the service's camera-size
+/// map, are the host refiner's of its own unrefined map, with and without PP.
+#[test]
+fn refined_maps_are_the_guided_median_of_the_gpu_map() {
+    let _serial = serial();
+    let shape = Shape::new(64, 128).unwrap();
+    let variant = Variant::VopydNet;
+    let sample = Sample::for_variant(shape, variant);
+    let (weights, _) = calibrated(variant, shape, &sample, 7);
+    let Some(mut plain) = engine(&weights, shape, &options(Precision::Fp32, true)) else {
+        return;
+    };
+    let mut refining_options = options(Precision::Fp32, true);
+    refining_options.refine_edges = true;
+    let Some(mut refining) = engine(&weights, shape, &refining_options) else {
+        return;
+    };
+    let filter = post::GuidedMedian::default().scaled_to(shape.width());
+    let frame = sample.frame();
+    for pp in [false, true] {
+        let req = request(&sample.sparse, pp);
+        let mut want = Prediction::default();
+        plain.run(&frame, &req, &mut want).unwrap();
+        let unrefined = want.disparity.clone();
+        post::guided::HostRefiner::new(filter).refine(&frame, shape, &DEPTH, &mut want);
+        assert_ne!(
+            want.disparity, unrefined,
+            "pp={pp}: the filter changes the map"
+        );
+        let mut got = Prediction::default();
+        refining.run(&frame, &req, &mut got).unwrap();
+        assert_eq!(got, want, "pp={pp}");
+        let map = MapRequest {
+            kind: MapKind::Depth,
+            rep118: true,
+            grid: (90, 200),
+        };
+        let mut expected = vec![0.0; map.len()];
+        post::finish_map(&mut want.clone(), (64, 128), &map, &DEPTH, &mut expected);
+        let mut served = vec![0.0; map.len()];
+        refining
+            .infer_map(&frame, &req, &map, &mut served, &mut Prediction::default())
+            .unwrap();
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&served), bits(&expected), "pp={pp}");
+    }
+    assert_clean(&refining);
 }

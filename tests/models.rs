@@ -373,3 +373,116 @@ fn ship_check_applies_the_shipping_rule_to_real_eval_reports() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("eval-test.json"), "{err}");
 }
+
+#[test]
+fn edge_refinement_is_the_guided_median_of_the_engines_map_and_finds_more_edges() {
+    use glam::Vec3;
+    use vopyd::engine::{DepthParams, MapKind, MapRequest, Prediction};
+    use vopyd::pipeline::{depth_scale, FrameOptions, FrameRunner};
+    use vopyd::post::{self, GuidedMedian};
+    use vopyd::prep::{frame_to_tensor, FrameView, PixelFormat, PointsFrame};
+    let weights = shipped_vopydnet();
+    let (dataset, shape) = sample_dataset_and_shape(&weights);
+    let (gw, gh) = (shape.width(), shape.height());
+    let seq = &dataset.sequences[0];
+    let image = seq.left(0).unwrap();
+    let (w, h) = (image.width() as usize, image.height() as usize);
+    let frame = FrameView::new(image.as_raw(), w, h, 3 * w, PixelFormat::Rgb8).unwrap();
+    let points: Vec<Vec3> = seq
+        .points(0, vopyd::dataset::PointsSource::Mono)
+        .unwrap()
+        .1
+        .unwrap()
+        .into_iter()
+        .map(Vec3::from_array)
+        .collect();
+    let k = seq.calib.intrinsics();
+    let baseline_m = seq.calib.baseline as f32;
+    let options = FrameOptions {
+        baseline_m,
+        max_depth_m: 80.0,
+        post_process: false,
+    };
+    let filter = GuidedMedian::default();
+    // What `--refine-edges` builds: the default filter scaled to the grid.
+    let spec = vopyd::engines::EngineSpec {
+        refine_edges: true,
+        shape: Some(shape),
+        ..Default::default()
+    };
+    assert_eq!(spec.edge_filter(shape), Some(filter.scaled_to(gw)));
+    assert_eq!(filter.scaled_to(gw), filter, "the default is for this grid");
+    let mut plain_engine = CpuEngine::new(weights.clone(), shape);
+    let mut refining = vopyd::engines::build(&spec, weights).unwrap();
+    let mut runner = FrameRunner::new();
+    let mut run = |engine: &mut dyn vopyd::engine::Engine| -> Prediction {
+        runner
+            .run(engine, &frame, &points, PointsFrame::Camera, &k, &options)
+            .unwrap()
+            .clone()
+    };
+    let plain = run(&mut plain_engine);
+    let refined = run(refining.as_mut());
+
+    // The refined map is the filter applied to the engine's own map, guided
+    // by the network's input image, and its depth is that disparity's.
+    let guide = frame_to_tensor(&frame, shape);
+    let mut want = vec![0.0; gw * gh];
+    filter.apply(&plain.disparity, &guide, gw, gh, &mut want);
+    assert_eq!(refined.disparity, want);
+    assert_ne!(refined.disparity, plain.disparity);
+    let params = DepthParams {
+        scale: depth_scale(baseline_m, k.fx, w),
+        max_depth_m: 80.0,
+    };
+    assert!(refined
+        .depth
+        .iter()
+        .zip(&want)
+        .all(|(&z, &d)| z == post::depth_of(d, &params)));
+    // The host refiner (the GPU engine's, after readback) does the same.
+    let mut host = plain.clone();
+    post::guided::HostRefiner::new(filter).refine(&frame, shape, &params, &mut host);
+    assert_eq!(host, refined);
+
+    // The service's path (a camera-size map with REP 118) finishes the
+    // refined map, not the engine's.
+    let map = MapRequest {
+        kind: MapKind::Depth,
+        rep118: true,
+        grid: (h, w),
+    };
+    let mut served = vec![0.0; map.len()];
+    runner
+        .run_map(
+            refining.as_mut(),
+            &frame,
+            &points,
+            PointsFrame::Camera,
+            &k,
+            &options,
+            &map,
+            &mut served,
+        )
+        .unwrap();
+    let mut expected = vec![0.0; map.len()];
+    post::finish_map(&mut refined.clone(), (gh, gw), &map, &params, &mut expected);
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&served), bits(&expected));
+
+    // On the sample's ground truth, the refined map finds more of its depth
+    // edges, and more of its edges are real.
+    let gt = seq.gt_depth(0).unwrap().unwrap();
+    let gt_grid = eval::resize_nearest(&gt.data, gt.width, gt.height, gw, gh);
+    let boundary = |p: &Prediction| {
+        let mut b = eval::Boundaries::default();
+        b.add(&p.depth, &gt_grid, gw, gh);
+        b.metrics()
+    };
+    let (before, after) = (boundary(&plain), boundary(&refined));
+    eprintln!("sample frame, edge R/P/F1: {before:?} -> {after:?}");
+    assert!(
+        after.recall > before.recall && after.precision > before.precision,
+        "{before:?} -> {after:?}"
+    );
+}

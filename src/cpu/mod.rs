@@ -19,7 +19,7 @@ use crate::engine::{
 use crate::model::graph::{Graph, Input, Interpolation, NodeId, Op};
 use crate::model::spec::Variant;
 use crate::model::{Shape, Weights};
-use crate::post;
+use crate::post::{self, GuidedMedian};
 use crate::prep::{self, FrameView};
 use gemm::PackedA;
 use ops::Conv;
@@ -854,6 +854,10 @@ pub struct CpuEngine {
     resizer: prep::FrameResizer,
     /// The network input of the last frame.
     image: Vec<f32>,
+    /// Edge refinement of every frame's disparity (`--refine-edges`).
+    refine_edges: Option<GuidedMedian>,
+    /// The disparity before refinement, kept between frames.
+    unrefined: Vec<f32>,
 }
 
 impl CpuEngine {
@@ -870,6 +874,8 @@ impl CpuEngine {
             times: Vec::new(),
             resizer: prep::FrameResizer::default(),
             image: Vec::new(),
+            refine_edges: None,
+            unrefined: Vec::new(),
         }
     }
 
@@ -881,6 +887,20 @@ impl CpuEngine {
     /// Times every step of each frame, for [`Engine::layer_times`].
     pub fn with_profile(mut self, profile: bool) -> CpuEngine {
         self.profile = profile;
+        self
+    }
+
+    /// Refines every frame's disparity with `filter` (as it is: the
+    /// caller scales it to the grid), guided by the network's input image,
+    /// after flip post-processing and before depth.
+    ///
+    /// # Panics
+    /// If `filter` does not [validate](GuidedMedian::validate).
+    pub fn with_refine_edges(mut self, filter: Option<GuidedMedian>) -> CpuEngine {
+        if let Some(f) = &filter {
+            f.validate().expect("valid edge refinement parameters");
+        }
+        self.refine_edges = filter;
         self
     }
 
@@ -929,6 +949,20 @@ impl Engine for CpuEngine {
                 times,
                 &mut disparity,
             );
+            if let Some(filter) = &self.refine_edges {
+                let (h, w) = (self.net.shape.height(), self.net.shape.width());
+                std::mem::swap(&mut disparity, &mut self.unrefined);
+                disparity.resize(h * w, 0.0);
+                let started = Instant::now();
+                filter.apply(&self.unrefined, &self.image, w, h, &mut disparity);
+                if self.profile {
+                    self.times.push(LayerTime {
+                        name: "post.refine_edges".into(),
+                        ms: started.elapsed().as_secs_f64() * 1e3,
+                        kernel: None,
+                    });
+                }
+            }
             post::fill_prediction(disparity, &request.depth, out);
         });
         Ok(())

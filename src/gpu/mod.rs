@@ -103,6 +103,10 @@ pub struct GpuOptions {
     /// the family the planner's rule picks (see [`plan::conv_family`]): to
     /// compare the families (`vopyd bench --conv-family`) and test each.
     pub conv_family: Option<ConvFamily>,
+    /// Refine every frame's depth edges ([`crate::post::guided`]) with the
+    /// default filter scaled to the network's width. It runs on the host
+    /// after the disparity is read back, for now.
+    pub refine_edges: bool,
 }
 
 impl Default for GpuOptions {
@@ -120,6 +124,7 @@ impl Default for GpuOptions {
             fp16_arithmetic: true,
             frame_timeout: Duration::from_secs(300),
             conv_family: None,
+            refine_edges: false,
         }
     }
 }
@@ -176,6 +181,8 @@ pub struct GpuEngine {
     load: LoadReport,
     /// The io buffer was replaced but the frames are not recorded again yet.
     stale: bool,
+    /// Edge refinement after readback (`GpuOptions::refine_edges`).
+    refiner: Option<crate::post::guided::HostRefiner>,
 }
 
 impl GpuEngine {
@@ -243,6 +250,11 @@ impl GpuEngine {
                 cache: cache_status,
             },
             stale: false,
+            refiner: options.refine_edges.then(|| {
+                crate::post::guided::HostRefiner::new(
+                    crate::post::GuidedMedian::default().scaled_to(shape.width()),
+                )
+            }),
         })
     }
 
@@ -288,6 +300,9 @@ impl GpuEngine {
         unsafe {
             self.read_io(self.plan.io.disparity, &mut out.disparity);
             self.read_io(self.plan.io.depth, &mut out.depth);
+        }
+        if let Some(refiner) = &mut self.refiner {
+            refiner.refine(frame, self.shape, &request.depth, out);
         }
         Ok(())
     }
@@ -487,7 +502,9 @@ impl Engine for GpuEngine {
         scratch: &mut Prediction,
     ) -> Result<(), EngineError> {
         map.check(dst.len())?;
-        if map.is_plain(self.shape) {
+        // A refined map is made on the host, so it is finished there too.
+        let on_device = self.refiner.is_none();
+        if on_device && map.is_plain(self.shape) {
             self.run_frame(frame, request, None)?;
             let offset = match map.kind {
                 MapKind::Disparity => self.plan.io.disparity,
@@ -495,7 +512,7 @@ impl Engine for GpuEngine {
             };
             // SAFETY: dst holds H×W values (checked) and the frame completed.
             unsafe { self.read_io(offset, dst) };
-        } else if self.maps_on_device(map, frame_bytes(frame)) {
+        } else if on_device && self.maps_on_device(map, frame_bytes(frame)) {
             let offset = self.run_frame(frame, request, Some(map))?;
             // SAFETY: run_frame sized the io buffer for map.len() values at
             // `offset`, dst holds as many (checked), and the frame completed.

@@ -99,6 +99,9 @@ pub struct EngineConfig {
     pub device: u32,
     /// Flip post-processing (two passes per frame).
     pub post_processing: bool,
+    /// Edge refinement (`crate::post::guided`) with its default
+    /// parameters, after post-processing.
+    pub refine_edges: bool,
 }
 
 /// What the depth service carries.
@@ -319,6 +322,7 @@ impl Config {
             profile: false,
             conv_family: None,
             fp32_products: false,
+            refine_edges: self.engine.refine_edges,
         }
     }
 }

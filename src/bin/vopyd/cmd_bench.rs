@@ -92,6 +92,11 @@ pub struct Args {
     /// Post-processing settings to run; `--pp` alone means on.
     #[arg(long, value_enum, default_value = "both", num_args = 0..=1, default_missing_value = "on")]
     pub pp: PpArg,
+    /// Refine every frame's depth edges, as `infer --refine-edges` does, to
+    /// measure what it costs (on the GPU backend it runs on the host, after
+    /// readback).
+    #[arg(long)]
+    pub refine_edges: bool,
     /// Backends to run, comma-separated (cpu,gpu).
     #[arg(long, value_enum, value_delimiter = ',', default_value = "cpu")]
     pub backend: Vec<Backend>,
@@ -278,6 +283,7 @@ pub fn run(args: Args) -> Result<()> {
             profile,
             conv_family: args.conv_family,
             fp32_products: args.fp32_products,
+            refine_edges: args.refine_edges,
         };
         let mut built = matrix::Built::new(&spec, weights).with_context(|| {
             format!(

@@ -200,6 +200,9 @@ fn print_network_report(args: &Args, method: &str, report: &EvalReport) {
 }
 
 fn run_points_only(args: &Args, mode: eval::PointsOnly) -> Result<()> {
+    if args.engine.refine_edges {
+        anyhow::bail!("--refine-edges refines a network's map; --points-only scores the points alone, with no network: drop one of them");
+    }
     let dataset = open_dataset(args)?;
     let frames = dataset.frame_count();
     eprintln!(
@@ -251,6 +254,9 @@ fn run_network_map(args: &Args) -> Result<()> {
     };
     if args.pp {
         return Err(refuse("--pp"));
+    }
+    if args.engine.refine_edges {
+        return Err(refuse("--refine-edges"));
     }
     if args.engine.backend != vopyd::engine::Backend::Cpu {
         return Err(refuse("--backend"));
@@ -377,6 +383,7 @@ pub fn run(args: Args) -> Result<()> {
             "variant": variant.name(),
             "size": shape.to_string(),
             "pp": args.pp,
+            "refine_edges": args.engine.refine_edges,
             "ablation": ablation,
             "map": args.map,
         });

@@ -65,6 +65,7 @@ pub fn run(args: Args) -> Result<()> {
             profile: false,
             conv_family: None,
             fp32_products: false,
+            refine_edges: false,
         };
         let t = std::time::Instant::now();
         let engine = vopyd::engines::build_gpu(&spec, &weights)?;

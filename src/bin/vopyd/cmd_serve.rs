@@ -51,6 +51,9 @@ pub struct Args {
     /// engine.post_processing = true.
     #[arg(long)]
     pub pp: bool,
+    /// engine.refine_edges = true.
+    #[arg(long)]
+    pub refine_edges: bool,
     /// service.output.
     #[arg(long, value_enum)]
     pub output: Option<Output>,
@@ -116,6 +119,9 @@ impl Args {
         }
         if self.pp {
             c.engine.post_processing = true;
+        }
+        if self.refine_edges {
+            c.engine.refine_edges = true;
         }
         if let Some(v) = self.output {
             c.service.output = v;
@@ -235,7 +241,12 @@ pub fn run(args: Args) -> Result<()> {
         precision = info.precision,
         h = shape.height(),
         w = shape.width(),
-        pp = if options.post_process { " with PP" } else { "" },
+        pp = match (options.post_process, c.engine.refine_edges) {
+            (false, false) => "",
+            (true, false) => " with PP",
+            (false, true) => " with edge refinement",
+            (true, true) => " with PP and edge refinement",
+        },
         stats = stats_file.display(),
     );
     eprintln!(

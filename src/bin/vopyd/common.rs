@@ -24,6 +24,11 @@ pub struct EngineArgs {
     /// Vulkan device index from `vopyd devices` (gpu backend; default: the best GPU).
     #[arg(long)]
     pub device: Option<usize>,
+    /// Edge refinement: an image-guided weighted median of the network's
+    /// disparity, which turns its blurred depth edges into steps where the
+    /// image changes (docs/training.md, "Edge refinement").
+    #[arg(long)]
+    pub refine_edges: bool,
 }
 
 impl EngineArgs {
@@ -37,6 +42,7 @@ impl EngineArgs {
             profile: false,
             conv_family: None,
             fp32_products: false,
+            refine_edges: self.refine_edges,
         }
     }
 }

@@ -1,0 +1,332 @@
+//! Edge refinement (`--refine-edges`): an image-guided weighted median of
+//! the network's disparity on its own grid.
+//!
+//! Why: the networks place the level of road, walls and objects well, but
+//! draw each depth edge as a ramp several pixels wide (issue 28: the
+//! shipped map's edges are softer than the ground truth blurred by 6 px).
+//! A median turns a ramp into a step, and weighting each neighbour by how
+//! like the pixel it is in colour puts the step where the image changes,
+//! which at an object's outline is where the depth changes. A mean (a joint
+//! bilateral filter) would keep the ramp.
+//!
+//! The filter, for every pixel p of the `w × h` grid:
+//! - the samples are the pixels q = p + (i·step, j·step) for integers i, j
+//!   with |i·step|, |j·step| ≤ radius, inside the grid (p itself among them);
+//! - q weighs exp(−‖c_p − c_q‖² / (2σ²)), c the network's input image at
+//!   that pixel (RGB in [0, 1]);
+//! - the output is the weighted median of the samples' disparities: the
+//!   least value v whose samples at or below v weigh at least half the total.
+//!
+//! Every output is one of its input disparities, so the filter invents no
+//! depth, and a map that is constant over a window stays so.
+
+use rayon::prelude::*;
+
+/// The parameters of the guided median.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct GuidedMedian {
+    /// How far the window reaches from its centre, in grid pixels along each axis.
+    pub radius: usize,
+    /// The spacing of the window's samples, in grid pixels (1: every pixel).
+    pub step: usize,
+    /// The colour distance (RGB in [0, 1]) at which a neighbour's weight
+    /// falls to e^(−1/2).
+    pub sigma: f32,
+}
+
+impl Default for GuidedMedian {
+    /// The parameters chosen on world 2's validation sets (docs/training.md,
+    /// "Edge refinement"): an 11 × 11 lattice of samples 4 px apart, 41 px
+    /// across on the 256×512 grid, wider than the network's ramps.
+    fn default() -> Self {
+        GuidedMedian {
+            radius: 20,
+            step: 4,
+            sigma: 0.05,
+        }
+    }
+}
+
+/// Parameters that describe no filter.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum GuidedMedianError {
+    /// A step of 0, or one that leaves the window with only its centre.
+    #[error("the edge filter's step must be at least 1 and at most its radius (radius {radius}, step {step})")]
+    Step {
+        /// The radius given.
+        radius: usize,
+        /// The step given.
+        step: usize,
+    },
+    /// A colour scale that is not a positive finite number.
+    #[error("the edge filter's colour scale sigma must be a finite number above 0, not {0}")]
+    Sigma(f32),
+}
+
+impl GuidedMedian {
+    /// Checks that the parameters describe a filter.
+    pub fn validate(&self) -> Result<(), GuidedMedianError> {
+        if self.step == 0 || self.step > self.radius {
+            return Err(GuidedMedianError::Step {
+                radius: self.radius,
+                step: self.step,
+            });
+        }
+        if !(self.sigma.is_finite() && self.sigma > 0.0) {
+            return Err(GuidedMedianError::Sigma(self.sigma));
+        }
+        Ok(())
+    }
+
+    /// These parameters for a grid `width` px wide, when they are meant for
+    /// a 512-px-wide one (VOPyD-Net's 256×512, where [`Default`] was
+    /// chosen): radius and step scaled in proportion (each at least 1, the
+    /// step at most the radius), so that the window covers the same share
+    /// of the image and has the same samples at every network size.
+    pub fn scaled_to(&self, width: usize) -> GuidedMedian {
+        let scale = |v: usize| ((v * width) as f64 / 512.0).round().max(1.0) as usize;
+        let radius = scale(self.radius);
+        GuidedMedian {
+            radius,
+            step: scale(self.step).min(radius),
+            sigma: self.sigma,
+        }
+    }
+
+    /// The samples of one window: `(2·⌊radius/step⌋ + 1)²` at most.
+    pub fn window_samples(&self) -> usize {
+        (2 * (self.radius / self.step) + 1).pow(2)
+    }
+
+    /// Filters the `w × h` disparity map `disparity` into `out`, guided by
+    /// `guide`, the network's input image as three planes (R, G, B) of
+    /// `w × h` values in [0, 1].
+    ///
+    /// # Panics
+    /// If the parameters do not [validate](Self::validate), or a buffer is
+    /// not the grid's size.
+    pub fn apply(&self, disparity: &[f32], guide: &[f32], w: usize, h: usize, out: &mut [f32]) {
+        self.validate().expect("valid guided median parameters");
+        assert_eq!(disparity.len(), w * h, "disparity size");
+        assert_eq!(guide.len(), 3 * w * h, "guide image size");
+        assert_eq!(out.len(), w * h, "output size");
+        let (red, rest) = guide.split_at(w * h);
+        let (green, blue) = rest.split_at(w * h);
+        let reach = (self.radius / self.step) as isize;
+        let step = self.step as isize;
+        let scale = -1.0 / (2.0 * self.sigma * self.sigma);
+        let samples = self.window_samples();
+        out.par_chunks_mut(w).enumerate().for_each_init(
+            || Vec::with_capacity(samples),
+            |window: &mut Vec<(f32, f32)>, (y, row)| {
+                for (x, value) in row.iter_mut().enumerate() {
+                    let p = y * w + x;
+                    let colour = [red[p], green[p], blue[p]];
+                    window.clear();
+                    for j in -reach..=reach {
+                        let Some(qy) = offset(y, j * step, h) else {
+                            continue;
+                        };
+                        for i in -reach..=reach {
+                            let Some(qx) = offset(x, i * step, w) else {
+                                continue;
+                            };
+                            let q = qy * w + qx;
+                            let distance = (red[q] - colour[0]).powi(2)
+                                + (green[q] - colour[1]).powi(2)
+                                + (blue[q] - colour[2]).powi(2);
+                            window.push((disparity[q], (distance * scale).exp()));
+                        }
+                    }
+                    *value = weighted_median(window);
+                }
+            },
+        );
+    }
+}
+
+/// Edge refinement for an engine that does not keep its input image on the
+/// host (the GPU engine reads its disparity back): the frame is resized
+/// again as every engine resizes it ([`crate::prep::FrameResizer`]), and
+/// the prediction's disparity and depth are replaced by the refined ones.
+#[derive(Debug)]
+pub struct HostRefiner {
+    filter: GuidedMedian,
+    resizer: crate::prep::FrameResizer,
+    guide: Vec<f32>,
+    unrefined: Vec<f32>,
+}
+
+impl HostRefiner {
+    /// A refiner that applies `filter` as it is.
+    ///
+    /// # Panics
+    /// If `filter` does not [validate](GuidedMedian::validate).
+    pub fn new(filter: GuidedMedian) -> HostRefiner {
+        filter.validate().expect("valid edge refinement parameters");
+        HostRefiner {
+            filter,
+            resizer: Default::default(),
+            guide: Vec::new(),
+            unrefined: Vec::new(),
+        }
+    }
+
+    /// Refines `prediction`, which the network made of `frame` at `shape`,
+    /// and converts the refined disparity to depth by `depth`.
+    pub fn refine(
+        &mut self,
+        frame: &crate::prep::FrameView<'_>,
+        shape: crate::model::Shape,
+        depth: &crate::engine::DepthParams,
+        prediction: &mut crate::engine::Prediction,
+    ) {
+        let (h, w) = (shape.height(), shape.width());
+        self.resizer.run(frame, shape, &mut self.guide);
+        std::mem::swap(&mut prediction.disparity, &mut self.unrefined);
+        let mut refined = std::mem::take(&mut prediction.disparity);
+        refined.resize(h * w, 0.0);
+        self.filter
+            .apply(&self.unrefined, &self.guide, w, h, &mut refined);
+        super::fill_prediction(refined, depth, prediction);
+    }
+}
+
+/// `at + delta` if it lies in `0..len`.
+fn offset(at: usize, delta: isize, len: usize) -> Option<usize> {
+    let q = at as isize + delta;
+    (0..len as isize).contains(&q).then_some(q as usize)
+}
+
+/// The least value whose samples at or below it weigh at least half the
+/// total, reordering `samples` (value, weight). The centre's own weight is
+/// 1, so the total is never 0.
+fn weighted_median(samples: &mut [(f32, f32)]) -> f32 {
+    samples.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+    let half = 0.5 * samples.iter().map(|s| s.1).sum::<f32>();
+    let mut below = 0.0;
+    for &(value, weight) in samples.iter() {
+        below += weight;
+        if below >= half {
+            return value;
+        }
+    }
+    // Rounding can leave the running sum a hair under half at the end.
+    samples.last().map_or(0.0, |s| s.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn planes(w: usize, h: usize, colour: impl Fn(usize, usize) -> [f32; 3]) -> Vec<f32> {
+        let mut g = vec![0.0; 3 * w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let c = colour(x, y);
+                for (k, v) in c.into_iter().enumerate() {
+                    g[k * w * h + y * w + x] = v;
+                }
+            }
+        }
+        g
+    }
+
+    #[test]
+    fn the_weighted_median_is_the_first_value_past_half_the_weight() {
+        // Weights 1, 1, 3 on 0.1, 0.2, 0.3: half is 2.5, reached at 0.3.
+        let mut s = vec![(0.3, 3.0), (0.1, 1.0), (0.2, 1.0)];
+        assert_eq!(weighted_median(&mut s), 0.3);
+        // Equal weights: the lower median of an even count.
+        let mut s = vec![(0.4, 1.0), (0.1, 1.0), (0.3, 1.0), (0.2, 1.0)];
+        assert_eq!(weighted_median(&mut s), 0.2);
+        // Exactly half: the value that reaches it.
+        let mut s = vec![(0.5, 2.0), (0.7, 2.0)];
+        assert_eq!(weighted_median(&mut s), 0.5);
+    }
+
+    #[test]
+    fn a_ramp_becomes_a_step_where_the_image_changes() {
+        // One row per test line: the image changes colour between x = 7 and
+        // x = 8; the disparity ramps linearly from 0.1 to 0.3 over x = 4..12.
+        let (w, h) = (16, 3);
+        let guide = planes(w, h, |x, _| if x < 8 { [0.2; 3] } else { [0.8; 3] });
+        let ramp = |x: usize| 0.1 + 0.2 * ((x as f32 - 4.0).clamp(0.0, 8.0) / 8.0);
+        let disparity: Vec<f32> = (0..w * h).map(|i| ramp(i % w)).collect();
+        let filter = GuidedMedian {
+            radius: 4,
+            step: 1,
+            sigma: 0.05,
+        };
+        let mut out = vec![0.0; w * h];
+        filter.apply(&disparity, &guide, w, h, &mut out);
+        // The other side's weight is exp(-3·0.36/0.005), nothing: each pixel
+        // takes the median of its own side's samples within 4 px. At x = 7
+        // those are x = 3..=7 (0.1, 0.1, 0.125, 0.15, 0.175), median 0.125;
+        // at x = 8, x = 8..=12 (0.2 ... 0.3), median 0.25.
+        let row = &out[w..2 * w];
+        let close = |a: f32, b: f32| (a - b).abs() < 1e-6;
+        assert!(close(row[7], 0.125), "{row:?}");
+        assert!(close(row[8], 0.25), "{row:?}");
+        // The step between 7 and 8 is 0.125 where the ramp had 0.025.
+        assert!(row[8] - row[7] > 4.0 * (ramp(8) - ramp(7)), "{row:?}");
+        // Far from the ramp the map is constant and stays so.
+        assert!(close(row[0], 0.1) && close(row[15], 0.3), "{row:?}");
+        // Every output is one of the inputs.
+        assert!(out.iter().all(|v| disparity.contains(v)));
+    }
+
+    #[test]
+    fn a_uniform_image_gives_the_plain_median_of_the_lattice() {
+        // Colour alike everywhere: all weights 1. With step 2 and radius 2,
+        // pixel (2, 2) of a 5 × 5 map samples the 3 × 3 lattice of even
+        // coordinates; the map is x + 5y, so those are 0, 2, 4, 10, 12, 14,
+        // 20, 22, 24, median 12. Pixel (0, 0) samples (0|2, 0|2): 0, 2, 10,
+        // 12, lower median 2.
+        let (w, h) = (5, 5);
+        let guide = vec![0.5; 3 * w * h];
+        let disparity: Vec<f32> = (0..w * h).map(|i| i as f32).collect();
+        let filter = GuidedMedian {
+            radius: 2,
+            step: 2,
+            sigma: 0.1,
+        };
+        assert_eq!(filter.window_samples(), 9);
+        let mut out = vec![0.0; w * h];
+        filter.apply(&disparity, &guide, w, h, &mut out);
+        assert_eq!(out[2 * w + 2], 12.0);
+        assert_eq!(out[0], 2.0);
+    }
+
+    #[test]
+    fn the_window_scales_with_the_grid_width() {
+        let d = GuidedMedian::default();
+        assert_eq!((d.scaled_to(512).radius, d.scaled_to(512).step), (20, 4));
+        assert_eq!((d.scaled_to(256).radius, d.scaled_to(256).step), (10, 2));
+        assert_eq!((d.scaled_to(1024).radius, d.scaled_to(1024).step), (40, 8));
+        // Tiny grids keep a valid filter.
+        let tiny = d.scaled_to(8);
+        assert_eq!((tiny.radius, tiny.step), (1, 1));
+        assert!(tiny.validate().is_ok());
+        assert_eq!(d.scaled_to(256).window_samples(), d.window_samples());
+    }
+
+    #[test]
+    fn parameters_that_describe_no_filter_are_refused_by_name() {
+        let bad = |radius, step, sigma| GuidedMedian {
+            radius,
+            step,
+            sigma,
+        };
+        assert!(GuidedMedian::default().validate().is_ok());
+        for (filter, says) in [
+            (bad(4, 0, 0.1), "step"),
+            (bad(2, 3, 0.1), "step"),
+            (bad(4, 1, 0.0), "sigma"),
+            (bad(4, 1, f32::NAN), "sigma"),
+        ] {
+            let err = filter.validate().unwrap_err().to_string();
+            assert!(err.contains(says), "{err}");
+        }
+    }
+}
