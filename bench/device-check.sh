@@ -84,6 +84,13 @@ step layers-vomonodepth "$dev/vopyd" bench --backend gpu --precision fp16 --vari
 step layers-vopydnet-camera "$dev/vopyd" bench --backend gpu --precision fp16 --variant vopydnet \
     --pp off --size "$first_size" --frames 50 --layers --output-size camera --invalid nan \
     --json "$OUT/layers-vopydnet-camera.json"
+# Edge refinement on the device (kernels/guided_median.comp): its
+# `post.refine_edges` layer time against the layers-vopydnet run above
+# (docs/training.md, "Edge refinement"), which decides whether it can be on
+# by default.
+step layers-vopydnet-refined "$dev/vopyd" bench --backend gpu --precision fp16 --variant vopydnet \
+    --pp off --size "$first_size" --frames 50 --layers --refine-edges \
+    --json "$OUT/layers-vopydnet-refined.json"
 # What fp16 arithmetic buys on this device: the same fp16 plans multiplying
 # in fp32 (docs/gpu.md, "Precision"), against the layers-* runs above.
 step layers-vopydnet-fp32-products "$dev/vopyd" bench --backend gpu --precision fp16 \

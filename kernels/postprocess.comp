@@ -4,7 +4,9 @@
 
 // Last step of the frame: optional flip post-processing (Godard et al. 2017)
 // blending the direct pass with the mirrored one, then depth = scale / d
-// capped at the maximum depth, both written to host-visible memory.
+// capped at the maximum depth, both written to host-visible memory. With
+// TO_ACCF the blended disparity goes to accf at DISP_OUT instead, and no
+// depth: edge refinement (guided_median.comp) reads it there and writes both.
 
 layout(constant_id = 0) const uint H = 1;
 layout(constant_id = 1) const uint W = 1;
@@ -13,6 +15,7 @@ layout(constant_id = 3) const uint PP = 0;
 layout(constant_id = 4) const uint HDR = 0;
 layout(constant_id = 5) const uint DISP_OUT = 0;
 layout(constant_id = 6) const uint DEPTH_OUT = 0;
+layout(constant_id = 7) const bool TO_ACCF = false;
 
 layout(local_size_x = 64, local_size_y = 1, local_size_z = 1) in;
 
@@ -35,6 +38,10 @@ void main() {
         const float l = left_ramp(x);
         const float r = left_ramp(W - 1u - x);
         d = r * a + l * b + (1.0 - l - r) * 0.5 * (a + b);
+    }
+    if (TO_ACCF) {
+        accf[DISP_OUT + pix] = d;
+        return;
     }
     const float scale = io[HDR + HDR_DEPTH_SCALE];
     const float max_depth = io[HDR + HDR_MAX_DEPTH];

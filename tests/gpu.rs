@@ -1041,51 +1041,104 @@ fn camera_size_and_rep118_maps_made_on_the_gpu_follow_the_cpu_rule() {
     }
 }
 
-/// `refine_edges` on the GPU engine: its map, and the service's camera-size
-/// map, are the host refiner's of its own unrefined map, with and without PP.
+/// `refine_edges` on the GPU engine (kernels/guided_median.comp): its map
+/// is the CPU filter's, applied to the GPU's own unrefined map with the
+/// network's input image as the guide, to within the kernel's bisection
+/// (2^-18 of each window's range, with room for rounding), in fp32 and fp16,
+/// with and without PP; the service's camera-size map is made from it.
 #[test]
-fn refined_maps_are_the_guided_median_of_the_gpu_map() {
+fn refined_maps_on_the_gpu_are_the_guided_median_of_its_map() {
     let _serial = serial();
     let shape = Shape::new(64, 128).unwrap();
     let variant = Variant::VopydNet;
     let sample = Sample::for_variant(shape, variant);
-    let (weights, _) = calibrated(variant, shape, &sample, 7);
-    let Some(mut plain) = engine(&weights, shape, &options(Precision::Fp32, true)) else {
-        return;
-    };
-    let mut refining_options = options(Precision::Fp32, true);
-    refining_options.refine_edges = true;
-    let Some(mut refining) = engine(&weights, shape, &refining_options) else {
-        return;
-    };
+    let (weights, image) = calibrated(variant, shape, &sample, 7);
     let filter = post::GuidedMedian::default().scaled_to(shape.width());
+    let (w, h) = (shape.width(), shape.height());
     let frame = sample.frame();
-    for pp in [false, true] {
-        let req = request(&sample.sparse, pp);
-        let mut want = Prediction::default();
-        plain.run(&frame, &req, &mut want).unwrap();
-        let unrefined = want.disparity.clone();
-        post::guided::HostRefiner::new(filter).refine(&frame, shape, &DEPTH, &mut want);
-        assert_ne!(
-            want.disparity, unrefined,
-            "pp={pp}: the filter changes the map"
-        );
-        let mut got = Prediction::default();
-        refining.run(&frame, &req, &mut got).unwrap();
-        assert_eq!(got, want, "pp={pp}");
-        let map = MapRequest {
-            kind: MapKind::Depth,
-            rep118: true,
-            grid: (90, 200),
+    for precision in [Precision::Fp32, Precision::Fp16] {
+        let Some(mut plain) = engine(&weights, shape, &options(precision, true)) else {
+            return;
         };
-        let mut expected = vec![0.0; map.len()];
-        post::finish_map(&mut want.clone(), (64, 128), &map, &DEPTH, &mut expected);
-        let mut served = vec![0.0; map.len()];
-        refining
-            .infer_map(&frame, &req, &map, &mut served, &mut Prediction::default())
-            .unwrap();
-        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-        assert_eq!(bits(&served), bits(&expected), "pp={pp}");
+        let mut refining_options = options(precision, true);
+        refining_options.refine_edges = true;
+        let Some(mut refining) = engine(&weights, shape, &refining_options) else {
+            return;
+        };
+        for pp in [false, true] {
+            let tag = format!("{precision:?} pp={pp}");
+            let req = request(&sample.sparse, pp);
+            let mut unrefined = Prediction::default();
+            plain.run(&frame, &req, &mut unrefined).unwrap();
+            let mut got = Prediction::default();
+            refining.run(&frame, &req, &mut got).unwrap();
+            let mut cpu = vec![0.0; w * h];
+            filter.apply(&unrefined.disparity, &image, w, h, &mut cpu);
+            assert_ne!(
+                cpu, unrefined.disparity,
+                "{tag}: the filter changes the map"
+            );
+            let ranges = window_ranges(&unrefined.disparity, w, h, &filter);
+            let (mut same, mut worst) = (0, 0.0f32);
+            for ((a, b), range) in got.disparity.iter().zip(&cpu).zip(&ranges) {
+                same += (a == b) as usize;
+                worst = worst.max((a - b).abs() / range.max(f32::MIN_POSITIVE));
+            }
+            eprintln!(
+                "{tag}: {same} of {} pixels as the CPU's, the rest within {worst:.2e} of their window's range",
+                w * h
+            );
+            assert!(
+                worst <= 2.0 / 262144.0,
+                "{tag}: {worst:e} of a window's range off"
+            );
+            assert!(
+                same * 100 >= 99 * w * h,
+                "{tag}: {same} of {} pixels",
+                w * h
+            );
+            let depth: Vec<f32> = got
+                .disparity
+                .iter()
+                .map(|&d| post::depth_of(d, &DEPTH))
+                .collect();
+            assert_eq!(
+                depth, got.depth,
+                "{tag}: depth is scale / refined disparity"
+            );
+            let map = MapRequest {
+                kind: MapKind::Depth,
+                rep118: false,
+                grid: (90, 200),
+            };
+            let mut expected = vec![0.0; map.len()];
+            post::finish_map(&mut got.clone(), (h, w), &map, &DEPTH, &mut expected);
+            let mut served = vec![0.0; map.len()];
+            refining
+                .infer_map(&frame, &req, &map, &mut served, &mut Prediction::default())
+                .unwrap();
+            assert_eq!(served, expected, "{tag}");
+        }
+        assert_clean(&refining);
     }
-    assert_clean(&refining);
+}
+
+/// Each pixel's max − min of the disparities its filter window samples.
+fn window_ranges(disparity: &[f32], w: usize, h: usize, filter: &post::GuidedMedian) -> Vec<f32> {
+    let (reach, step) = ((filter.radius / filter.step) as isize, filter.step as isize);
+    (0..w * h)
+        .map(|p| {
+            let (x, y) = ((p % w) as isize, (p / w) as isize);
+            let mut values = (-reach..=reach)
+                .flat_map(|j| (-reach..=reach).map(move |i| (x + i * step, y + j * step)));
+            let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+            for (qx, qy) in values.by_ref() {
+                if qx >= 0 && qy >= 0 && qx < w as isize && qy < h as isize {
+                    let d = disparity[qy as usize * w + qx as usize];
+                    (lo, hi) = (lo.min(d), hi.max(d));
+                }
+            }
+            hi - lo
+        })
+        .collect()
 }

@@ -440,10 +440,6 @@ fn edge_refinement_is_the_guided_median_of_the_engines_map_and_finds_more_edges(
         .iter()
         .zip(&want)
         .all(|(&z, &d)| z == post::depth_of(d, &params)));
-    // The host refiner (the GPU engine's, after readback) does the same.
-    let mut host = plain.clone();
-    post::guided::HostRefiner::new(filter).refine(&frame, shape, &params, &mut host);
-    assert_eq!(host, refined);
 
     // The service's path (a camera-size map with REP 118) finishes the
     // refined map, not the engine's.

@@ -246,6 +246,37 @@ pub struct PostprocessSpec {
     pub disp_out: u32,
     /// Depth output offset in the io buffer.
     pub depth_out: u32,
+    /// Write the disparity to the accf buffer at `disp_out` and no depth,
+    /// for edge refinement (kernels/guided_median.comp) to finish.
+    pub to_accf: Bool32,
+}
+
+/// Edge refinement and depth (kernels/guided_median.comp).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct GuidedMedianSpec {
+    /// Height.
+    pub h: u32,
+    /// Width.
+    pub w: u32,
+    /// Spacing of the samples, in pixels.
+    pub step: u32,
+    /// Samples either way of the centre along each axis (radius / step).
+    pub reach: u32,
+    /// −log2(e) / (2σ²) as f32 bits: the colour weight is 2^(scale·|Δc|²).
+    pub scale_bits: u32,
+    /// Offset of the image tensor's batch item 0 (three planes).
+    pub img_off: u32,
+    /// The image tensor is fp32.
+    pub img_f32: Bool32,
+    /// Offset of the unrefined disparity in the accf buffer.
+    pub d_in: u32,
+    /// Header offset in the io buffer.
+    pub hdr: u32,
+    /// Disparity output offset in the io buffer.
+    pub disp_out: u32,
+    /// Depth output offset in the io buffer.
+    pub depth_out: u32,
 }
 
 /// The reply's map off the network's grid or with REP 118 marking

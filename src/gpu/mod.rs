@@ -104,8 +104,8 @@ pub struct GpuOptions {
     /// compare the families (`vopyd bench --conv-family`) and test each.
     pub conv_family: Option<ConvFamily>,
     /// Refine every frame's depth edges ([`crate::post::guided`]) with the
-    /// default filter scaled to the network's width. It runs on the host
-    /// after the disparity is read back, for now.
+    /// default filter scaled to the network's width, on the device
+    /// (kernels/guided_median.comp), before depth.
     pub refine_edges: bool,
 }
 
@@ -181,8 +181,6 @@ pub struct GpuEngine {
     load: LoadReport,
     /// The io buffer was replaced but the frames are not recorded again yet.
     stale: bool,
-    /// Edge refinement after readback (`GpuOptions::refine_edges`).
-    refiner: Option<crate::post::guided::HostRefiner>,
 }
 
 impl GpuEngine {
@@ -195,12 +193,15 @@ impl GpuEngine {
         let start = Instant::now();
         let ctx = Context::new(options)?;
         let device = &ctx.device;
-        let plan = plan::build_forcing(
+        let plan = plan::build_with(
             weights,
             shape,
             options.alias,
             ctx.elem_bytes() as usize,
             options.conv_family,
+            options
+                .refine_edges
+                .then(|| crate::post::GuidedMedian::default().scaled_to(shape.width())),
         )?;
         let arena = Arena::new(device, &plan, ctx.elem_bytes(), options.frame_capacity)?;
         let descriptors = Descriptors::new(device, plan.dispatches.iter().map(|d| d.window))?;
@@ -250,11 +251,6 @@ impl GpuEngine {
                 cache: cache_status,
             },
             stale: false,
-            refiner: options.refine_edges.then(|| {
-                crate::post::guided::HostRefiner::new(
-                    crate::post::GuidedMedian::default().scaled_to(shape.width()),
-                )
-            }),
         })
     }
 
@@ -300,9 +296,6 @@ impl GpuEngine {
         unsafe {
             self.read_io(self.plan.io.disparity, &mut out.disparity);
             self.read_io(self.plan.io.depth, &mut out.depth);
-        }
-        if let Some(refiner) = &mut self.refiner {
-            refiner.refine(frame, self.shape, &request.depth, out);
         }
         Ok(())
     }
@@ -502,9 +495,7 @@ impl Engine for GpuEngine {
         scratch: &mut Prediction,
     ) -> Result<(), EngineError> {
         map.check(dst.len())?;
-        // A refined map is made on the host, so it is finished there too.
-        let on_device = self.refiner.is_none();
-        if on_device && map.is_plain(self.shape) {
+        if map.is_plain(self.shape) {
             self.run_frame(frame, request, None)?;
             let offset = match map.kind {
                 MapKind::Disparity => self.plan.io.disparity,
@@ -512,7 +503,7 @@ impl Engine for GpuEngine {
             };
             // SAFETY: dst holds H×W values (checked) and the frame completed.
             unsafe { self.read_io(offset, dst) };
-        } else if on_device && self.maps_on_device(map, frame_bytes(frame)) {
+        } else if self.maps_on_device(map, frame_bytes(frame)) {
             let offset = self.run_frame(frame, request, Some(map))?;
             // SAFETY: run_frame sized the io buffer for map.len() values at
             // `offset`, dst holds as many (checked), and the frame completed.

@@ -145,53 +145,6 @@ impl GuidedMedian {
     }
 }
 
-/// Edge refinement for an engine that does not keep its input image on the
-/// host (the GPU engine reads its disparity back): the frame is resized
-/// again as every engine resizes it ([`crate::prep::FrameResizer`]), and
-/// the prediction's disparity and depth are replaced by the refined ones.
-#[derive(Debug)]
-pub struct HostRefiner {
-    filter: GuidedMedian,
-    resizer: crate::prep::FrameResizer,
-    guide: Vec<f32>,
-    unrefined: Vec<f32>,
-}
-
-impl HostRefiner {
-    /// A refiner that applies `filter` as it is.
-    ///
-    /// # Panics
-    /// If `filter` does not [validate](GuidedMedian::validate).
-    pub fn new(filter: GuidedMedian) -> HostRefiner {
-        filter.validate().expect("valid edge refinement parameters");
-        HostRefiner {
-            filter,
-            resizer: Default::default(),
-            guide: Vec::new(),
-            unrefined: Vec::new(),
-        }
-    }
-
-    /// Refines `prediction`, which the network made of `frame` at `shape`,
-    /// and converts the refined disparity to depth by `depth`.
-    pub fn refine(
-        &mut self,
-        frame: &crate::prep::FrameView<'_>,
-        shape: crate::model::Shape,
-        depth: &crate::engine::DepthParams,
-        prediction: &mut crate::engine::Prediction,
-    ) {
-        let (h, w) = (shape.height(), shape.width());
-        self.resizer.run(frame, shape, &mut self.guide);
-        std::mem::swap(&mut prediction.disparity, &mut self.unrefined);
-        let mut refined = std::mem::take(&mut prediction.disparity);
-        refined.resize(h * w, 0.0);
-        self.filter
-            .apply(&self.unrefined, &self.guide, w, h, &mut refined);
-        super::fill_prediction(refined, depth, prediction);
-    }
-}
-
 /// `at + delta` if it lies in `0..len`.
 fn offset(at: usize, delta: isize, len: usize) -> Option<usize> {
     let q = at as isize + delta;

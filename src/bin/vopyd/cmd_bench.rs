@@ -93,8 +93,7 @@ pub struct Args {
     #[arg(long, value_enum, default_value = "both", num_args = 0..=1, default_missing_value = "on")]
     pub pp: PpArg,
     /// Refine every frame's depth edges, as `infer --refine-edges` does, to
-    /// measure what it costs (on the GPU backend it runs on the host, after
-    /// readback).
+    /// measure what it costs (`post.refine_edges` in `--layers`).
     #[arg(long)]
     pub refine_edges: bool,
     /// Backends to run, comma-separated (cpu,gpu).

@@ -32,7 +32,9 @@ mod sparse;
 mod winograd;
 
 pub use conv::{conv_family, ConvFamily, MAX_CONV_KERNEL};
-pub use io::{camera_map_groups, CameraMapMode, MAX_CAMERA_SIDE};
+pub use io::{
+    camera_map_groups, guided_median_groups, CameraMapMode, MAX_CAMERA_SIDE, MAX_GUIDED_REACH,
+};
 
 use super::error::GpuError;
 use super::kernels::{Act, Bool32, Kernel, KernelSpec, SpecConstants};
@@ -358,6 +360,19 @@ pub fn build_forcing(
     storage_bytes: usize,
     force: Option<ConvFamily>,
 ) -> Result<Plan, GpuError> {
+    build_with(weights, shape, alias, storage_bytes, force, None)
+}
+
+/// [`build_forcing`], with every frame's disparity refined by `refine`
+/// (kernels/guided_median.comp) before depth, when it is `Some`.
+pub fn build_with(
+    weights: &Weights,
+    shape: Shape,
+    alias: bool,
+    storage_bytes: usize,
+    force: Option<ConvFamily>,
+    refine: Option<crate::post::GuidedMedian>,
+) -> Result<Plan, GpuError> {
     let graph = Graph::new(weights.variant(), shape);
     let (h, w) = (shape.height(), shape.width());
     let (h2, w2) = shape.sparse(weights.variant());
@@ -384,6 +399,7 @@ pub fn build_forcing(
     let d_off = 0u32;
     let final_off = (D_ITEMS * hw) as u32;
     let mut steps = Vec::new();
+    let mut image = None;
     for (id, node) in graph.iter() {
         if fusions.owner[id.index()].is_some() {
             continue;
@@ -391,7 +407,10 @@ pub fn build_forcing(
         let before = b.pending.len();
         // No wildcard: an op added to the graph must be given an arm here.
         match node.op {
-            Op::Input(Input::Image) => b.frame_to_tensor(io, view(id)?),
+            Op::Input(Input::Image) => {
+                image = Some(view(id)?);
+                b.frame_to_tensor(io, view(id)?)
+            }
             Op::Input(Input::Sparse) => {
                 return Err(unsupported(
                     &graph,
@@ -575,11 +594,21 @@ pub fn build_forcing(
             "the disparity output must be the disparity head or the fused skip tail",
         ));
     };
+    // Edge refinement reads the blended disparity from past the accf
+    // buffer's inputs and writes the io buffer's disparity and depth.
+    let unrefined = (2 * D_ITEMS * hw) as u32;
     for pp in [false, true] {
-        b.postprocess(io, shape, post_input, pp);
+        let to = refine.map(|_| unrefined);
+        b.postprocess(io, shape, post_input, pp, to);
+    }
+    let mut accf = 2 * D_ITEMS * hw;
+    if let Some(filter) = refine {
+        let image = image.expect("every graph reads the image");
+        b.guided_median(io, shape, image, unrefined, &filter)?;
+        accf += hw;
     }
     b.camera_map(io, shape);
-    Ok(b.finish(io, alias, storage_bytes, 2 * D_ITEMS * hw, steps))
+    Ok(b.finish(io, alias, storage_bytes, accf, steps))
 }
 
 /// A node's output inside a plan tensor: its channels start at `channel`.
@@ -658,5 +687,70 @@ mod tests {
             assert_eq!(names.first(), Some(&"frame_to_tensor"));
             assert_eq!(names[names.len() - 2..], ["post.pp", "post.camera"]);
         }
+    }
+
+    #[test]
+    fn edge_refinement_reads_the_blend_past_the_disparities_and_writes_the_outputs() {
+        use crate::gpu::kernels::{GuidedMedianSpec, PostprocessSpec};
+        use crate::post::GuidedMedian;
+        let weights = Weights::glorot(Variant::VopydNet, 1);
+        let shape = Shape::default();
+        let hw = shape.pixels();
+        let plain = build(&weights, shape, true, 2).unwrap();
+        let filter = GuidedMedian::default();
+        let plan = build_with(&weights, shape, true, 2, None, Some(filter)).unwrap();
+        let names: Vec<_> = plan.dispatches.iter().map(|d| d.name.as_str()).collect();
+        assert_eq!(
+            names[names.len() - 4..],
+            ["post", "post.pp", "post.refine_edges", "post.camera"]
+        );
+        // One more plane of fp32 scratch, and nothing else changes size.
+        assert_eq!(plan.accf_elements, plain.accf_elements + hw);
+        assert_eq!(plan.act_elements, plain.act_elements);
+        let scratch = (2 * D_ITEMS * hw) as u32;
+        for d in &plan.dispatches {
+            match d.spec {
+                KernelSpec::Postprocess(PostprocessSpec {
+                    to_accf, disp_out, ..
+                }) => {
+                    assert_eq!((to_accf, disp_out), (1, scratch), "{}", d.name)
+                }
+                KernelSpec::GuidedMedian(GuidedMedianSpec {
+                    step,
+                    reach,
+                    d_in,
+                    disp_out,
+                    depth_out,
+                    scale_bits,
+                    ..
+                }) => {
+                    assert_eq!((step, reach), (4, 5));
+                    assert_eq!(d_in, scratch);
+                    assert_eq!(
+                        (disp_out, depth_out),
+                        (plan.io.disparity as u32, plan.io.depth as u32)
+                    );
+                    // 2^(scale·|Δc|²) = exp(−|Δc|² / (2σ²)) at |Δc| = σ: e^(−1/2).
+                    let s = f32::from_bits(scale_bits);
+                    let w = (s * filter.sigma * filter.sigma).exp2();
+                    assert!((w - (-0.5f32).exp()).abs() < 1e-6, "{w}");
+                    assert_eq!(d.only_pp, None, "refinement runs with and without PP");
+                    // 16 blocks of 8 of the 128 lattice columns, for each of 4
+                    // classes of column; 8 blocks of the 64 rows likewise.
+                    assert_eq!(d.groups, [4 * 16, 4 * 8, 1]);
+                }
+                _ => {}
+            }
+        }
+        // A filter the kernel's tile cannot hold is refused, by name.
+        let wide = GuidedMedian {
+            radius: 36,
+            step: 4,
+            sigma: 0.05,
+        };
+        let err = build_with(&weights, shape, true, 2, None, Some(wide))
+            .err()
+            .unwrap();
+        assert!(err.to_string().contains("reaches 9 samples"), "{err}");
     }
 }
