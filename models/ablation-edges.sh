@@ -63,6 +63,11 @@ wait
 row gt-l1-edge9 --supervision gt --gt-loss l1 --gt-edge-weight 9 &
 row both-full-res-l1-edge9 --supervision both --full-res-loss --gt-loss l1 --gt-edge-weight 9 &
 wait
+# The same with the ground-truth term on the final map alone.
+row gt-l1-edge9-final --supervision gt --gt-loss l1 --gt-edge-weight 9 --gt-scales final &
+row both-full-res-l1-edge9-final --supervision both --full-res-loss --gt-loss l1 --gt-edge-weight 9 \
+    --gt-scales final &
+wait
 score() {
     local name=$1 set=$2
     shift 2

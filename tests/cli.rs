@@ -53,6 +53,18 @@ impl Fixture {
         std::fs::write(self.path("points.txt"), text).unwrap();
         (img.into_raw(), points)
     }
+    /// Seeded VOPyD-Net weights (`init-weights --seed 5`) as w.safetensors.
+    fn write_seeded_vopydnet(&self) {
+        ok(vopyd(&[
+            "init-weights",
+            "--variant",
+            "vopydnet",
+            "--seed",
+            "5",
+            "--out",
+            &self.s("w.safetensors"),
+        ]));
+    }
 }
 
 const K: &str = "200,200,160,50";
@@ -65,15 +77,7 @@ fn read_npy(path: &Path) -> (Vec<u64>, Vec<f32>) {
 fn infer_writes_the_library_result_as_npy_and_a_picture() {
     let f = Fixture::new();
     let (rgb, points) = f.write_inputs();
-    ok(vopyd(&[
-        "init-weights",
-        "--variant",
-        "vopydnet",
-        "--seed",
-        "5",
-        "--out",
-        &f.s("w.safetensors"),
-    ]));
+    f.write_seeded_vopydnet();
     let out = ok(vopyd(&[
         "infer",
         "--weights",
@@ -162,15 +166,7 @@ fn infer_writes_the_library_result_as_npy_and_a_picture() {
 fn refine_edges_writes_the_guided_median_of_the_networks_map() {
     let f = Fixture::new();
     let (rgb, _) = f.write_inputs();
-    ok(vopyd(&[
-        "init-weights",
-        "--variant",
-        "vopydnet",
-        "--seed",
-        "5",
-        "--out",
-        &f.s("w.safetensors"),
-    ]));
+    f.write_seeded_vopydnet();
     let infer = |out: &str, extra: &[&str]| {
         let mut args = vec![
             "infer".to_string(),

@@ -1891,23 +1891,37 @@ fn the_gt_edge_weight_weighs_the_band_in_the_gt_terms_mean() {
     // Through the loss: `--gt-edge-weight 3` on the full-size disparity
     // gives the weighted mean, 0 gives the plain one.
     let with_gt = |weight: f32| {
-        let mut batch = image_batch(
-            Tensor::zeros([1, 3, 3, 12], &device()),
-            Tensor::zeros([1, 3, 3, 12], &device()),
-        );
-        batch.gt = Some(target.clone());
-        let options = LossOptions {
-            supervision: Supervision::Gt,
-            gt_loss: GtPenalty::L1,
-            gt_edge_weight: weight,
-            ..LossOptions::default()
-        };
-        total_loss(&outputs(vec![prediction.clone()]), &batch, &options)
-            .1
-            .gt
+        l1_gt_terms(vec![prediction.clone()], &target, |o| {
+            o.gt_edge_weight = weight
+        })
+        .1
     };
     assert!((with_gt(3.0) - 0.14).abs() < 1e-6, "{}", with_gt(3.0));
     assert!((with_gt(0.0) - 0.2).abs() < 1e-6, "{}", with_gt(0.0));
+}
+
+/// The total loss and the ground-truth term of network outputs `scales`
+/// (full size first) against `target` under `--supervision gt` with the L1
+/// penalty, the options changed by `adjust`; the images are blank.
+fn l1_gt_terms(
+    scales: Vec<Tensor<4>>,
+    target: &Tensor<4>,
+    adjust: impl Fn(&mut LossOptions),
+) -> (f32, f32) {
+    let [b, _, h, w] = target.dims();
+    let mut batch = image_batch(
+        Tensor::zeros([b, 3, h, w], &device()),
+        Tensor::zeros([b, 3, h, w], &device()),
+    );
+    batch.gt = Some(target.clone());
+    let mut options = LossOptions {
+        supervision: Supervision::Gt,
+        gt_loss: GtPenalty::L1,
+        ..LossOptions::default()
+    };
+    adjust(&mut options);
+    let (total, terms) = total_loss(&outputs(scales), &batch, &options);
+    (values(total)[0], terms.gt)
 }
 
 #[test]
@@ -1922,21 +1936,8 @@ fn gt_scales_final_judges_the_final_map_alone() {
         .iter()
         .map(|&(h, r)| Tensor::<4>::full([1, 1, h, 2 * h], 0.1 * r.exp(), &device()))
         .collect::<Vec<_>>();
-    let gt_term = |gt_scales: GtScales| {
-        let mut batch = image_batch(
-            Tensor::zeros([1, 3, 8, 16], &device()),
-            Tensor::zeros([1, 3, 8, 16], &device()),
-        );
-        batch.gt = Some(target.clone());
-        let options = LossOptions {
-            supervision: Supervision::Gt,
-            gt_loss: GtPenalty::L1,
-            gt_scales,
-            ..LossOptions::default()
-        };
-        let (total, terms) = total_loss(&outputs(scales.clone()), &batch, &options);
-        (values(total)[0], terms.gt)
-    };
+    let gt_term =
+        |gt_scales: GtScales| l1_gt_terms(scales.clone(), &target, |o| o.gt_scales = gt_scales);
     let (total, all) = gt_term(GtScales::All);
     assert!((all - 1.1).abs() < 1e-5, "{all}");
     assert!((total - all).abs() < 1e-5, "{total} {all}");
