@@ -372,18 +372,30 @@ fn a_few_steps_lower_the_loss_and_the_checkpoint_resumes_exactly() {
     let exported = vopyd::model::Weights::load(&path).unwrap();
     assert_ne!(exported, init, "training changed the weights");
     let s = &set.samples[0];
-    let cpu = CpuNet::reference(exported, shape)
+    let cpu = CpuNet::reference(exported.clone(), shape)
         .forward(&s.left(), Some(&s.sparse_half(0)))
         .disparity;
+    // The CPU engine's own fast path (Winograd, GEMM) on the same weights:
+    // how far two fp32 summation orders drift apart on this trained net.
+    let fast = CpuNet::new(exported, shape)
+        .forward(&s.left(), Some(&s.sparse_half(0)))
+        .disparity;
+    let reordering = max_abs_diff(&cpu, &fast);
     let dev = training_device();
     let burn = values(trainer.net().forward(
         tensor4(s.left(), [1, 3, 64, 128], &dev),
         Some(tensor4(s.sparse_half(0), [1, 1, 32, 64], &dev)),
     ));
+    // Burn must agree with the reference as closely as the CPU engine's two
+    // paths agree with each other (twice that, at least 1e-4, at most 1e-3):
+    // a wrong layer or weight layout is off by 1e-2 or more. Six steps grow
+    // some weights, and on some machines the drift passes 1e-4 (3.3e-4
+    // between the CPU paths, 1.1e-4 for burn, on an AMD EPYC, 2026-12-24).
     let diff = max_abs_diff(&cpu, &burn);
+    let tolerance = (2.0 * reordering).clamp(1e-4, 1e-3);
     assert!(
-        diff <= 1e-4,
-        "exported trained weights: CPU engine vs burn max abs {diff}"
+        diff <= tolerance,
+        "exported trained weights: CPU engine vs burn max abs {diff} (the CPU paths differ by {reordering})"
     );
 
     // Resume: run A continues past its first checkpoint; B is resumed from a copy of it.
