@@ -1116,6 +1116,37 @@ fn gpu_backend_maps_equal_infer_on_the_gpu() {
     assert_same("gpu depth", &map, &want);
 }
 
+/// `serve --refine-edges` (engine.refine_edges) replies with the map that
+/// `infer --refine-edges` writes, on the CPU and on the GPU (its kernel),
+/// and that map is not the unrefined one.
+#[test]
+fn refined_maps_equal_infer_with_refine_edges_on_both_backends() {
+    let f = Fixture::new();
+    let rgb = frame_rgb(3);
+    let pts = points(200);
+    for backend in ["cpu", "gpu"] {
+        let engine = ["--backend", backend, "--precision", "fp32"];
+        let plain = infer(&f, &format!("plain-{backend}"), &rgb, &pts, &engine, false);
+        let refined_flags = [&engine[..], &["--refine-edges"]].concat();
+        let want = infer(
+            &f,
+            &format!("refined-{backend}"),
+            &rgb,
+            &pts,
+            &refined_flags,
+            false,
+        );
+        assert_ne!(want, plain, "{backend}: refinement changes the map");
+        let name = unique("refined");
+        let _server = Server::spawn(&f, &name, &refined_flags);
+        let mut client = connect(&name);
+        let seq = send_frame(&mut client, &rgb, &pts, PixelFormat::Rgb8, 0);
+        let (h, map) = reply(&client, seq);
+        assert_eq!(Status::from_code(h.status), Some(Status::Ok), "{h:?}");
+        assert_same(&format!("{backend} refined depth"), &map, &want);
+    }
+}
+
 #[test]
 fn bench_service_counts_add_up() {
     let f = Fixture::new();
