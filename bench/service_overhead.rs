@@ -40,6 +40,7 @@ impl Engine for NoInference {
             precision: Precision::Fp32,
             variant: Variant::VopydNet,
             shape: self.shape,
+            refine_edges: false,
         }
     }
 

@@ -922,6 +922,7 @@ impl Engine for CpuEngine {
             precision: Precision::Fp32,
             variant: self.net.weights.variant(),
             shape: self.net.shape,
+            refine_edges: self.refine_edges.is_some(),
         }
     }
 

@@ -167,6 +167,8 @@ pub struct EngineInfo {
     pub variant: Variant,
     /// Fixed network shape.
     pub shape: Shape,
+    /// Every frame's depth edges are refined (`--refine-edges`).
+    pub refine_edges: bool,
 }
 
 /// Why an engine could not produce a prediction.

@@ -181,6 +181,8 @@ pub struct GpuEngine {
     load: LoadReport,
     /// The io buffer was replaced but the frames are not recorded again yet.
     stale: bool,
+    /// The frame refines its depth edges (`GpuOptions::refine_edges`).
+    refine_edges: bool,
 }
 
 impl GpuEngine {
@@ -251,6 +253,7 @@ impl GpuEngine {
                 cache: cache_status,
             },
             stale: false,
+            refine_edges: options.refine_edges,
         })
     }
 
@@ -470,6 +473,7 @@ impl Engine for GpuEngine {
             },
             variant: self.weights_variant,
             shape: self.shape,
+            refine_edges: self.refine_edges,
         }
     }
 

@@ -58,6 +58,7 @@ impl Engine for BurnEngine {
             precision: Precision::Fp32,
             variant: self.variant,
             shape: self.shape,
+            refine_edges: false,
         }
     }
 

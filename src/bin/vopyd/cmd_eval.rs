@@ -356,9 +356,14 @@ pub fn run(args: Args) -> Result<()> {
     let dataset = open_dataset(&args)?;
     let frames = dataset.frame_count();
     eprintln!(
-        "evaluating {variant} ({}) on {} at {shape} on {frames} frames of {}, depth capped to [{MIN_DEPTH_M}, {MAX_DEPTH_M}] m",
+        "evaluating {variant} ({}) on {} at {shape}{} on {frames} frames of {}, depth capped to [{MIN_DEPTH_M}, {MAX_DEPTH_M}] m",
         weights_path.display(),
         engine.info().backend,
+        if engine.info().refine_edges {
+            " with edge refinement"
+        } else {
+            ""
+        },
         args.data.display()
     );
     let bar = progress_bar(frames);

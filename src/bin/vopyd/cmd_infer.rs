@@ -140,7 +140,12 @@ pub fn run_and_write(
         info.precision,
         frame.width(),
         frame.height(),
-        if options.post_process { " with PP" } else { "" },
+        match (options.post_process, info.refine_edges) {
+            (false, false) => "",
+            (true, false) => " with PP",
+            (false, true) => " with edge refinement",
+            (true, true) => " with PP and edge refinement",
+        },
         elapsed.as_secs_f64() * 1e3
     );
     if info.variant.uses_points() {

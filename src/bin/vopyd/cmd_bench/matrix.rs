@@ -215,11 +215,12 @@ pub fn run(
     let mut runner = FrameRunner::new();
     let output = settings.output;
     let name = format!(
-        "{} {} {}{}{}",
+        "{} {} {}{}{}{}",
         info.variant.title(),
         info.backend,
         info.precision,
         if pp { " PP" } else { "" },
+        if info.refine_edges { " refined" } else { "" },
         output_label(&output)
     );
     // The reply's map, as `serve` makes it: one buffer for every frame.
