@@ -1117,34 +1117,35 @@ fn gpu_backend_maps_equal_infer_on_the_gpu() {
 }
 
 /// `serve --refine-edges` (engine.refine_edges) replies with the map that
-/// `infer --refine-edges` writes, on the CPU and on the GPU (its kernel),
-/// and that map is not the unrefined one.
-#[test]
-fn refined_maps_equal_infer_with_refine_edges_on_both_backends() {
+/// `infer --refine-edges` writes on `backend`, and that map is not the
+/// unrefined one.
+fn refined_maps_equal_infer_on(backend: &str) {
     let f = Fixture::new();
     let rgb = frame_rgb(3);
     let pts = points(200);
-    for backend in ["cpu", "gpu"] {
-        let engine = ["--backend", backend, "--precision", "fp32"];
-        let plain = infer(&f, &format!("plain-{backend}"), &rgb, &pts, &engine, false);
-        let refined_flags = [&engine[..], &["--refine-edges"]].concat();
-        let want = infer(
-            &f,
-            &format!("refined-{backend}"),
-            &rgb,
-            &pts,
-            &refined_flags,
-            false,
-        );
-        assert_ne!(want, plain, "{backend}: refinement changes the map");
-        let name = unique("refined");
-        let _server = Server::spawn(&f, &name, &refined_flags);
-        let mut client = connect(&name);
-        let seq = send_frame(&mut client, &rgb, &pts, PixelFormat::Rgb8, 0);
-        let (h, map) = reply(&client, seq);
-        assert_eq!(Status::from_code(h.status), Some(Status::Ok), "{h:?}");
-        assert_same(&format!("{backend} refined depth"), &map, &want);
-    }
+    let engine = ["--backend", backend, "--precision", "fp32"];
+    let plain = infer(&f, "plain", &rgb, &pts, &engine, false);
+    let refined_flags = [&engine[..], &["--refine-edges"]].concat();
+    let want = infer(&f, "refined", &rgb, &pts, &refined_flags, false);
+    assert_ne!(want, plain, "{backend}: refinement changes the map");
+    let name = unique("refined");
+    let _server = Server::spawn(&f, &name, &refined_flags);
+    let mut client = connect(&name);
+    let seq = send_frame(&mut client, &rgb, &pts, PixelFormat::Rgb8, 0);
+    let (h, map) = reply(&client, seq);
+    assert_eq!(Status::from_code(h.status), Some(Status::Ok), "{h:?}");
+    assert_same(&format!("{backend} refined depth"), &map, &want);
+}
+
+#[test]
+fn refined_maps_equal_infer_with_refine_edges() {
+    refined_maps_equal_infer_on("cpu");
+}
+
+/// The same with the GPU engine's kernel (kernels/guided_median.comp).
+#[test]
+fn gpu_refined_maps_equal_infer_with_refine_edges() {
+    refined_maps_equal_infer_on("gpu");
 }
 
 #[test]
