@@ -69,7 +69,7 @@ impl EngineSpec {
     /// The edge filter this spec asks for at `shape`, if any.
     pub fn edge_filter(&self, shape: Shape) -> Option<GuidedMedian> {
         self.refine_edges
-            .then(|| GuidedMedian::default().scaled_to(shape.width()))
+            .then(|| GuidedMedian::default_for_width(shape.width()))
     }
 
     /// GPU engine options for this spec (validation and caches as their defaults).

@@ -169,12 +169,7 @@ fn vo_branch_on_the_sample(weights: Weights) -> Vec<(f32, (f32, f32), f32)> {
             let (cw, ch) = (left.width() as usize, left.height() as usize);
             let view = FrameView::new(left.as_raw(), cw, ch, 3 * cw, PixelFormat::Rgb8).unwrap();
             let image = prep::frame_to_tensor(&view, shape);
-            let (_, points) = seq.points(i, vopyd::dataset::PointsSource::Mono).unwrap();
-            let points: Vec<glam::Vec3> = points
-                .unwrap()
-                .into_iter()
-                .map(glam::Vec3::from_array)
-                .collect();
+            let points = mono_points(seq, i);
             let raster = |gh: usize, gw: usize| {
                 let mut grid = Vec::new();
                 prep::rasterize(
@@ -202,6 +197,16 @@ fn vo_branch_on_the_sample(weights: Weights) -> Vec<(f32, (f32, f32), f32)> {
                 relative_error_at_points(&out.disparity, &sd_full),
             )
         })
+        .collect()
+}
+
+/// Frame `i`'s monocular VO points, in the camera frame.
+fn mono_points(seq: &vopyd::dataset::Sequence, i: usize) -> Vec<glam::Vec3> {
+    let (_, points) = seq.points(i, vopyd::dataset::PointsSource::Mono).unwrap();
+    points
+        .unwrap()
+        .into_iter()
+        .map(glam::Vec3::from_array)
         .collect()
 }
 
@@ -376,7 +381,6 @@ fn ship_check_applies_the_shipping_rule_to_real_eval_reports() {
 
 #[test]
 fn edge_refinement_is_the_guided_median_of_the_engines_map_and_finds_more_edges() {
-    use glam::Vec3;
     use vopyd::engine::{DepthParams, MapKind, MapRequest, Prediction};
     use vopyd::pipeline::{depth_scale, FrameOptions, FrameRunner};
     use vopyd::post::{self, GuidedMedian};
@@ -388,14 +392,7 @@ fn edge_refinement_is_the_guided_median_of_the_engines_map_and_finds_more_edges(
     let image = seq.left(0).unwrap();
     let (w, h) = (image.width() as usize, image.height() as usize);
     let frame = FrameView::new(image.as_raw(), w, h, 3 * w, PixelFormat::Rgb8).unwrap();
-    let points: Vec<Vec3> = seq
-        .points(0, vopyd::dataset::PointsSource::Mono)
-        .unwrap()
-        .1
-        .unwrap()
-        .into_iter()
-        .map(Vec3::from_array)
-        .collect();
+    let points = mono_points(seq, 0);
     let k = seq.calib.intrinsics();
     let baseline_m = seq.calib.baseline as f32;
     let options = FrameOptions {

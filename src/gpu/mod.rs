@@ -203,7 +203,7 @@ impl GpuEngine {
             options.conv_family,
             options
                 .refine_edges
-                .then(|| crate::post::GuidedMedian::default().scaled_to(shape.width())),
+                .then(|| crate::post::GuidedMedian::default_for_width(shape.width())),
         )?;
         let arena = Arena::new(device, &plan, ctx.elem_bytes(), options.frame_capacity)?;
         let descriptors = Descriptors::new(device, plan.dispatches.iter().map(|d| d.window))?;

@@ -93,6 +93,12 @@ impl GuidedMedian {
         }
     }
 
+    /// The default filter for a grid `width` px wide: what
+    /// `--refine-edges` runs, on every engine.
+    pub fn default_for_width(width: usize) -> GuidedMedian {
+        GuidedMedian::default().scaled_to(width)
+    }
+
     /// The samples of one window: `(2·⌊radius/step⌋ + 1)²` at most.
     pub fn window_samples(&self) -> usize {
         (2 * (self.radius / self.step) + 1).pow(2)

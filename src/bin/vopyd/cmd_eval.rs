@@ -359,11 +359,7 @@ pub fn run(args: Args) -> Result<()> {
         "evaluating {variant} ({}) on {} at {shape}{} on {frames} frames of {}, depth capped to [{MIN_DEPTH_M}, {MAX_DEPTH_M}] m",
         weights_path.display(),
         engine.info().backend,
-        if engine.info().refine_edges {
-            " with edge refinement"
-        } else {
-            ""
-        },
+        common::post_steps(false, engine.info().refine_edges),
         args.data.display()
     );
     let bar = progress_bar(frames);

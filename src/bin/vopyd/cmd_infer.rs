@@ -140,12 +140,7 @@ pub fn run_and_write(
         info.precision,
         frame.width(),
         frame.height(),
-        match (options.post_process, info.refine_edges) {
-            (false, false) => "",
-            (true, false) => " with PP",
-            (false, true) => " with edge refinement",
-            (true, true) => " with PP and edge refinement",
-        },
+        common::post_steps(options.post_process, info.refine_edges),
         elapsed.as_secs_f64() * 1e3
     );
     if info.variant.uses_points() {

@@ -241,12 +241,7 @@ pub fn run(args: Args) -> Result<()> {
         precision = info.precision,
         h = shape.height(),
         w = shape.width(),
-        pp = match (options.post_process, c.engine.refine_edges) {
-            (false, false) => "",
-            (true, false) => " with PP",
-            (false, true) => " with edge refinement",
-            (true, true) => " with PP and edge refinement",
-        },
+        pp = common::post_steps(options.post_process, c.engine.refine_edges),
         stats = stats_file.display(),
     );
     eprintln!(

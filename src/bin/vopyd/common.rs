@@ -47,6 +47,17 @@ impl EngineArgs {
     }
 }
 
+/// What runs after the network, for a log line: "", " with PP", " with
+/// edge refinement" or both.
+pub fn post_steps(post_process: bool, refine_edges: bool) -> &'static str {
+    match (post_process, refine_edges) {
+        (false, false) => "",
+        (true, false) => " with PP",
+        (false, true) => " with edge refinement",
+        (true, true) => " with PP and edge refinement",
+    }
+}
+
 /// clap parser for `HxW`.
 pub fn parse_shape(text: &str) -> Result<Shape, String> {
     Shape::parse(text).map_err(|e| e.to_string())

@@ -408,8 +408,9 @@ pub fn build_with(
         // No wildcard: an op added to the graph must be given an arm here.
         match node.op {
             Op::Input(Input::Image) => {
-                image = Some(view(id)?);
-                b.frame_to_tensor(io, view(id)?)
+                let v = view(id)?;
+                image = Some(v);
+                b.frame_to_tensor(io, v)
             }
             Op::Input(Input::Sparse) => {
                 return Err(unsupported(
