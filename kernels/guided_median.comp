@@ -13,19 +13,28 @@
 // (STEP px apart), and their samples are the points of that lattice within
 // REACH of the block: a (8 + 2 REACH)^2 tile of disparity and colour in
 // shared memory, each texel read by up to (2 REACH + 1)^2 invocations.
-// With the default filter (REACH 5) the tile is 18 x 18 vec4s, 5 KB.
 //
-// The median is found by bisection on the value: the invariant is that the
-// samples at or below `lo` weigh less than half the total and those at or
-// below `hi` at least half. After BISECT halvings the bracket is 2^-18 of
-// the window's range, and the answer is the least sample value above `lo`:
-// exact unless two distinct sample values lie that close (the CPU sorts;
-// tests/gpu.rs holds the two to that). Weights are recomputed in each pass
-// from the tile (three FMAs and an exp2). An 8-way split per pass (6 passes
-// for the same bracket) was tried: fewer exp2s, but more ALU work per
-// sample, and no faster on lavapipe. Keeping each invocation's 121 weights
-// in shared memory (fp16, 15 KB a workgroup) would cut the passes' shared
-// traffic by 2.7x; that is the next step once a device has timed this one.
+// Each invocation computes its window's weights once (an exp2 each) and
+// keeps them in shared memory, two fp16 weights to a word (sample-major, so
+// a warp's 32 invocations read 32 consecutive words). The median is then a
+// search on the value that reads 6 bytes a sample per pass and no colour:
+// the invariant is that the samples at or below `lo` weigh less than half
+// the total and those at or below `hi` (always a sample value) at least
+// half. Each pass splits the bracket at its middle and moves `hi` down to
+// the largest sample at or below the middle, or `lo` up to the middle; it
+// ends when no sample lies strictly between `lo` and `hi`, and the answer
+// is `hi`: exact, as the CPU's sort is, for the fp16 weights. That takes
+// about log2 of the window's distinct values, 7 to 10 passes for 121
+// samples, where a plain bisection to 2^-18 of the range took 18 and
+// recomputed every weight in each. The weights' fp16 rounding (2^-12) can
+// move the median to a neighbouring sample where the weight at or below a
+// sample is within that of half the total (tests/gpu.rs holds the two to
+// it).
+//
+// Shared memory at the default reach (5): the disparity tile 1.7 KB (rows
+// 24 words apart, so a warp's four rows of eight fall in distinct banks),
+// colour 3.9 KB, weights 15.6 KB: 21 KB, three workgroups on a Pascal SM.
+// MAX_GUIDED_REACH (src/gpu/plan/io.rs) keeps it within 32 KB.
 
 layout(constant_id = 0) const uint H = 1;
 layout(constant_id = 1) const uint W = 1;
@@ -44,10 +53,19 @@ layout(local_size_x = 8, local_size_y = 8, local_size_z = 1) in;
 
 const uint BLOCK = 8u;
 const uint TILE = BLOCK + 2u * REACH;
-const uint BISECT = 18u;
-// disparity, r, g, b; r < 0 marks a lattice point off the grid (colour is
-// in [0, 1], and a disparity may be negative).
-shared vec4 tile[TILE * TILE];
+const uint ROW = 24u;
+const uint SIDE = 2u * REACH + 1u;
+const uint SAMPLES = SIDE * SIDE;
+const uint PAIRS = (SAMPLES + 1u) / 2u;
+const uint MAX_PASSES = 40u;
+// A disparity no sample has: off-grid lattice points carry it, with weight 0.
+const float OFF_GRID = 3.0e38;
+
+shared float tile_d[TILE * ROW];
+shared float tile_r[TILE * TILE];
+shared float tile_g[TILE * TILE];
+shared float tile_b[TILE * TILE];
+shared uint weights[PAIRS * BLOCK * BLOCK];
 
 void main() {
     // Workgroup (gx, gy) is block (gx / STEP, gy / STEP) of class (gx % STEP, gy % STEP).
@@ -57,14 +75,20 @@ void main() {
     const ivec2 first = ivec2(block_xy * BLOCK) - int(REACH);
     const uint plane = H * W;
     for (uint t = gl_LocalInvocationIndex; t < TILE * TILE; t += BLOCK * BLOCK) {
-        const ivec2 at = ivec2(class_xy) + int(STEP) * (first + ivec2(t % TILE, t / TILE));
-        vec4 v = vec4(0.0, -1.0, 0.0, 0.0);
+        const uvec2 txy = uvec2(t % TILE, t / TILE);
+        const ivec2 at = ivec2(class_xy) + int(STEP) * (first + ivec2(txy));
+        float d = OFF_GRID;
+        vec3 c = vec3(0.0);
         if (at.x >= 0 && at.y >= 0 && at.x < int(W) && at.y < int(H)) {
             const uint p = uint(at.y) * W + uint(at.x);
-            v = vec4(accf[D_IN + p], load_act(IMG_F32, IMG_OFF + p),
-                     load_act(IMG_F32, IMG_OFF + plane + p), load_act(IMG_F32, IMG_OFF + 2u * plane + p));
+            d = accf[D_IN + p];
+            c = vec3(load_act(IMG_F32, IMG_OFF + p), load_act(IMG_F32, IMG_OFF + plane + p),
+                     load_act(IMG_F32, IMG_OFF + 2u * plane + p));
         }
-        tile[t] = v;
+        tile_d[txy.y * ROW + txy.x] = d;
+        tile_r[t] = c.r;
+        tile_g[t] = c.g;
+        tile_b[t] = c.b;
     }
     barrier();
 
@@ -73,58 +97,103 @@ void main() {
     if (xy.x >= W || xy.y >= H) {
         return;
     }
+    const uint me = gl_LocalInvocationIndex;
     const float scale = uintBitsToFloat(SCALE_BITS);
-    // The window's first texel; the centre is REACH rows and columns on.
-    const uint base = local_xy.y * TILE + local_xy.x;
-    const vec3 colour = tile[base + REACH * TILE + REACH].yzw;
-    const uint side = 2u * REACH + 1u;
+    // The window's first texel in each tile; the centre is REACH rows and columns on.
+    const uint base = local_xy.y * ROW + local_xy.x;
+    const uint base_c = local_xy.y * TILE + local_xy.x;
+    const uint centre = base_c + REACH * TILE + REACH;
+    const vec3 colour = vec3(tile_r[centre], tile_g[centre], tile_b[centre]);
 
+    // The weights, once; the total and the bracket from the stored (rounded) ones.
     float total = 0.0;
-    float lo = 1e30;
-    float hi = -1e30;
-    for (uint j = 0u; j < side; j++) {
-        for (uint i = 0u; i < side; i++) {
-            const vec4 s = tile[base + j * TILE + i];
-            if (s.y >= 0.0) {
-                const vec3 dc = s.yzw - colour;
-                total += exp2(dot(dc, dc) * scale);
-                lo = min(lo, s.x);
-                hi = max(hi, s.x);
+    float lo = OFF_GRID;
+    float hi = -OFF_GRID;
+    // Sample k's place in the disparity and colour tiles, stepped along
+    // (no division in the loops over samples).
+    uint at = base;
+    uint at_c = base_c;
+    uint column = 0u;
+    for (uint k = 0u; k < SAMPLES; k += 2u) {
+        vec2 w = vec2(0.0);
+        [[unroll]] for (uint e = 0u; e < 2u; e++) {
+            if (k + e < SAMPLES) {
+                const float d = tile_d[at];
+                if (d != OFF_GRID) {
+                    const vec3 dc = vec3(tile_r[at_c], tile_g[at_c], tile_b[at_c]) - colour;
+                    w[e] = exp2(dot(dc, dc) * scale);
+                    lo = min(lo, d);
+                    hi = max(hi, d);
+                }
+                at++;
+                at_c++;
+                column++;
+                if (column == SIDE) {
+                    column = 0u;
+                    at += ROW - SIDE;
+                    at_c += TILE - SIDE;
+                }
             }
         }
+        const uint packed = packHalf2x16(w);
+        weights[(k / 2u) * (BLOCK * BLOCK) + me] = packed;
+        w = unpackHalf2x16(packed);
+        total += w.x + w.y;
     }
     const float half_total = 0.5 * total;
     // Below every sample: none weigh at or below it.
     lo = lo - max(abs(lo), 1.0) * 1e-6;
-    for (uint k = 0u; k < BISECT; k++) {
+    bool found = false;
+    for (uint pass = 0u; pass < MAX_PASSES && !found; pass++) {
         const float mid = 0.5 * (lo + hi);
         float below = 0.0;
-        for (uint j = 0u; j < side; j++) {
-            for (uint i = 0u; i < side; i++) {
-                const vec4 s = tile[base + j * TILE + i];
-                if (s.y >= 0.0 && s.x <= mid) {
-                    const vec3 dc = s.yzw - colour;
-                    below += exp2(dot(dc, dc) * scale);
+        // The largest sample at or below `mid`, and the least above it.
+        float under = -OFF_GRID;
+        float over = OFF_GRID;
+        at = base;
+        column = 0u;
+        for (uint k = 0u; k < SAMPLES; k += 2u) {
+            const vec2 w = unpackHalf2x16(weights[(k / 2u) * (BLOCK * BLOCK) + me]);
+            [[unroll]] for (uint e = 0u; e < 2u; e++) {
+                if (k + e < SAMPLES) {
+                    const float d = tile_d[at];
+                    if (d <= mid) {
+                        below += w[e];
+                        under = max(under, d);
+                    } else {
+                        over = min(over, d);
+                    }
+                    at++;
+                    column++;
+                    if (column == SIDE) {
+                        column = 0u;
+                        at += ROW - SIDE;
+                    }
                 }
             }
         }
         if (below >= half_total) {
-            hi = mid;
+            hi = under;
         } else {
             lo = mid;
+            // No sample strictly between `mid` and `hi`: `hi` is the least
+            // sample whose cumulative weight reaches half.
+            found = over >= hi;
         }
     }
+    // After MAX_PASSES (values that differ in their last bits only), the
+    // answer is still the least sample above `lo`, which is at most `hi`.
     float d = hi;
-    for (uint j = 0u; j < side; j++) {
-        for (uint i = 0u; i < side; i++) {
-            const vec4 s = tile[base + j * TILE + i];
-            if (s.y >= 0.0 && s.x > lo && s.x < d) {
-                d = s.x;
+    if (!found) {
+        for (uint j = 0u; j < SIDE; j++) {
+            for (uint i = 0u; i < SIDE; i++) {
+                const float v = tile_d[base + j * ROW + i];
+                if (v > lo && v < d) {
+                    d = v;
+                }
             }
         }
     }
-    // `hi` is a sample value or above one in the bracket; the least sample
-    // above `lo` is at most `hi`, so `d` is a sample value.
     const uint p = xy.y * W + xy.x;
     const float depth_scale = io[HDR + HDR_DEPTH_SCALE];
     const float max_depth = io[HDR + HDR_MAX_DEPTH];

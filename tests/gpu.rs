@@ -1043,13 +1043,24 @@ fn camera_size_and_rep118_maps_made_on_the_gpu_follow_the_cpu_rule() {
 
 /// `refine_edges` on the GPU engine (kernels/guided_median.comp): its map
 /// is the CPU filter's, applied to the GPU's own unrefined map with the
-/// network's input image as the guide, to within the kernel's bisection
-/// (2^-18 of each window's range, with room for rounding), in fp32 and fp16,
-/// with and without PP; the service's camera-size map is made from it.
+/// network's input image as the guide, on 99% of the pixels, and a weighted
+/// median of its window to within its fp16 weights' rounding on the rest,
+/// in fp32 and fp16, with and without PP; the service's camera-size map is
+/// made from it.
 #[test]
 fn refined_maps_on_the_gpu_are_the_guided_median_of_its_map() {
     let _serial = serial();
-    let shape = Shape::new(64, 128).unwrap();
+    // At 128 wide the lattice's step is 1; at 256 it is 2, so 4 classes of
+    // pixel share the kernel's workgroups.
+    for (shape, pps) in [
+        (Shape::new(64, 128).unwrap(), &[false, true][..]),
+        (Shape::new(128, 256).unwrap(), &[false][..]),
+    ] {
+        refined_maps_match_the_cpu_filter(shape, pps);
+    }
+}
+
+fn refined_maps_match_the_cpu_filter(shape: Shape, pps: &[bool]) {
     let variant = Variant::VopydNet;
     let sample = Sample::for_variant(shape, variant);
     let (weights, image) = calibrated(variant, shape, &sample, 7);
@@ -1065,8 +1076,8 @@ fn refined_maps_on_the_gpu_are_the_guided_median_of_its_map() {
         let Some(mut refining) = engine(&weights, shape, &refining_options) else {
             return;
         };
-        for pp in [false, true] {
-            let tag = format!("{precision:?} pp={pp}");
+        for &pp in pps {
+            let tag = format!("{shape} {precision:?} pp={pp}");
             let req = request(&sample.sparse, pp);
             let mut unrefined = Prediction::default();
             plain.run(&frame, &req, &mut unrefined).unwrap();
@@ -1078,19 +1089,26 @@ fn refined_maps_on_the_gpu_are_the_guided_median_of_its_map() {
                 cpu, unrefined.disparity,
                 "{tag}: the filter changes the map"
             );
-            let ranges = window_ranges(&unrefined.disparity, w, h, &filter);
             let (mut same, mut worst) = (0, 0.0f32);
-            for ((a, b), range) in got.disparity.iter().zip(&cpu).zip(&ranges) {
-                same += (a == b) as usize;
-                worst = worst.max((a - b).abs() / range.max(f32::MIN_POSITIVE));
+            for (p, (&a, &b)) in got.disparity.iter().zip(&cpu).enumerate() {
+                if a == b {
+                    same += 1;
+                    continue;
+                }
+                let slack = median_slack(a, p, &unrefined.disparity, &image, (w, h), &filter);
+                let slack = slack
+                    .unwrap_or_else(|| panic!("{tag}: pixel {p}'s {a} is no sample of its window"));
+                worst = worst.max(slack);
             }
             eprintln!(
-                "{tag}: {same} of {} pixels as the CPU's, the rest within {worst:.2e} of their window's range",
+                "{tag}: {same} of {} pixels as the CPU's, the rest weighted medians to within {worst:.2e} of the weight",
                 w * h
             );
+            // The kernel keeps its weights in fp16 (relative rounding 2^-11
+            // each, so at most 2^-11 of the total in any sum of them).
             assert!(
-                worst <= 2.0 / 262144.0,
-                "{tag}: {worst:e} of a window's range off"
+                worst <= 1.0 / 1024.0,
+                "{tag}: a pixel is {worst:e} of its window's weight from a median"
             );
             assert!(
                 same * 100 >= 99 * w * h,
@@ -1123,22 +1141,42 @@ fn refined_maps_on_the_gpu_are_the_guided_median_of_its_map() {
     }
 }
 
-/// Each pixel's max − min of the disparities its filter window samples.
-fn window_ranges(disparity: &[f32], w: usize, h: usize, filter: &post::GuidedMedian) -> Vec<f32> {
+/// How far `value` is from being the weighted median of pixel `p`'s filter
+/// window (the definition in `post::guided`: the least sample value whose
+/// samples at or below it weigh at least half the total), as a share of the
+/// window's total weight; weights in f32 from `exp`, as the CPU filter's.
+/// 0 when it is one; `None` when it is not a sample of the window at all.
+fn median_slack(
+    value: f32,
+    p: usize,
+    disparity: &[f32],
+    guide: &[f32],
+    (w, h): (usize, usize),
+    filter: &post::GuidedMedian,
+) -> Option<f32> {
     let (reach, step) = ((filter.radius / filter.step) as isize, filter.step as isize);
-    (0..w * h)
-        .map(|p| {
-            let (x, y) = ((p % w) as isize, (p / w) as isize);
-            let mut values = (-reach..=reach)
-                .flat_map(|j| (-reach..=reach).map(move |i| (x + i * step, y + j * step)));
-            let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
-            for (qx, qy) in values.by_ref() {
-                if qx >= 0 && qy >= 0 && qx < w as isize && qy < h as isize {
-                    let d = disparity[qy as usize * w + qx as usize];
-                    (lo, hi) = (lo.min(d), hi.max(d));
-                }
+    let (x, y) = ((p % w) as isize, (p / w) as isize);
+    let colour = |q: usize| [guide[q], guide[w * h + q], guide[2 * w * h + q]];
+    let c = colour(p);
+    let (mut total, mut below, mut at_or_below, mut sampled) = (0.0f32, 0.0f32, 0.0f32, false);
+    for j in -reach..=reach {
+        for i in -reach..=reach {
+            let (qx, qy) = (x + i * step, y + j * step);
+            if qx < 0 || qy < 0 || qx >= w as isize || qy >= h as isize {
+                continue;
             }
-            hi - lo
-        })
-        .collect()
+            let q = qy as usize * w + qx as usize;
+            let cq = colour(q);
+            let distance: f32 = (0..3).map(|k| (cq[k] - c[k]).powi(2)).sum();
+            let weight = (-distance / (2.0 * filter.sigma * filter.sigma)).exp();
+            total += weight;
+            let d = disparity[q];
+            sampled |= d == value;
+            below += if d < value { weight } else { 0.0 };
+            at_or_below += if d <= value { weight } else { 0.0 };
+        }
+    }
+    let half = 0.5 * total;
+    // A median: less than half strictly below, at least half at or below.
+    sampled.then(|| ((below - half).max(0.0) + (half - at_or_below).max(0.0)) / total)
 }

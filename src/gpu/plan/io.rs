@@ -50,9 +50,12 @@ impl CameraMapMode {
 }
 
 /// The most samples either way of the centre (radius / step) that
-/// kernels/guided_median.comp takes: its shared tile is (8 + 2·reach)²
-/// vec4s, 9 KB at 8. The default filter, scaled to any grid, reaches 3 to 5.
-pub const MAX_GUIDED_REACH: usize = 8;
+/// kernels/guided_median.comp takes: its workgroup keeps a (8 + 2·reach)²
+/// tile of disparity and colour and each invocation's (2·reach + 1)² fp16
+/// weights in shared memory, 28 KB at 6, within the 32 KB that every
+/// target (lavapipe, Pascal, Volta) gives a workgroup. The default filter,
+/// scaled to any grid, reaches 5.
+pub const MAX_GUIDED_REACH: usize = 6;
 
 /// Workgroups of kernels/guided_median.comp on an `h`×`w` grid: 8×8 pixels
 /// each, `step` px apart, for each of the `step`² classes of pixel whose

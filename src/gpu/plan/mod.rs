@@ -743,15 +743,21 @@ mod tests {
                 _ => {}
             }
         }
-        // A filter the kernel's tile cannot hold is refused, by name.
-        let wide = GuidedMedian {
-            radius: 36,
+        // The widest filter the kernel's shared memory holds is built; one
+        // sample further is refused, by name.
+        let widest = GuidedMedian {
+            radius: 24,
             step: 4,
             sigma: 0.05,
+        };
+        assert!(build_with(&weights, shape, true, 2, None, Some(widest)).is_ok());
+        let wide = GuidedMedian {
+            radius: 28,
+            ..widest
         };
         let err = build_with(&weights, shape, true, 2, None, Some(wide))
             .err()
             .unwrap();
-        assert!(err.to_string().contains("reaches 9 samples"), "{err}");
+        assert!(err.to_string().contains("reaches 7 samples"), "{err}");
     }
 }
