@@ -122,9 +122,10 @@ impl GuidedMedian {
         let step = self.step as isize;
         let scale = -1.0 / (2.0 * self.sigma * self.sigma);
         let samples = self.window_samples();
+        let unit = (1u64 << weight_bits(samples)) as f32;
         out.par_chunks_mut(w).enumerate().for_each_init(
-            || Vec::with_capacity(samples),
-            |window: &mut Vec<(f32, f32)>, (y, row)| {
+            || Window::with_capacity(samples),
+            |window: &mut Window, (y, row)| {
                 for (x, value) in row.iter_mut().enumerate() {
                     let p = y * w + x;
                     let colour = [red[p], green[p], blue[p]];
@@ -141,14 +142,61 @@ impl GuidedMedian {
                             let distance = (red[q] - colour[0]).powi(2)
                                 + (green[q] - colour[1]).powi(2)
                                 + (blue[q] - colour[2]).powi(2);
-                            window.push((disparity[q], (distance * scale).exp()));
+                            window.keys.push(order_key(disparity[q]));
+                            window
+                                .weights
+                                .push(((distance * scale).exp() * unit) as u32);
                         }
                     }
-                    *value = weighted_median(window);
+                    *value = from_order_key(weighted_median(&window.keys, &window.weights));
                 }
             },
         );
     }
+}
+
+/// One pixel's samples: their disparities as [order keys](order_key) and
+/// their weights in fixed point ([`weight_bits`]), side by side. Integers,
+/// so that the median's passes are exact whatever order they sum in, and
+/// LLVM runs them in SIMD lanes (it will not reorder an f32 sum).
+struct Window {
+    keys: Vec<i32>,
+    weights: Vec<u32>,
+}
+
+impl Window {
+    fn with_capacity(samples: usize) -> Window {
+        Window {
+            keys: Vec::with_capacity(samples),
+            weights: Vec::with_capacity(samples),
+        }
+    }
+
+    fn clear(&mut self) {
+        self.keys.clear();
+        self.weights.clear();
+    }
+}
+
+/// The fixed-point bits of a window's weights (each in [0, 1]): as many as
+/// keep the sum of `samples` of them within a u32; 25 for the default's 121
+/// samples, a rounding of 3e-8.
+fn weight_bits(samples: usize) -> u32 {
+    let whole = (samples as u64 + 1).next_power_of_two().trailing_zeros();
+    32u32.saturating_sub(whole)
+}
+
+/// An i32 that orders as `v` does (f32::total_cmp's order), so comparisons
+/// and the search's midpoints are integer ones; never i32::MIN, so one
+/// below the least key is still an i32.
+fn order_key(v: f32) -> i32 {
+    let bits = v.to_bits() as i32;
+    (bits ^ (((bits >> 31) as u32) >> 1) as i32).max(i32::MIN + 1)
+}
+
+/// The value whose [`order_key`] is `key`.
+fn from_order_key(key: i32) -> f32 {
+    f32::from_bits((key ^ (((key >> 31) as u32) >> 1) as i32) as u32)
 }
 
 /// `at + delta` if it lies in `0..len`.
@@ -157,21 +205,71 @@ fn offset(at: usize, delta: isize, len: usize) -> Option<usize> {
     (0..len as isize).contains(&q).then_some(q as usize)
 }
 
-/// The least value whose samples at or below it weigh at least half the
-/// total, reordering `samples` (value, weight). The centre's own weight is
-/// 1, so the total is never 0.
-fn weighted_median(samples: &mut [(f32, f32)]) -> f32 {
-    samples.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
-    let half = 0.5 * samples.iter().map(|s| s.1).sum::<f32>();
-    let mut below = 0.0;
-    for &(value, weight) in samples.iter() {
-        below += weight;
-        if below >= half {
-            return value;
+/// The least of `keys` whose samples at or below it weigh at least half
+/// the total of `weights` (one each, not all zero): the weighted median.
+///
+/// A search on the key, with no sort (which cost three quarters of the
+/// filter): the samples at or below `lo` weigh less than half and those at
+/// or below `hi`, always a sample, at least half. Each pass splits the
+/// bracket at its middle and moves `hi` down to the largest sample at or
+/// below it, or `lo` up to it; when no sample lies strictly between the
+/// middle and `hi`, `hi` is the answer. The bracket at least halves each
+/// pass, so at most 33 passes; about log2 of the window's distinct values
+/// in practice. kernels/guided_median.comp runs the same search on the GPU.
+fn weighted_median(keys: &[i32], weights: &[u32]) -> i32 {
+    // Baseline x86-64 (SSE2) has no i32 min or max in SIMD, so LLVM keeps
+    // the passes scalar there; NEON has them.
+    #[cfg(target_arch = "x86_64")]
+    if is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked).
+        return unsafe { weighted_median_avx2(keys, weights) };
+    }
+    search(keys, weights)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn weighted_median_avx2(keys: &[i32], weights: &[u32]) -> i32 {
+    search(keys, weights)
+}
+
+/// [`weighted_median`]'s search, compiled for each instruction set.
+#[inline(always)]
+fn search(keys: &[i32], weights: &[u32]) -> i32 {
+    debug_assert_eq!(keys.len(), weights.len());
+    let (least, most) = keys
+        .iter()
+        .fold((i32::MAX, i32::MIN), |(lo, hi), &k| (lo.min(k), hi.max(k)));
+    let (mut lo, mut hi) = (least - 1, most);
+    let total = split_at(keys, weights, hi).0;
+    loop {
+        let mid = lo + ((hi as i64 - lo as i64) / 2) as i32;
+        let (below, under, over) = split_at(keys, weights, mid);
+        if 2 * below >= total {
+            hi = under;
+        } else {
+            lo = mid;
+            if over >= hi {
+                return hi;
+            }
         }
     }
-    // Rounding can leave the running sum a hair under half at the end.
-    samples.last().map_or(0.0, |s| s.0)
+}
+
+/// The weight of the samples at or below `mid`, the largest of them and the
+/// least sample above it.
+#[inline(always)]
+fn split_at(keys: &[i32], weights: &[u32], mid: i32) -> (u64, i32, i32) {
+    let (mut below, mut under, mut over) = (0u32, i32::MIN, i32::MAX);
+    for (&k, &w) in keys.iter().zip(weights) {
+        let at_or_below = k <= mid;
+        // Wrapping: it cannot overflow ([`weight_bits`]), and a checked add
+        // keeps the loop out of SIMD in builds with overflow checks.
+        below = below.wrapping_add(if at_or_below { w } else { 0 });
+        under = under.max(if at_or_below { k } else { i32::MIN });
+        over = over.min(if at_or_below { i32::MAX } else { k });
+    }
+    (below as u64, under, over)
 }
 
 #[cfg(test)]
@@ -191,17 +289,115 @@ mod tests {
         g
     }
 
+    /// The weighted median of (value, weight) pairs, weights in [0, 1]
+    /// and exact in 24 fixed-point bits (as `apply`'s, at most 255 of them).
+    fn median_of(samples: &[(f32, f32)]) -> f32 {
+        let keys: Vec<i32> = samples.iter().map(|s| order_key(s.0)).collect();
+        let weights: Vec<u32> = samples
+            .iter()
+            .map(|s| (s.1 * (1 << 24) as f32) as u32)
+            .collect();
+        from_order_key(weighted_median(&keys, &weights))
+    }
+
+    #[test]
+    fn order_keys_order_as_the_values_and_invert() {
+        let values = [
+            f32::NEG_INFINITY,
+            -2.5,
+            -1e-30,
+            -0.0,
+            0.0,
+            1e-30,
+            0.3,
+            7.0,
+            f32::INFINITY,
+        ];
+        for pair in values.windows(2) {
+            assert!(order_key(pair[0]) < order_key(pair[1]), "{pair:?}");
+        }
+        for v in values {
+            assert_eq!(from_order_key(order_key(v)).to_bits(), v.to_bits());
+        }
+        assert!(order_key(f32::from_bits(u32::MAX)) > i32::MIN);
+        assert_eq!(weight_bits(121), 25);
+        assert_eq!(weight_bits(1), 31);
+        // The sum of the most weights the bits allow fits a u32.
+        for n in [1usize, 2, 3, 121, 289, 5000] {
+            assert!(
+                n as u64 * (1u64 << weight_bits(n)) <= u32::MAX as u64,
+                "{n}"
+            );
+        }
+    }
+
     #[test]
     fn the_weighted_median_is_the_first_value_past_half_the_weight() {
         // Weights 1, 1, 3 on 0.1, 0.2, 0.3: half is 2.5, reached at 0.3.
-        let mut s = vec![(0.3, 3.0), (0.1, 1.0), (0.2, 1.0)];
-        assert_eq!(weighted_median(&mut s), 0.3);
+        assert_eq!(median_of(&[(0.3, 3.0), (0.1, 1.0), (0.2, 1.0)]), 0.3);
         // Equal weights: the lower median of an even count.
-        let mut s = vec![(0.4, 1.0), (0.1, 1.0), (0.3, 1.0), (0.2, 1.0)];
-        assert_eq!(weighted_median(&mut s), 0.2);
+        assert_eq!(
+            median_of(&[(0.4, 1.0), (0.1, 1.0), (0.3, 1.0), (0.2, 1.0)]),
+            0.2
+        );
         // Exactly half: the value that reaches it.
-        let mut s = vec![(0.5, 2.0), (0.7, 2.0)];
-        assert_eq!(weighted_median(&mut s), 0.5);
+        assert_eq!(median_of(&[(0.5, 2.0), (0.7, 2.0)]), 0.5);
+        // One sample; all alike; negative values; a value that only differs
+        // in its last bit from the next.
+        assert_eq!(median_of(&[(-3.0, 0.2)]), -3.0);
+        assert_eq!(median_of(&[(0.25, 1.0); 9]), 0.25);
+        assert_eq!(median_of(&[(-0.5, 1.0), (-0.25, 1.0), (0.75, 3.0)]), 0.75);
+        let next = f32::from_bits(0.3f32.to_bits() + 1);
+        assert_eq!(median_of(&[(0.3, 1.0), (next, 1.5), (0.1, 0.25)]), next);
+        assert_eq!(median_of(&[(next, 1.0), (0.3, 1.5), (0.1, 0.25)]), 0.3);
+    }
+
+    /// The definition, by sorting: the first value whose running weight
+    /// reaches half the total.
+    fn sorted_median(samples: &[(f32, f32)]) -> f32 {
+        let mut sorted = samples.to_vec();
+        sorted.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let half = 0.5 * sorted.iter().map(|s| s.1).sum::<f32>();
+        let mut below = 0.0;
+        sorted
+            .iter()
+            .find(|s| {
+                below += s.1;
+                below >= half
+            })
+            .map_or(f32::NAN, |s| s.0)
+    }
+
+    #[test]
+    fn the_search_agrees_with_sorting_on_random_windows() {
+        // A small LCG, so the windows are the same on every run.
+        let mut state = 0x2545_f491_u64;
+        let mut next = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 40) as f32 / (1u64 << 24) as f32
+        };
+        for case in 0..2000 {
+            let n = 1 + case % 130;
+            // Weights in 1/16ths of at most 1 (every sum exact, so ties at half are
+            // decided alike) and values from a few levels (ties) or spread.
+            let levels = if case % 3 == 0 { 4.0 } else { 1e6 };
+            let mut samples: Vec<(f32, f32)> = (0..n)
+                .map(|_| {
+                    let v = (next() * levels).floor() / levels - 0.3;
+                    let w = (next() * 16.0).floor() / 16.0;
+                    (v, w)
+                })
+                .collect();
+            // The centre, weight 1: the total is never 0.
+            samples.push((next(), 1.0));
+            assert_eq!(
+                median_of(&samples),
+                sorted_median(&samples),
+                "case {case}: {samples:?}"
+            );
+        }
     }
 
     #[test]
