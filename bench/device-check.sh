@@ -74,38 +74,42 @@ for size in $SIZES; do
         --chart "$OUT/bench-resnet-$size.png"
 done
 first_size=${SIZES%% *}
+# The network's own layers, without edge refinement (on by default; timed
+# on its own below).
 step layers-vopydnet "$dev/vopyd" bench --backend gpu --precision fp16 --variant vopydnet \
-    --pp off --size "$first_size" --frames 50 --layers --json "$OUT/layers-vopydnet.json"
+    --pp off --size "$first_size" --frames 50 --layers --no-refine-edges --json "$OUT/layers-vopydnet.json"
 step layers-vomonodepth "$dev/vopyd" bench --backend gpu --precision fp16 --variant vomonodepth \
-    --seeded --pp off --size "$first_size" --frames 50 --layers --json "$OUT/layers-vomonodepth.json"
+    --seeded --pp off --size "$first_size" --frames 50 --layers --no-refine-edges \
+    --json "$OUT/layers-vomonodepth.json"
 # The reply at the sample frame's size with REP 118 marking, made on the
 # device (kernels/camera_map.comp): its `post.camera` layer time against the
 # network-size frame above (docs/ipc.md, "ROS-style output").
 step layers-vopydnet-camera "$dev/vopyd" bench --backend gpu --precision fp16 --variant vopydnet \
-    --pp off --size "$first_size" --frames 50 --layers --output-size camera --invalid nan \
+    --pp off --size "$first_size" --frames 50 --layers --no-refine-edges --output-size camera --invalid nan \
     --json "$OUT/layers-vopydnet-camera.json"
-# Edge refinement on the device (kernels/guided_median.comp): its
+# Edge refinement on the device (kernels/guided_median.comp), on by
+# default since 2026-12-24 on an estimate (3-6 ms on a TX2): its
 # `post.refine_edges` layer time against the layers-vopydnet run above
-# (docs/training.md, "Edge refinement"), which decides whether it can be on
-# by default.
+# (docs/training.md, "Edge refinement") is the measurement that estimate
+# waits for.
 step layers-vopydnet-refined "$dev/vopyd" bench --backend gpu --precision fp16 --variant vopydnet \
     --pp off --size "$first_size" --frames 50 --layers --refine-edges \
     --json "$OUT/layers-vopydnet-refined.json"
 # What fp16 arithmetic buys on this device: the same fp16 plans multiplying
 # in fp32 (docs/gpu.md, "Precision"), against the layers-* runs above.
 step layers-vopydnet-fp32-products "$dev/vopyd" bench --backend gpu --precision fp16 \
-    --variant vopydnet --pp off --size "$first_size" --frames 50 --layers --fp32-products \
+    --variant vopydnet --pp off --size "$first_size" --frames 50 --layers --no-refine-edges --fp32-products \
     --json "$OUT/layers-vopydnet-fp32-products.json"
 step layers-vomonodepth-fp32-products "$dev/vopyd" bench --backend gpu --precision fp16 \
     --variant vomonodepth --seeded --pp off --size "$first_size" --frames 50 --layers \
-    --fp32-products --json "$OUT/layers-vomonodepth-fp32-products.json"
+    --no-refine-edges --fp32-products --json "$OUT/layers-vomonodepth-fp32-products.json"
 # The planner's family rule against each family forced, the layers-vomonodepth
 # run above being the rule's (docs/gpu.md, "Which family runs a convolution"):
 # `bench/conv_families.py --runs $OUT` reads them back here.
 for family in direct winograd gemm; do
     step "layers-vomonodepth-$family" "$dev/vopyd" bench --backend gpu --precision fp16 \
         --variant vomonodepth --seeded --pp off --size "$first_size" --frames 20 --layers \
-        --conv-family "$family" --json "$OUT/layers-vomonodepth-$family.json"
+        --no-refine-edges --conv-family "$family" --json "$OUT/layers-vomonodepth-$family.json"
 done
 echo "device-check: $( [ $failed = 0 ] && echo ok || echo 'some steps FAILED' ); results in $OUT"
 exit $failed

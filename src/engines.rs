@@ -56,7 +56,9 @@ pub struct EngineSpec {
     /// (`bench --fp32-products`).
     pub fp32_products: bool,
     /// Refine every frame's depth edges ([`crate::post::guided`]) with the
-    /// default filter, [scaled](GuidedMedian::scaled_to) to the network's width.
+    /// default filter, [scaled](GuidedMedian::scaled_to) to the network's
+    /// width. The CLI and the service set it unless told
+    /// `--no-refine-edges` / `engine.refine_edges = false`.
     pub refine_edges: bool,
 }
 

@@ -90,6 +90,9 @@ fn infer_writes_the_library_result_as_npy_and_a_picture() {
         K,
         "--size",
         "128x256",
+        // The network's own map: edge refinement, on by default, has its
+        // own test below.
+        "--no-refine-edges",
         "--out-disparity",
         &f.s("d.npy"),
         "--out-depth",
@@ -187,11 +190,18 @@ fn refine_edges_writes_the_guided_median_of_the_networks_map() {
         ok(vopyd(&args.iter().map(String::as_str).collect::<Vec<_>>()));
         read_npy(&f.path(out)).1
     };
-    let plain = infer("plain.npy", &[]);
-    let refined = infer("refined.npy", &["--refine-edges"]);
+    let plain = infer("plain.npy", &["--no-refine-edges"]);
+    let refined = infer("refined.npy", &[]);
+    // On by default, and `--refine-edges` says so explicitly; the last of
+    // the two flags wins.
+    assert_eq!(infer("explicit.npy", &["--refine-edges"]), refined);
+    assert_eq!(
+        infer("last.npy", &["--refine-edges", "--no-refine-edges"]),
+        plain
+    );
     // The filter of the library, on the CLI's own map and the network's
-    // input image, gives the CLI's refined map exactly (`--refine-edges` is
-    // an engine flag: infer, demo, eval and bench take it alike).
+    // input image, gives the CLI's refined map exactly (edge refinement is
+    // an engine option: infer, demo, eval, bench and serve take it alike).
     let frame = FrameView::new(&rgb, 320, 100, 960, PixelFormat::Rgb8).unwrap();
     let shape = Shape::new(128, 256).unwrap();
     let guide = prep::frame_to_tensor(&frame, shape);

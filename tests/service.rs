@@ -910,6 +910,20 @@ fn idle_server_sleeps() {
 }
 
 #[test]
+fn edge_refinement_is_on_unless_the_config_turns_it_off() {
+    use vopyd::service::Config;
+    assert!(Config::default().engine.refine_edges);
+    let on = Config::parse("[engine]\nbackend = \"cpu\"\n", "test").unwrap();
+    assert!(on.engine.refine_edges, "a config that does not name it");
+    let off = Config::parse("[engine]\nrefine_edges = false\n", "test").unwrap();
+    assert!(!off.engine.refine_edges);
+    let err = Config::parse("[engine]\nrefine_edges = \"yes\"\n", "test")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("refine_edges"), "{err}");
+}
+
+#[test]
 fn the_documented_config_parses() {
     let doc =
         std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/ipc.md")).unwrap();
@@ -1116,20 +1130,21 @@ fn gpu_backend_maps_equal_infer_on_the_gpu() {
     assert_same("gpu depth", &map, &want);
 }
 
-/// `serve --refine-edges` (engine.refine_edges) replies with the map that
+/// `serve` (engine.refine_edges, on by default) replies with the map that
 /// `infer --refine-edges` writes on `backend`, and that map is not the
-/// unrefined one.
+/// unrefined one (`--no-refine-edges`).
 fn refined_maps_equal_infer_on(backend: &str) {
     let f = Fixture::new();
     let rgb = frame_rgb(3);
     let pts = points(200);
     let engine = ["--backend", backend, "--precision", "fp32"];
-    let plain = infer(&f, "plain", &rgb, &pts, &engine, false);
+    let plain_flags = [&engine[..], &["--no-refine-edges"]].concat();
+    let plain = infer(&f, "plain", &rgb, &pts, &plain_flags, false);
     let refined_flags = [&engine[..], &["--refine-edges"]].concat();
     let want = infer(&f, "refined", &rgb, &pts, &refined_flags, false);
     assert_ne!(want, plain, "{backend}: refinement changes the map");
     let name = unique("refined");
-    let _server = Server::spawn(&f, &name, &refined_flags);
+    let _server = Server::spawn(&f, &name, &engine);
     let mut client = connect(&name);
     let seq = send_frame(&mut client, &rgb, &pts, PixelFormat::Rgb8, 0);
     let (h, map) = reply(&client, seq);

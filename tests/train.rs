@@ -617,7 +617,15 @@ fn the_train_command_writes_checkpoint_log_chart_and_f16_model() {
             .collect::<Vec<_>>()
             .join("|")
     };
-    let common_args = ["eval", "--data", &s(&data), "--points", "vo_stereo"];
+    // The network's own map: `--run` has no edge refinement to add.
+    let common_args = [
+        "eval",
+        "--data",
+        &s(&data),
+        "--points",
+        "vo_stereo",
+        "--no-refine-edges",
+    ];
     let by_burn = metrics(&[&common_args[..], &["--run", &s(&run)]].concat());
     let weights = s(&run.join("model.safetensors"));
     let by_cpu = metrics(&[&common_args[..], &["--weights", &weights]].concat());
@@ -751,7 +759,9 @@ fn validation_scores_every_checkpoint_and_keeps_the_best() {
         "{csv}"
     );
 
-    // The last rows score the run's final weights as `vopyd eval` does.
+    // The last rows score the run's final weights as `vopyd eval` does the
+    // network's own map (validation picks checkpoints of the network, so it
+    // does not refine).
     let eval = |weights: &Path, set: &Path| {
         let json = tmp.path().join("eval.json");
         let out = common::vopyd(&[
@@ -762,6 +772,7 @@ fn validation_scores_every_checkpoint_and_keeps_the_best() {
             &s(weights),
             "--points",
             "vo_stereo",
+            "--no-refine-edges",
             "--json",
             &s(&json),
         ]);

@@ -88,7 +88,7 @@ impl Default for ModelConfig {
 }
 
 /// `[engine]`.
-#[derive(Clone, Debug, Default, PartialEq, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EngineConfig {
     /// Backend.
@@ -100,8 +100,21 @@ pub struct EngineConfig {
     /// Flip post-processing (two passes per frame).
     pub post_processing: bool,
     /// Edge refinement (`crate::post::guided`) with its default
-    /// parameters, after post-processing.
+    /// parameters, after post-processing; on unless the config says
+    /// `refine_edges = false`.
     pub refine_edges: bool,
+}
+
+impl Default for EngineConfig {
+    fn default() -> Self {
+        EngineConfig {
+            backend: Backend::default(),
+            precision: Precision::default(),
+            device: 0,
+            post_processing: false,
+            refine_edges: true,
+        }
+    }
 }
 
 /// What the depth service carries.

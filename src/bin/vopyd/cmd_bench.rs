@@ -92,10 +92,14 @@ pub struct Args {
     /// Post-processing settings to run; `--pp` alone means on.
     #[arg(long, value_enum, default_value = "both", num_args = 0..=1, default_missing_value = "on")]
     pub pp: PpArg,
-    /// Refine every frame's depth edges, as `infer --refine-edges` does, to
-    /// measure what it costs (`post.refine_edges` in `--layers`).
-    #[arg(long)]
+    /// Refine every frame's depth edges, as every command does by default
+    /// (`post.refine_edges` in `--layers`).
+    #[arg(long, overrides_with = "no_refine_edges")]
     pub refine_edges: bool,
+    /// Time the network's map without edge refinement, to see what the
+    /// refinement costs.
+    #[arg(long, overrides_with = "refine_edges")]
+    pub no_refine_edges: bool,
     /// Backends to run, comma-separated (cpu,gpu).
     #[arg(long, value_enum, value_delimiter = ',', default_value = "cpu")]
     pub backend: Vec<Backend>,
@@ -282,7 +286,7 @@ pub fn run(args: Args) -> Result<()> {
             profile,
             conv_family: args.conv_family,
             fp32_products: args.fp32_products,
-            refine_edges: args.refine_edges,
+            refine_edges: !args.no_refine_edges,
         };
         let mut built = matrix::Built::new(&spec, weights).with_context(|| {
             format!(

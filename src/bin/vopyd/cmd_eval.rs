@@ -329,29 +329,33 @@ pub fn run(args: Args) -> Result<()> {
     let run_dir = args.run.clone();
     #[cfg(not(feature = "train"))]
     let run_dir: Option<PathBuf> = None;
-    let (weights_path, mut engine, ablation) =
-        match &run_dir {
-            #[cfg(feature = "train")]
-            Some(run) => {
-                let config = vopyd::train::TrainConfig::load(run)?;
-                let path = run.join("checkpoint").join("model.safetensors");
-                let weights = common::load_weights(&path)?;
-                let shape = args.engine.spec().shape_for(&weights);
-                let engine: Box<dyn vopyd::engine::Engine> = Box::new(
-                    vopyd::train::BurnEngine::new(&weights, config.ablation, shape),
-                );
-                (path, engine, Some(config.ablation.describe()))
+    let (weights_path, mut engine, ablation) = match &run_dir {
+        #[cfg(feature = "train")]
+        Some(run) => {
+            if args.engine.refine_edges {
+                anyhow::bail!("--run scores the network as burn runs it, without edge refinement; to score the run refined, pass --weights {}", run.join("checkpoint").join("model.safetensors").display());
             }
-            _ => {
-                let path = args
-                    .weights
-                    .clone()
-                    .expect("clap requires --weights without --points-only or --run");
-                let weights = common::load_weights(&path)?;
-                let ablation: Option<String> = None;
-                (path, common::build_engine(&args.engine, weights)?, ablation)
-            }
-        };
+            let config = vopyd::train::TrainConfig::load(run)?;
+            let path = run.join("checkpoint").join("model.safetensors");
+            let weights = common::load_weights(&path)?;
+            let shape = args.engine.spec().shape_for(&weights);
+            let engine: Box<dyn vopyd::engine::Engine> = Box::new(vopyd::train::BurnEngine::new(
+                &weights,
+                config.ablation,
+                shape,
+            ));
+            (path, engine, Some(config.ablation.describe()))
+        }
+        _ => {
+            let path = args
+                .weights
+                .clone()
+                .expect("clap requires --weights without --points-only or --run");
+            let weights = common::load_weights(&path)?;
+            let ablation: Option<String> = None;
+            (path, common::build_engine(&args.engine, weights)?, ablation)
+        }
+    };
     let (shape, variant) = engine.model();
     let dataset = open_dataset(&args)?;
     let frames = dataset.frame_count();
@@ -384,7 +388,7 @@ pub fn run(args: Args) -> Result<()> {
             "variant": variant.name(),
             "size": shape.to_string(),
             "pp": args.pp,
-            "refine_edges": args.engine.refine_edges,
+            "refine_edges": engine.info().refine_edges,
             "ablation": ablation,
             "map": args.map,
         });

@@ -51,9 +51,12 @@ pub struct Args {
     /// engine.post_processing = true.
     #[arg(long)]
     pub pp: bool,
-    /// engine.refine_edges = true.
-    #[arg(long)]
+    /// engine.refine_edges = true (the default).
+    #[arg(long, overrides_with = "no_refine_edges")]
     pub refine_edges: bool,
+    /// engine.refine_edges = false: the network's map as it is.
+    #[arg(long, overrides_with = "refine_edges")]
+    pub no_refine_edges: bool,
     /// service.output.
     #[arg(long, value_enum)]
     pub output: Option<Output>,
@@ -122,6 +125,9 @@ impl Args {
         }
         if self.refine_edges {
             c.engine.refine_edges = true;
+        }
+        if self.no_refine_edges {
+            c.engine.refine_edges = false;
         }
         if let Some(v) = self.output {
             c.service.output = v;

@@ -24,11 +24,17 @@ pub struct EngineArgs {
     /// Vulkan device index from `vopyd devices` (gpu backend; default: the best GPU).
     #[arg(long)]
     pub device: Option<usize>,
-    /// Edge refinement: an image-guided weighted median of the network's
-    /// disparity, which turns its blurred depth edges into steps where the
-    /// image changes (docs/training.md, "Edge refinement").
-    #[arg(long)]
+    /// Edge refinement, on by default: an image-guided weighted median of
+    /// the network's disparity, which turns its blurred depth edges into
+    /// steps where the image changes (docs/training.md, "Edge refinement").
+    /// Given, a command that cannot refine (eval --points-only, --map)
+    /// refuses instead of scoring without it.
+    #[arg(long, overrides_with = "no_refine_edges")]
     pub refine_edges: bool,
+    /// The network's map as it is, without edge refinement: a few ms less
+    /// a frame on a GPU, about half the frame on the CPU engine.
+    #[arg(long, overrides_with = "refine_edges")]
+    pub no_refine_edges: bool,
 }
 
 impl EngineArgs {
@@ -42,8 +48,13 @@ impl EngineArgs {
             profile: false,
             conv_family: None,
             fp32_products: false,
-            refine_edges: self.refine_edges,
+            refine_edges: self.refines(),
         }
+    }
+
+    /// Whether the network's map is refined: unless `--no-refine-edges`.
+    pub fn refines(&self) -> bool {
+        !self.no_refine_edges
     }
 }
 
