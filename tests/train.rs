@@ -630,6 +630,18 @@ fn the_train_command_writes_checkpoint_log_chart_and_f16_model() {
     let weights = s(&run.join("model.safetensors"));
     let by_cpu = metrics(&[&common_args[..], &["--weights", &weights]].concat());
     assert_eq!(by_burn, by_cpu);
+    // Burn's engine has no edge refinement: asked for it (the last flag
+    // wins), `--run` says how to score the run refined instead.
+    let run_dir = s(&run);
+    let refined_run = [&common_args[..], &["--run", &run_dir, "--refine-edges"]].concat();
+    let out = common::vopyd(&refined_run);
+    assert!(!out.status.success());
+    let err = common::stderr(&out);
+    let checkpoint = s(&run.join("checkpoint").join("model.safetensors"));
+    assert!(
+        err.contains("without edge refinement") && err.contains(&checkpoint),
+        "{err}"
+    );
 
     let again = common::vopyd(&["train", "--data", &s(&data), "--resume", &s(&run)]);
     assert!(
