@@ -61,6 +61,7 @@ use vopyd::gpu::pipelines::{dispatch_variant, spirv};
 use vopyd::gpu::plan::{self, Plan, WEIGHT_WINDOW_BYTES};
 use vopyd::gpu::{GpuOptions, KernelVariant};
 use vopyd::model::{Shape, Variant, Weights};
+use vopyd::post::GuidedMedian;
 
 /// What a device allows a compute pipeline and its dispatches.
 #[derive(Clone, Copy, Debug)]
@@ -289,13 +290,18 @@ fn every_pipeline_of_every_plan_fits_a_tx2_and_an_orin() {
     let mut failures = Vec::new();
     let mut peaks = Peaks::default();
     let mut checked = 0usize;
+    let mut refined = 0usize;
     let mut over_issue_budget: BTreeMap<String, usize> = BTreeMap::new();
     for variant in Variant::ALL {
         let weights = Weights::glorot(variant, 1);
         for (h, w) in SIZES {
             let shape = Shape::new(h, w).unwrap();
             for (storage, kernel_variants) in PRECISIONS {
-                let plan = plan::build(&weights, shape, true, storage).unwrap();
+                // With edge refinement, as served by default: every
+                // dispatch of the unrefined plan and the guided median's.
+                let refine = GuidedMedian::default_for_width(shape.width());
+                let plan =
+                    plan::build_with(&weights, shape, true, storage, None, Some(refine)).unwrap();
                 let (range, binding) = largest_binding(
                     &plan,
                     storage as u64,
@@ -309,6 +315,16 @@ fn every_pipeline_of_every_plan_fits_a_tx2_and_an_orin() {
                         peaks.see("activation binding (bytes)", act, &label);
                         for p in pipelines(&label, &plan, kv, storage as u64, pp) {
                             checked += 1;
+                            if p.name.contains("post.refine_edges") {
+                                // By hand, at the default's reach of 5 (both
+                                // widths): an 18 x 18 tile, rows 24 floats
+                                // apart for the disparity, three colour
+                                // planes, and 61 words of fp16 weight pairs
+                                // for each of 64 invocations.
+                                let by_hand = 4 * (18 * 24 + 3 * 18 * 18 + 61 * 64);
+                                assert_eq!(p.shared, by_hand, "{}", p.name);
+                                refined += 1;
+                            }
                             if p.shared > ISSUE_BUDGET {
                                 let kernel = p.name.rsplit_once(" (").map_or("", |(_, k)| k);
                                 *over_issue_budget.entry(kernel.to_string()).or_insert(0) += 1;
@@ -340,6 +356,11 @@ fn every_pipeline_of_every_plan_fits_a_tx2_and_an_orin() {
         eprintln!("over {ISSUE_BUDGET} bytes of shared memory: {n} pipelines of ({kernel}");
     }
     assert!(checked > 1000, "{checked} pipelines checked");
+    // Every plan, each precision and PP setting, has its edge refinement.
+    assert!(
+        refined >= 4 * SIZES.len() * 2,
+        "{refined} refinement pipelines"
+    );
     assert!(
         failures.is_empty(),
         "{} pipeline(s) over a limit:\n{}",
