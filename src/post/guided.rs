@@ -190,13 +190,18 @@ fn weight_bits(samples: usize) -> u32 {
 /// and the search's midpoints are integer ones; never i32::MIN, so one
 /// below the least key is still an i32.
 fn order_key(v: f32) -> i32 {
-    let bits = v.to_bits() as i32;
-    (bits ^ (((bits >> 31) as u32) >> 1) as i32).max(i32::MIN + 1)
+    flip_negative_magnitudes(v.to_bits() as i32).max(i32::MIN + 1)
 }
 
 /// The value whose [`order_key`] is `key`.
 fn from_order_key(key: i32) -> f32 {
-    f32::from_bits((key ^ (((key >> 31) as u32) >> 1) as i32) as u32)
+    f32::from_bits(flip_negative_magnitudes(key) as u32)
+}
+
+/// Float bits as an i32 with the magnitude bits of negative numbers
+/// flipped, so that larger negatives compare lower; its own inverse.
+fn flip_negative_magnitudes(bits: i32) -> i32 {
+    bits ^ (((bits >> 31) as u32) >> 1) as i32
 }
 
 /// `at + delta` if it lies in `0..len`.
@@ -289,8 +294,10 @@ mod tests {
         g
     }
 
-    /// The weighted median of (value, weight) pairs, weights in [0, 1]
-    /// and exact in 24 fixed-point bits (as `apply`'s, at most 255 of them).
+    /// The weighted median of (value, weight) pairs, the weights in 24
+    /// fixed-point bits (exact for the 1/16ths and small integers used
+    /// here; their sum must stay within a u32, as `weight_bits` keeps
+    /// `apply`'s).
     fn median_of(samples: &[(f32, f32)]) -> f32 {
         let keys: Vec<i32> = samples.iter().map(|s| order_key(s.0)).collect();
         let weights: Vec<u32> = samples

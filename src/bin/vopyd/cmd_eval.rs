@@ -332,11 +332,11 @@ pub fn run(args: Args) -> Result<()> {
     let (weights_path, mut engine, ablation) = match &run_dir {
         #[cfg(feature = "train")]
         Some(run) => {
+            let path = run.join("checkpoint").join("model.safetensors");
             if args.engine.refine_edges {
-                anyhow::bail!("--run scores the network as burn runs it, without edge refinement; to score the run refined, pass --weights {}", run.join("checkpoint").join("model.safetensors").display());
+                anyhow::bail!("--run scores the network as burn runs it, without edge refinement; to score the run refined, pass --weights {}", path.display());
             }
             let config = vopyd::train::TrainConfig::load(run)?;
-            let path = run.join("checkpoint").join("model.safetensors");
             let weights = common::load_weights(&path)?;
             let shape = args.engine.spec().shape_for(&weights);
             let engine: Box<dyn vopyd::engine::Engine> = Box::new(vopyd::train::BurnEngine::new(
