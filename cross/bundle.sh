@@ -6,7 +6,7 @@
 #   lib/libvopyd_client.so, lib/libvopyd_client.a,
 #   lib/pkgconfig/vopyd_client.pc, lib/cmake/vopyd_client/ (vopyd::client)
 #   include/vopyd/*.h
-#   share/vopyd/models/*.safetensors   (the shipped models, not models/round3/)
+#   share/vopyd/models/*.safetensors   (the shipped models, not models/round*/)
 #   deploy/                            (install.sh and what it installs)
 #   LICENSE-MIT, LICENSE-APACHE, README.md
 # The pkg-config and CMake files are relocatable, so a C or C++ build can use
@@ -102,14 +102,15 @@ missing=()
 for part in bin/vopyd lib/libvopyd_client.so lib/libvopyd_client.a lib/pkgconfig/vopyd_client.pc \
     lib/cmake/vopyd_client/vopyd_clientConfig.cmake lib/cmake/vopyd_client/vopyd_clientConfigVersion.cmake \
     include/vopyd/vopyd_client.h include/vopyd/vopyd_ipc.h share/vopyd/models/vopydnet.safetensors \
+    share/vopyd/models/pydnet.safetensors \
     deploy/install.sh deploy/uninstall.sh deploy/README.md deploy/vopyd.service deploy/vopyd.toml \
     deploy/iceoryx2.toml deploy/vopyd.tmpfiles deploy/vopyd.sysusers deploy/bundle.env \
     LICENSE-MIT LICENSE-APACHE README.md; do
     grep -qx "$name/$part" <<<"$listing" || missing+=("$part")
 done
 [ ${#missing[@]} -eq 0 ] || { echo "bundle: missing from the tarball: ${missing[*]}" >&2; exit 1; }
-if grep -q '/round3/' <<<"$listing"; then
-    echo "bundle: training runs (models/round3) got into the bundle" >&2
+if grep -q '/round[0-9]*/' <<<"$listing"; then
+    echo "bundle: training runs (models/roundN) got into the bundle" >&2
     exit 1
 fi
 

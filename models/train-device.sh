@@ -67,7 +67,7 @@ train() {
 }
 log "training for ${TRAIN_S} s each"
 train vopydnet models/vopydnet.safetensors &
-train pydnet models/pydnet-128x256.safetensors &
+train pydnet models/pydnet.safetensors &
 wait
 log "trained"
 

@@ -5,7 +5,11 @@
 # shipped models, at equal budget. Idempotent: run it again
 # after any stop and it resumes where it was. Nothing here replaces models/:
 # that is done by hand, and only when the held-out sets say so
-# (docs/training.md, "Shipping a model").
+# (docs/training.md, "Shipping a model"). Round 4 started from the models
+# shipped before it (round 3's VOPyD-Net and round 2's PyD-Net, at 128x256):
+# `git show 06d3076:models/vopydnet.safetensors` and
+# `git show 06d3076:models/pydnet-128x256.safetensors`. Run from the files
+# in models/ today, it continues from round 4's.
 #
 #   setsid nohup bash models/train-round4.sh >runs4.log 2>&1 &   # DATA=/work/data RUNS=/work/runs
 #   DEVICE=libtorch ...      # PyTorch's CPU kernels (docs/training.md, "LibTorch")
@@ -195,7 +199,7 @@ networks=("$@")
 for network in "${networks[@]}"; do
     case $network in
         vopydnet) init=models/vopydnet.safetensors ;;
-        pydnet) init=models/pydnet-128x256.safetensors ;;
+        pydnet) init=models/pydnet.safetensors ;;
         *) echo "train-round4.sh: unknown network '$network' (pydnet or vopydnet)" >&2; exit 2 ;;
     esac
     if [ "${PARALLEL:-0}" = 1 ]; then

@@ -22,20 +22,22 @@ pub const GROUND_TRUTH_PNG: &[u8] = include_bytes!(
 /// The sample's calibration file, KITTI `calib_cam_to_cam.txt` form.
 pub const CALIB_TXT: &str = include_str!("../examples/data/sample/seq_0000/calib_cam_to_cam.txt");
 
-/// The shipped VOPyD-Net model (F16), trained self-supervised on synthetic
-/// driving sequences (docs/training.md); the default of `demo`, `serve` and `bench`.
+/// The shipped VOPyD-Net model (F16), trained on synthetic driving
+/// sequences, self-supervised and on their ground truth (round 4,
+/// models/README.md); the default of `demo`, `serve` and `bench`.
 pub const VOPYDNET_MODEL: &[u8] = include_bytes!("../models/vopydnet.safetensors");
 
 /// Where [`VOPYDNET_MODEL`] comes from, for messages.
 pub const VOPYDNET_MODEL_ORIGIN: &str = "models/vopydnet.safetensors (embedded)";
 
-/// The shipped PyD-Net model (F16): round 2's, at 128×256, which no round-3
-/// PyD-Net beat (docs/training.md); what `serve` and `bench` run for
-/// `pydnet` without a weights file.
-pub const PYDNET_MODEL: &[u8] = include_bytes!("../models/pydnet-128x256.safetensors");
+/// The shipped PyD-Net model (F16): round 4's, trained as
+/// [`VOPYDNET_MODEL`] was, on the same data, size, supervision and budget,
+/// so that the two compare as the paper compares them; what `serve` and
+/// `bench` run for `pydnet` without a weights file.
+pub const PYDNET_MODEL: &[u8] = include_bytes!("../models/pydnet.safetensors");
 
 /// Where [`PYDNET_MODEL`] comes from, for messages.
-pub const PYDNET_MODEL_ORIGIN: &str = "models/pydnet-128x256.safetensors (embedded)";
+pub const PYDNET_MODEL_ORIGIN: &str = "models/pydnet.safetensors (embedded)";
 
 /// The shipped VOPyD-Net model, decoded.
 pub fn trained_vopydnet() -> Weights {

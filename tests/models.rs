@@ -14,11 +14,10 @@ fn model(name: &str) -> PathBuf {
 
 #[test]
 fn shipped_models_are_f16_and_record_their_training_size() {
-    // Round 3's VOPyD-Net is trained at 256x512, the service's shape. Round
-    // 2's PyD-Net stays (128x256): round 3's did not beat it (docs/training.md).
+    // Round 4 trained both at 256x512, the service's shape.
     for (file, variant, trained_at) in [
         ("vopydnet.safetensors", Variant::VopydNet, (256, 512)),
-        ("pydnet-128x256.safetensors", Variant::PydNet, (128, 256)),
+        ("pydnet.safetensors", Variant::PydNet, (256, 512)),
     ] {
         let bytes = std::fs::read(model(file)).unwrap();
         let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
@@ -36,10 +35,14 @@ fn shipped_models_are_f16_and_record_their_training_size() {
             "{file}"
         );
     }
-    // The demo's embedded default is the file in models/.
+    // The embedded defaults are the files in models/.
     assert_eq!(
         vopyd::sample::VOPYDNET_MODEL,
         &std::fs::read(model("vopydnet.safetensors")).unwrap()[..]
+    );
+    assert_eq!(
+        vopyd::sample::PYDNET_MODEL,
+        &std::fs::read(model("pydnet.safetensors")).unwrap()[..]
     );
 }
 
@@ -120,7 +123,7 @@ fn the_final_map_of_eval_map_is_what_eval_scores_points_and_scale_included() {
 fn point_scale_rescales_the_score_of_a_network_that_ignores_points() {
     // PyD-Net never sees the points: scaling them by 2 leaves its depth as
     // it was, and the score divides it by 2, so its median ratio halves.
-    let pydnet = || Weights::load(model("pydnet-128x256.safetensors")).unwrap();
+    let pydnet = || Weights::load(model("pydnet.safetensors")).unwrap();
     let at_one = sample_report(pydnet(), 1.0).median_ratio;
     let at_two = sample_report(pydnet(), 2.0).median_ratio;
     assert!(at_one.is_finite() && at_one > 0.0, "median ratio {at_one}");
@@ -139,7 +142,7 @@ fn the_shipped_models_are_trained_not_seeded() {
     let shape = Shape::new(128, 256).unwrap();
     let seeded = sample_metrics(vopyd::sample::seeded_weights(Variant::VopydNet, shape));
     let vopyd = sample_metrics(Weights::load(model("vopydnet.safetensors")).unwrap());
-    let pydnet = sample_metrics(Weights::load(model("pydnet-128x256.safetensors")).unwrap());
+    let pydnet = sample_metrics(Weights::load(model("pydnet.safetensors")).unwrap());
     assert!(seeded.abs_rel > 0.5, "seeded abs rel {}", seeded.abs_rel);
     assert!(
         vopyd.abs_rel < 0.3 && vopyd.a1 > 0.6,
@@ -228,9 +231,10 @@ fn relative_error_at_points(map: &[f32], sparse: &[f32]) -> f32 {
     *errors.select_nth_unstable_by(mid, f32::total_cmp).1
 }
 
-/// The shipped VOPyD-Net (round 3), whose VO branch trained from the fixed
-/// start of issue 12. Round 2's, which it replaced, fails the two tests
-/// below (its DD spans ±10 and is 30% off SD at the points).
+/// The shipped VOPyD-Net (round 4, from round 3's), whose VO branch trained
+/// from the fixed start of issue 12. Round 2's, which round 3 replaced,
+/// fails the two tests below (its DD spans ±10 and is 30% off SD at the
+/// points).
 fn shipped_vopydnet() -> Weights {
     Weights::load(model("vopydnet.safetensors")).unwrap()
 }
