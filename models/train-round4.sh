@@ -19,6 +19,7 @@
 #   STAGE=8 ...              # stage 8: stage 6 with the L1 ground-truth penalty instead of berHu
 #   STAGE=9 ...              # stage 9: stage 8 with the edge band weighted (--gt-edge-weight)
 #   STAGE=10 ...             # stage 10: 120 steps at 64x128, then stage 9 from there
+#   STAGE=11 ... pydnet      # stage 11: stage 10 for PyD-Net from round 3's best PyD-Net
 #   tail -f $RUNS/*-r4*.log  # progress
 #
 # Before a session ends: `RUN_GLOB='*-r4*' CARRY=models/round4 bash models/carry-round3.sh`.
@@ -177,18 +178,34 @@ stage9() {
 # (docs/results/2026-12-23-round4.md). Here on the whole mix, both networks
 # alike; as in every stage, the held-out scores are of its last step and
 # best/ keeps its best checkpoint by validation abs rel.
-stage10() {
-    local network=$1 init=$2 low="$1-r4-low"
+stage10() { low_then_high "$1" "$2" "$1-r4"; }
+# low_then_high NETWORK INIT PREFIX: stage 10's two runs, PREFIX-low and
+# PREFIX-low-high.
+low_then_high() {
+    local network=$1 init=$2 low="$3-low"
     train "$low" --data "$DATA/w2-mix" --variant "$network" --size 64x128 --epochs 1 \
         --max-steps 120 --batch 4 --lr 1e-4 --points vo_mono --init "$init" \
         --supervision gt --gt-loss l1 --gt-edge-weight "$GT_EDGE_WEIGHT" >> "$RUNS/$low.log" 2>&1
-    run_stage "$network" "$RUNS/$low/model.safetensors" "$1-r4-low-high" 1e-4 \
+    run_stage "$network" "$RUNS/$low/model.safetensors" "$3-low-high" 1e-4 \
         --supervision both --gt-loss l1 --gt-edge-weight "$GT_EDGE_WEIGHT"
+}
+# Stage 11 (STAGE=11, PyD-Net only): stage 10 from round 3's best 256x512
+# PyD-Net (its stage 2 end, carried in models/round3/pydnet-s2) into
+# pydnet-r4r3-low and pydnet-r4r3-low-high, so that PyD-Net comes to round 4
+# with a round-3 history as VOPyD-Net does (21,000 images before round 4
+# against VOPyD-Net's 27,000), not round 2's 1,800. The shipped PyD-Net is
+# its best checkpoint (docs/results/2026-12-23-round4.md).
+stage11() {
+    if [ "$1" != pydnet ]; then
+        echo "train-round4.sh: stage 11 is PyD-Net's; VOPyD-Net's stage 10 already started from round 3" >&2
+        return 0
+    fi
+    low_then_high pydnet models/round3/pydnet-s2/checkpoint/model.safetensors pydnet-r4r3
 }
 stage=stage${STAGE:-4}
 case $stage in
-    stage4 | stage5 | stage6 | stage7 | stage8 | stage9 | stage10) ;;
-    *) echo "train-round4.sh: STAGE=${STAGE} is not a stage (4 to 10)" >&2; exit 2 ;;
+    stage4 | stage5 | stage6 | stage7 | stage8 | stage9 | stage10 | stage11) ;;
+    *) echo "train-round4.sh: STAGE=${STAGE} is not a stage (4 to 11)" >&2; exit 2 ;;
 esac
 # A run holds its 3,000 frames at 256x512: 15 GB of RSS when they were kept
 # in f32, about 8 GB since they are kept compact (f16 images, sparse SD).

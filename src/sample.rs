@@ -31,9 +31,10 @@ pub const VOPYDNET_MODEL: &[u8] = include_bytes!("../models/vopydnet.safetensors
 pub const VOPYDNET_MODEL_ORIGIN: &str = "models/vopydnet.safetensors (embedded)";
 
 /// The shipped PyD-Net model (F16): round 4's, trained as
-/// [`VOPYDNET_MODEL`] was, on the same data, size, supervision and budget,
-/// so that the two compare as the paper compares them; what `serve` and
-/// `bench` run for `pydnet` without a weights file.
+/// [`VOPYDNET_MODEL`] was, from its own round-3 model, on the same data,
+/// size, supervision and budget, so that the two compare as the paper
+/// compares them; what `serve` and `bench` run for `pydnet` without a
+/// weights file.
 pub const PYDNET_MODEL: &[u8] = include_bytes!("../models/pydnet.safetensors");
 
 /// Where [`PYDNET_MODEL`] comes from, for messages.
