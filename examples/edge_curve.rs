@@ -1,9 +1,9 @@
 //! Draws round 4's learning curves for issue 28: validation edge F1 (the
 //! boundary metric of docs/training.md) against images seen, one panel per
 //! validation set, from the `val.csv` of every round-4 run carried in
-//! models/round4/, with the floor (0.3), the target (0.5) and the shipped
-//! models' scores as reference lines: whether the gap is closing is then a
-//! glance.
+//! models/round4/, with the floor (0.3), the target (0.5) and the scores of
+//! the models round 4 started from as reference lines: whether the gap is
+//! closing is then a glance.
 //!
 //! `cargo run --example edge_curve --features charts -- [ROUND4_DIR] [OUT.png]`;
 //! with no arguments it reads models/round4 and writes docs/img/edge_curve.png.
@@ -12,12 +12,13 @@ use anyhow::{bail, Context};
 use std::path::PathBuf;
 use vopyd::chart::{self, LegendCorner, LineChart, Series};
 
-/// The shipped models' validation edge F1 on val3 and val4 (`vopyd eval
-/// --points vo_mono`, each at its own size: VOPyD-Net 256×512, PyD-Net
-/// 128×256), the "shipped (0)" rows of docs/results/2026-12-23-round4.md.
-const SHIPPED: [(&str, [f64; 2]); 2] = [
-    ("shipped VOPyD-Net", [0.110, 0.096]),
-    ("shipped PyD-Net", [0.043, 0.056]),
+/// Validation edge F1 on val3 and val4 of the models round 4 started from
+/// (`vopyd eval --points vo_mono`, each at its own size: VOPyD-Net 256×512,
+/// PyD-Net 128×256), the "shipped (0)" rows of
+/// docs/results/2026-12-23-round4.md.
+const STARTS: [(&str, [f64; 2]); 2] = [
+    ("round 3's VOPyD-Net (round 4's start)", [0.110, 0.096]),
+    ("round 2's PyD-Net (round 4's start)", [0.043, 0.056]),
 ];
 
 /// One run's (images seen, [val3, val4] edge F1) per checkpoint.
@@ -118,12 +119,12 @@ fn main() -> anyhow::Result<()> {
                 Series::new(name.clone(), points)
             })
             .collect();
-        series.extend(SHIPPED.iter().map(|(name, y)| flat(name, y[set])));
+        series.extend(STARTS.iter().map(|(name, y)| flat(name, y[set])));
         series.push(flat("floor (0.3)", 0.3));
         series.push(flat("target (0.5)", 0.5));
         let spec = LineChart {
             title: format!("{title}: edge F1, vo_mono points"),
-            x_label: "images seen in round 4 (256×512, from the shipped models)".into(),
+            x_label: "images seen in round 4 (256×512)".into(),
             y_label: "boundary F1 (higher is better)".into(),
             legend: LegendCorner::Below,
             height: 700,
