@@ -14,12 +14,25 @@ fn model(name: &str) -> PathBuf {
 
 #[test]
 fn shipped_models_are_f16_and_record_their_training_size() {
-    // Round 4 trained both at 256x512, the service's shape.
-    for (file, variant, trained_at) in [
-        ("vopydnet.safetensors", Variant::VopydNet, (256, 512)),
-        ("pydnet.safetensors", Variant::PydNet, (256, 512)),
+    // Round 4 trained both at 256x512, the service's shape, and the
+    // binary embeds the files in models/ as its defaults.
+    for (file, variant, trained_at, embedded) in [
+        (
+            "vopydnet.safetensors",
+            Variant::VopydNet,
+            (256, 512),
+            vopyd::sample::VOPYDNET_MODEL,
+        ),
+        (
+            "pydnet.safetensors",
+            Variant::PydNet,
+            (256, 512),
+            vopyd::sample::PYDNET_MODEL,
+        ),
     ] {
         let bytes = std::fs::read(model(file)).unwrap();
+        // Not assert_eq: a mismatch would print 4 MB of bytes.
+        assert!(embedded == &bytes[..], "{file} is not the embedded default");
         let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
         assert!(
             st.tensors()
@@ -27,7 +40,7 @@ fn shipped_models_are_f16_and_record_their_training_size() {
                 .all(|(_, t)| t.dtype() == safetensors::Dtype::F16),
             "{file} must be stored as F16"
         );
-        let w = Weights::load(model(file)).unwrap();
+        let w = Weights::from_bytes(&bytes, file).unwrap();
         assert_eq!(w.variant(), variant, "{file}");
         assert_eq!(
             w.trained_size(),
@@ -35,15 +48,6 @@ fn shipped_models_are_f16_and_record_their_training_size() {
             "{file}"
         );
     }
-    // The embedded defaults are the files in models/.
-    assert_eq!(
-        vopyd::sample::VOPYDNET_MODEL,
-        &std::fs::read(model("vopydnet.safetensors")).unwrap()[..]
-    );
-    assert_eq!(
-        vopyd::sample::PYDNET_MODEL,
-        &std::fs::read(model("pydnet.safetensors")).unwrap()[..]
-    );
 }
 
 fn sample_metrics(weights: Weights) -> Metrics {
