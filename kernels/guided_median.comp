@@ -23,11 +23,10 @@
 // half. Each pass splits the bracket at its middle and moves `hi` down to
 // the largest sample at or below the middle, or `lo` up to the middle; it
 // ends when no sample lies strictly between `lo` and `hi`, and the answer
-// is `hi`: exact for the fp16 weights (src/post/guided.rs runs the same search on
-// fixed-point ones). That takes
-// about log2 of the window's distinct values, 7 to 10 passes for 121
-// samples, where a plain bisection to 2^-18 of the range took 18 and
-// recomputed every weight in each. The weights' fp16 rounding (2^-12) can
+// is `hi`: exact for the fp16 weights (src/post/guided.rs runs the same
+// search on fixed-point ones). That takes about log2 of the window's
+// distinct values, 7 to 10 passes for 121 samples, where a plain bisection
+// to 2^-18 of the range took 18 and recomputed every weight in each. The weights' fp16 rounding (2^-12) can
 // move the median to a neighbouring sample where the weight at or below a
 // sample is within that of half the total (tests/gpu.rs holds the two to
 // it).
